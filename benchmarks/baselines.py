@@ -1,7 +1,7 @@
-"""Independent CPU baselines of the paper's LQR closed loop (SPEC sections 1-6, 8).
+"""Independent CPU baselines of the paper's LQR closed loop (docs/model.md §1-6, §8).
 
 This module deliberately does not import ``twsbr_jax``: it is a second, independent
-implementation written from ``SPEC.md`` and serves both as a timing baseline and as a
+implementation written from ``docs/model.md`` and serves both as a timing baseline and as a
 cross-check of the JAX engine.  It implements the same closed loop three ways, with the
 same arithmetic (same operations in the same order):
 
@@ -23,7 +23,7 @@ Method (what one control period ``k`` does, ``t_k = k * dt``, ``k = 0 .. n-1``,
    kinematic law (eq. 9) -> ``v_d, w_d``;
 2. LQR ``[C_theta, C_phi] = -K e`` with ``e = [s - s_d, v - v_d, theta, theta_dot,
    phi - phi_d, phi_dot - w_d]`` and the paper's ``K``;
-3. one classical RK4 step of length ``dt`` of the linear paper plant (SPEC section 2),
+3. one classical RK4 step of length ``dt`` of the linear paper plant (docs/model.md §2),
    inputs and the disturbance ``u_d`` (a pulse, active for
    ``k_start <= k < k_start + k_dur``) held;
 4. ``s_d += v_d dt``, ``phi_d += w_d dt``;
@@ -54,23 +54,23 @@ __all__ = [
     "METRIC_NAMES",
 ]
 
-# --- SPEC section 1 (Table 1) ------------------------------------------------------
+# --- docs/model.md §1 (Table 1) ------------------------------------------------------
 R = 0.1
 L = 0.3
 D = 0.45
 G = 9.8
 MW = 0.5
-# --- SPEC section 3 (reference) --------------------------------------------------
+# --- docs/model.md §3 (reference) --------------------------------------------------
 REF_A = 2.0
 REF_B = 1.0
 REF_W = 2.0 * math.pi / 75.0
-# --- SPEC section 4 (kinematic controller, Table 2) ------------------------------
+# --- docs/model.md §4 (kinematic controller, Table 2) ------------------------------
 A_OFF = 0.45
 KX = 4.0
 KY = 4.0
 LX = 0.025
 LY = 0.025
-# --- SPEC section 6 (LQR, Table 2) -----------------------------------------------
+# --- docs/model.md §6 (LQR, Table 2) -----------------------------------------------
 PAPER_K = ((-27.0, -51.0, -334.0, -23.0, 0.0, 0.0),
            (0.0, 0.0, 0.0, 0.0, 10.0, 1.0))
 
@@ -84,7 +84,7 @@ METRIC_NAMES = ("rms_tracking_error_m", "max_abs_theta_deg", "fell", "fell_at_s"
 # shared helpers (same arithmetic for floats and arrays)
 # ----------------------------------------------------------------------------------
 def plant_coefficients(Mp, c=float):
-    """(A23, B2, A43, B4, B6) of SPEC section 2 as functions of ``Mp``.
+    """(A23, B2, A43, B4, B6) of docs/model.md §2 as functions of ``Mp``.
 
     ``c`` casts the constants (``float`` for Python floats, ``np.float32`` ... for
     arrays) so that every operation happens in the requested precision.

@@ -4,7 +4,7 @@ Every configuration runs in its own subprocess (``--one``), so that its peak res
 its own: ``peak_rss_mib`` is the child's ``ru_maxrss`` at exit (Python, JAX and XLA included),
 ``rss_increase_mib`` the growth of that high-water mark from just before compilation to the end
 (compiled program, its buffers and the runs), ``xla_temp_mib`` / ``xla_args_mib`` XLA's own
-buffer plan of the program (per device). Timing is ``twsbr_jax.bench.bench_engine``: compile
+buffer plan of the program (per device). Timing is ``twsbr_jax._bench.bench_engine``: compile
 timed apart, one warm-up run, the median of ``--repeat`` runs, each ended by
 ``block_until_ready``. The horizon shrinks with N (``T = min(T_max, budget / N)`` in sample-
 steps) so that the whole sweep stays within a few minutes; throughput (sample-steps/s) is
@@ -36,13 +36,15 @@ T_MAX = 10.0
 
 def _one(cfg: dict) -> dict:
     """Run one configuration in this process (a child of :func:`main`); returns its row."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = (f"{flags} --xla_force_host_platform_device_count="
-                                   f"{os.cpu_count() or 1}").strip()
     import jax
 
-    from twsbr_jax import bench
+    import twsbr_jax
+
+    twsbr_jax.configure_cpu()  # as the CLI does: a host device a core, the XLA:CPU options
+    jax.config.update("jax_enable_x64", True)
+    import jax
+
+    from twsbr_jax import _bench as bench
 
     devices = jax.local_devices()[:cfg["devices"]]
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -77,12 +79,10 @@ def configurations(devices: int, repeat: int, dtypes=("float64", "float32")):
 
 
 def plot(df, path):
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig = Figure(figsize=(15, 4.2))
+    ax = fig.subplots(1, 3)
     for dtype, mk, col in (("float64", "o-", "C0"), ("float32", "s-", "C1")):
         d = df[(df.sweep == "N") & (df.dtype == dtype)].sort_values("samples")
         ax[0].loglog(d.samples, d.sample_steps_per_s, mk, color=col, label=dtype)

@@ -1,4 +1,4 @@
-"""The paper's claims (SPEC section 7), one by one, against ``results/paper_cases.csv``.
+"""The paper's claims (docs/model.md §7), one by one, against ``results/paper_cases.csv``.
 
 Prints the Markdown table that the README's "Reproduction" section carries. Every number is
 read from the CSV; the verdicts follow the stated rules, so a changed result changes the table.

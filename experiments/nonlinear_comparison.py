@@ -10,7 +10,7 @@ script. Default LQR weights: ``design.bryson_weights()``.
 
 Outputs in ``results/nonlinear/`` (every CSV has the Metrics columns of the paper-case table):
 
-* ``paper_cases_nonlinear.csv``: the paper's five cases (SPEC section 7) on the nonlinear plant;
+* ``paper_cases_nonlinear.csv``: the paper's five cases (docs/model.md §7) on the nonlinear plant;
 * ``paper_cases_paper.csv``: the same on the paper's plant (eqs. 4-7), for contrast;
 * ``robustness.csv``: a grid of body masses on both plants, each sample with its linearised
   stability (``linear.linear_stability``: continuous ``max_real``, digital ``spectral_radius``);
@@ -18,7 +18,7 @@ Outputs in ``results/nonlinear/`` (every CSV has the Metrics columns of the pape
 * ``robustness.png``: RMS tracking error against ``Mp``, falls marked;
 * ``gains_nominal_{paper,nonlinear}.json``: the nominal designs as ``--gains`` files.
 
-Every rollout: T = 150 s, dt = 1 ms, float64, the figure-eight of SPEC section 3. The sample axis
+Every rollout: T = 150 s, dt = 1 ms, float64, the figure-eight of docs/model.md §3. The sample axis
 is split over the CPU cores (``simulate_sharded``). About 65 s on 2 CPU cores (1,600 rollouts of
 150,000 steps for the mass grid, 40 for the cases, compilation included).
 
@@ -28,30 +28,24 @@ Run: ``python experiments/nonlinear_comparison.py [--out results/nonlinear] [--n
 
 from __future__ import annotations
 
-import os
+import argparse
+import pathlib
+import time
 
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_"
-                               f"device_count={os.cpu_count() or 1}").strip()
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
 
-import argparse  # noqa: E402
-import pathlib  # noqa: E402
-import time  # noqa: E402
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-import twsbr_jax as tj  # noqa: E402
-from twsbr_jax.cases import PAPER_CASES, run_cases  # noqa: E402
-from twsbr_jax.design import bryson_weights, nominal_gains, option_gains  # noqa: E402
-from twsbr_jax.gainsets import save_gains  # noqa: E402
-from twsbr_jax.linear import linear_stability  # noqa: E402
-from twsbr_jax.metrics import METRIC_NAMES  # noqa: E402
-from twsbr_jax.params import PlantParams  # noqa: E402
-from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config  # noqa: E402
-from twsbr_jax.sharding import simulate_sharded  # noqa: E402
+import twsbr_jax as tj
+from twsbr_jax._sharding import simulate_sharded
+from twsbr_jax.cases import PAPER_CASES, run_cases
+from twsbr_jax.design import bryson_weights, nominal_gains, option_gains
+from twsbr_jax.gainsets import save_gains
+from twsbr_jax.linear import linear_stability
+from twsbr_jax.metrics import METRIC_NAMES
+from twsbr_jax.params import PlantParams
+from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DTYPE = jnp.float64
@@ -159,13 +153,10 @@ _STYLE = {("lqr", "paper"): ("tab:gray", ":", "LQR, Table 2 K"),
 def plot(df: pd.DataFrame, path, T: float):
     """Two columns (plants); top: a strip with a cross per mass that fell, one row per controller;
     bottom: RMS tracking error of the survivors against ``Mp`` (log-log)."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(13, 6.5), sharex=True,
-                             gridspec_kw={"height_ratios": [1, 3.5]})
+    fig = Figure(figsize=(13, 6.5))
+    axes = fig.subplots(2, 2, sharex=True, gridspec_kw={"height_ratios": [1, 3.5]})
     keys = list(_STYLE)
     for col, plant in enumerate(PLANTS):
         strip, ax = axes[0, col], axes[1, col]
@@ -194,7 +185,6 @@ def plot(df: pd.DataFrame, path, T: float):
                  f"{df['Mp_kg'].nunique()} masses")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def main(argv=None):
@@ -248,4 +238,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
+    tj.configure_cpu()  # a JAX host device per core and the XLA:CPU options, as the CLI does
+    jax.config.update("jax_enable_x64", True)
     main()

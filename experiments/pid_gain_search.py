@@ -1,4 +1,4 @@
-"""Random search for a stabilising PID gain set on the linearised loop (SPEC section 6).
+"""Random search for a stabilising PID gain set on the linearised loop (docs/model.md §6).
 
 The paper's PID gains do not stabilise the structure of ``twsbr_jax/controllers/pid.py`` at
 3 kg (README, "Model choices"). This search finds a set that does, in a documented way:
@@ -80,4 +80,6 @@ def main():
 
 
 if __name__ == "__main__":
+    tj.configure_cpu()  # a JAX host device per core and the XLA:CPU options, as the CLI does
+    jax.config.update("jax_enable_x64", True)
     main()

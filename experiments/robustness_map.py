@@ -19,20 +19,15 @@ Run: ``python experiments/robustness_map.py [--out results] [--T 150]``.
 from __future__ import annotations
 
 import argparse
-import os
 import pathlib
 import sys
 
-os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count={os.cpu_count() or 1}")
+import jax
+import pandas as pd
+from matplotlib.figure import Figure
 
-import matplotlib  # noqa: E402
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import pandas as pd  # noqa: E402
-
-import twsbr_jax as tj  # noqa: E402
-from twsbr_jax.maps import draw_map, mc_summary  # noqa: E402
+import twsbr_jax as tj
+from twsbr_jax.maps import draw_map, mc_summary
 
 RUNS = (("lqr", "paper"), ("smc", "paper"), ("pid", "search"))
 COLORS = {"lqr": "tab:blue", "smc": "tab:red", "pid": "tab:green"}
@@ -57,8 +52,9 @@ def main(argv=None):
         n = args.map_points
         maps[ctrl] = tj.sweep(ctrl, gains=gains, mp=f"0.5:100:{n}", disturbance=f"0:800:{n}",
                               out=out / f"map_{ctrl}.csv", **common)
-        draw_map(maps[ctrl], "rms_tracking_error_m", out / f"map_{ctrl}.png",
-                 title=f"{ctrl} ({gains}): RMS tracking error, T = {args.T:g} s")
+        draw_map(maps[ctrl], "rms_tracking_error_m",
+                 title=f"{ctrl} ({gains}): RMS tracking error, T = {args.T:g} s"
+                 ).savefig(out / f"map_{ctrl}.png", dpi=110)
         mcs.append(tj.sweep(ctrl, gains=gains, mp="loguniform:0.5:100", disturbance="uniform:0:5",
                             samples=args.mc_samples, seed=0, out=out / f"mc_{ctrl}.csv", **common))
 
@@ -66,7 +62,8 @@ def main(argv=None):
     summary.to_csv(out / "mc_summary.csv", index=False, float_format="%.6g")
     print(summary.to_string(index=False))
 
-    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig = Figure(figsize=(12, 4.5))
+    ax = fig.subplots(1, 2)
     for ctrl, gains in RUNS:
         d = mass[ctrl]
         ok = ~d.fell
@@ -85,9 +82,10 @@ def main(argv=None):
     fig.suptitle(f"Survivors vs body mass (ticks at the bottom: fell), T = {args.T:g} s, no disturbance")
     fig.tight_layout()
     fig.savefig(out / "mass_sweep.png", dpi=110)
-    plt.close(fig)
     print(f"wrote {out}/", file=sys.stderr)
 
 
 if __name__ == "__main__":
+    tj.configure_cpu()  # a JAX host device per core and the XLA:CPU options, as the CLI does
+    jax.config.update("jax_enable_x64", True)
     main()

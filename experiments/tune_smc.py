@@ -1,7 +1,7 @@
 """Tune the SMC's sliding-surface slopes ``c`` and switching gains ``eta`` over Mp in [3, 50] kg.
 
 * training: 64 plants with Mp drawn uniformly from [3, 50] kg (seed 0), the full 150 s figure
-  eight at 1 kHz, the per-sample cost of ``twsbr_jax/tuning.py`` averaged over the batch, Adam
+  eight at 1 kHz, the per-sample cost of ``twsbr_jax/_tuning/cost.py`` averaged over the batch, Adam
   (lr 0.1 in log-gain units, gradient norm clipped at 1) for 60 steps from Table 2's gains
   (``sigma = +1`` kept);
 * held-out evaluation (by :func:`twsbr_jax.tune`): 64 fresh uniform draws (seed 1) and the
@@ -21,28 +21,21 @@ only; it would need several GiB).
 
 from __future__ import annotations
 
-import importlib
 import json
-import os
 import pathlib
 import sys
 import time
 
-# one JAX host device per core, as the ``twsbr`` CLI does (must precede JAX's start)
-if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
-                               + f" --xla_force_host_platform_device_count={os.cpu_count() or 1}").strip()
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-
-import twsbr_jax as tj  # noqa: E402
-from twsbr_jax.metrics import METRIC_NAMES  # noqa: E402
-from twsbr_jax.params import PlantParams  # noqa: E402
-from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config  # noqa: E402
-from twsbr_jax.sharding import simulate_sharded  # noqa: E402
+import twsbr_jax as tj
+from twsbr_jax._sharding import simulate_sharded
+from twsbr_jax.metrics import METRIC_NAMES
+from twsbr_jax.params import PlantParams
+from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config
 
 OUT = pathlib.Path(__file__).resolve().parents[1] / "results" / "tune_smc"
 
@@ -53,7 +46,7 @@ SEED = 0
 STEPS = 60
 LR = 0.1
 T_TUNE = 150.0  # [s] the full horizon
-GRAD = "forward"  # jacfwd: 6 tangents; see twsbr_jax/tuning.py for the reverse-mode option
+GRAD = "forward"  # jacfwd: 6 tangents; see twsbr_jax/_tuning/loop.py for the reverse-mode option
 # evaluation
 T_EVAL = 150.0  # [s]
 GRID = np.linspace(1.0, 100.0, 100)  # Mp 1:100:100 [kg]
@@ -80,12 +73,10 @@ def mass_grid(gain_sets: dict, T: float = T_EVAL, dt: float = 1e-3) -> pd.DataFr
 
 
 def grid_figure(df: pd.DataFrame, path) -> None:
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    fig = Figure(figsize=(15, 4.2))
+    ax = fig.subplots(1, 3)
     for name, style in (("paper", "k-"), ("tuned", "r-")):
         d = df[df["gains"] == name]
         label = f"{name} ({int(d['fell'].sum())} fell)"
@@ -103,16 +94,15 @@ def grid_figure(df: pd.DataFrame, path) -> None:
     fig.suptitle("SMC, Table 2 against tuned gains, Mp = 1..100 kg")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def memory_report() -> dict:
     """XLA's temporary-buffer size of one compiled gradient of the training batch, per mode."""
-    tu = importlib.import_module("twsbr_jax.tuning")
-    from twsbr_jax.sharding import local_devices, pad_batch, shard_batch
+    from twsbr_jax import _tuning as tu
+    from twsbr_jax._sharding import local_devices, pad_batch, shard_batch
 
     dtype = jnp.float64
-    par = tu.make_parametrisation("smc", tj.SMC.default_gains(), tu.DEFAULT_FIELDS["smc"])
+    par = tu.make_parametrisation("smc", tj.SMC.default_gains(), ("c", "eta"))
     mp, ud = tu.draw_samples(tu.sample_axis("mp", MP_AXIS), tu.sample_axis("u_d", "0"), SAMPLES,
                              jax.random.PRNGKey(SEED))
     params, scen = tu.sample_batch(mp, ud, dtype)
@@ -126,7 +116,7 @@ def memory_report() -> dict:
         config = make_config(T_TUNE, 1e-3, checkpoint_every=ce)
         loss = tu.make_loss(tj.SMC, config, par, SAMPLES, T_TUNE, tu.CostWeights(), ("mean", 1.0),
                             dtype, devs)
-        compiled = jax.jit(tu.value_and_grad(loss, mode)).lower(
+        compiled = jax.jit(tu.loss_and_grad(loss, mode)).lower(
             par.initial_z(), params, model, scen).compile()
         ma = compiled.memory_analysis()
         rows.append({"grad": mode, "checkpoint_every": ce, "devices": len(devs),
@@ -178,6 +168,8 @@ def main() -> int:
 
 
 if __name__ == "__main__":
+    tj.configure_cpu()  # a JAX host device per core and the XLA:CPU options, as the CLI does
+    jax.config.update("jax_enable_x64", True)
     if "--memory" in sys.argv[1:]:
         memory_report()
         sys.exit(0)

@@ -1,7 +1,7 @@
 """Tests of benchmarks/baselines.py: the three independent LQR baselines agree.
 
 The baselines do not use ``twsbr_jax``; these tests only check them against each other
-and against SPEC-level sanity facts.
+and against sanity facts of the model document (docs/model.md).
 """
 
 import importlib.util
@@ -148,7 +148,7 @@ def test_theta_fall_threshold_and_disturbance_window():
 
 
 def test_nominal_sanity_against_spec():
-    # SPEC case 1 at the spec's defaults (T = 150 s, dt = 1 ms); python_loop is ~0.6 s
+    # case 1 of docs/model.md §7 at the defaults (T = 150 s, dt = 1 ms); python_loop is ~0.6 s
     r = bl.python_loop(3.0)
     assert not r["fell"]
     assert r["rms_tracking_error_m"] < 0.1

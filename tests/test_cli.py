@@ -67,9 +67,7 @@ BAD = [
 @pytest.mark.parametrize("argv", BAD, ids=[" ".join(a[:4]) for a in BAD])
 def test_bad_input_is_one_line_and_exit_2(argv, files, capsys):
     args = [a.replace("{t}", str(files)) for a in argv]
-    with pytest.raises(SystemExit) as e:
-        raise SystemExit(main(args))
-    assert e.value.code == 2
+    assert main(args) == 2
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("twsbr: error: "), err
@@ -77,7 +75,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, files, capsys):
 
 
 def test_real_process_exit_code(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "twsbr_jax.cli", "sweep", "--controller", "lqr",
+    r = subprocess.run([sys.executable, "-m", "twsbr_jax", "sweep", "--controller", "lqr",
                         "--mp", "-1", "--out", str(tmp_path / "o.csv")], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 2

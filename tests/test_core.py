@@ -7,9 +7,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import eq5_matrices
 
 import twsbr_jax as tj
-from twsbr_jax.controllers.smc import SMCGains
 from twsbr_jax.integrators import rk4
 from twsbr_jax.kinematic import KinematicGains, kinematic_law, kinematic_law_and_rate
 from twsbr_jax.linear import closed_loop_matrix
@@ -23,7 +23,7 @@ F64 = jnp.float64
 
 def test_coefficients_at_defaults():
     k = paper_coefficients(PlantParams())
-    # SPEC section 2 prints five significant digits
+    # docs/model.md §2 prints five significant digits
     np.testing.assert_allclose([k.A23, k.A43, k.B2, k.B4, k.B6],
                                [7.35, 4.0833, -0.48889, -0.41975, 26.667], rtol=5e-5)
 
@@ -126,12 +126,7 @@ def test_float32_matches_float64():
 
 
 def _paper_AB(mp):
-    k = paper_coefficients(PlantParams(Mp=mp))
-    A = np.zeros((6, 6))
-    A[0, 1], A[1, 2], A[2, 3], A[3, 2], A[4, 5] = 1, float(k.A23), 1, float(k.A43), 1
-    B = np.zeros((6, 2))
-    B[1, 0], B[3, 0], B[5, 1] = float(k.B2), float(k.B4), float(k.B6)
-    return A, B
+    return eq5_matrices(p=PlantParams(Mp=mp))
 
 
 def test_linearised_lqr_loop_equals_A_minus_BK():
@@ -198,7 +193,7 @@ def test_fall_is_flagged_and_frozen_without_poisoning_the_batch():
 
 
 def test_engine_matches_independent_baseline():
-    """The LQR loop against benchmarks/baselines.py, written separately from SPEC."""
+    """The LQR loop against benchmarks/baselines.py, written separately from the model document (docs/model.md)."""
     import importlib.util
     import pathlib
 

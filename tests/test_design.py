@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import eq5_matrices
 
 import twsbr_jax as tj
 from twsbr_jax.controllers.lqr import PAPER_K, LQRGains
@@ -21,8 +22,6 @@ from twsbr_jax.linear import linear_stability
 from twsbr_jax.nonlinear import small_angle_coefficients
 from twsbr_jax.params import PlantParams, as_params, paper_coefficients
 from twsbr_jax.rollout import broadcast_tree
-
-jax.config.update("jax_enable_x64", True)
 
 # Both CARE solvers are backward stable; the default weights span 1 to 400 and the plants'
 # coefficients 0.4 to 33, so they differ by cond * eps: measured 4e-13 (relative to max |K|) at
@@ -41,14 +40,7 @@ _design = jax.jit(lqr_design, static_argnames=("plant",))
 
 
 def _eq5_model(k):
-    """Eq. 5 from coefficients, by hand: x = [s, v, theta, theta', phi, phi'],
-    u = [C_theta, C_phi]."""
-    A = np.zeros((6, 6))
-    A[0, 1] = A[2, 3] = A[4, 5] = 1.0
-    A[1, 2], A[3, 2] = float(k.A23), float(k.A43)
-    B = np.zeros((6, 2))
-    B[1, 0], B[3, 0], B[5, 1] = float(k.B2), float(k.B4), float(k.B6)
-    return A, B
+    return eq5_matrices(k)
 
 
 def _batch(mps):

@@ -1,5 +1,6 @@
-"""The engine's performance rewrites (issue 5) against the plain functions they replace:
-vectorisable sin/cos, the reference with them, gain splitting, the multi-output-fusion flag."""
+"""The fast forms of ``twsbr_jax._fast`` against the readable model functions they replace:
+vectorisable sin/cos, the reference with them, gain splitting, the written-out RK4 and LQR
+product; and the XLA:CPU options that ``configure_cpu`` sets."""
 
 import os
 
@@ -8,9 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import twsbr_jax  # noqa: F401  (enables float64)
-from twsbr_jax import rollout as ro
-from twsbr_jax._trig import sincos
+from twsbr_jax import _config
+from twsbr_jax._fast import loop as fast
+from twsbr_jax._fast.rk4 import paper_rk4
+from twsbr_jax._fast.trig import sincos
 from twsbr_jax.reference import Figure8, reference_and_rate
 
 # max error of sincos in units of the dtype's eps (absolute, |sin|, |cos| <= 1): round-off
@@ -46,14 +48,14 @@ def test_fast_reference_equals_reference():
     for traj in (Figure8(), Figure8(A=3.0, B=0.5, Omega=0.3)):
         t = jnp.asarray(rng.uniform(0.0, 400.0, 500))
         ref = jax.vmap(lambda t_: reference_and_rate(traj, t_))(t)
-        fast = jax.vmap(lambda t_: ro._reference_and_rate(traj, t_))(t)
-        for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(fast)):
+        quick = jax.vmap(lambda t_: fast.reference_and_rate(traj, t_))(t)
+        for a, b in zip(jax.tree_util.tree_leaves(ref), jax.tree_util.tree_leaves(quick)):
             np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=0, atol=1e-14)
 
 
 def test_split_leaves_round_trip():
     tree = {"K": jnp.arange(12.0).reshape(2, 6), "c": jnp.arange(3.0), "s": jnp.asarray(2.0)}
-    parts, join = ro._split_leaves(tree)
+    parts, join = fast.split_leaves(tree)
     back = join(parts)
     for k in tree:
         np.testing.assert_array_equal(np.asarray(back[k]), np.asarray(tree[k]))
@@ -76,48 +78,79 @@ def test_sincos_quadrant_beyond_int32(dtype, k0):
     assert np.allclose(np.sign(np.asarray(s, np.float64)), np.sign(np.sin(xe)))
 
 
-def test_xla_cpu_options_are_set_at_import():
+def test_configure_cpu_sets_the_options_in_force_here():
+    # conftest.py calls configure_cpu(devices=2) before JAX starts: the options must be in
+    # force in this process, unless the environment opted out (then none may be there)
     flags = os.environ.get("XLA_FLAGS", "")
-    if os.environ.get("TWSBR_XLA_CPU_TUNING", "1") != "0":
-        assert "xla_backend_extra_options" in flags
-        assert "xla_cpu_prefer_vector_width" in flags
+    tuned = os.environ.get("TWSBR_XLA_CPU_TUNING", "1") != "0"
+    assert ("xla_cpu_use_multi_output_fusion" in flags) == tuned
+    assert ("--xla_cpu_prefer_vector_width=512" in flags) == tuned
+    assert len(jax.local_devices()) == 2
 
 
 @pytest.mark.parametrize("before, opt_out, expect_in, expect_not_in", [
     ("", None, ["xla_cpu_use_multi_output_fusion,xla_cpu_disable_tiled_emitter",
-                "--xla_cpu_prefer_vector_width=512"], []),
+                "--xla_cpu_prefer_vector_width=512", "--xla_force_host_platform_device_count=3"],
+     []),
     # the user's backend options win (XLA reads one list), the vector width is still added
     ("--xla_backend_extra_options=foo", None, ["--xla_backend_extra_options=foo",
                                                "--xla_cpu_prefer_vector_width=512"],
      ["xla_cpu_disable_tiled_emitter"]),
-    # a flag the user sets is not overridden
-    ("--xla_cpu_prefer_vector_width=256", None, ["--xla_cpu_prefer_vector_width=256",
-                                                 "xla_cpu_use_multi_output_fusion"], ["=512"]),
+    # a flag the user sets is not overridden, nor their device count
+    ("--xla_cpu_prefer_vector_width=256 --xla_force_host_platform_device_count=7", None,
+     ["--xla_cpu_prefer_vector_width=256", "xla_cpu_use_multi_output_fusion"], ["=512", "=3"]),
     ("--xla_force_host_platform_device_count=2", "0",
      ["--xla_force_host_platform_device_count=2"], ["xla_cpu", "extra_options"]),
 ])
-def test_tune_xla_cpu_respects_the_users_flags(monkeypatch, before, opt_out, expect_in,
-                                               expect_not_in):
-    monkeypatch.setenv("XLA_FLAGS", before)
+def test_xla_flags_respect_the_users_flags(monkeypatch, before, opt_out, expect_in,
+                                           expect_not_in):
     if opt_out is None:
         monkeypatch.delenv("TWSBR_XLA_CPU_TUNING", raising=False)
     else:
         monkeypatch.setenv("TWSBR_XLA_CPU_TUNING", opt_out)
-    ro._tune_xla_cpu()
-    after = os.environ["XLA_FLAGS"]
+    after = _config.xla_flags_with_options(before, devices=3)
     assert after.startswith(before)
     for x in expect_in:
         assert x in after
     for x in expect_not_in:
         assert x not in after
-    ro._tune_xla_cpu()  # idempotent
-    assert os.environ["XLA_FLAGS"] == after
+    assert _config.xla_flags_with_options(after, devices=3) == after  # idempotent
+
+
+def test_configure_cpu_refuses_once_jax_has_started(monkeypatch):
+    # this process's backend is running: a setting that would change XLA_FLAGS cannot take
+    # effect any more, which must be an error, not a silent no-op
+    monkeypatch.setenv("XLA_FLAGS", "")
+    with pytest.raises(RuntimeError, match="before JAX starts"):
+        _config.configure_cpu(devices=2)
+    assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_lqr_fast_output_equals_readable_output():
+    from twsbr_jax.controllers import lqr
+    from twsbr_jax.controllers.base import Observation
+    from twsbr_jax.params import PlantParams, paper_coefficients
+    from twsbr_jax.plant import RobotState
+
+    rng = np.random.default_rng(5)
+    n = 256
+    x = RobotState(*(jnp.asarray(rng.normal(0, 1, n)) for _ in range(8)))
+    obs = Observation(x, *(jnp.asarray(rng.normal(0, 1, n)) for _ in range(6)),
+                      paper_coefficients(PlantParams()))
+    K = jnp.asarray(rng.normal(0, 100, (2, 6)))
+    g = lqr.LQRGains(K=K)
+    a = jax.vmap(lambda o: lqr.output(g, (), o), in_axes=(Observation(0, 0, 0, 0, 0, 0, 0, None),))(obs)
+    b = fast.lqr_output(g, (), obs)
+    for u, v in zip(a, b):
+        # round-off of a six-term sum of O(100) terms
+        np.testing.assert_allclose(np.asarray(v), np.asarray(u), rtol=1e-12, atol=1e-11)
+    assert lqr.LQR.output is fast.lqr_output
 
 
 def test_paper_rk4_equals_generic_rk4():
     from twsbr_jax.integrators import rk4
     from twsbr_jax.params import PlantParams
-    from twsbr_jax.plant import Inputs, RobotState, paper_dynamics, paper_rk4
+    from twsbr_jax.plant import Inputs, RobotState, paper_dynamics
 
     rng = np.random.default_rng(2)
     n = 64

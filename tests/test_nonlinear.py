@@ -16,8 +16,6 @@ from twsbr_jax.nonlinear import (
 from twsbr_jax.params import PlantParams, as_params, paper_coefficients
 from twsbr_jax.plant import Inputs, RobotState, paper_dynamics
 
-jax.config.update("jax_enable_x64", True)
-
 # Autodiff and hand-derived formulas compute the same float64 expressions in another order.
 _RTOL_EXACT = 1e-12
 # The 9x9 KKT solve of the constrained check loses a few digits to its conditioning.
@@ -219,7 +217,7 @@ def test_signs_match_paper():
 def test_linearise_paper_plant():
     A, B = (np.asarray(M) for M in linearise(paper_dynamics, _P))
     _structure_ok(A, B)
-    # SPEC section 2, to the digits printed there.
+    # docs/model.md §2, to the digits printed there.
     np.testing.assert_allclose(_coeffs_from(A, B), [7.35, 4.0833, -0.48889, -0.41975, 26.667],
                                rtol=1e-4)
     np.testing.assert_allclose(_coeffs_from(A, B), np.array(paper_coefficients(_P)),
@@ -243,3 +241,32 @@ def test_linearise_vmap_over_mp_equals_loop(dynamics):
 def test_linearise_keeps_float32():
     A, B = linearise(nonlinear_dynamics, as_params(dtype=jnp.float32))
     assert A.dtype == jnp.float32 and B.dtype == jnp.float32
+
+
+def test_model_document_table_and_zeros():
+    """The numbers docs/model.md §10.1 states for this model against eq. 7, recomputed: the
+    coefficient table (to its printed digits), the zeros of C_theta -> s and the eigenvalue the
+    Table 2 LQR leaves on this plant's linearisation."""
+    import pathlib
+
+    from twsbr_jax.controllers.lqr import PAPER_K
+
+    text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
+    table = text[text.index("### 10.1"):text.index("## 11.")]
+    ours, paper = np.array(small_angle_coefficients(_P)), np.array(paper_coefficients(_P))
+    for i, name in enumerate(("A23", "A43", "B2", "B4", "B6")):
+        row = next(ln.split() for ln in table.splitlines() if ln.strip().startswith(name + " "))
+        nums = [float(x) for x in row if x.lstrip("-").replace(".", "").isdigit()]
+        # printed with 5 significant digits, the ratio with 3
+        np.testing.assert_allclose(nums[:2], [ours[i], paper[i]], rtol=5e-5, err_msg=name)
+        np.testing.assert_allclose(nums[2], ours[i] / paper[i], rtol=5e-3, err_msg=name)
+
+    def zeros_sq(k):
+        a23, a43, b2, b4, _ = k
+        return -(a23 * b4 - a43 * b2) / b2
+
+    assert zeros_sq(ours) == pytest.approx(3.74 ** 2, rel=2e-3)  # real pair +-3.74 1/s
+    assert zeros_sq(paper) == pytest.approx(-(1.49 ** 2), rel=5e-3)  # imaginary pair +-1.49j
+    A, B = (np.asarray(M) for M in linearise(nonlinear_dynamics, _P))
+    ev = np.linalg.eigvals(A - B @ np.asarray(PAPER_K))
+    assert ev.real.max() == pytest.approx(1.29, abs=5e-3)

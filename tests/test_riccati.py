@@ -5,11 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from helpers import eq5_matrices
 
 from twsbr_jax.params import PlantParams, paper_coefficients
 from twsbr_jax.riccati import lqr_gain, solve_care
-
-jax.config.update("jax_enable_x64", True)
 
 # Both solvers are backward stable, so they differ by about cond(CARE) * eps. The random systems
 # below are scaled so that cond stays below ~1e3; measured: worst 3e-13 over 140 draws, n = 2..8.
@@ -36,14 +35,7 @@ def _system(n, seed):
 
 
 def _paper_model(p=PlantParams()):
-    """The paper's eq. 5: x = [s, v, theta, theta', phi, phi'], u = [C_theta, C_phi]."""
-    k = paper_coefficients(p)
-    A = np.zeros((6, 6))
-    A[0, 1] = A[2, 3] = A[4, 5] = 1.0
-    A[1, 2], A[3, 2] = k.A23, k.A43
-    B = np.zeros((6, 2))
-    B[1, 0], B[3, 0], B[5, 1] = k.B2, k.B4, k.B6
-    return A, B
+    return eq5_matrices(p=p)
 
 
 def _residual(A, B, Q, R, P):
@@ -93,7 +85,7 @@ def test_paper_model(q, r):
 
 
 def test_paper_model_over_mp():
-    # An LQR may be designed on any mass of the robustness sweep (SPEC section 5-7), 1 to 500 kg.
+    # An LQR may be designed on any mass of the robustness sweep (docs/model.md §5-7), 1 to 500 kg.
     for Mp in (1.0, 10.0, 50.0, 500.0):
         A, B = _paper_model(PlantParams(Mp=Mp))
         _check_solution(A, B, np.eye(6), np.eye(2))

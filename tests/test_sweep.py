@@ -2,7 +2,6 @@
 sharded vs one device, resumable output under SIGKILL, damaged chunks, byte-identical reruns."""
 
 import os
-import pathlib
 import subprocess
 import sys
 
@@ -40,7 +39,7 @@ def test_design_product_and_monte_carlo():
 
 
 def test_gain_sweep_changes_results_without_recompiling():
-    from twsbr_jax import sweeps as sweep_mod
+    from twsbr_jax import _sweep as sweep_mod
 
     a = tj.sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8)
     keys = set(sweep_mod._PROGRAMS)

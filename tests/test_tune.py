@@ -1,6 +1,5 @@
-"""Tests of twsbr_jax/tuning.py and ``twsbr tune``: short horizons and few samples (fast)."""
+"""Tests of twsbr_jax/_tuning and ``twsbr tune``: short horizons and few samples (fast)."""
 
-import importlib
 import json
 
 import jax
@@ -9,12 +8,13 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tj
+from twsbr_jax import _tuning as tu  # noqa: E402
 from twsbr_jax import cli
+from twsbr_jax._tuning import loop as tu_loop  # noqa: E402
+from twsbr_jax._tuning import parametrisation as tu_par  # noqa: E402
 from twsbr_jax.gainsets import load_gains, named_gains
 from twsbr_jax.params import PlantParams
 from twsbr_jax.rollout import cast_tree, make_config
-
-tu = importlib.import_module("twsbr_jax.tuning")
 
 # Central differences in the log-gains with step H: truncation O(H^2 f''') ~ 1e-10 and round-off
 # ~ eps |f| / H ~ 1e-11 relative, far below this; what is left is the rare kink of a max or of
@@ -29,8 +29,8 @@ _FALL_FLOOR = 4.0
 
 def _loss(mp, ud, T, checkpoint_every=0, controller="smc", objective=("mean", 1.0)):
     ctrl = tj.get_controller(controller)
-    init = named_gains(controller, tu.DEFAULT_INITIAL[controller])
-    par = tu.make_parametrisation(controller, init, tu.DEFAULT_FIELDS[controller])
+    init = named_gains(controller, tu_loop.DEFAULT_INITIAL.get(controller, "paper"))
+    par = tu.make_parametrisation(controller, init, tu_par.DEFAULT_FIELDS[controller])
     params, scen = tu.sample_batch(np.asarray(mp, float), np.asarray(ud, float), jnp.float64)
     # the pulse starts inside the short horizon, so the tilt loop is excited
     scen = scen._replace(disturbance_start=jnp.full(len(mp), 0.2))
@@ -44,7 +44,7 @@ def _loss(mp, ud, T, checkpoint_every=0, controller="smc", objective=("mean", 1.
 def test_gradient_matches_central_differences(mode, checkpoint_every):
     # 1000 steps: 10 rematerialised blocks in reverse mode
     f, z0 = _loss([3.0, 20.0], [0.5, -0.3], T=1.0, checkpoint_every=checkpoint_every)
-    (_, _), g = jax.jit(tu.value_and_grad(f, mode))(z0)
+    (_, _), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
     loss = jax.jit(lambda z: f(z)[0])
     # entries far below the largest (the heading loop is barely excited in 1 s) are compared
     # in absolute terms, against the round-off of the loss divided by H
@@ -62,7 +62,7 @@ def test_gradient_matches_central_differences(mode, checkpoint_every):
 @pytest.mark.parametrize("mode", tu.GRAD_MODES)
 def test_fallen_samples_give_finite_gradients(mode):
     f, z0 = _loss([3.0, 0.3], [0.0, 0.0], T=1.0, checkpoint_every=100)
-    (value, (costs, metrics)), g = jax.jit(tu.value_and_grad(f, mode))(z0)
+    (value, (costs, metrics)), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
     assert bool(metrics.fell[1]) and not bool(metrics.fell[0])
     assert np.isfinite(value) and value > _FALL_FLOOR
     leaves = jax.tree_util.tree_leaves(g)
@@ -71,7 +71,7 @@ def test_fallen_samples_give_finite_gradients(mode):
 
 
 def test_guard_zeroes_and_counts_nonfinite():
-    g, n = tu._guard({"c": jnp.asarray([1.0, jnp.nan, jnp.inf]), "eta": jnp.asarray([2.0])})
+    g, n = tu_loop._guard({"c": jnp.asarray([1.0, jnp.nan, jnp.inf]), "eta": jnp.asarray([2.0])})
     assert int(n) == 2
     np.testing.assert_array_equal(g["c"], [1.0, 0.0, 0.0])
 
@@ -85,10 +85,10 @@ def test_cvar_is_mean_of_worst_tail():
 
 def test_pid_parametrisation_keeps_signs_and_zeros():
     init = named_gains("pid", "search")
-    par = tu.make_parametrisation("pid", init, tu.PID_FIELDS)
+    par = tu.make_parametrisation("pid", init, tu_par.PID_FIELDS)
     z = jax.tree_util.tree_map(lambda x: x + 0.7, par.initial_z())
     g = par.to_gains(z)
-    for f in tu.PID_FIELDS:
+    for f in tu_par.PID_FIELDS:
         a, b = np.asarray(getattr(init, f)), np.asarray(getattr(g, f))
         np.testing.assert_array_equal(np.sign(a), np.sign(b))
         np.testing.assert_allclose(np.abs(b[a != 0]), np.abs(a[a != 0]) * np.exp(0.7), rtol=1e-12)
@@ -126,7 +126,7 @@ def test_few_steps_reduce_loss_and_outputs_round_trip(tmp_path):
     (["--steps", "0"], "steps"),
     (["--grad", "sideways"], "grad"),
     (["--fields", "c,sigma"], "fields"),
-    (["--controller", "lqr"], "controller"),
+    (["--controller", "mpc"], "controller"),
     (["--mp", "uniform:5:1"], "mp"),
 ])
 def test_cli_errors_are_one_line_exit_2(bad, needle, tmp_path, capsys):

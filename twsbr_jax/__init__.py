@@ -1,27 +1,35 @@
 """twsbr_jax: batched simulation of a two-wheeled self-balancing robot (Dogan & Onen) under
 PID, LQR and sliding-mode control, in JAX.
 
-float64 is enabled on import (the reference results are float64); pass ``dtype=jnp.float32`` to
-the entry points for single precision.
+Importing the package changes no global state. Entry points configure the process: the ``twsbr``
+command line does; a script calls :func:`configure_cpu` (a JAX host device per core, the
+package's XLA:CPU options) and ``jax.config.update("jax_enable_x64", True)`` for float64 before
+computing anything. The model is described in ``docs/model.md``.
 """
-
-import jax as _jax
 
 __version__ = "0.1.0"
 
-_jax.config.update("jax_enable_x64", True)
-
-from .controllers import LQR as LQR, PID as PID, SMC as SMC, get_controller as get_controller  # noqa: E402
-from .metrics import METRIC_NAMES as METRIC_NAMES, Metrics as Metrics  # noqa: E402
-from .params import PlantParams as PlantParams, paper_coefficients as paper_coefficients  # noqa: E402
-from .plant import Inputs as Inputs, RobotState as RobotState, paper_dynamics as paper_dynamics  # noqa: E402
-from .rollout import (  # noqa: E402
-    Scenario as Scenario,
-    SimConfig as SimConfig,
-    make_config as make_config,
-    simulate as simulate,
-    simulate_batch as simulate_batch,
-)
-
-from .sweeps import sweep as sweep  # noqa: E402
-from .tuning import tune as tune  # noqa: E402
+from ._config import configure_cpu as configure_cpu
+from ._sweep import sweep as sweep
+from ._tuning import CostWeights as CostWeights
+from ._tuning import TuneResult as TuneResult
+from ._tuning import tune as tune
+from .controllers import LQR as LQR
+from .controllers import PID as PID
+from .controllers import SMC as SMC
+from .controllers import Controller as Controller
+from .controllers import Observation as Observation
+from .controllers import get_controller as get_controller
+from .metrics import METRIC_NAMES as METRIC_NAMES
+from .metrics import Metrics as Metrics
+from .params import PlantParams as PlantParams
+from .params import paper_coefficients as paper_coefficients
+from .plant import Inputs as Inputs
+from .plant import RobotState as RobotState
+from .plant import paper_dynamics as paper_dynamics
+from .rollout import Scenario as Scenario
+from .rollout import SimConfig as SimConfig
+from .rollout import Trajectory as Trajectory
+from .rollout import make_config as make_config
+from .rollout import simulate as simulate
+from .rollout import simulate_batch as simulate_batch

@@ -1,4 +1,4 @@
-"""The paper's five cases (section 3; SPEC section 7) as one batched program per controller."""
+"""The paper's five cases (its section 3; docs/model.md §7) as one batched program per controller."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from .controllers import get_controller
+from .controllers import CONTROLLERS, resolve_controller
 from .gainsets import named_gains
 from .metrics import METRIC_NAMES
 from .params import PlantParams
@@ -40,6 +40,8 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=j
               extra_gains: dict | None = None, progress: bool = False):
     """Every case for every ``(controller, gain-set)``: returns ``(DataFrame, trajectories)``.
 
+    A controller is a built-in name or a :class:`~twsbr_jax.controllers.Controller`.
+
     ``trajectories[(controller, gains_name)]`` is a batched :class:`Trajectory` (case axis
     first) or ``None`` when ``record_every = 0``. ``extra_gains`` maps
     ``(controller, name) -> gains`` for sets not built in (``--gains FILE``).
@@ -54,14 +56,15 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=j
     rows, trajs = [], {}
     from tqdm.auto import tqdm
 
-    for ctrl_name, gname in tqdm(runs, desc="controllers", unit="run", disable=not progress):
-        ctrl = get_controller(ctrl_name)
-        if ctrl_name == "lqr" and gname in ("nominal", "scheduled"):
+    for controller, gname in tqdm(runs, desc="controllers", unit="run", disable=not progress):
+        ctrl = resolve_controller(controller)
+        ctrl_name = ctrl.name
+        if ctrl is CONTROLLERS["lqr"] and gname in ("nominal", "scheduled"):
             from .design import option_gains
 
             g = cast_tree(option_gains(gname, plant, params), dtype)
         else:
-            g = extra_gains.get((ctrl_name, gname)) or named_gains(ctrl_name, gname)
+            g = extra_gains.get((ctrl_name, gname)) or named_gains(ctrl, gname)
             g = broadcast_tree(g, n, dtype)
         metrics, traj = simulate_batch(ctrl, config, g, params, model, scen)
         metrics = jax.device_get(metrics)

@@ -13,7 +13,7 @@ The three LQR options (``LQR_OPTIONS``, built by ``option_gains``):
 * ``"paper"``: Table 2's ``K`` (designed by the paper on eq. 7's model; it does not stabilise the
   nonlinear plant's linearisation, see ``nonlinear.py``);
 * ``"nominal"``: one ``K`` designed on the nominal (Table 1, ``Mp = 3 kg``) model of the plant in
-  use -- what a real controller would carry (SPEC section 5: the controller's model is nominal);
+  use -- what a real controller would carry (docs/model.md §5: the controller's model is nominal);
 * ``"scheduled"``: ``K(Mp)`` designed per sampled plant from its true parameters, one vmapped
   Riccati solve for the whole batch -- an oracle gain schedule, the best a fixed-structure LQR can
   do when the mass is known.
@@ -23,22 +23,9 @@ acceptable excursions of ``DEFAULT_X_MAX`` and ``DEFAULT_U_MAX``: 5 cm of distan
 tracking accuracy wanted), 0.2 m/s of speed error (about the reference's own speed), 0.05 rad
 (2.9 deg) of tilt, 0.5 rad/s of tilt rate, 0.1 rad of heading error, 1 rad/s of yaw-rate error;
 5 N m of ``C_theta``, 1 N m of ``C_phi``. So ``Q = diag(400, 25, 400, 4, 100, 1)``,
-``R = diag(0.04, 1)``, the same for both plants. On the nominal 3 kg plants they give (rounded;
-the yaw rows differ only by eq. 7's 4 % smaller ``B6``)::
-
-    paper      K = [[-100, -80.27, -85.20, +49.81, 0, 0], [0, 0, 0, 0, 10, 1.323]]
-    nonlinear  K = [[+100, +86.57, -255.7, -63.15, 0, 0], [0, 0, 0, 0, 10, 1.335]]
-
-Closed-loop poles at 3 kg: paper -24.3, -12.3, -11.0, -5.12, -0.455 +- 1.23j 1/s (eq. 7's
-imaginary transmission zeros at +-1.49j 1/s keep a lightly damped pair); nonlinear -163, -23.0,
--11.1, -7.63, -2.13 +- 1.15j 1/s. The position gains have opposite signs on the two plants, as
-``nonlinear.py`` explains (a real non-minimum-phase zero on the nonlinear plant, imaginary zeros
-on eq. 7's). How far in ``Mp`` a nominal design stays stable is a trade against its performance
-and depends on the weights. With these, the continuous linearised loop stays stable up to
-8.06 kg on the paper plant (Table 2's ``K``: 69.5 kg) and 125.2 kg on the nonlinear plant (the
-1 kHz digital loop: 8.05, 69.45 and 124.9 kg); the looser ``x_max = (0.05, 0.5, 0.1, 1, 0.1, 1)``
-gives 7.6 and 52.6 kg. In simulation of the figure-eight the nominal design on the nonlinear plant
-already falls from 107 kg (``experiments/nonlinear_comparison.py``).
+``R = diag(0.04, 1)``, the same for both plants. The gains they give and how far in ``Mp`` each
+design holds are results: README, "LQR designs and the nonlinear plant"
+(``experiments/nonlinear_comparison.py`` writes the nominal gains to ``results/nonlinear/``).
 """
 
 from __future__ import annotations
@@ -51,8 +38,8 @@ import jax.numpy as jnp
 from .controllers.lqr import LQRGains, default_gains
 from .nonlinear import linearise
 from .params import PlantParams
+from .plant import get_plant
 from .riccati import lqr_gain
-from .rollout import get_plant
 
 # Bryson's rule: acceptable excursion of each state and input (see the module docstring).
 DEFAULT_X_MAX = (0.05, 0.2, 0.05, 0.5, 0.1, 1.0)  # [m, m/s, rad, rad/s, rad, rad/s]

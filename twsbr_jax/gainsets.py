@@ -9,25 +9,28 @@ is the PID set of ``experiments/pid_gain_search.py``.
 from __future__ import annotations
 
 import json
-import math
 import pathlib
 
 import jax.numpy as jnp
 import numpy as np
 
-from .controllers import get_controller
+from .controllers import Controller, resolve_controller
 
 DATA = pathlib.Path(__file__).resolve().parent / "data"
 BUILTIN = {"pid": {"search": DATA / "pid_search.json"}}
 
 
-def _base_name(controller_name: str) -> str:
-    return "smc" if controller_name.startswith("smc") else controller_name
+def _base_name(controller: str | Controller) -> str:
+    """The name gains files use: ``smc`` for both SMC switchings (they share their gains)."""
+    name = controller.name if isinstance(controller, Controller) else str(controller)
+    return "smc" if name.startswith("smc") else name
 
 
-def gains_from_dict(controller_name: str, values: dict, source: str = "gains"):
-    """Table 2's gains of ``controller_name`` with ``values`` replacing some fields."""
-    base = get_controller(controller_name).default_gains()
+def gains_from_dict(controller: str | Controller, values: dict, source: str = "gains"):
+    """The default (Table 2) gains of ``controller`` with ``values`` replacing some fields."""
+    ctrl = resolve_controller(controller)
+    controller_name = ctrl.name
+    base = ctrl.default_gains()
     fields = base._fields
     unknown = sorted(set(values) - set(fields))
     if unknown:
@@ -69,8 +72,9 @@ def controller_of_file(path) -> str:
     return ctrl
 
 
-def load_gains(path, controller_name: str):
+def load_gains(path, controller: str | Controller):
     """``(name, gains)`` from a gains file written by ``twsbr tune`` or by hand."""
+    controller_name = _base_name(controller)
     p = pathlib.Path(path)
     doc = _read_doc(p)
     if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
@@ -79,28 +83,26 @@ def load_gains(path, controller_name: str):
     if _base_name(str(ctrl)) != _base_name(controller_name):
         raise ValueError(f"gains file {str(p)!r} is for controller {ctrl!r}, not {controller_name!r}")
     name = str(doc.get("name", p.stem))
-    return name, gains_from_dict(controller_name, doc["gains"], source=f"gains file {str(p)!r}")
+    return name, gains_from_dict(controller, doc["gains"], source=f"gains file {str(p)!r}")
 
 
-def named_gains(controller_name: str, set_name: str = "paper"):
+def named_gains(controller: str | Controller, set_name: str = "paper"):
+    """A built-in gain set: ``paper`` (Table 2, a user controller's defaults) or ``search``."""
+    ctrl = resolve_controller(controller)
     if set_name == "paper":
-        return get_controller(controller_name).default_gains()
-    path = BUILTIN.get(_base_name(controller_name), {}).get(set_name)
+        return ctrl.default_gains()
+    path = BUILTIN.get(_base_name(ctrl), {}).get(set_name)
     if path is None:
-        raise ValueError(f"no gain set {set_name!r} for {controller_name}")
-    return load_gains(path, controller_name)[1]
+        raise ValueError(f"no gain set {set_name!r} for {ctrl.name}")
+    return load_gains(path, ctrl)[1]
 
 
 def gains_to_dict(gains) -> dict:
     return {k: np.asarray(v).tolist() for k, v in gains._asdict().items()}
 
 
-def save_gains(path, controller_name: str, name: str, gains, **meta) -> None:
-    doc = {"controller": _base_name(controller_name), "name": name, **meta,
+def save_gains(path, controller: str | Controller, name: str, gains, **meta) -> None:
+    doc = {"controller": _base_name(controller), "name": name, **meta,
            "gains": gains_to_dict(gains)}
     text = json.dumps(doc, indent=2, allow_nan=False, default=float)
     pathlib.Path(path).write_text(text + "\n")
-
-
-def is_finite_number(x) -> bool:
-    return isinstance(x, (int, float)) and math.isfinite(x)

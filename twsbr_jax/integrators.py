@@ -1,7 +1,7 @@
 """Fixed-step integrators as higher-order functions (trajax style).
 
 ``dynamics(state, inputs, params) -> state_dot`` over any pytree state; the returned stepper has
-the same signature and advances one period with the inputs held (SPEC section 5).
+the same signature and advances one period with the inputs held (docs/model.md §5).
 """
 
 from __future__ import annotations
@@ -26,14 +26,5 @@ def rk4(dynamics: Callable, dt: float) -> Callable:
         return jax.tree_util.tree_map(
             lambda x, a, b, c, d: x + (dt / 6.0) * (a + 2.0 * b + 2.0 * c + d), state, k1, k2, k3, k4
         )
-
-    return step
-
-
-def euler(dynamics: Callable, dt: float) -> Callable:
-    """Forward Euler step, for comparison and for the controllers' internal states."""
-
-    def step(state, inputs, params):
-        return _axpy(dt, dynamics(state, inputs, params), state)
 
     return step

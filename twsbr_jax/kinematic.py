@@ -1,4 +1,4 @@
-"""Kinematic controller (paper eq. 9), read as in SPEC section 4.
+"""Kinematic controller (paper eq. 9), read as in docs/model.md §4.
 
 The tracked point is ``h = (X + a cos phi, Y + a sin phi)`` ahead of the axle; the paper writes
 ``d`` for this offset, which collides with the body's CoM distance, so here it is its own
@@ -12,7 +12,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from ._trig import sincos
+from ._fast.trig import sincos
 from .reference import RefPoint
 
 
@@ -27,13 +27,13 @@ class KinematicGains(NamedTuple):
 
 
 def tracked_point(X, Y, phi, a):
-    """``h`` of SPEC section 4 [m]."""
+    """``h`` of docs/model.md §4 [m]."""
     s, c = sincos(phi)
     return X + a * c, Y + a * s
 
 
 def tracking_error(r: RefPoint, X, Y, phi, a):
-    """``|(x_d, y_d) - h|`` [m], the quantity of the tracking metrics (SPEC section 8)."""
+    """``|(x_d, y_d) - h|`` [m], the quantity of the tracking metrics (docs/model.md §8)."""
     hx, hy = tracked_point(X, Y, phi, a)
     ex, ey = r.x - hx, r.y - hy
     # not jnp.hypot: its overflow guards cost a division and five selects per sample and step,
@@ -57,7 +57,7 @@ def kinematic_law_and_rate(gains: KinematicGains, r: RefPoint, r_rate: RefPoint,
 
     The rate is the chain rule (one ``jax.jvp``): the reference moves with ``r_rate`` and the
     robot with ``(v cos phi, v sin phi, phi_dot)``. Only measured kinematics enter, no plant
-    model (SPEC section 6 prefers exact derivatives to a finite difference).
+    model (docs/model.md §4 prefers exact derivatives to a finite difference).
     """
     f = lambda r_, X_, Y_, phi_: kinematic_law(gains, r_, X_, Y_, phi_)
     s, c = sincos(phi)

@@ -31,9 +31,7 @@ from jax.flatten_util import ravel_pytree
 from .controllers.base import Controller, Observation
 from .integrators import rk4
 from .params import PlantParams, paper_coefficients
-from .plant import Inputs, RobotState
-from .rollout import get_plant
-
+from .plant import Inputs, RobotState, get_plant
 
 NEUTRAL_TOL = 1e-8  # [1/s]: far below any physical pole here, far above round-off at 1e-14
 
@@ -98,7 +96,7 @@ def closed_loop_matrix(controller: Controller, gains, params: PlantParams, model
 
 def digital_loop_matrix(controller: Controller, gains, params: PlantParams, model: PlantParams,
                         dt: float, plant: str = "paper"):
-    """Jacobian of one control period of the digital loop (SPEC section 5) at upright."""
+    """Jacobian of one control period of the digital loop (docs/model.md §5) at upright."""
     F, z0 = _loop_map(controller, gains, params, model, plant, dt)
     return jax.jacobian(F)(z0)
 

@@ -2,14 +2,9 @@
 
 from __future__ import annotations
 
-import pathlib
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
 
 SUMMARY_METRICS = ("rms_tracking_error_m", "max_abs_theta_deg")
 
@@ -44,14 +39,14 @@ def mc_summary(df: pd.DataFrame, by=("controller", "gains")) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def draw_map(df: pd.DataFrame, metric: str, path, title: str = "") -> pathlib.Path:
+def draw_map(df: pd.DataFrame, metric: str, title: str = "") -> Figure:
     """Heatmap of ``metric`` over (Mp, disturbance) with the fall boundary outlined; with one
-    varying axis, a line plot over it with the falls marked."""
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    varying axis, a line plot over it with the falls marked. A matplotlib ``Figure`` (no pyplot,
+    no backend chosen): ``fig.savefig(path, dpi=110)`` writes it."""
     mps = np.unique(df["Mp_kg"])
     ds = np.unique(df["disturbance_Nm"])
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig = Figure(figsize=(8, 5.5))
+    ax = fig.subplots()
     if len(mps) > 1 and len(ds) > 1 and len(df) == len(mps) * len(ds):
         t = df.pivot_table(index="disturbance_Nm", columns="Mp_kg", values=metric, aggfunc="first")
         fell = df.pivot_table(index="disturbance_Nm", columns="Mp_kg", values="fell",
@@ -82,6 +77,4 @@ def draw_map(df: pd.DataFrame, metric: str, path, title: str = "") -> pathlib.Pa
         ax.grid(alpha=0.3)
     ax.set_title(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig

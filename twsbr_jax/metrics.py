@@ -1,4 +1,4 @@
-"""Per-sample metrics of SPEC section 8, accumulated inside the scan (constant memory).
+"""Per-sample metrics of docs/model.md §8, accumulated inside the scan (constant memory).
 
 Accumulation covers the steps at which the sample is alive at the start of the step; after a
 fall the sample is frozen and nothing more is added. Tracking error is taken before each step

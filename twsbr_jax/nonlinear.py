@@ -1,7 +1,7 @@
 """A nonlinear plant: the two-wheeled inverted pendulum from its Lagrangian, and linearisation.
 
 Same signature, state and inputs as the paper's plant (``plant.paper_dynamics``); a separate model
-of the project, not a change to that one (SPEC section 2).
+of the project, not a change to that one (docs/model.md §2).
 
 Model. Two wheels roll without slipping and without sliding sideways (eqs. 2-3); the body is a
 rigid pendulum of mass ``Mp`` pitching about the axle, its centre of mass at ``d`` from the axle
@@ -40,34 +40,9 @@ reaction of the falling body on the axle), ``A43 > 0``, ``B2 < 0``, ``B4 < 0``, 
 Measured with ``theta > 0`` leaning forward instead, a Lagrangian model has ``A23 < 0`` and
 ``B2 > 0``: with no wheel torque the base moves opposite to the fall.
 
-Small-angle coefficients (``small_angle_coefficients``, by hand) against eq. 7 at the Table 1
-defaults (Mp = 3 kg):
-
-    coefficient   this model   eq. 7      this / eq. 7
-    A23   [m/s^2]     9.8000     7.3500    1.33
-    A43   [1/s^2]    32.667      4.0833    8.00
-    B2              -5.1852     -0.48889  10.6
-    B4              -9.8765     -0.41975  23.5
-    B6               25.532     26.667     0.957
-
-Yaw agrees to 4 % (the wheels' ``I_d``, which eq. 7 leaves out). Pitch cannot be brought close by
-any plausible inertia: eq. 7 is not dimensionally consistent (its ``Q`` is in kg, so
-``A43 = g Mp / Q`` is in m/s^2, not 1/s^2, and ``P`` adds ``1/d`` to a pure number). It is the
-Lagrangian model of one disc wheel of mass ``Mw`` (``m_v = Mp + 1.5 Mw``) and the rod body, with
-some of the ``R`` factors lost; the two agree only at ``R = 1 m``. At ``R = 0.1 m`` this costs a
-factor of about 10 in ``A43`` and, in eq. 7's own forward-lean reading, flips the signs of ``A23``
-and ``B2``. Physically ``A43`` is about ``g / d`` (an upright pendulum of length ``d``); eq. 7's
-4.08 1/s^2 would be a pendulum 2.4 m long.
-
-Matching signs does not make the two models interchangeable for position control. The sign of
-``B2 (A23 B4 - A43 B2)`` is unchanged by flipping the sign of ``s``, ``theta`` or ``C_theta``, and
-it differs: the transfer function from ``C_theta`` to ``s`` has zeros where
-``z^2 = -(A23 B4 - A43 B2) / B2``, at +-3.74 1/s here (real, one in the right half-plane: the
-physical non-minimum-phase response, the wheels first roll back to tip the body toward the
-motion) and at +-1.49j 1/s in eq. 5. Position feedback thus needs opposite signs on the two
-models: the paper's Table 2 LQR gain leaves this model's linearisation an eigenvalue at
-+1.29 1/s at Mp = 3 kg, and an LQR designed on each model with ``Q = I``, ``R = I`` has
-``K[0, 0] = +1`` here and ``-1`` on eq. 5.
+How its small-angle coefficients compare with eq. 7's, and why position feedback needs opposite
+signs on the two models (a real non-minimum-phase zero here, imaginary zeros on eq. 5): see
+docs/model.md §10.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Physical parameters of the robot (paper Table 1) and the coefficients of its linear model (eq. 7).
 
 Every field is a scalar or an array: a batch of plants is the same pytree with arrays, so any
-parameter can be traced and vmapped (SPEC section 1-2).
+parameter can be traced and vmapped (docs/model.md §1-2).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import jax.numpy as jnp
 class PlantParams(NamedTuple):
     """Table 1. Units in comments; defaults are the paper's."""
 
-    R: float = 0.1  # wheel radius [m] (Table 1 says "diameter"; the formulas use a radius, SPEC 1)
+    R: float = 0.1  # wheel radius [m] (Table 1 says "diameter"; the formulas use a radius, docs/model.md §1)
     L: float = 0.3  # distance between the wheels [m]
     d: float = 0.45  # axle to body centre of mass [m]
     g: float = 9.8  # gravity [m/s^2]
@@ -33,7 +33,7 @@ class Coefficients(NamedTuple):
 
 
 def paper_coefficients(p: PlantParams) -> Coefficients:
-    """Eq. 7 with its auxiliary Q and P, read as in SPEC section 2."""
+    """Eq. 7 with its auxiliary Q and P, read as in docs/model.md §2."""
     Q = (1.0 / 3.0) * p.Mp * (p.Mp + 6.0 * p.Mw) * p.d / ((p.Mp + 1.5 * p.Mw) * p.R)
     P = 1.0 / p.d + p.Mp / (p.Mp + 1.5 * p.Mw)
     return Coefficients(

@@ -1,50 +1,59 @@
-"""The paper's plant: planar kinematics (eq. 4) and the linear dynamics of eq. 5, inputs of eq. 6.
+"""The paper's plant (docs/model.md §2): planar kinematics (eq. 4), the linear dynamics of eq. 5
+with the coefficients of eq. 7, the wheel torques of eq. 6; and the registry of plants.
 
-Reading (SPEC section 2): the disturbance ``u_d`` enters with ``C_theta``; the model is linear in
-``theta`` and that is the paper's choice (the nonlinear plant is a separate model).
+The disturbance ``u_d`` enters with ``C_theta`` (eq. 6). The model is linear in ``theta``: that
+is the paper's choice, kept here; the nonlinear plant (``nonlinear.py``) is a separate model.
+The closed loop integrates this plant with :func:`twsbr_jax._fast.rk4.paper_rk4`, the same RK4
+step written out.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
+import jax
 import jax.numpy as jnp
 
-from ._trig import sincos
 from .params import Coefficients, PlantParams, paper_coefficients
+
+#: A scalar for one robot, ``(N,)`` for a batch of ``N``.
+Scalar = jax.Array
 
 
 class RobotState(NamedTuple):
     """What evolves. Shapes: scalars for one robot, ``(N,)`` for a batch."""
 
-    X: jnp.ndarray  # axle midpoint, world x [m]
-    Y: jnp.ndarray  # axle midpoint, world y [m]
-    s: jnp.ndarray  # travelled distance [m]
-    v: jnp.ndarray  # forward speed [m/s]
-    theta: jnp.ndarray  # body tilt from vertical [rad]
-    theta_dot: jnp.ndarray  # tilt rate [rad/s]
-    phi: jnp.ndarray  # heading [rad]
-    phi_dot: jnp.ndarray  # yaw rate [rad/s]
+    X: Scalar  # axle midpoint, world x [m]
+    Y: Scalar  # axle midpoint, world y [m]
+    s: Scalar  # travelled distance [m]
+    v: Scalar  # forward speed [m/s]
+    theta: Scalar  # body tilt from vertical [rad]
+    theta_dot: Scalar  # tilt rate [rad/s]
+    phi: Scalar  # heading [rad]
+    phi_dot: Scalar  # yaw rate [rad/s]
 
 
 class Inputs(NamedTuple):
     """Held over one control period (zero-order hold)."""
 
-    c_theta: jnp.ndarray  # sum of the wheel torques [N m]
-    c_phi: jnp.ndarray  # difference of the wheel torques [N m]
-    u_d: jnp.ndarray  # disturbance, added to c_theta (eq. 6) [N m]
+    c_theta: Scalar  # sum of the wheel torques [N m]
+    c_phi: Scalar  # difference of the wheel torques [N m]
+    u_d: Scalar  # disturbance, added to c_theta (eq. 6) [N m]
+
+
+#: ``dynamics(state, inputs, params) -> state_dot``: the signature of every plant.
+Dynamics = Callable[[RobotState, Inputs, PlantParams], RobotState]
 
 
 def paper_dynamics(state: RobotState, inputs: Inputs, params: PlantParams) -> RobotState:
     """Time derivative of the state (eqs. 4-5). Pure; broadcasts over batched leaves."""
     k: Coefficients = paper_coefficients(params)
     u = inputs.c_theta + inputs.u_d
-    s, c = sincos(state.phi)
     return RobotState(
-        X=state.v * c,
-        Y=state.v * s,
+        X=state.v * jnp.cos(state.phi),  # eq. 4
+        Y=state.v * jnp.sin(state.phi),
         s=state.v,
-        v=k.A23 * state.theta + k.B2 * u,
+        v=k.A23 * state.theta + k.B2 * u,  # eq. 5
         theta=state.theta_dot,
         theta_dot=k.A43 * state.theta + k.B4 * u,
         phi=state.phi_dot,
@@ -58,52 +67,16 @@ def wheel_torques(inputs: Inputs):
     return 0.5 * u + 0.5 * inputs.c_phi, 0.5 * u - 0.5 * inputs.c_phi
 
 
-def paper_rk4(dt: float):
-    """``integrators.rk4(paper_dynamics, dt)`` for this plant in closed form (equal to round-off).
+#: The plants a simulation can run (``SimConfig.plant``).
+PLANTS = ("paper", "nonlinear")
 
-    Over one step the inputs are held, so apart from ``X``/``Y`` the plant is a linear
-    time-invariant system, and RK4 applied to one is exactly its fourth-order Taylor polynomial
-    ``sum_j (h^j / j!) z^(j)`` (``z`` the state with the held input appended). Written out with
-    ``lambda = A23 theta + B2 u`` and ``kappa = A43 theta + B4 u`` (the first stage's slopes), every
-    further coefficient is a per-sample constant that XLA hoists out of the time loop: about 45
-    operations per step instead of the ~105 of the stage-by-stage form (benchmarks/README.md: +7 %
-    on the float32 benchmark). Each new value is the old one plus one grouped increment, so the
-    large accumulators (``s``, ``X``, ``Y``, ``phi``) are rounded once per step, as in the stage
-    form (adding the increment's terms one by one made float32's error ten times larger). ``X``/``Y`` need the four
-    stage speeds and headings, which are the same linear combinations (``p4`` is the new heading).
-    The sin/cos of the first heading is shared with the kinematic controller, those of the three
-    later stage headings are one call on the three stacked. Same signature as the generic stepper.
-    """
-    h, h2, h6 = dt, 0.5 * dt, dt / 6.0
-    hh, h3, h4 = dt * dt, dt ** 3, dt ** 4
 
-    def step(state: RobotState, inputs: Inputs, params: PlantParams) -> RobotState:
-        k = paper_coefficients(params)
-        A, B, al, be = k.A23, k.B2, k.A43, k.B4
-        u = inputs.c_theta + inputs.u_d
-        a = k.B6 * inputs.c_phi
-        v, th, w, p, q = state.v, state.theta, state.theta_dot, state.phi, state.phi_dot
-        lam, kap = A * th + B * u, al * th + be * u
-        c_tw = h + (h3 / 6.0) * al          # theta' <- omega, omega' <- kappa
-        c_tk = 0.5 * hh + (h4 / 24.0) * al  # theta' <- kappa
-        c_ww = (0.5 * hh) * al + (h4 / 24.0) * (al * al)
-        v2 = v + h2 * lam
-        v3 = v2 + (0.25 * hh) * A * w
-        v4 = v + (h * lam + ((0.5 * hh) * w + (0.25 * h3) * kap) * A)
-        p2 = p + h2 * q
-        p3 = p2 + (0.25 * hh) * a
-        p4 = p + (h * q + (0.5 * hh) * a)
-        s1, c1 = sincos(p)  # shared with the kinematic controller's (one computation after CSE)
-        sn, cs = sincos(jnp.stack([p2, p3, p4]))
-        return RobotState(
-            X=state.X + h6 * (v * c1 + 2.0 * (v2 * cs[0] + v3 * cs[1]) + v4 * cs[2]),
-            Y=state.Y + h6 * (v * s1 + 2.0 * (v2 * sn[0] + v3 * sn[1]) + v4 * sn[2]),
-            s=state.s + (h * v + (0.5 * hh) * lam + ((h3 / 6.0) * w + (h4 / 24.0) * kap) * A),
-            v=v + (h * lam + (c_tk * w + (h3 / 6.0) * kap) * A),
-            theta=th + (c_tw * w + c_tk * kap),
-            theta_dot=w + (c_tw * kap + c_ww * w),
-            phi=p4,
-            phi_dot=q + h * a,
-        )
+def get_plant(name: str) -> Dynamics:
+    """The dynamics of plant ``name``: ``"paper"`` (this module) or ``"nonlinear"``."""
+    if name == "paper":
+        return paper_dynamics
+    if name == "nonlinear":
+        from .nonlinear import nonlinear_dynamics  # imports this module: looked up late
 
-    return step
+        return nonlinear_dynamics
+    raise ValueError(f"unknown plant {name!r}; choose from {', '.join(PLANTS)}")

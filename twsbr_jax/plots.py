@@ -1,23 +1,20 @@
-"""Figures (matplotlib, Agg backend): per-case comparisons like the paper's Figures 7-25."""
+"""Figures of the paper's cases, like its Figures 7-25: matplotlib ``Figure`` objects, drawn
+without pyplot (no backend is chosen; ``fig.savefig(path)`` writes them)."""
 
 from __future__ import annotations
 
-import pathlib
-
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
 COLORS = {"lqr": "tab:blue", "smc": "tab:red", "pid": "tab:green"}
 STYLES = {"paper": "-", "search": "--", "tuned": ":", "nominal": "-.", "scheduled": (0, (1, 1))}
 
 
-def case_figure(case, trajs: dict, a: float, path, title: str = ""):
+def case_figure(case, trajs: dict, a: float, title: str = "") -> Figure:
     """Path in the plane with the reference, forward speed, body angle and C_theta, one line per
     ``(controller, gains)``; a fallen run is drawn up to its fall."""
-    fig, ax = plt.subplots(2, 2, figsize=(11, 8))
+    fig = Figure(figsize=(11, 8))
+    ax = fig.subplots(2, 2)
     ref_drawn = False
     for (ctrl, gname), tr in trajs.items():
         if tr is None:
@@ -51,6 +48,4 @@ def case_figure(case, trajs: dict, a: float, path, title: str = ""):
     ax[0, 0].legend(fontsize=8, loc="best")
     fig.suptitle(title)
     fig.tight_layout()
-    pathlib.Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    return fig

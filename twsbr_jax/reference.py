@@ -1,4 +1,4 @@
-"""Reference trajectory: the figure-eight (lemniscate of Gerono), SPEC section 3.
+"""Reference trajectory: the figure-eight (lemniscate of Gerono), docs/model.md §3.
 
 ``x_d = A sin(Omega t)``, ``y_d = B sin(2 Omega t)``; derivatives are analytic, so autodiff of
 :func:`reference` in ``t`` gives exact higher derivatives too (used for the rates of eq. 9).

@@ -1,15 +1,30 @@
 """The three controllers of the paper, each a :class:`Controller` of pure functions."""
 
-from .base import Controller as Controller, Observation as Observation
-from .lqr import LQR as LQR, LQRGains as LQRGains
-from .pid import PID as PID, PIDGains as PIDGains, PIDState as PIDState
-from .smc import SMC as SMC, SMCGains as SMCGains, smc as smc
+from .base import Controller as Controller
+from .base import Observation as Observation
+from .lqr import LQR as LQR
+from .lqr import LQRGains as LQRGains
+from .pid import PID as PID
+from .pid import PIDGains as PIDGains
+from .pid import PIDState as PIDState
+from .smc import SMC as SMC
+from .smc import SMCGains as SMCGains
+from .smc import smc as smc
 
+#: The built-in controllers by name (``smc-sign``: the SMC with ``sign`` switching).
 CONTROLLERS = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID}
 
 
 def get_controller(name: str) -> Controller:
+    """A built-in controller by name (:data:`CONTROLLERS`)."""
     try:
         return CONTROLLERS[name]
-    except KeyError:
+    except (KeyError, TypeError):
         raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}") from None
+
+
+def resolve_controller(controller: str | Controller) -> Controller:
+    """A :class:`Controller` given itself or a built-in name."""
+    if isinstance(controller, Controller):
+        return controller
+    return get_controller(controller)

@@ -1,5 +1,5 @@
-"""Three PID loops (paper eq. 20, Table 2). The paper does not draw how they combine; this is
-the structure used here (SPEC section 6 leaves it to the project):
+"""Three PID loops (paper eq. 20, Table 2; docs/model.md §6.3). The paper does not draw how they
+combine; this is the structure used here:
 
     speed loop    e_v  = v_d - v          u_v  = PID_1(e_v)
     tilt loop     e_th = 0 - theta        u_th = PID_2(e_th)
@@ -18,28 +18,30 @@ control rate (Simulink's discrete default).
 With this convention the paper's LQR is a special case (``Ki_1 = -27, Kp_1 = -51, Kp_2 = -334,
 Kd_2 = -23, Kp_3 = 10, Kd_3 = 1`` up to the derivative filter), so the paper's negative signs fit
 the speed and tilt loops; the paper's gain magnitudes do not stabilise the tilt loop (it needs
-``Kp_2 < -A43/|B4|``, about -9.7 at 3 kg) and its heading sign is destabilising -- see README.
+``Kp_2 < -A43/|B4|``, about -9.7 at 3 kg) and its heading sign is destabilising (docs/model.md
+§6.3; the ``search`` set of ``experiments/pid_gain_search.py`` is one that stabilises).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 from .base import Controller, Observation
 
 
 class PIDGains(NamedTuple):
-    kp: jnp.ndarray  # (3,) proportional gains of (speed, tilt, heading)
-    ki: jnp.ndarray  # (3,) integral gains
-    kd: jnp.ndarray  # (3,) derivative gains
-    n_filter: jnp.ndarray  # derivative filter coefficient N [1/s]
+    kp: jax.Array  # (3,) proportional gains of (speed, tilt, heading)
+    ki: jax.Array  # (3,) integral gains
+    kd: jax.Array  # (3,) derivative gains
+    n_filter: jax.Array  # derivative filter coefficient N [1/s]
 
 
 class PIDState(NamedTuple):
-    integral: jnp.ndarray  # (2,) integrals of the tilt and heading errors
-    filt: jnp.ndarray  # (3,) derivative-filter states
+    integral: jax.Array  # (2,) integrals of the tilt and heading errors
+    filt: jax.Array  # (3,) derivative-filter states
 
 
 def default_gains() -> PIDGains:

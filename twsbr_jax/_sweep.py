@@ -1,6 +1,6 @@
 """Batch robustness sweeps: thousands of mass, disturbance and gain samples in one program.
 
-A sweep is a *design* (one row per sample, built on the host from the axes) run in chunks of
+A sweep is a *sample table* (one row per sample, built on the host from the axes) run in chunks of
 ``chunk`` samples. Every chunk has the same shape (the last one is padded with copies of its
 last sample, dropped afterwards), so one controller and dtype compile exactly one program; gains
 and parameters are traced. Each chunk's samples are sharded over the local devices.
@@ -10,15 +10,13 @@ upright (``twsbr_jax.linear``), computed per chunk in the same call: ``stable_li
 loop), ``stable_digital`` (the 1-period map at ``dt``), and ``dt_too_coarse`` where the first
 holds and the second does not -- a fall there is the sample rate's fault, not the controller's.
 
-Output is resumable (``twsbr_jax.store``): chunks are written atomically with checksums next to
+Output is resumable (``twsbr_jax._store``): chunks are written atomically with checksums next to
 the output file and joined at the end.
 """
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
 import pathlib
 from typing import Any
 
@@ -27,37 +25,40 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
-from . import __version__, validate
+from . import __version__
+from . import _validate as validate
+from ._sharding import batched_program, local_devices, pad_batch
 from .axes import Axis, check_positive, parse_axis
-from .controllers import get_controller
+from .controllers import CONTROLLERS, Controller, resolve_controller
 from .gainsets import load_gains, named_gains
 from .linear import linear_stability
 from .metrics import METRIC_NAMES
 from .params import PlantParams
-from .rollout import Scenario, cast_tree, make_config, rollout
-from .sharding import batched_program, local_devices, pad_batch
+from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
 
 LINEAR_COLUMNS = ("max_real_eig_per_s", "stable_linear", "spectral_radius", "stable_digital",
                   "dt_too_coarse")
 
 
-def gain_axis_names(controller_name: str) -> dict[str, tuple[str, int | None]]:
-    """Sweepable gain names -> (gains field, index). LQR: ``k_scale`` multiplies ``K``."""
-    base = get_controller(controller_name).default_gains()
-    names: dict[str, tuple[str, int | None]] = {}
-    if controller_name == "lqr":
+def gain_axis_names(controller: str | Controller) -> dict[str, tuple[str, int | None]]:
+    """Sweepable gain names -> (gains field, index): a scalar field by its name, entry ``i`` of a
+    vector field as ``NAME{i+1}`` (``c1``, ``eta2``). LQR: ``k_scale``, a factor on ``K``."""
+    ctrl = resolve_controller(controller)
+    if ctrl is CONTROLLERS["lqr"]:
         return {"k_scale": ("K", None)}
+    base = ctrl.default_gains()
+    names: dict[str, tuple[str, int | None]] = {}
     for f in base._fields:
         shape = np.shape(getattr(base, f))
         if shape == ():
             names[f] = (f, None)
-        else:
+        elif len(shape) == 1:
             for i in range(shape[0]):
                 names[f"{f}{i + 1}"] = (f, i)
     return names
 
 
-def build_design(mp: Axis, disturbance: Axis, gain_axes: dict[str, Axis], samples: int,
+def sample_table(mp: Axis, disturbance: Axis, gain_axes: dict[str, Axis], samples: int,
                  seed: int) -> pd.DataFrame:
     """One row per sample: the product of the grid axes, times ``samples`` Monte-Carlo draws when
     any axis is random (each random axis drawn from its own stream of ``seed``)."""
@@ -83,14 +84,15 @@ def build_design(mp: Axis, disturbance: Axis, gain_axes: dict[str, Axis], sample
     return df
 
 
-def _apply_gains(base, names, design_chunk: pd.DataFrame, n: int, dtype):
-    g = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,) + jnp.shape(x)), base)
+def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
+    """``base`` (one sample's gains) for each of the ``n`` rows, with the swept gain columns."""
+    g = broadcast_tree(base, n, dtype)
     for col, (field, idx) in names.items():
-        if col not in design_chunk:
+        if col not in rows:
             continue
-        v = jnp.asarray(design_chunk[col].to_numpy(), dtype)
+        v = jnp.asarray(rows[col].to_numpy(), dtype)
         cur = getattr(g, field)
-        if field == "K":
+        if col == "k_scale":
             new = cur * v[:, None, None]
         elif idx is None:
             new = v
@@ -128,33 +130,33 @@ def _compiled(kind, controller, config, devices):
     return _PROGRAMS[key]
 
 
-def run_chunk(controller, config, gains, design_chunk: pd.DataFrame, *, chunk: int, dtype,
+def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtype,
               scenario: Scenario, names, devices, with_linear=True,
               scheduled: bool = False) -> pd.DataFrame:
-    """Simulate one chunk of the design; returns its rows with every metric column.
+    """Simulate one chunk of the table; returns its rows with every metric column.
     ``scheduled`` (LQR only): ``K`` designed per sample on its true plant (``twsbr_jax.design``),
     times ``k_scale`` where that is swept."""
-    n = len(design_chunk)
+    n = len(rows)
     size = -(-chunk // len(devices)) * len(devices)
-    params = cast_tree(PlantParams(Mp=design_chunk["Mp_kg"].to_numpy()), dtype)
+    params = cast_tree(PlantParams(Mp=rows["Mp_kg"].to_numpy()), dtype)
     params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))
     scen = cast_tree(scenario, dtype)
     scen = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,)), scen)
-    scen = scen._replace(disturbance=jnp.asarray(design_chunk["disturbance_Nm"].to_numpy(), dtype))
-    g = _apply_gains(gains, names, design_chunk, n, dtype)
+    scen = scen._replace(disturbance=jnp.asarray(rows["disturbance_Nm"].to_numpy(), dtype))
+    g = _apply_gains(gains, names, rows, n, dtype)
     if scheduled:
         from .design import scheduled_gains
 
         K = scheduled_gains(config.plant, params).K.astype(dtype)
-        if "k_scale" in design_chunk:
-            K = K * jnp.asarray(design_chunk["k_scale"].to_numpy(), dtype)[:, None, None]
+        if "k_scale" in rows:
+            K = K * jnp.asarray(rows["k_scale"].to_numpy(), dtype)[:, None, None]
         g = g._replace(K=K)
     g, params, scen = (pad_batch(t, n, size) for t in (g, params, scen))
     model = cast_tree(PlantParams(), dtype)
     m = _compiled("sim", controller, config, devices)(g, params, model, scen)
     lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None
     m, lin = jax.device_get((m, lin))
-    out = design_chunk.reset_index(drop=True).copy()
+    out = rows.reset_index(drop=True).copy()
     for k in METRIC_NAMES:
         out[k] = np.asarray(getattr(m, k))[:n]
     out["fell"] = out["fell"].astype(bool)
@@ -167,7 +169,7 @@ def run_chunk(controller, config, gains, design_chunk: pd.DataFrame, *, chunk: i
     return out
 
 
-def sweep(controller: str = "lqr", *, mp="3", disturbance="0", gains=None,
+def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gains=None,
           gain_axes: dict[str, str] | None = None, samples: int = 1, seed: int = 0,
           T: float = 150.0, dt: float = 1e-3, dtype="float64", chunk: int = 1024,
           plant: str = "paper", disturbance_start: float = 10.0,
@@ -176,7 +178,10 @@ def sweep(controller: str = "lqr", *, mp="3", disturbance="0", gains=None,
     """Run a sweep and return one row per sample (columns: ``sample, seed, Mp_kg,
     disturbance_Nm``, the swept gains, every metric, the linear-stability columns).
 
-    ``mp``, ``disturbance`` and the values of ``gain_axes`` (e.g. ``{"c1": "0.5:2:4"}``) are AXIS
+    ``controller`` is a built-in name or a :class:`~twsbr_jax.controllers.Controller` (a user's
+    own: its gains a NamedTuple, sweepable by field name). Numbers may be given as their text
+    (as the command line passes them); every argument is checked here, before anything is
+    compiled. ``mp``, ``disturbance`` and the values of ``gain_axes`` (e.g. ``{"c1": "0.5:2:4"}``) are AXIS
     strings (:mod:`twsbr_jax.axes`). ``gains`` is a gain-set name (``"paper"``; for LQR also
     ``"nominal"``, designed by Riccati on the nominal 3 kg model of ``plant``, or
     ``"scheduled"``, designed per sample on its true plant), a path to a gains JSON file, or a
@@ -184,72 +189,83 @@ def sweep(controller: str = "lqr", *, mp="3", disturbance="0", gains=None,
     also written, resumably: a run interrupted and started again with the same arguments
     continues from its last complete chunk. ``fresh`` discards such partial work.
     """
-    from .store import ChunkStore
+    from ._store import ChunkStore
 
-    ctrl = get_controller(controller)
+    ctrl = resolve_controller(controller)
+    name = ctrl.name
     T, dt = validate.horizon(T, dt)
     dt_ = validate.dtype(dtype)
-    dtype_name = "float32" if dt_ == jnp.float32 else "float64"
+    dtype_name = validate.dtype_name(dt_)
     plant = validate.plant(plant)
     samples = validate.count("samples", samples)
     chunk = validate.count("chunk", chunk)
-    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
-        raise ValueError(f"seed must be an integer, got {seed!r}")
+    seed = validate.integer("seed", seed, minimum=0)
     dstart = validate.non_negative("disturbance start", disturbance_start)
     ddur = validate.non_negative("disturbance duration", disturbance_duration)
     mp_ax = parse_axis("mp", mp, positive=True)
     d_ax = parse_axis("disturbance", disturbance)
-    names_all = gain_axis_names(controller)
+    names_all = gain_axis_names(ctrl)
     gain_axes = dict(gain_axes or {})
     unknown = sorted(set(gain_axes) - set(names_all))
     if unknown:
-        raise ValueError(f"unknown gain axis {', '.join(unknown)} for {controller}; choose from "
+        raise ValueError(f"unknown gain axis {', '.join(unknown)} for {name}; choose from "
                          f"{', '.join(names_all)}")
     g_axes = {k: parse_axis(k, v) for k, v in gain_axes.items()}
-    scheduled = controller == "lqr" and gains in ("nominal", "scheduled")
+    scheduled = ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled")
     if scheduled:
         from .design import nominal_gains
 
         gains_name, base = str(gains), nominal_gains(plant)
         scheduled = gains == "scheduled"
     else:
-        gains_name, base = _resolve_gains(controller, gains)
-    devs = local_devices(devices)
+        gains_name, base = _resolve_gains(ctrl, gains)
+    devs = local_devices(None if devices is None else validate.count("devices", devices))
     if out is not None:
         out = validate.writable_file(out)
         if out.suffix not in (".csv", ".parquet"):
             raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
 
-    design = build_design(mp_ax, d_ax, g_axes, samples, seed)
-    check_positive("mp", design["Mp_kg"].to_numpy(), mp_ax.text())
-    if len(design) == 0:
+    table = sample_table(mp_ax, d_ax, g_axes, samples, seed)
+    check_positive("mp", table["Mp_kg"].to_numpy(), mp_ax.text())
+    if len(table) == 0:
         raise ValueError("the sweep has no samples")
-    design.insert(2, "controller", controller)
-    design.insert(3, "gains", gains_name)
+    table.insert(2, "controller", name)
+    table.insert(3, "gains", gains_name)
 
     config = make_config(T, dt, plant=plant)
     scenario = Scenario(disturbance_start=dstart, disturbance_duration=ddur)
     fingerprint = {
-        "version": __version__, "controller": controller, "gains": gains_name,
+        "version": __version__, "controller": name, "gains": gains_name,
         "gains_values": jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), base._asdict()),
         "mp": mp_ax.text(), "disturbance": d_ax.text(),
         "gain_axes": {k: a.text() for k, a in g_axes.items()}, "samples": samples, "seed": seed,
         "T": T, "dt": dt, "dtype": dtype_name, "chunk": chunk, "plant": plant,
         "disturbance_start": dstart, "disturbance_duration": ddur,
     }
-    n_chunks = -(-len(design) // chunk)
+    n_chunks = -(-len(table) // chunk)
+    # the store takes the output's lock first (one writer per output) and holds it to the end
     store = ChunkStore(out, fingerprint, n_chunks, fresh=fresh) if out is not None else None
+    try:
+        return _run_chunks(table, store, n_chunks, chunk, name, progress,
+                           lambda rows: run_chunk(ctrl, config, base, rows, chunk=chunk, dtype=dt_,
+                                                  scenario=scenario, names=names_all, devices=devs,
+                                                  scheduled=scheduled))
+    finally:
+        if store is not None:
+            store.close()
 
+
+def _run_chunks(table, store, n_chunks, chunk, name, progress, compute) -> pd.DataFrame:
+    """Each chunk not already in ``store``, computed and saved as it completes, with progress."""
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(design), unit="sample", desc=f"sweep {controller}", disable=not progress,
+    bar = tqdm(total=len(table), unit="sample", desc=f"sweep {name}", disable=not progress,
                smoothing=0.3)
     frames = []
     for i in range(n_chunks):
-        rows = design.iloc[i * chunk:(i + 1) * chunk]
+        rows = table.iloc[i * chunk:(i + 1) * chunk]
         if store is None or not store.complete(i):
-            done = run_chunk(ctrl, config, base, rows, chunk=chunk, dtype=dt_, scenario=scenario,
-                             names=names_all, devices=devs, scheduled=scheduled)
+            done = compute(rows)
             if store is not None:
                 store.save(i, done)
             frames.append(done)
@@ -261,18 +277,15 @@ def sweep(controller: str = "lqr", *, mp="3", disturbance="0", gains=None,
     return pd.concat(frames, ignore_index=True)
 
 
-def _resolve_gains(controller: str, gains) -> tuple[str, Any]:
-    if gains is None:
-        return "paper", named_gains(controller, "paper")
+def _resolve_gains(ctrl: Controller, gains) -> tuple[str, Any]:
+    """``(name, gains)`` of a sweep's ``gains`` argument (see :func:`sweep`)."""
+    if gains is None or gains == "paper":
+        return "paper", ctrl.default_gains()
     if isinstance(gains, (str, pathlib.Path)):
         g = str(gains)
         if g.endswith(".json") or pathlib.Path(g).exists():
-            return load_gains(g, controller)
-        return g, named_gains(controller, g)
+            return load_gains(g, ctrl)
+        return g, named_gains(ctrl, g)
     if isinstance(gains, tuple) and len(gains) == 2 and isinstance(gains[0], str):
         return gains
     return "custom", gains
-
-
-def fingerprint_hash(fp: dict) -> str:
-    return hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()[:16]

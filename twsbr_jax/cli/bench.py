@@ -1,14 +1,16 @@
-"""``twsbr bench``: throughput of the batched closed loop, compile time apart (issue 5)."""
+"""``twsbr bench``: throughput of the batched closed loop, compile time apart."""
 
 from __future__ import annotations
 
 import json
 import sys
 
-BENCH_T = "10"  # default horizon of the benchmark [s] (the issue's target runs T = 10 s)
+from ._common import add_simulation_args
+
+BENCH_T = "10"  # default horizon of the benchmark [s] (the throughput targets are at T = 10 s)
 
 
-def register(sub, add_common):
+def register(sub) -> None:
     p = sub.add_parser("bench", help="time the batched closed loop (compile, warm-up, median run)")
     p.add_argument("--controller", default="lqr", help="lqr, smc or pid (default lqr)")
     p.add_argument("--samples", default="4096", help="batch size (default 4096)")
@@ -20,16 +22,14 @@ def register(sub, add_common):
     p.add_argument("--baselines", action="store_true",
                    help="also time the python / numpy / numba baselines of benchmarks/baselines.py "
                         "on the same LQR loop and check their metrics against the engine's")
-    add_common(p)
-    for a in p._actions:  # the benchmark's own default horizon
-        if a.dest == "T":
-            a.default = BENCH_T
-            a.help = f"horizon [s] (default {BENCH_T} for bench)"
-    p.set_defaults(func=_cmd_bench)
+    add_simulation_args(p, T_default=BENCH_T)
+    p.set_defaults(func=run)
 
 
-def _cmd_bench(args):
-    from .. import validate
+def run(args) -> None:
+    from .. import _validate as validate
+    from .._bench import bench_engine, format_table, load_baselines_module
+    from .._sharding import local_devices
 
     T, dt = validate.horizon(args.T, args.dt)
     dtype = validate.dtype(args.dtype)
@@ -41,16 +41,10 @@ def _cmd_bench(args):
     if args.baselines and (args.controller != "lqr" or plant != "paper"):
         raise ValueError("--baselines exist for the paper's LQR loop only (--controller lqr "
                          "--plant paper)")
-    from ..sharding import local_devices
-
     devices = local_devices(None if args.devices is None
                             else validate.count("devices", args.devices))
-    from ..bench import bench_engine, format_table
-
     res = bench_engine(args.controller, samples, T, dt, dtype, devices, repeat, plant)
     if args.baselines:
-        from ..bench import load_baselines_module
-
         compare = load_baselines_module("compare")
         res = compare.compare(res, repeat=repeat)
     if args.json:

@@ -1,8 +1,9 @@
-"""Throughput benchmark of the batched closed loop (issue 5), compile apart from steady state.
+"""Throughput benchmark of the batched closed loop (``twsbr bench``), compile apart from steady
+state.
 
 :func:`bench_engine` builds a batch of ``samples`` robots (Table 1 plants whose body mass is spread
 over 2-10 kg, Table 2 gains of the chosen controller, the default scenario), shards it over
-``devices`` as :func:`~twsbr_jax.sharding.simulate_sharded` does, and measures
+``devices`` as :func:`~twsbr_jax._sharding.simulate_sharded` does, and measures
 
 * ``compile_s``: tracing, lowering and XLA compilation of :func:`~twsbr_jax.rollout.simulate_batch`
   (``jit(...).lower(...).compile()``), timed on its own;
@@ -28,14 +29,13 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-from .controllers import get_controller
-from .params import PlantParams
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import sharding
-from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout, simulate_batch
-from .sharding import local_devices, pad_batch, shard_batch
+from . import _sharding as sharding
+from ._sharding import local_devices, pad_batch, shard_batch
+from .controllers import get_controller
+from .params import PlantParams
+from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
 
 MP_RANGE = (2.0, 10.0)  # body masses of the benchmark batch [kg]: all stable under Table 2 LQR
 
@@ -109,7 +109,7 @@ def prepare_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0
                    dt: float = 1e-3, dtype=jnp.float64, devices=None, plant: str = "paper",
                    mp=None) -> Prepared:
     """Build the benchmark batch on ``devices`` (padded and sharded as
-    :func:`~twsbr_jax.sharding.simulate_sharded` does) and compile its program, timed."""
+    :func:`~twsbr_jax._sharding.simulate_sharded` does) and compile its program, timed."""
     ctrl = get_controller(controller)
     devices = local_devices() if devices is None else list(devices)
     k = len(devices)
@@ -182,12 +182,8 @@ def bench_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0, 
 
 
 def _program(ctrl, config, devices):
-    """The jitted batch program that :func:`~twsbr_jax.sharding.simulate_sharded` runs (its
-    ``batched_program`` where the sharding module has one, else ``simulate_batch``, which ``jit``
-    partitions along the inputs' sharding)."""
-    if hasattr(sharding, "batched_program"):
-        return sharding.batched_program(functools.partial(rollout, ctrl, config), list(devices))
-    return jax.jit(functools.partial(simulate_batch, ctrl, config))
+    """The jitted batch program that :func:`~twsbr_jax._sharding.simulate_sharded` runs."""
+    return sharding.batched_program(functools.partial(rollout, ctrl, config), list(devices))
 
 
 def _item(x):

@@ -6,8 +6,11 @@ from __future__ import annotations
 import math
 import os
 import pathlib
+import re
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
 DTYPES = {"float32": jnp.float32, "float64": jnp.float64}
 
@@ -49,30 +52,50 @@ def horizon(T, dt) -> tuple[float, float]:
     return T, dt
 
 
-def count(name: str, value) -> int:
-    try:
+def integer(name: str, value, minimum: int | None = None) -> int:
+    """An integer from an ``int`` or its decimal text (not from ``True``, ``2.5`` or ``"2.0"``)."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
         n = int(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be an integer, got {value!r}") from None
-    if n != value and not (isinstance(value, str) and str(n) == value.strip()):
+    elif isinstance(value, str) and re.fullmatch(r"\s*[+-]?\d+\s*", value):
+        n = int(value)
+    else:
         raise ValueError(f"{name} must be an integer, got {value!r}")
-    if n < 1:
-        raise ValueError(f"{name} must be at least 1, got {value!r}")
+    if minimum is not None and n < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value!r}")
     return n
 
 
-def dtype(name) :
+def count(name: str, value) -> int:
+    """A positive integer (samples, steps, chunk sizes)."""
+    return integer(name, value, minimum=1)
+
+
+def dtype(name):
+    """``jnp.float32`` or ``jnp.float64`` from a name or a dtype. float64 needs JAX's 64-bit mode:
+    without it JAX would silently compute in float32, so that is an error here."""
     if name in DTYPES.values():
-        return name
-    try:
-        return DTYPES[str(name)]
-    except KeyError:
-        raise ValueError(f"dtype must be float32 or float64, got {name!r}") from None
+        dt = name
+    else:
+        try:
+            dt = DTYPES[str(name)]
+        except KeyError:
+            raise ValueError(f"dtype must be float32 or float64, got {name!r}") from None
+    if dt == jnp.float64 and not jax.config.jax_enable_x64:
+        raise ValueError("dtype float64 needs JAX's 64-bit mode: call "
+                         "jax.config.update('jax_enable_x64', True) before computing anything "
+                         "(the twsbr command line does), or pass dtype='float32'")
+    return dt
+
+
+def dtype_name(dt) -> str:
+    return "float32" if dt == jnp.float32 else "float64"
 
 
 def plant(name: str) -> str:
-    if name not in ("paper", "nonlinear"):
-        raise ValueError(f"unknown plant {name!r}; choose from paper, nonlinear")
+    from .plant import PLANTS
+
+    if name not in PLANTS:
+        raise ValueError(f"unknown plant {name!r}; choose from {', '.join(PLANTS)}")
     return name
 
 

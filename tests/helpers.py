@@ -1,0 +1,19 @@
+"""Helpers shared by the tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from twsbr_jax.params import Coefficients, PlantParams, paper_coefficients
+
+
+def eq5_matrices(k: Coefficients | None = None, p: PlantParams | None = None):
+    """``(A, B)`` of eq. 5 built by hand from its coefficients (``k``, or eq. 7's at ``p``):
+    ``x = [s, v, theta, theta', phi, phi']``, ``u = [C_theta, C_phi]``. float64 numpy."""
+    k = paper_coefficients(PlantParams() if p is None else p) if k is None else k
+    A = np.zeros((6, 6))
+    A[0, 1] = A[2, 3] = A[4, 5] = 1.0
+    A[1, 2], A[3, 2] = float(k.A23), float(k.A43)
+    B = np.zeros((6, 2))
+    B[1, 0], B[3, 0], B[5, 1] = float(k.B2), float(k.B4), float(k.B6)
+    return A, B

@@ -1,0 +1,74 @@
+"""The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``tune`` and ``bench``.
+
+Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
+passed on as given to the library function it calls, which checks them (one validation layer).
+Errors on bad input are one line ``twsbr: error: ...`` and exit status 2, before anything is
+compiled; a failure to write an output is one line and exit status 1.
+
+This is an entry point: :func:`main` configures the process (a JAX host device per core, the
+XLA:CPU options, float64) before JAX starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from . import bench, paper, sweep, tune
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, no usage block
+        sys.stderr.write(f"twsbr: error: {message}\n")
+        raise SystemExit(2)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
+    parser = _Parser(prog="twsbr", description="Two-wheeled self-balancing robot: batched "
+                     "simulation, robustness maps and tuning of PID / LQR / SMC.")
+    parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for module in (paper, sweep, tune, bench):
+        module.register(sub)
+    return parser
+
+
+def _configure_process() -> None:
+    import jax
+
+    from .._config import configure_cpu
+
+    try:
+        configure_cpu()
+    except RuntimeError:  # main() called where JAX already runs: its settings stay
+        pass
+    jax.config.update("jax_enable_x64", True)
+
+
+def main(argv=None) -> int:
+    """Run the command line; returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # a usage error (exit 2, one line), --help or --version (exit 0)
+        return e.code if isinstance(e.code, int) else 2
+    _configure_process()
+    from .._store import WriteError
+
+    try:
+        args.func(args)
+    except ValueError as e:  # bad input, or an output another twsbr process is writing
+        sys.stderr.write(f"twsbr: error: {e}\n")
+        return 2
+    except WriteError as e:  # an output could not be written (full or read-only disk, ...)
+        sys.stderr.write(f"twsbr: error: {e}\n")
+        return 1
+    except OSError as e:  # any other failure of the file system: one line, not a traceback
+        sys.stderr.write(f"twsbr: error: {e}\n")
+        return 1
+    except KeyboardInterrupt:
+        sys.stderr.write("twsbr: interrupted\n")
+        return 130
+    return 0

@@ -1,0 +1,60 @@
+"""``twsbr paper``: the paper's five cases x every controller and gain set, CSV and figures."""
+
+from __future__ import annotations
+
+import sys
+
+from ._common import add_simulation_args
+
+
+def register(sub) -> None:
+    p = sub.add_parser("paper", help="the paper's five cases x three controllers: CSV and figures")
+    p.add_argument("--out", default="results", help="output directory (default results/)")
+    p.add_argument("--gains", action="append", default=[], metavar="FILE.json",
+                   help="an extra gain set to run beside Table 2's (repeatable)")
+    add_simulation_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> None:
+    from .. import _validate as validate
+    from .._store import guard_writes, output_lock
+    from ..cases import DEFAULT_RUNS
+    from ..gainsets import controller_of_file, load_gains
+
+    T, dt = validate.horizon(args.T, args.dt)
+    dtype, plant = validate.dtype(args.dtype), validate.plant(args.plant)
+    out = validate.writable_dir(args.out)
+    runs, extra = list(DEFAULT_RUNS), {}
+    for f in args.gains:
+        ctrl = controller_of_file(f)
+        name, g = load_gains(f, ctrl)
+        runs.append((ctrl, name))
+        extra[(ctrl, name)] = g
+    with output_lock(out):  # one writer per output directory, from start to end
+        _run(out, runs, extra, T, dt, dtype, plant, guard_writes)
+
+
+def _run(out, runs, extra, T, dt, dtype, plant, guard_writes) -> None:
+    from .. import _validate as validate
+    from ..cases import PAPER_CASES, run_cases
+    from ..plots import case_figure
+    from ..rollout import Scenario
+
+    record_every = max(1, int(round(0.05 / dt)))
+    print(f"twsbr paper: {len(PAPER_CASES)} cases x {len(runs)} runs, T={T:g} s, dt={dt:g} s, "
+          f"{validate.dtype_name(dtype)}, plant={plant}", file=sys.stderr)
+    df, trajs = run_cases(runs, T=T, dt=dt, dtype=dtype, plant=plant, record_every=record_every,
+                          extra_gains=extra, progress=True)
+    suffix = "" if plant == "paper" else f"_{plant}"
+    csv = out / f"paper_cases{suffix}.csv"
+    a = Scenario().kinematic.a
+    with guard_writes(out):
+        df.to_csv(csv, index=False, float_format="%.10g")
+        for i, c in enumerate(PAPER_CASES):
+            fig = case_figure(i, trajs, a, title=f"Case {c.number}: Mp = {c.Mp:g} kg, disturbance "
+                                                 f"{c.disturbance:g} N m ({plant} plant)")
+            fig.savefig(out / f"case{c.number}{suffix}.png", dpi=110)
+    print(df[["case", "controller", "gains", "fell", "rms_tracking_error_m",
+              "max_abs_theta_deg"]].to_string(index=False))
+    print(f"wrote {csv} and {len(PAPER_CASES)} figures to {out}/", file=sys.stderr)

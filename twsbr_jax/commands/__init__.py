@@ -1,1 +1,0 @@
-"""CLI subcommands beyond ``paper``; each module has ``register(subparsers, add_common)``."""

@@ -15,14 +15,11 @@ import sys
 import threading
 import time
 
-import jax
 import pytest
 
-jax.config.update("jax_enable_x64", True)  # whatever ``import twsbr_jax`` does meanwhile
-
-from twsbr_jax import _store  # noqa: E402
-from twsbr_jax._store import WriteError, guard_writes, output_lock  # noqa: E402
-from twsbr_jax._sweep import sweep  # noqa: E402
+from twsbr_jax import _store
+from twsbr_jax._store import WriteError, guard_writes, output_lock
+from twsbr_jax._sweep import sweep
 
 KW = dict(controller="lqr", mp="2:4:10", T=0.5, chunk=2)  # 10 samples, 5 chunks
 N_CHUNKS = 5
@@ -309,3 +306,57 @@ def test_real_read_only_file_system(tmpfs, reference, monkeypatch, capsys):
     monkeypatch.undo()
     _resume(out, reference, capsys, 2)
     assert _leftovers(tmpfs) == []
+
+
+# ---- the command line: exit statuses and one line ------------------------------------------
+
+_CLI_ARGS = ["sweep", "--controller", "lqr", "--mp", "2:4:10", "--T", "0.5", "--chunk", "2"]
+
+
+def _twsbr(out, fault=None, **popen):
+    env = dict(os.environ)
+    env.pop("TWSBR_FAULT", None)
+    if fault:
+        env["TWSBR_FAULT"] = fault
+    return [sys.executable, "-m", "twsbr_jax", *_CLI_ARGS, "--out", str(out)], dict(env=env, text=True,
+                                                                                   **popen)
+
+
+def _error_lines(stderr: str) -> list[str]:
+    assert "Traceback" not in stderr, stderr
+    return [ln for ln in stderr.splitlines() if "error" in ln.lower()]
+
+
+def test_cli_full_disk_is_one_line_exit_1_then_resumes(tmp_path, reference):
+    out = tmp_path / "a.csv"
+    args, kw = _twsbr(out, fault="enospc:3")
+    r = subprocess.run(args, capture_output=True, timeout=300, **kw)
+    assert r.returncode == 1
+    assert _error_lines(r.stderr) == [
+        f"twsbr: error: cannot write {out}: No space left on device; 3 of 5 chunks are kept, "
+        "rerun the same command to resume"]
+    assert _leftovers(tmp_path) == []
+    args, kw = _twsbr(out)
+    r = subprocess.run(args, capture_output=True, timeout=300, **kw)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes() == reference
+
+
+def test_cli_second_run_on_one_output_refuses_exit_2(tmp_path, reference):
+    out = tmp_path / "a.csv"
+    args, kw = _twsbr(out, fault="hold_after_lock:6", stderr=subprocess.PIPE)
+    first = subprocess.Popen(args, **kw)
+    try:
+        lock = out.with_name("a.csv.lock")
+        deadline = time.monotonic() + 120
+        while not (lock.exists() and lock.read_text().strip()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        before = _snapshot(tmp_path)
+        args, kw = _twsbr(out)
+        second = subprocess.run(args, capture_output=True, timeout=300, **kw)
+        assert second.returncode == 2
+        assert _error_lines(second.stderr) == [_refusal(out, first.pid)]
+        assert _snapshot(tmp_path) == before
+    finally:
+        assert first.wait(timeout=300) == 0, first.stderr.read()
+    assert out.read_bytes() == reference

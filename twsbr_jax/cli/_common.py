@@ -2,6 +2,13 @@
 
 from __future__ import annotations
 
+import sys
+
+
+def progress() -> bool:
+    """Progress bars on stderr, only when it is a terminal (not in logs or pipes)."""
+    return sys.stderr.isatty()
+
 
 def add_simulation_args(p, *, T_default: str = "150") -> None:
     """``--T``, ``--dt``, ``--dtype``, ``--plant``: passed on as text, checked by the library."""

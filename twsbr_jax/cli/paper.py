@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from ._common import add_simulation_args
+from ._common import progress as _progress
 
 
 def register(sub) -> None:
@@ -45,7 +46,7 @@ def _run(out, runs, extra, T, dt, dtype, plant, guard_writes) -> None:
     print(f"twsbr paper: {len(PAPER_CASES)} cases x {len(runs)} runs, T={T:g} s, dt={dt:g} s, "
           f"{validate.dtype_name(dtype)}, plant={plant}", file=sys.stderr)
     df, trajs = run_cases(runs, T=T, dt=dt, dtype=dtype, plant=plant, record_every=record_every,
-                          extra_gains=extra, progress=True)
+                          extra_gains=extra, progress=_progress())
     suffix = "" if plant == "paper" else f"_{plant}"
     csv = out / f"paper_cases{suffix}.csv"
     a = Scenario().kinematic.a

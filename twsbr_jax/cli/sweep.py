@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 
 from ._common import add_simulation_args
+from ._common import progress as _progress
 
 
 def register(sub) -> None:
@@ -62,7 +63,7 @@ def _sweep_kwargs(args) -> dict:
 def run_sweep(args) -> None:
     from .._sweep import sweep
 
-    df = sweep(**_sweep_kwargs(args), out=args.out, progress=True)
+    df = sweep(**_sweep_kwargs(args), out=args.out, progress=_progress())
     print(f"twsbr sweep: {len(df)} samples, {int(df['fell'].sum())} fell -> {args.out}",
           file=sys.stderr)
 
@@ -81,7 +82,7 @@ def run_map(args) -> None:
     stem = f"map_{args.controller}"
     png = out / f"{stem}_{args.metric}.png"
     with output_lock(out):  # one writer per output directory (the sweep locks its CSV too)
-        df = sweep(**_sweep_kwargs(args), out=out / f"{stem}.csv", progress=True)
+        df = sweep(**_sweep_kwargs(args), out=out / f"{stem}.csv", progress=_progress())
         summary = mc_summary(df)
         with guard_writes(out):
             draw_map(df, args.metric, title=f"{args.controller} ({df['gains'].iloc[0]}): "

@@ -10,6 +10,7 @@ from __future__ import annotations
 import sys
 
 from ._common import add_simulation_args
+from ._common import progress as _progress
 
 
 def register(sub) -> None:
@@ -53,7 +54,7 @@ def run(args) -> None:
              clip=args.clip, objective=args.objective, fields=args.fields, initial=args.init,
              T=args.T, dt=args.dt, dtype=args.dtype, plant=args.plant, grad=args.grad,
              checkpoint_every=args.checkpoint_every, evaluate=not args.no_eval,
-             eval_samples=args.eval_samples, eval_T=args.eval_T, out=args.out, progress=True)
+             eval_samples=args.eval_samples, eval_T=args.eval_T, out=args.out, progress=_progress())
     h, m = r.history, r.meta
     print(f"twsbr tune {r.controller}: Mp {m['mp']}, disturbance {m['disturbance']}, "
           f"{m['samples']} samples, {m['steps']} steps, objective {args.objective}, "

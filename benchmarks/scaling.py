@@ -42,8 +42,6 @@ def _one(cfg: dict) -> dict:
 
     twsbr_jax.configure_cpu()  # as the CLI does: a host device a core, the XLA:CPU options
     jax.config.update("jax_enable_x64", True)
-    import jax
-
     from twsbr_jax import _bench as bench
 
     devices = jax.local_devices()[:cfg["devices"]]

@@ -18,6 +18,9 @@ def files(tmp_path):
     (tmp_path / "nan.json").write_text('{"controller": "smc", "gains": {"eta": [1, NaN, 2]}}')
     (tmp_path / "inf.json").write_text('{"controller": "smc", "gains": {"k_v": Infinity}}')
     (tmp_path / "other.json").write_text(json.dumps({"controller": "pid", "gains": {}}))
+    (tmp_path / "wp_short.csv").write_text("t,x,y\n0,0,0\n1,1,0\n")
+    (tmp_path / "wp_back.csv").write_text("t,x,y\n0,0,0\n2,1,0\n1,2,0\n3,3,0\n")
+    (tmp_path / "wp_cols.csv").write_text("time,x,y\n0,0,0\n1,1,0\n2,2,0\n")
     ro = tmp_path / "ro"
     ro.mkdir()
     (ro / "file").write_text("x")
@@ -59,6 +62,40 @@ BAD = [
     ["paper", "--dtype", "int8", "--out", "{t}/p"],
     ["paper", "--gains", "{t}/notjson.json", "--out", "{t}/p"],
     ["paper", "--out", "{t}/ro/file"],
+    # the uncertainty model: bad values, unknown names, bad waypoint files
+    ["sweep", "--controller", "lqr", "--torque-limit", "-2", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--torque-limit", "0", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--slew-limit", "0", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--motor-tau", "-0.01", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--sensor-noise", "theta=-0.1", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--sensor-noise", "theta=normal:0:1", "--samples", "50",
+     "--out", "{t}/o.csv"],  # draws negative standard deviations
+    ["sweep", "--controller", "lqr", "--sensor-noise", "yaw=0.1", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--sensor-quantum", "s=-1", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--sensor-bias", "theta", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--delay-steps", "5000", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--delay-steps", "0.5", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--delay-steps", "-1", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--param", "R=0", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--param", "d=-0.1:0.5:3", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--param", "Mw=-1", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--param", "mass=3", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--param", "Mp=3", "--mp", "4", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--model", "g=0", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--model", "Mp=x", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "{t}/missing.csv", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "{t}/wp_short.csv", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "{t}/wp_back.csv", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "{t}/wp_cols.csv", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "spiral", "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "circle", "--reference-param", "A=1",
+     "--out", "{t}/o.csv"],
+    ["sweep", "--controller", "lqr", "--reference", "circle", "--reference-param", "radius=0",
+     "--out", "{t}/o.csv"],
+    ["tune", "--controller", "smc", "--torque-limit", "-1", "--out", "{t}/tu"],
+    ["tune", "--controller", "smc", "--sensor-noise", "phi=-1", "--out", "{t}/tu"],
+    ["paper", "--torque-limit", "1:5:3", "--out", "{t}/p"],  # one value for the five cases
+    ["paper", "--param", "Mp=5", "--out", "{t}/p"],
     ["sweep", "--controller", "lqr"],  # missing --out
     ["frobnicate"],
 ]

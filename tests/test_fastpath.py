@@ -120,6 +120,7 @@ def test_xla_flags_respect_the_users_flags(monkeypatch, before, opt_out, expect_
 def test_configure_cpu_refuses_once_jax_has_started(monkeypatch):
     # this process's backend is running: a setting that would change XLA_FLAGS cannot take
     # effect any more, which must be an error, not a silent no-op
+    jax.devices()  # start it, whatever ran before this test
     monkeypatch.setenv("XLA_FLAGS", "")
     with pytest.raises(RuntimeError, match="before JAX starts"):
         _config.configure_cpu(devices=2)

@@ -30,7 +30,11 @@ matplotlib.use("svg")                      # the user's choice of backend
 import jax, jax.numpy as jnp
 before = dict(x64=jax.config.jax_enable_x64, flags=os.environ.get("XLA_FLAGS"),
               backend=matplotlib.get_backend(), dtype=str((jnp.ones(3) * 2).dtype))
+import importlib, pkgutil
 import twsbr_jax as tj                     # beside another JAX program, already running
+for m in pkgutil.walk_packages(tj.__path__, "twsbr_jax."):   # every module of the package
+    if not m.name.endswith("__main__"):
+        importlib.import_module(m.name)
 from twsbr_jax.maps import draw_map
 import pandas as pd
 after = dict(x64=jax.config.jax_enable_x64, flags=os.environ.get("XLA_FLAGS"),
@@ -126,7 +130,7 @@ def test_user_controller_gain_axes_and_tuning(tmp_path):
     r = tj.tune(FEEDBACK, fields=("k_th", "k_om"), mp="3:10:2", samples=2, steps=3, lr=0.05,
                 T=1.0, eval_T=0.5, eval_samples=2, out=tmp_path, progress=False)
     loss = r.history["loss"].to_numpy()
-    assert np.all(np.isfinite(loss)) and loss.min() <= loss[0]
+    assert np.all(np.isfinite(loss)) and loss.min() < loss[0] and r.best_step > 0
     assert float(r.gains.k_th) < 0 and float(r.gains.k_i) == 0.0  # signs kept, zero stays zero
     doc = json.loads((tmp_path / "tuned_gains.json").read_text())
     assert doc["controller"] == "feedback" and set(doc["gains"]) == set(FeedbackGains._fields)
@@ -156,7 +160,7 @@ def test_broadcast_tree_keeps_batched_leaves_given_a_template():
 
 
 def test_no_file_cites_anything_outside_the_repository():
-    texts = [p for p in ROOT.rglob("*") if p.suffix in (".py", ".md", ".toml", ".sh")
+    texts = [p for p in ROOT.rglob("*") if p.suffix in (".py", ".md", ".toml", ".sh", ".json")
              and not {".venv", ".git", "build"} & set(p.parts) and p != pathlib.Path(__file__).resolve()]
     assert (ROOT / "docs" / "model.md").is_file()
     bad = [str(p.relative_to(ROOT)) for p in texts

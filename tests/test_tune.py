@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tj
-from twsbr_jax import _tuning as tu  # noqa: E402
+from twsbr_jax import _tuning as tu
 from twsbr_jax import cli
-from twsbr_jax._tuning import loop as tu_loop  # noqa: E402
-from twsbr_jax._tuning import parametrisation as tu_par  # noqa: E402
+from twsbr_jax._tuning import loop as tu_loop
+from twsbr_jax._tuning import parametrisation as tu_par
 from twsbr_jax.gainsets import load_gains, named_gains
 from twsbr_jax.params import PlantParams
 from twsbr_jax.rollout import cast_tree, make_config

@@ -34,6 +34,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import _sharding as sharding
 from ._sharding import local_devices, pad_batch, shard_batch
 from .controllers import get_controller
+from .hardware import Channels, Hardware, noise_keys
 from .params import PlantParams
 from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
 
@@ -83,10 +84,22 @@ def bench_mp(samples: int, dtype=jnp.float64) -> np.ndarray:
     return np.linspace(*MP_RANGE, samples).astype(np.dtype(dtype))
 
 
-def _batch(controller, samples, dtype, mp):
+#: The hardware of ``--hardware`` benchmarks (docs/model.md §12): a torque limit, noise on every
+#: channel and one period of delay, all on at once (plausible magnitudes; the cost does not
+#: depend on them).
+BENCH_HARDWARE = Hardware(torque_limit=5.0, delay_steps=1.0,
+                          noise=Channels(0.001, 0.004, 0.01, 0.001, 0.002, 0.004, 0.002, 0.002),
+                          bias=Channels(theta=0.0087))
+
+
+def _batch(controller, samples, dtype, mp, hardware: bool = False):
     gains = broadcast_tree(controller.default_gains(), samples, dtype)
     params = broadcast_tree(PlantParams(), samples, dtype)._replace(Mp=jnp.asarray(mp, dtype))
-    scenario = broadcast_tree(Scenario(), samples, dtype)
+    scenario = broadcast_tree(Scenario(hardware=BENCH_HARDWARE if hardware else Hardware()),
+                              samples, dtype)
+    if hardware:
+        keys = jnp.asarray(noise_keys(0, np.arange(samples)))
+        scenario = scenario._replace(hardware=scenario.hardware._replace(noise_key=keys))
     model = cast_tree(PlantParams(), dtype)
     return gains, params, model, scenario
 
@@ -107,15 +120,15 @@ class Prepared(NamedTuple):
 
 def prepare_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0,
                    dt: float = 1e-3, dtype=jnp.float64, devices=None, plant: str = "paper",
-                   mp=None) -> Prepared:
+                   mp=None, hardware: bool = False) -> Prepared:
     """Build the benchmark batch on ``devices`` (padded and sharded as
     :func:`~twsbr_jax._sharding.simulate_sharded` does) and compile its program, timed."""
     ctrl = get_controller(controller)
     devices = local_devices() if devices is None else list(devices)
     k = len(devices)
-    config = make_config(T, dt, plant=plant)
+    config = make_config(T, dt, plant=plant, hardware=hardware, max_delay=1 if hardware else 0)
     mp = bench_mp(samples, dtype) if mp is None else np.asarray(mp)
-    g, p, model, s = _batch(ctrl, samples, dtype, mp)
+    g, p, model, s = _batch(ctrl, samples, dtype, mp, hardware)
     g, p, s = (pad_batch(t, samples, k) for t in (g, p, s))
     if k > 1:
         g, p, s = (shard_batch(t, devices) for t in (g, p, s))
@@ -143,10 +156,10 @@ def timed(fn):
 
 def bench_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0, dt: float = 1e-3,
                  dtype=jnp.float64, devices=None, repeat: int = 5, plant: str = "paper",
-                 mp=None) -> dict:
+                 mp=None, hardware: bool = False) -> dict:
     """Compile, warm up and time the batched closed loop; returns a JSON-able dict (see module
     docstring) with the per-sample metrics of the first and last sample for cross-checks."""
-    prep = prepare_engine(controller, samples, T, dt, dtype, devices, plant, mp)
+    prep = prepare_engine(controller, samples, T, dt, dtype, devices, plant, mp, hardware)
     warmup_s, _, out = timed(prep.run)
     times, cpu = [], []
     for _ in range(repeat):
@@ -165,6 +178,7 @@ def bench_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0, 
         "dt": dt,
         "dtype": jnp.dtype(dtype).name,
         "plant": plant,
+        "hardware": hardware,
         "devices": len(prep.devices),
         "repeat": repeat,
         "compile_s": prep.compile_s,
@@ -211,7 +225,7 @@ def format_table(res: dict) -> str:
         ("controller", res["controller"]),
         ("samples x steps", f"{res['samples']} x {res['steps']} (T = {res['T']:g} s, "
                             f"dt = {res['dt']:g} s)"),
-        ("dtype / plant", f"{res['dtype']} / {res['plant']}"),
+        ("dtype / plant", f"{res['dtype']} / {res['plant']}" + (" / hardware model on" if res.get("hardware") else "")),
         ("devices", f"{res['devices']} x {mach['device_kind']} ({mach['backend']})"),
         ("compile", f"{res['compile_s']:.3f} s"),
         ("warm-up run", f"{res['warmup_s']:.3f} s"),

@@ -70,12 +70,11 @@ def configure_cpu(devices: int | None = None, *, xla_options: bool = True) -> No
     Settings already in ``XLA_FLAGS`` are kept (:func:`xla_flags_with_options`), and calling it
     twice changes nothing more. Raises ``RuntimeError`` when a JAX backend has already started
     and the settings would change, since XLA would silently ignore them."""
-    if devices is None:
-        devices = os.cpu_count() or 1
-    if isinstance(devices, bool) or int(devices) != devices or devices < 1:
-        raise ValueError(f"devices must be a positive integer, got {devices!r}")
+    from . import _validate as validate
+
+    devices = validate.count("devices", (os.cpu_count() or 1) if devices is None else devices)
     flags = os.environ.get("XLA_FLAGS", "")
-    new = xla_flags_with_options(flags, devices=int(devices), xla_options=xla_options)
+    new = xla_flags_with_options(flags, devices=devices, xla_options=xla_options)
     if new == flags:
         return
     if _backend_started():

@@ -29,9 +29,12 @@ def local_devices(n: int | None = None):
     devs = jax.local_devices()
     if n is None:
         return devs
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 or n > len(devs):
+    from . import _validate as validate
+
+    k = validate.integer("devices", n, minimum=1)
+    if k > len(devs):
         raise ValueError(f"devices must be between 1 and {len(devs)} here, got {n!r}")
-    return devs[:n]
+    return devs[:k]
 
 
 def pad_batch(tree, n: int, multiple: int):

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
+from . import _uncertainty as uncertainty
 from . import _validate as validate
 from ._sharding import batched_program, local_devices, pad_batch
 from .axes import Axis, check_positive, parse_axis
@@ -35,9 +36,6 @@ from .linear import linear_stability
 from .metrics import METRIC_NAMES
 from .params import PlantParams
 from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
-
-LINEAR_COLUMNS = ("max_real_eig_per_s", "stable_linear", "spectral_radius", "stable_digital",
-                  "dt_too_coarse")
 
 
 def gain_axis_names(controller: str | Controller) -> dict[str, tuple[str, int | None]]:
@@ -59,16 +57,19 @@ def gain_axis_names(controller: str | Controller) -> dict[str, tuple[str, int | 
 
 
 def sample_table(mp: Axis, disturbance: Axis, gain_axes: dict[str, Axis], samples: int,
-                 seed: int) -> pd.DataFrame:
+                 seed: int, extra: dict[str, Axis] | None = None,
+                 replicate: bool = False) -> pd.DataFrame:
     """One row per sample: the product of the grid axes, times ``samples`` Monte-Carlo draws when
-    any axis is random (each random axis drawn from its own stream of ``seed``)."""
-    axes = [mp, disturbance] + list(gain_axes.values())
-    cols = ["Mp_kg", "disturbance_Nm"] + list(gain_axes)
+    any axis is random or ``replicate`` (sensor noise: each sample its own realisation); each
+    random axis drawn from its own stream of ``seed``. ``extra``: more columns and their axes."""
+    extra = dict(extra or {})
+    axes = [mp, disturbance] + list(gain_axes.values()) + list(extra.values())
+    cols = ["Mp_kg", "disturbance_Nm"] + list(gain_axes) + list(extra)
     grid = [a.grid() if not a.random else None for a in axes]
     grid_axes = [i for i, g in enumerate(grid) if g is not None]
     rand_axes = [i for i, g in enumerate(grid) if g is None]
     points = list(itertools.product(*[grid[i] for i in grid_axes]))
-    n_mc = samples if rand_axes else 1
+    n_mc = samples if rand_axes or replicate else 1
     key = jax.random.PRNGKey(seed)
     draws = {i: axes[i].draw(n_mc * len(points), jax.random.fold_in(key, i)) for i in rand_axes}
     data = {c: np.empty(len(points) * n_mc) for c in cols}
@@ -130,19 +131,30 @@ def _compiled(kind, controller, config, devices):
     return _PROGRAMS[key]
 
 
-def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtype,
-              scenario: Scenario, names, devices, with_linear=True,
-              scheduled: bool = False) -> pd.DataFrame:
-    """Simulate one chunk of the table; returns its rows with every metric column.
-    ``scheduled`` (LQR only): ``K`` designed per sample on its true plant (``twsbr_jax.design``),
-    times ``k_scale`` where that is swept."""
+def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed: int = 0):
+    """``(params, scenario)`` for each row: its ``Mp_kg`` and ``disturbance_Nm``, and the
+    columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``)."""
     n = len(rows)
-    size = -(-chunk // len(devices)) * len(devices)
     params = cast_tree(PlantParams(Mp=rows["Mp_kg"].to_numpy()), dtype)
     params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))
     scen = cast_tree(scenario, dtype)
-    scen = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,)), scen)
+    scen = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), scen)
     scen = scen._replace(disturbance=jnp.asarray(rows["disturbance_Nm"].to_numpy(), dtype))
+    if axes:
+        params, scen = uncertainty.apply_rows(axes, rows, params, scen, dtype, seed)
+    return params, scen
+
+
+def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtype,
+              scenario: Scenario, names, devices, with_linear=True,
+              scheduled: bool = False, axes=(), seed: int = 0,
+              model: PlantParams | None = None) -> pd.DataFrame:
+    """Simulate one chunk of the table; returns its rows with every metric column.
+    ``scheduled`` (LQR only): ``K`` designed per sample on its true plant (``twsbr_jax.design``),
+    times ``k_scale`` where that is swept. ``model``: the controllers' nominal plant."""
+    n = len(rows)
+    size = -(-chunk // len(devices)) * len(devices)
+    params, scen = batch_from_rows(rows, scenario, dtype, axes, seed)
     g = _apply_gains(gains, names, rows, n, dtype)
     if scheduled:
         from .design import scheduled_gains
@@ -152,7 +164,7 @@ def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtyp
             K = K * jnp.asarray(rows["k_scale"].to_numpy(), dtype)[:, None, None]
         g = g._replace(K=K)
     g, params, scen = (pad_batch(t, n, size) for t in (g, params, scen))
-    model = cast_tree(PlantParams(), dtype)
+    model = cast_tree(PlantParams() if model is None else model, dtype)
     m = _compiled("sim", controller, config, devices)(g, params, model, scen)
     lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None
     m, lin = jax.device_get((m, lin))
@@ -174,9 +186,28 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
           T: float = 150.0, dt: float = 1e-3, dtype="float64", chunk: int = 1024,
           plant: str = "paper", disturbance_start: float = 10.0,
           disturbance_duration: float = 1.0, out=None, progress: bool = False,
-          devices: int | None = None, fresh: bool = False) -> pd.DataFrame:
+          devices: int | None = None, fresh: bool = False,
+          params: dict[str, str] | None = None, model: dict[str, float] | None = None,
+          reference=None, reference_params: dict[str, str] | None = None,
+          torque_limit=None, slew_limit=None, motor_tau=None, delay_steps=None,
+          sensor_noise: dict[str, str] | None = None, sensor_bias: dict[str, str] | None = None,
+          sensor_quantum: dict[str, str] | None = None, theta0=None, heading0=None,
+          offset_x=None, offset_y=None) -> pd.DataFrame:
     """Run a sweep and return one row per sample (columns: ``sample, seed, Mp_kg,
-    disturbance_Nm``, the swept gains, every metric, the linear-stability columns).
+    disturbance_Nm``, the swept gains, the uncertainty axes given, every metric, the
+    linear-stability columns).
+
+    Uncertainty (docs/model.md §12; each an AXIS, each recorded as a column): ``params`` maps
+    the other physical parameters (``Mw, R, L, d, g``) to axes; ``model`` sets the controllers'
+    nominal model (``{"Mp": 5.0}``; default Table 1); ``torque_limit`` per wheel [N m],
+    ``slew_limit`` [N m/s], ``motor_tau`` [s], ``delay_steps`` [periods]; ``sensor_noise``,
+    ``sensor_bias``, ``sensor_quantum`` map channels (``theta, theta_dot, v, s, phi, phi_dot,
+    X, Y``) to axes in the channel's SI unit; ``theta0`` [rad], ``heading0`` [rad],
+    ``offset_x``, ``offset_y`` [m] the initial conditions; ``reference``: the path
+    (``figure8`` by default, ``circle``, ``line``, a waypoint ``FILE.csv`` of ``t,x,y`` or a
+    path object), ``reference_params`` its parameters as axes (``{"A": "1:3:5"}``; figure8
+    ``A, B, Omega``, circle ``radius, Omega``, line ``speed, heading``). With sensor noise, ``samples``
+    replicates every grid point (each sample is its own noise realisation).
 
     ``controller`` is a built-in name or a :class:`~twsbr_jax.controllers.Controller` (a user's
     own: its gains a NamedTuple, sweepable by field name). Numbers may be given as their text
@@ -213,27 +244,41 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
     g_axes = {k: parse_axis(k, v) for k, v in gain_axes.items()}
     scheduled = ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled")
     if scheduled:
-        from .design import nominal_gains
-
-        gains_name, base = str(gains), nominal_gains(plant)
+        gains_name, base = str(gains), None
         scheduled = gains == "scheduled"
     else:
         gains_name, base = _resolve_gains(ctrl, gains)
+    path, path_text = uncertainty.resolve_reference(reference)
+    axes = uncertainty.parse_axes(
+        params=params, reference=path, reference_params=reference_params,
+        torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
+        delay_steps=delay_steps, theta0=theta0, heading0=heading0, offset_x=offset_x,
+        offset_y=offset_y, sensor_noise=sensor_noise, sensor_bias=sensor_bias,
+        sensor_quantum=sensor_quantum)
+    nominal = uncertainty.parse_model(model)
     devs = local_devices(None if devices is None else validate.count("devices", devices))
     if out is not None:
         out = validate.writable_file(out)
         if out.suffix not in (".csv", ".parquet"):
             raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
 
-    table = sample_table(mp_ax, d_ax, g_axes, samples, seed)
+    if gains_name in ("nominal", "scheduled") and base is None:  # designed on the nominal model
+        from .design import nominal_gains
+
+        base = nominal_gains(plant, nominal=nominal)
+    table = sample_table(mp_ax, d_ax, g_axes, samples, seed,
+                         extra={spec.column: ax for spec, ax in axes},
+                         replicate=uncertainty.needs_noise_replicates(axes))
     check_positive("mp", table["Mp_kg"].to_numpy(), mp_ax.text())
+    uncertainty.check_drawn(axes, table)
     if len(table) == 0:
         raise ValueError("the sweep has no samples")
     table.insert(2, "controller", name)
     table.insert(3, "gains", gains_name)
 
-    config = make_config(T, dt, plant=plant)
-    scenario = Scenario(disturbance_start=dstart, disturbance_duration=ddur)
+    hardware, max_delay = uncertainty.program_settings(axes, table)
+    config = make_config(T, dt, plant=plant, hardware=hardware, max_delay=max_delay)
+    scenario = Scenario(trajectory=path, disturbance_start=dstart, disturbance_duration=ddur)
     fingerprint = {
         "version": __version__, "controller": name, "gains": gains_name,
         "gains_values": jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), base._asdict()),
@@ -242,6 +287,8 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
         "T": T, "dt": dt, "dtype": dtype_name, "chunk": chunk, "plant": plant,
         "disturbance_start": dstart, "disturbance_duration": ddur,
     }
+    if axes or model or path_text != "figure8":  # absent otherwise: earlier manifests resume
+        fingerprint["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
     n_chunks = -(-len(table) // chunk)
     # the store takes the output's lock first (one writer per output) and holds it to the end
     store = ChunkStore(out, fingerprint, n_chunks, fresh=fresh) if out is not None else None
@@ -249,7 +296,8 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
         return _run_chunks(table, store, n_chunks, chunk, name, progress,
                            lambda rows: run_chunk(ctrl, config, base, rows, chunk=chunk, dtype=dt_,
                                                   scenario=scenario, names=names_all, devices=devs,
-                                                  scheduled=scheduled))
+                                                  scheduled=scheduled, axes=axes, seed=seed,
+                                                  model=nominal))
     finally:
         if store is not None:
             store.close()

@@ -43,23 +43,28 @@ def finite(name: str, value) -> float:
     return x
 
 
-def horizon(T, dt) -> tuple[float, float]:
-    T, dt = positive("T", T), positive("dt", dt)
+def horizon(T, dt, name: str = "T") -> tuple[float, float]:
+    T, dt = positive(name, T), positive("dt", dt)
     if T < dt:
-        raise ValueError(f"T ({T} s) must be at least dt ({dt} s)")
+        raise ValueError(f"{name} ({T} s) must be at least dt ({dt} s)")
     if round(T / dt) > 10**9:
         raise ValueError(f"T / dt = {T / dt:.3g} steps is too many")
     return T, dt
 
 
 def integer(name: str, value, minimum: int | None = None) -> int:
-    """An integer from an ``int`` or its decimal text (not from ``True``, ``2.5`` or ``"2.0"``)."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
-        n = int(value)
-    elif isinstance(value, str) and re.fullmatch(r"\s*[+-]?\d+\s*", value):
+    """An integer from an ``int``, a whole float or 0-d array (``3.0``) or decimal text
+    (``"3"``); not from ``True``, ``2.5`` or ``"2.0"``."""
+    if isinstance(value, str):
+        if not re.fullmatch(r"\s*[+-]?\d+\s*", value):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
         n = int(value)
     else:
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+        arr = np.asarray(value) if not isinstance(value, (bool, np.bool_)) else None
+        if arr is None or arr.ndim != 0 or arr.dtype.kind not in "iuf" \
+                or not np.isfinite(arr) or float(arr) != int(arr):
+            raise ValueError(f"{name} must be an integer, got {value!r}")
+        n = int(arr)
     if minimum is not None and n < minimum:
         raise ValueError(f"{name} must be at least {minimum}, got {value!r}")
     return n

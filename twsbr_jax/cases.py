@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
+from . import _validate as validate
 from .controllers import CONTROLLERS, resolve_controller
 from .gainsets import named_gains
 from .metrics import METRIC_NAMES
@@ -37,7 +38,9 @@ def _stack(trees):
 
 def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=jnp.float64,
               plant="paper", record_every=100, scenario: Scenario | None = None,
-              extra_gains: dict | None = None, progress: bool = False):
+              extra_gains: dict | None = None, progress: bool = False,
+              plant_params: PlantParams | None = None, model: PlantParams | None = None,
+              seed: int = 0):
     """Every case for every ``(controller, gain-set)``: returns ``(DataFrame, trajectories)``.
 
     A controller is a built-in name or a :class:`~twsbr_jax.controllers.Controller`.
@@ -45,14 +48,33 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=j
     ``trajectories[(controller, gains_name)]`` is a batched :class:`Trajectory` (case axis
     first) or ``None`` when ``record_every = 0``. ``extra_gains`` maps
     ``(controller, name) -> gains`` for sets not built in (``--gains FILE``).
+
+    ``scenario`` may carry hardware (docs/model.md §12; case ``i``'s sensor noise from
+    ``noise_keys(seed, i)``); ``plant_params``: the true plants' parameters other than the
+    cases' ``Mp`` (default Table 1); ``model``: the controllers' nominal model (default Table 1,
+    also the plant the ``nominal`` LQR is designed on).
     """
+    from .hardware import noise_keys, program_settings
+
+    dtype = validate.dtype(dtype)
+    T, dt = validate.horizon(T, dt)
+    plant = validate.plant(plant)
+    record_every = validate.integer("record_every", record_every, minimum=0)
     scenario = Scenario() if scenario is None else scenario
+    base = PlantParams() if plant_params is None else plant_params
+    model = PlantParams() if model is None else model
     extra_gains = extra_gains or {}
-    config = make_config(T, dt, record_every=record_every, plant=plant)
+    hardware, max_delay = program_settings(scenario.hardware)
+    config = make_config(T, dt, record_every=record_every, plant=plant, hardware=hardware,
+                         max_delay=max_delay)
     n = len(cases)
-    params = cast_tree(_stack([PlantParams(Mp=c.Mp) for c in cases]), dtype)
+    params = cast_tree(_stack([base._replace(Mp=c.Mp) for c in cases]), dtype)
     scen = cast_tree(_stack([scenario._replace(disturbance=c.disturbance) for c in cases]), dtype)
-    model = cast_tree(PlantParams(), dtype)
+    if hardware:
+        scen = scen._replace(hardware=scen.hardware._replace(
+            noise_key=jnp.asarray(noise_keys(seed, np.arange(n)))))
+    nominal = model
+    model = cast_tree(model, dtype)
     rows, trajs = [], {}
     from tqdm.auto import tqdm
 
@@ -62,10 +84,10 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=j
         if ctrl is CONTROLLERS["lqr"] and gname in ("nominal", "scheduled"):
             from .design import option_gains
 
-            g = cast_tree(option_gains(gname, plant, params), dtype)
+            g = cast_tree(option_gains(gname, plant, params, nominal=nominal), dtype)
         else:
             g = extra_gains.get((ctrl_name, gname)) or named_gains(ctrl, gname)
-            g = broadcast_tree(g, n, dtype)
+            g = broadcast_tree(g, n, dtype, template=ctrl.default_gains())  # one set, or one a case
         metrics, traj = simulate_batch(ctrl, config, g, params, model, scen)
         metrics = jax.device_get(metrics)
         trajs[(ctrl_name, gname)] = traj

@@ -87,6 +87,9 @@ def scheduled_gains(plant: str, params_batch: PlantParams, Q=None, R=None) -> LQ
 def nominal_gains(plant: str, Q=None, R=None, nominal: PlantParams | None = None,
                   dtype=jnp.float64) -> LQRGains:
     """``K`` designed once on the nominal model (Table 1, ``Mp = 3 kg`` unless ``nominal``)."""
+    from . import _validate as validate
+
+    dtype = validate.dtype(dtype)
     nominal = PlantParams() if nominal is None else nominal
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), nominal)
     return _nominal_jit(plant, p, Q, R)

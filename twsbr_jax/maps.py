@@ -78,3 +78,38 @@ def draw_map(df: pd.DataFrame, metric: str, title: str = "") -> Figure:
     ax.set_title(title)
     fig.tight_layout()
     return fig
+
+
+#: Axis labels of the columns a map can span.
+LABELS = {"Mp_kg": "body mass Mp [kg]", "disturbance_Nm": "disturbance pulse [N m]",
+          "torque_limit_Nm": "torque limit per wheel [N m]", "delay_steps": "delay [control periods]",
+          "slew_limit_Nm_per_s": "slew limit [N m/s]", "motor_tau_s": "motor time constant [s]"}
+
+
+def _geometric(v: np.ndarray) -> bool:
+    steps = np.diff(v)
+    return len(v) > 2 and v.min() > 0 and not np.allclose(steps, steps[0], rtol=1e-6)
+
+
+def fall_probability_map(df: pd.DataFrame, x: str, y: str, title: str = "") -> Figure:
+    """Fall probability over two columns ``x`` and ``y`` of a sweep: the share of the samples in
+    each grid cell that fell (several per cell when each is a noise realisation or a Monte-Carlo
+    draw), on a fixed 0-1 scale, with the 50 % contour. A matplotlib ``Figure``."""
+    p = df.pivot_table(index=y, columns=x, values="fell", aggfunc="mean").astype(float)
+    n = df.groupby([y, x]).size().min()
+    fig = Figure(figsize=(8, 5.5))
+    ax = fig.subplots()
+    im = ax.pcolormesh(p.columns, p.index, p.to_numpy(), shading="nearest", cmap="magma_r",
+                       vmin=0.0, vmax=1.0)
+    fig.colorbar(im, ax=ax, label=f"fall probability ({n} sample{'s' * (n > 1)} per cell)")
+    if 0.0 < np.nanmax(p.to_numpy()) and np.nanmin(p.to_numpy()) < 1.0 and min(p.shape) > 1:
+        ax.contour(p.columns, p.index, p.to_numpy(), levels=[0.5], colors="tab:cyan", linewidths=2)
+        ax.plot([], [], color="tab:cyan", lw=2, label="50 % fall probability")
+        ax.legend(loc="upper right", fontsize=8)
+    if _geometric(np.asarray(p.columns, float)):
+        ax.set_xscale("log")
+    if _geometric(np.asarray(p.index, float)):
+        ax.set_yscale("log")
+    ax.set(xlabel=LABELS.get(x, x), ylabel=LABELS.get(y, y), title=title)
+    fig.tight_layout()
+    return fig

@@ -26,6 +26,7 @@ class MetricAcc(NamedTuple):
     peak_w: jnp.ndarray  # max(|C_l|, |C_r|) [N m]
     tv_ct: jnp.ndarray  # total variation of C_theta [N m]
     prev_ct: jnp.ndarray  # C_theta of the previous step [N m]
+    n_saturated: jnp.ndarray  # steps at which a wheel was at its torque limit []
 
 
 class Metrics(NamedTuple):
@@ -44,6 +45,7 @@ class Metrics(NamedTuple):
     chattering_Nm_per_s: jnp.ndarray  # total variation of C_theta per second alive
     final_tracking_error_m: jnp.ndarray  # at the last step alive (t_{n-1} for a survivor)
     alive_s: jnp.ndarray  # simulated time before the fall (T for a survivor)
+    saturated_fraction: jnp.ndarray  # share of the alive steps with a wheel at its torque limit
 
 
 METRIC_NAMES = Metrics._fields
@@ -54,9 +56,11 @@ def init_acc(dtype) -> MetricAcc:
     return MetricAcc(*([z] * len(MetricAcc._fields)))
 
 
-def update_acc(acc: MetricAcc, alive, first, e, theta_after, c_theta, c_l, c_r) -> MetricAcc:
+def update_acc(acc: MetricAcc, alive, first, e, theta_after, c_theta, c_l, c_r,
+               saturated=None) -> MetricAcc:
     """One step. ``alive`` gates everything; non-finite inputs are replaced by neutral values so
-    a sample that blows up in this step leaves finite sums behind (its fall is flagged apart)."""
+    a sample that blows up in this step leaves finite sums behind (its fall is flagged apart).
+    ``saturated`` (bool, or None without a torque model) counts a wheel at its limit."""
 
     def fin(x):
         return jnp.where(jnp.abs(x) <= 1e30, x, 0.0)  # also False for NaN
@@ -74,6 +78,7 @@ def update_acc(acc: MetricAcc, alive, first, e, theta_after, c_theta, c_l, c_r) 
         peak_w=jnp.maximum(acc.peak_w, jnp.maximum(jnp.abs(cl), jnp.abs(cr))),
         tv_ct=acc.tv_ct + jnp.where(first, 0.0, jnp.abs(ct - acc.prev_ct)),
         prev_ct=ct,
+        n_saturated=acc.n_saturated if saturated is None else acc.n_saturated + saturated,
     )
     return MetricAcc(*(jnp.where(alive, a, b) for a, b in zip(new, acc)))
 
@@ -95,4 +100,5 @@ def finalize(acc: MetricAcc, fell, fell_at, dt) -> Metrics:
         chattering_Nm_per_s=acc.tv_ct / jnp.maximum(alive_s, dt),
         final_tracking_error_m=acc.last_e,
         alive_s=alive_s,
+        saturated_fraction=acc.n_saturated / n,
     )

@@ -1,15 +1,28 @@
-"""Reference trajectory: the figure-eight (lemniscate of Gerono), docs/model.md §3.
+"""Reference paths: the paper's figure-eight (docs/model.md §3) and others (§12.5).
 
-``x_d = A sin(Omega t)``, ``y_d = B sin(2 Omega t)``; derivatives are analytic, so autodiff of
-:func:`reference` in ``t`` gives exact higher derivatives too (used for the rates of eq. 9).
+* :class:`Figure8` (default): the lemniscate of Gerono, ``x_d = A sin(Omega t)``,
+  ``y_d = B sin(2 Omega t)``;
+* :class:`Circle`: ``x_d = r sin(Omega t)``, ``y_d = r (1 - cos(Omega t))``, from the origin
+  heading along +x, counter-clockwise for ``Omega > 0``;
+* :class:`Line`: ``x_d = u t cos(psi)``, ``y_d = u t sin(psi)``;
+* :class:`Waypoints`: a path from the user, a natural cubic spline through ``(t_i, x_i, y_i)``
+  (:func:`waypoints`); the position is held at the ends outside ``[t_0, t_last]``.
+
+Every parameter is a traced leaf (sweepable); the kind of path is the pytree's type, a static
+choice. Derivatives are those of smooth functions (the spline is twice continuously
+differentiable), so one forward-mode derivative of :func:`reference` gives the accelerations the
+rates of eq. 9 need.
 """
 
 from __future__ import annotations
 
+import math
+import pathlib
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class Figure8(NamedTuple):
@@ -18,15 +31,57 @@ class Figure8(NamedTuple):
     Omega: float = 2.0 * 3.141592653589793 / 75.0  # [rad/s]: two loops in 150 s
 
 
+class Circle(NamedTuple):
+    radius: float = 1.0  # [m]
+    Omega: float = 2.0 * math.pi / 75.0  # [rad/s]: two laps in 150 s
+
+
+class Line(NamedTuple):
+    speed: float = 0.1  # [m/s]
+    heading: float = 0.0  # [rad], from +x
+
+
+class Waypoints(NamedTuple):
+    """A natural cubic spline: on ``[t_i, t_i+1]``, ``x = sum_j cx[i, j] (t - t_i)^j``."""
+
+    t: jax.Array  # (M,) knot times [s], increasing
+    cx: jax.Array  # (M - 1, 4) polynomial coefficients of x [m, m/s, m/s^2, m/s^3]
+    cy: jax.Array  # (M - 1, 4) of y
+
+
 class RefPoint(NamedTuple):
-    x: jnp.ndarray  # [m]
-    y: jnp.ndarray  # [m]
-    xdot: jnp.ndarray  # [m/s]
-    ydot: jnp.ndarray  # [m/s]
+    x: jax.Array  # [m]
+    y: jax.Array  # [m]
+    xdot: jax.Array  # [m/s]
+    ydot: jax.Array  # [m/s]
 
 
-def reference(traj: Figure8, t) -> RefPoint:
+#: The built-in paths by name (``--reference``); a ``.csv`` file gives :class:`Waypoints`.
+PATHS = {"figure8": Figure8, "circle": Circle, "line": Line}
+
+
+def _spline_eval(t_knots, c, t):
+    tc = jnp.clip(t, t_knots[0], t_knots[-1])  # held at the ends (zero velocity outside)
+    i = jnp.clip(jnp.searchsorted(t_knots, tc, side="right") - 1, 0, t_knots.shape[0] - 2)
+    h = tc - t_knots[i]
+    ci = c[i]
+    return ci[0] + h * (ci[1] + h * (ci[2] + h * ci[3]))
+
+
+def reference(traj, t) -> RefPoint:
     """Position and velocity of the reference at time ``t`` [s]."""
+    if isinstance(traj, Waypoints):
+        pos = lambda t_: (_spline_eval(traj.t, traj.cx, t_), _spline_eval(traj.t, traj.cy, t_))
+        (x, y), (xd, yd) = jax.jvp(pos, (t,), (jnp.ones_like(jnp.asarray(t, traj.t.dtype)),))
+        return RefPoint(x=x, y=y, xdot=xd, ydot=yd)
+    if isinstance(traj, Circle):
+        w, r = traj.Omega, traj.radius
+        return RefPoint(x=r * jnp.sin(w * t), y=r * (1.0 - jnp.cos(w * t)),
+                        xdot=r * w * jnp.cos(w * t), ydot=r * w * jnp.sin(w * t))
+    if isinstance(traj, Line):
+        c, s = jnp.cos(traj.heading), jnp.sin(traj.heading)
+        return RefPoint(x=traj.speed * t * c, y=traj.speed * t * s, xdot=traj.speed * c,
+                        ydot=traj.speed * s)
     w = traj.Omega
     return RefPoint(
         x=traj.A * jnp.sin(w * t),
@@ -36,13 +91,86 @@ def reference(traj: Figure8, t) -> RefPoint:
     )
 
 
-def reference_and_rate(traj: Figure8, t):
+def reference_and_rate(traj, t):
     """``(r, r')``: the reference at ``t`` and its exact time derivative (accelerations in
     ``r'.xdot``, ``r'.ydot``), by one forward-mode derivative of :func:`reference`."""
     return jax.jvp(lambda t_: reference(traj, t_), (t,), (jnp.ones_like(t),))
 
 
-def start_heading(traj: Figure8):
+def start_heading(traj):
     """``phi0 = atan2(y_d'(0), x_d'(0))``: the start heads along the reference."""
     r = reference(traj, 0.0)
     return jnp.arctan2(r.ydot, r.xdot)
+
+
+# --- a path from the user ----------------------------------------------------------------------
+
+
+def _natural_spline(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Coefficients ``(M - 1, 4)`` of the natural cubic spline through ``(t, y)`` (second
+    derivative zero at both ends): the tridiagonal system for the knot curvatures, solved
+    densely (M is small)."""
+    m = len(t)
+    h = np.diff(t)
+    A = np.zeros((m, m))
+    rhs = np.zeros(m)
+    A[0, 0] = A[-1, -1] = 1.0
+    for i in range(1, m - 1):
+        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]
+        rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
+    M = np.linalg.solve(A, rhs)  # second derivatives at the knots
+    b = (y[1:] - y[:-1]) / h - h * (2.0 * M[:-1] + M[1:]) / 6.0
+    return np.stack([y[:-1], b, 0.5 * M[:-1], (M[1:] - M[:-1]) / (6.0 * h)], axis=1)
+
+
+def waypoints(t, x, y) -> Waypoints:
+    """The natural cubic spline through the points ``(t_i, x_i, y_i)`` (at least 3, ``t``
+    strictly increasing, every value finite)."""
+    t, x, y = (np.asarray(v, dtype=np.float64) for v in (t, x, y))
+    if not (t.ndim == x.ndim == y.ndim == 1 and len(t) == len(x) == len(y)):
+        raise ValueError("waypoints: t, x and y must be three columns of the same length")
+    if len(t) < 3:
+        raise ValueError(f"waypoints: need at least 3 points, got {len(t)}")
+    if not np.all(np.isfinite(np.concatenate([t, x, y]))):
+        raise ValueError("waypoints: every t, x, y must be a finite number")
+    if not np.all(np.diff(t) > 0):
+        i = int(np.argmin(np.diff(t) > 0)) + 1
+        raise ValueError(f"waypoints: t must increase strictly; row {i + 1} has t = {t[i]:g} after "
+                         f"{t[i - 1]:g}")
+    return Waypoints(t=t, cx=_natural_spline(t, x), cy=_natural_spline(t, y))
+
+
+def read_waypoints(path) -> Waypoints:
+    """A waypoint file: CSV with a header naming the columns ``t,x,y`` (SI units: s, m, m)."""
+    import pandas as pd
+
+    p = pathlib.Path(path)
+    if not p.is_file():
+        raise ValueError(f"waypoint file {str(p)!r} does not exist")
+    try:
+        df = pd.read_csv(p)
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ValueError(f"waypoint file {str(p)!r} is not a CSV table ({e})") from None
+    missing = [c for c in ("t", "x", "y") if c not in df.columns]
+    if missing:
+        raise ValueError(f"waypoint file {str(p)!r} needs the columns t, x, y; missing "
+                         f"{', '.join(missing)}")
+    try:
+        cols = [pd.to_numeric(df[c]).to_numpy(np.float64) for c in ("t", "x", "y")]
+    except (ValueError, TypeError):
+        raise ValueError(f"waypoint file {str(p)!r}: t, x, y must be numbers") from None
+    try:
+        return waypoints(*cols)
+    except ValueError as e:
+        raise ValueError(f"waypoint file {str(p)!r}: {str(e).removeprefix('waypoints: ')}") from None
+
+
+def path_from_name(name) -> NamedTuple:
+    """``figure8``, ``circle``, ``line`` (default parameters) or a waypoint ``FILE.csv``."""
+    name = str(name)
+    if name in PATHS:
+        return PATHS[name]()
+    if name.endswith(".csv"):
+        return read_waypoints(name)
+    raise ValueError(f"unknown reference {name!r}; choose from {', '.join(PATHS)} or a FILE.csv "
+                     "of waypoints t,x,y")

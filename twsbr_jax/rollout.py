@@ -27,28 +27,34 @@ import jax
 import jax.numpy as jnp
 
 from . import _validate as validate
-from ._fast.loop import reference_and_rate as _reference_and_rate
+from ._fast.loop import reference_and_rate as _fast_reference_and_rate
 from ._fast.loop import split_leaves
 from ._fast.rk4 import paper_rk4
 from .controllers.base import Controller, Gains, Observation
+from .hardware import Hardware, MotorState, actuate, delayed, measure, motor_state, program_settings, remember
 from .integrators import rk4
 from .kinematic import KinematicGains, kinematic_law_and_rate, tracking_error
 from .metrics import MetricAcc, Metrics, finalize, init_acc, update_acc
 from .params import Coefficients, PlantParams, paper_coefficients
 from .plant import Inputs, RobotState, get_plant, wheel_torques
-from .reference import Figure8, reference, start_heading
+from .reference import Figure8, reference, reference_and_rate, start_heading
 
 
 class Scenario(NamedTuple):
     """Traced scenario values (docs/model.md §3, §7, §8); batchable like any pytree."""
 
-    trajectory: Figure8 = Figure8()
+    trajectory: Any = Figure8()  # a path of reference.py: Figure8, Circle, Line or Waypoints
     kinematic: KinematicGains = KinematicGains()
     disturbance: float = 0.0  # pulse amplitude u_d [N m]
     disturbance_start: float = 10.0  # [s]
     disturbance_duration: float = 1.0  # [s]
     theta_fall: float = math.pi / 2  # fall threshold on |theta| [rad]
     divergence_bound: float = 1e6  # any state or torque beyond this counts as non-finite
+    theta0: float = 0.0  # initial tilt [rad] (docs/model.md §12.1)
+    heading0: float = 0.0  # initial heading error [rad]
+    offset_x: float = 0.0  # initial offset of the tracked point from the reference [m]
+    offset_y: float = 0.0  # [m]
+    hardware: Hardware = Hardware()  # sensors, delay, actuators: used when SimConfig.hardware
 
 
 class SimConfig(NamedTuple):
@@ -61,6 +67,8 @@ class SimConfig(NamedTuple):
     unroll: int = 1  # lax.scan unroll factor (a performance knob, not a semantic one)
     checkpoint_every: int = 0  # >0: rematerialise blocks of this many steps in reverse mode,
     # so a gradient through n steps stores n / checkpoint_every carries instead of n
+    hardware: bool = False  # run the sensor, delay and actuator model (docs/model.md §12)
+    max_delay: int = 0  # the largest command delay the program holds [periods]
 
 
 def make_config(T: float = 150.0, dt: float = 1e-3, **kw) -> SimConfig:
@@ -91,6 +99,7 @@ class LoopCarry(NamedTuple):
     fell_at: jax.Array  # [s], NaN until a fall
     c_theta: jax.Array  # last applied inputs [N m]
     c_phi: jax.Array
+    motor: Any  # MotorState with the hardware model, else ()
 
 
 class Loop(NamedTuple):
@@ -107,6 +116,8 @@ class Loop(NamedTuple):
     k_start: jax.Array  # first step of the disturbance pulse
     k_stop: jax.Array  # first step after it
     dtype: Any
+    hardware: bool  # SimConfig.hardware
+    max_delay: int
 
 
 def _where(cond, a, b):
@@ -123,18 +134,24 @@ def _all_bounded(tree, bound):
 
 
 def initial_state(scenario: Scenario, dtype) -> RobotState:
-    """docs/model.md §3: at rest, upright, heading along the reference, tracked point on it."""
-    phi0 = start_heading(scenario.trajectory)
+    """docs/model.md §3: at rest, upright, heading along the reference, tracked point on it;
+    with the initial tilt, heading error and offset of §12.1 (all zero by default)."""
+    phi0 = start_heading(scenario.trajectory) + scenario.heading0
     r0 = reference(scenario.trajectory, 0.0)
     a = scenario.kinematic.a
     z = jnp.zeros((), dtype)
     return RobotState(
-        X=jnp.asarray(r0.x - a * jnp.cos(phi0), dtype),
-        Y=jnp.asarray(r0.y - a * jnp.sin(phi0), dtype),
-        s=z, v=z, theta=z, theta_dot=z,
+        X=jnp.asarray((r0.x + scenario.offset_x) - a * jnp.cos(phi0), dtype),
+        Y=jnp.asarray((r0.y + scenario.offset_y) - a * jnp.sin(phi0), dtype),
+        s=z, v=z, theta=jnp.asarray(z + scenario.theta0, dtype), theta_dot=z,
         phi=jnp.asarray(phi0, dtype),
         phi_dot=z,
     )
+
+
+def _reference_and_rate(traj, t):
+    # the figure-eight by its fast form (the hot path of every paper result), others as written
+    return (_fast_reference_and_rate if isinstance(traj, Figure8) else reference_and_rate)(traj, t)
 
 
 def _observe(scenario, model_k, t, state, s_d, phi_d):
@@ -159,7 +176,8 @@ def make_loop(controller: Controller, config: SimConfig, gains: Gains, params: P
     k_start = jnp.round(scenario.disturbance_start / dt)
     return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), scenario,
                 plant_stepper(config.plant, dt), dt, k_start,
-                k_start + jnp.round(scenario.disturbance_duration / dt), dtype)
+                k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
+                config.max_delay)
 
 
 def initial_carry(loop: Loop) -> LoopCarry:
@@ -167,34 +185,51 @@ def initial_carry(loop: Loop) -> LoopCarry:
     dtype = loop.dtype
     state0 = initial_state(loop.scenario, dtype)
     z = jnp.zeros((), dtype)
-    obs0, _ = _observe(loop.scenario, loop.model, z, state0, z, state0.phi)
+    k0 = jnp.zeros((), jnp.int32)
+    # the reference's start heading: equal to state0.phi unless there is a heading error
+    phi_d0 = jnp.asarray(start_heading(loop.scenario.trajectory), dtype)
+    seen = measure(state0, loop.scenario.hardware, k0) if loop.hardware else state0
+    obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0)
     return LoopCarry(
-        k=jnp.zeros((), jnp.int32), state=state0,
+        k=k0, state=state0,
         cstate=loop.controller.init(loop.join_gains(loop.gain_parts), obs0),
-        s_d=z, phi_d=state0.phi, acc=init_acc(dtype), alive=jnp.asarray(True),
+        s_d=z, phi_d=phi_d0, acc=init_acc(dtype), alive=jnp.asarray(True),
         fell_at=jnp.full((), jnp.nan, dtype), c_theta=z, c_phi=z,
+        motor=motor_state(loop.max_delay, dtype) if loop.hardware else (),
     )
 
 
 def step(loop: Loop, c: LoopCarry) -> LoopCarry:
     """One control period (module docstring); a fallen or diverged sample stays frozen."""
+    if loop.hardware:
+        return _hardware_step(loop, c)
     dtype, dt, scenario = loop.dtype, loop.dt, loop.scenario
     gains = loop.join_gains(loop.gain_parts)
     t = c.k.astype(dtype) * dt
     obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
-    kf = c.k.astype(dtype)
-    pulse = (kf >= loop.k_start) & (kf < loop.k_stop)
-    u_d = jnp.where(pulse, scenario.disturbance, 0.0).astype(dtype)
+    u_d = _pulse(loop, c.k)
     inputs = Inputs(ct, cp, u_d)
     new_state = loop.plant_step(c.state, inputs, loop.params)
     rates = loop.controller.rates(gains, c.cstate, obs)
     new_cstate = jax.tree_util.tree_map(lambda x, xd: x + dt * xd, c.cstate, rates)
     ok = _all_bounded((new_state, new_cstate, ct, cp), scenario.divergence_bound)
-    fall = c.alive & ((~ok) | (jnp.abs(new_state.theta) > scenario.theta_fall))
     c_l, c_r = wheel_torques(inputs)
     acc = update_acc(c.acc, c.alive, c.k == 0, e, new_state.theta, ct, c_l, c_r)
+    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, (), dt, dtype, scenario)
+
+
+def _pulse(loop: Loop, k):
+    """The disturbance ``u_d`` at period ``k``: the pulse amplitude inside its window, else 0."""
+    kf = k.astype(loop.dtype)
+    pulse = (kf >= loop.k_start) & (kf < loop.k_stop)
+    return jnp.where(pulse, loop.scenario.disturbance, 0.0).astype(loop.dtype)
+
+
+def _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario):
+    """The next carry: everything moves if the sample is alive and the step stayed bounded."""
+    fall = c.alive & ((~ok) | (jnp.abs(new_state.theta) > scenario.theta_fall))
     move = c.alive & ok
     return LoopCarry(
         k=c.k + 1,
@@ -207,7 +242,31 @@ def step(loop: Loop, c: LoopCarry) -> LoopCarry:
         fell_at=jnp.where(fall, (c.k + 1).astype(dtype) * dt, c.fell_at),
         c_theta=jnp.where(move, ct, c.c_theta),
         c_phi=jnp.where(move, cp, c.c_phi),
+        motor=_where(move, motor, c.motor),
     )
+
+
+def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
+    """One period with sensors, delay and actuators (docs/model.md §12.2-12.4): the controllers
+    see the measurement, the plant the delayed, limited wheel torques; metrics the truth."""
+    dtype, dt, scenario, hw = loop.dtype, loop.dt, loop.scenario, loop.scenario.hardware
+    gains = loop.join_gains(loop.gain_parts)
+    t = c.k.astype(dtype) * dt
+    seen = measure(c.state, hw, c.k)
+    obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d)
+    e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
+    ct, cp = loop.controller.output(gains, c.cstate, obs)
+    u_d = _pulse(loop, c.k)
+    at, ap = delayed(hw, c.motor, ct, cp)
+    tau_l, tau_r, c_l, c_r, saturated = actuate(hw, c.motor, at, ap, u_d, dt)
+    inputs = Inputs(c_l + c_r, c_l - c_r, jnp.zeros((), dtype))
+    new_state = loop.plant_step(c.state, inputs, loop.params)
+    rates = loop.controller.rates(gains, c.cstate, obs)
+    new_cstate = jax.tree_util.tree_map(lambda x, xd: x + dt * xd, c.cstate, rates)
+    motor = MotorState(tau_l, tau_r, remember(c.motor, ct, cp))
+    ok = _all_bounded((new_state, new_cstate, ct, cp, tau_l, tau_r), scenario.divergence_bound)
+    acc = update_acc(c.acc, c.alive, c.k == 0, e, new_state.theta, ct, c_l, c_r, saturated)
+    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario)
 
 
 def advance(loop: Loop, config: SimConfig, carry: LoopCarry, n: int) -> LoopCarry:
@@ -271,15 +330,25 @@ def rollout(controller: Controller, config: SimConfig, gains: Gains, params: Pla
 def simulate_batch(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
                    model: PlantParams, scenario: Scenario):
     """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
-    every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis."""
+    every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
+
+    ``scenario.hardware`` is read only when ``config.hardware`` is on (and delays only up to
+    ``config.max_delay``): set them with ``hardware.program_settings(scenario.hardware)``, as
+    :func:`simulate` and the sweeps do."""
     f = functools.partial(rollout, controller, config)
     return jax.vmap(f, in_axes=(0, 0, None, 0))(gains, params, model, scenario)
 
 
+def _as(x, dtype):
+    """``x`` as an array of ``dtype``; unsigned integers (PRNG keys) keep their type."""
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.unsignedinteger) else x.astype(dtype)
+
+
 def cast_tree(tree, dtype):
-    """Every leaf of ``tree`` as an array of ``dtype`` (the trees passed here hold real numbers
-    only: gains, parameters, scenarios)."""
-    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tree)
+    """Every leaf of ``tree`` as an array of ``dtype`` (the trees passed here hold real numbers,
+    and PRNG keys, which stay unsigned integers: gains, parameters, scenarios)."""
+    return jax.tree_util.tree_map(lambda x: _as(x, dtype), tree)
 
 
 def broadcast_tree(tree, n: int, dtype, template=None):
@@ -292,10 +361,10 @@ def broadcast_tree(tree, n: int, dtype, template=None):
     tell: the SMC's ``c`` of shape ``(3,)`` and a batch of 3 scalars look the same.)"""
     if template is None:
         return jax.tree_util.tree_map(
-            lambda x: jnp.broadcast_to(jnp.asarray(x, dtype), (n,) + jnp.shape(x)), tree)
+            lambda x: jnp.broadcast_to(_as(x, dtype), (n,) + jnp.shape(x)), tree)
 
     def b(x, t):
-        x, shape = jnp.asarray(x, dtype), jnp.shape(t)
+        x, shape = _as(x, dtype), jnp.shape(t)
         if x.shape == (n,) + shape:
             return x
         if x.shape == shape:
@@ -320,7 +389,10 @@ def simulate(controller: Controller, gains: Gains = None, params: PlantParams | 
     params = PlantParams() if params is None else params
     model = PlantParams() if model is None else model
     scenario = Scenario() if scenario is None else scenario
-    config = make_config(T, dt, record_every=int(record_every), plant=plant)
+    hardware, max_delay = program_settings(scenario.hardware)
+    record_every = validate.integer("record_every", record_every, minimum=0)
+    config = make_config(T, dt, record_every=record_every, plant=plant, hardware=hardware,
+                         max_delay=max_delay)
     one = lambda tree: broadcast_tree(tree, 1, dtype)
     m, tr = simulate_batch(controller, config, one(gains), one(params), cast_tree(model, dtype),
                            one(scenario))

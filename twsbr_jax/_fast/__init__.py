@@ -9,7 +9,7 @@ measured, is in ``benchmarks/README.md``.
 =================================  ================================================  ==========
 fast form                          readable counterpart                              test
 =================================  ================================================  ==========
-:func:`trig.sincos`                ``jnp.sin``, ``jnp.cos`` (scalar libm calls)       1 eps
+:func:`trig.sincos`                ``jnp.sin``, ``jnp.cos`` (scalar libm calls)       1-1.5 eps
 :func:`rk4.paper_rk4`              ``integrators.rk4(plant.paper_dynamics, dt)``      1e-15
 :func:`loop.reference_and_rate`    :func:`twsbr_jax.reference.reference_and_rate`     1e-14
 :func:`loop.split_leaves`          the gains pytree itself (split, then rebuilt)      exact

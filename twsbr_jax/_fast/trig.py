@@ -5,11 +5,10 @@ at a time; these were most of the time of a step. The same functions written as 
 reduction and the fdlibm / Cephes minimax polynomials are plain multiply-adds that XLA fuses and
 vectorises with the rest of the step.
 
-Accuracy (``tests/test_fastpath.py``): within one eps (absolute) of the exact values for ``|x|``
-up to 1e5 rad and beyond (measured to 1e6, float64 and float32), i.e. round-off; libm's own
-float32 sin/cos are within 0.6 eps. The reduction is exact by construction for ``|x| < 1.6e6``
-(float64) and ``|x| < 1.2e4`` (float32); beyond, its error stays of the order of the rounding of
-``x`` itself.
+Accuracy (``tests/test_fastpath.py`` checks it for ``|x|`` up to 1e5 rad): within 1 eps
+(absolute) of the exact values in float64 and 1.5 eps in float32, i.e. round-off. The reduction
+is exact by construction for ``|x| < 1.6e6`` (float64) and ``|x| < 1.2e4`` (float32); beyond,
+its error stays of the order of the rounding of ``x`` itself.
 
 The derivative is defined (``custom_jvp``) as ``d sin = cos dx``, ``d cos = -sin dx`` with these
 same functions, so forward- and reverse-mode derivatives are those of the exact functions.

@@ -18,16 +18,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _uncertainty as uncertainty
 from .. import _validate as validate
 from .._sharding import local_devices, pad_batch, shard_batch
 from .._store import output_lock
-from ..controllers import Controller, resolve_controller
+from ..controllers import Controller, builtin_name, resolve_controller
 from ..gainsets import load_gains, named_gains
 from ..params import PlantParams
-from ..rollout import cast_tree, make_config, rollout
+from ..rollout import Scenario, cast_tree, make_config, rollout
 from .cost import CostWeights, aggregate, parse_objective, sample_cost
 from .parametrisation import Parametrisation, default_fields, make_parametrisation
-from .samples import draw_samples, sample_axis, sample_batch
+from .samples import draw_table, sample_axis
 
 GRAD_MODES = ("forward", "reverse")
 SCHEDULES = ("constant", "cosine")
@@ -122,13 +123,11 @@ class TuneResult(NamedTuple):
 
 def _resolve_initial(ctrl: Controller, initial):
     if initial is None:
-        initial = DEFAULT_INITIAL.get(ctrl.name, "paper")
+        initial = DEFAULT_INITIAL.get(builtin_name(ctrl), "paper")
     if isinstance(initial, str):
         if initial.endswith(".json"):
-            return load_gains(initial, ctrl.name)
-        if initial == "paper":
-            return initial, ctrl.default_gains()
-        return initial, named_gains(ctrl.name, initial)
+            return load_gains(initial, ctrl)
+        return initial, named_gains(ctrl, initial)
     return "initial", initial
 
 
@@ -150,6 +149,12 @@ def tune(controller: str | Controller = "smc", *,
          # simulation
          T: float = 150.0, dt: float = 1e-3, dtype="float64", plant: str = "paper",
          grad: str = "forward", checkpoint_every: int | None = None, scenario=None,
+         # uncertainty (docs/model.md §12), as for sweep(): drawn jointly per training sample
+         params: dict | None = None, model: dict | None = None, reference=None,
+         reference_params: dict | None = None, torque_limit=None,
+         slew_limit=None, motor_tau=None, delay_steps=None, sensor_noise: dict | None = None,
+         sensor_bias: dict | None = None, sensor_quantum: dict | None = None, theta0=None,
+         heading0=None, offset_x=None, offset_y=None,
          # held-out evaluation (None: same as tuning; eval_seed None: seed + 1)
          evaluate: bool = True, eval_samples: int | None = None, eval_seed: int | None = None,
          eval_T: float | None = None,
@@ -166,6 +171,11 @@ def tune(controller: str | Controller = "smc", *,
     the PID). Numbers may be given as their text (as the command line passes them); every
     argument is checked here, before anything is compiled. ``out``: a directory to receive
     ``tuned_gains.json``, ``tuning.csv``, ``tuning.png`` and ``tuning_eval.csv``.
+
+    The uncertainty keywords are those of :func:`~twsbr_jax.sweep` (each an AXIS): every
+    training plant draws its own parameters, hardware and noise realisation (its noise key from
+    ``seed``), the held-out plants theirs from ``eval_seed``. The paper's five cases of the
+    evaluation run on the ideal hardware with Table 1's other parameters.
     """
     ctrl = resolve_controller(controller)
     samples = validate.count("samples", samples)
@@ -175,7 +185,7 @@ def tune(controller: str | Controller = "smc", *,
     seed = validate.integer("seed", seed, minimum=0)
     obj = parse_objective(objective)
     T, dt = validate.horizon(T, dt)
-    eval_T = T if eval_T is None else validate.horizon(eval_T, dt)[0]
+    eval_T = T if eval_T is None else validate.horizon(eval_T, dt, name="eval_T")[0]
     eval_samples = samples if eval_samples is None else validate.count("eval_samples", eval_samples)
     eval_seed = seed + 1 if eval_seed is None else validate.integer("eval_seed", eval_seed, minimum=0)
     dtype = validate.dtype(dtype)
@@ -190,38 +200,93 @@ def tune(controller: str | Controller = "smc", *,
         checkpoint_every = max(100, int(round(math.sqrt(n_steps)))) if grad == "reverse" else 0
     else:
         checkpoint_every = validate.integer("checkpoint_every", checkpoint_every, minimum=0)
+    path, path_text = uncertainty.resolve_reference(reference)
+    axes = uncertainty.parse_axes(
+        params=params, reference=path, reference_params=reference_params,
+        torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
+        delay_steps=delay_steps, theta0=theta0, heading0=heading0, offset_x=offset_x,
+        offset_y=offset_y, sensor_noise=sensor_noise, sensor_bias=sensor_bias,
+        sensor_quantum=sensor_quantum)
+    nominal = uncertainty.parse_model(model)
     init_name, init_gains = _resolve_initial(ctrl, initial)
-    fields = _fields(fields, ctrl.name, init_gains)
-    par = make_parametrisation(ctrl.name, init_gains, fields)
+    kind = builtin_name(ctrl)  # None for a user's controller: every field tunable
+    fields = _fields(fields, kind, init_gains)
+    par = make_parametrisation(kind, init_gains, fields, ctrl.name)
     out_dir = None if out is None else validate.writable_dir(out)
-    config = make_config(T, dt, plant=plant, checkpoint_every=int(checkpoint_every))
+    scenario = (Scenario() if scenario is None else scenario)
+    if reference is not None:
+        scenario = scenario._replace(trajectory=path)
+    table = draw_table(mp_ax, ud_ax, axes, samples, jax.random.PRNGKey(seed))
+    uncertainty.check_drawn(axes, table)
+    hardware, max_delay = uncertainty.program_settings(axes, table)
+    config = make_config(T, dt, plant=plant, checkpoint_every=int(checkpoint_every),
+                         hardware=hardware, max_delay=max_delay)
+    plan = _Plan(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, axes, nominal,
+                 path_text, table, samples, seed, steps, lr, schedule, clip, obj, weights, T, dt, dtype, plant,
+                 grad, checkpoint_every, scenario, evaluate, eval_samples, eval_seed, eval_T,
+                 out_dir, progress)
     # one writer per output directory, held from here until the files are written
     with output_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        return _optimise(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax,
-                         samples, seed, steps, lr, schedule, clip, obj, weights, T, dt, dtype,
-                         plant, grad, checkpoint_every, scenario, evaluate, eval_samples, eval_seed,
-                         eval_T, out_dir, progress)
+        return _optimise(plan)
 
 
-def _optimise(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, samples, seed, steps,
-              lr, schedule, clip, obj, weights, T, dt, dtype, plant, grad, checkpoint_every,
-              scenario, evaluate, eval_samples, eval_seed, eval_T, out_dir, progress) -> TuneResult:
+class _Plan(NamedTuple):
+    """A tuning's settings, checked by :func:`tune`."""
+
+    ctrl: Controller
+    config: Any
+    par: Parametrisation
+    init_name: str
+    init_gains: Any
+    fields: tuple
+    mp_ax: Any
+    ud_ax: Any
+    axes: list  # the uncertainty axes (_uncertainty.parse_axes)
+    nominal: PlantParams  # the controllers' model
+    path_text: str  # the reference path, as the gains file records it
+    table: Any  # the training sample table
+    samples: int
+    seed: int
+    steps: int
+    lr: float
+    schedule: str
+    clip: float
+    obj: tuple
+    weights: CostWeights
+    T: float
+    dt: float
+    dtype: Any
+    plant: str
+    grad: str
+    checkpoint_every: int
+    scenario: Any
+    evaluate: bool
+    eval_samples: int
+    eval_seed: int
+    eval_T: float
+    out_dir: Any
+    progress: bool
+
+
+def _optimise(plan: _Plan) -> TuneResult:
     """The body of :func:`tune`, its arguments checked: the Adam loop, the evaluation, the files."""
     import optax
     import pandas as pd
     from tqdm.auto import tqdm
 
+    from .._sweep import batch_from_rows
     from .report import evaluate_gains, write_outputs
 
-
-    mp_v, ud_v = draw_samples(mp_ax, ud_ax, samples, jax.random.PRNGKey(seed))
-    params, scen = sample_batch(mp_v, ud_v, dtype, scenario)
+    (ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, axes, nominal, path_text, table,
+     samples, seed, steps, lr, schedule, clip, obj, weights, T, dt, dtype, plant, grad, checkpoint_every,
+     scenario, evaluate, eval_samples, eval_seed, eval_T, out_dir, progress) = plan
+    params, scen = batch_from_rows(table, scenario, dtype, axes, seed)
     devices = local_devices()
     k = min(len(devices), samples)
     params, scen = (pad_batch(t, samples, k) for t in (params, scen))
     if k > 1:
         params, scen = (shard_batch(t, devices[:k]) for t in (params, scen))
-    model = cast_tree(PlantParams(), dtype)
+    model = cast_tree(nominal, dtype)
 
     loss_fn = make_loss(ctrl, config, par, samples, T, weights, obj, dtype, devices[:k])
     rate = lr if schedule == "constant" else optax.cosine_decay_schedule(lr, steps, alpha=0.01)
@@ -263,7 +328,7 @@ def _optimise(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, sa
     seconds = time.perf_counter() - t0
     history = pd.DataFrame(rows)
     tuned = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), par.to_gains(best[2]))
-    if ctrl.name == "pid":
+    if builtin_name(ctrl) == "pid":
         tuned = tuned._replace(n_filter=jnp.asarray(init_gains.n_filter, jnp.float64))
     meta = dict(note=f"found by twsbr tune ({obj[0]}{'' if obj[0] == 'mean' else f':{obj[1]:g}'} "
                      f"of the per-sample cost of twsbr_jax/_tuning/cost.py) from the {init_name!r} set",
@@ -272,12 +337,15 @@ def _optimise(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, sa
                 checkpoint_every=int(checkpoint_every),
                 initial_loss=float(history["loss"].iloc[0]), best_loss=float(best[0]),
                 best_step=int(best[1]))
+    if axes or nominal != PlantParams() or path_text != "figure8":
+        meta["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
 
     evaluation = summary = None
     if evaluate:
         evaluation, summary = evaluate_gains(
             ctrl, {init_name: init_gains, "tuned": tuned}, mp_ax, ud_ax, eval_samples,
-            eval_seed, T=eval_T, dt=dt, dtype=dtype, plant=plant, weights=weights, scenario=scenario)
+            eval_seed, T=eval_T, dt=dt, dtype=dtype, plant=plant, weights=weights, scenario=scenario,
+            axes=axes, nominal=nominal)
     result = TuneResult(ctrl.name, tuned, init_gains, init_name, int(best[1]), history,
                         evaluation, summary, meta, seconds)
     if out_dir is not None:

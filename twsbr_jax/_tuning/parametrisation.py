@@ -40,24 +40,29 @@ class Parametrisation(NamedTuple):
                 for f in self.fields}
 
 
-def tunable_fields(controller_name: str, initial) -> tuple:
-    return TUNABLE.get(controller_name, tuple(initial._fields))
+def tunable_fields(builtin: str | None, initial) -> tuple:
+    """``builtin``: the built-in controller's name, None for a user's (every field)."""
+    return TUNABLE.get(builtin, tuple(initial._fields))
 
 
-def default_fields(controller_name: str, initial) -> tuple:
-    return DEFAULT_FIELDS.get(controller_name, tuple(initial._fields))
+def default_fields(builtin: str | None, initial) -> tuple:
+    return DEFAULT_FIELDS.get(builtin, tuple(initial._fields))
 
 
-def make_parametrisation(controller_name: str, initial, fields) -> Parametrisation:
-    allowed = tunable_fields(controller_name, initial)
+def make_parametrisation(builtin: str | None, initial, fields, label: str | None = None) -> Parametrisation:
+    """``builtin``: the built-in controller's name (``controllers.builtin_name``), or None for
+    a user's controller (``label`` names it in messages)."""
+    label = builtin if label is None else label
+    allowed = tunable_fields(builtin, initial)
     bad = [f for f in fields if f not in allowed]
     if bad or not fields:
-        raise ValueError(f"tuned fields for {controller_name} must be some of {', '.join(allowed)}, "
+        raise ValueError(f"tuned fields for {label} must be some of {', '.join(allowed)}, "
                          f"got {', '.join(fields) or 'none'}")
     signs = {}
     for f in fields:
         v = np.asarray(getattr(initial, f), dtype=float)
-        if controller_name.startswith("smc") and np.any(v <= 0):
-            raise ValueError(f"initial SMC gain {f} must be positive to be tuned in log space, got {v.tolist()}")
+        if builtin in ("smc", "smc-sign") and np.any(v <= 0):
+            raise ValueError(f"initial SMC gain {f} must be positive to be tuned in log space, "
+                             f"got {v.tolist()}")
         signs[f] = jnp.asarray(np.sign(v))
     return Parametrisation(initial, tuple(fields), signs)

@@ -15,24 +15,33 @@ from ..metrics import METRIC_NAMES, Metrics
 from ..params import PlantParams
 from ..rollout import Scenario, broadcast_tree, cast_tree, make_config
 from .cost import CostWeights, sample_cost
-from .samples import draw_samples, sample_axis, sample_batch
+from .samples import draw_table, sample_axis
 
 
 def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: int, *,
                    T=150.0, dt=1e-3, dtype=jnp.float64, plant="paper",
-                   weights: CostWeights = CostWeights(), scenario: Scenario | None = None):
-    """Each named gain set on a fresh sample set (drawn from ``seed``) and on the paper's five
-    cases, forward only. Returns ``(per-sample DataFrame, summary DataFrame)``."""
+                   weights: CostWeights = CostWeights(), scenario: Scenario | None = None,
+                   axes=(), nominal: PlantParams | None = None):
+    """Each named gain set on a fresh sample set (drawn from ``seed``, with the uncertainty
+    ``axes`` of the tuning) and on the paper's five cases (ideal hardware), forward only.
+    Returns ``(per-sample DataFrame, summary DataFrame)``."""
     import pandas as pd
 
     from ..cases import PAPER_CASES, run_cases
 
     ctrl = resolve_controller(controller)
     mp_ax, ud_ax = sample_axis("mp", mp, positive=True), sample_axis("disturbance", disturbance)
-    mp_v, ud_v = draw_samples(mp_ax, ud_ax, n, jax.random.PRNGKey(seed), held_out=True)
-    params, scen = sample_batch(mp_v, ud_v, dtype, scenario)
-    config = make_config(T, dt, plant=plant)
-    model = cast_tree(PlantParams(), dtype)
+    from .. import _uncertainty as uncertainty
+    from .._sweep import batch_from_rows
+
+    table = draw_table(mp_ax, ud_ax, axes, n, jax.random.PRNGKey(seed), held_out=True)
+    uncertainty.check_drawn(axes, table)
+    mp_v, ud_v = table["Mp_kg"].to_numpy(), table["disturbance_Nm"].to_numpy()
+    params, scen = batch_from_rows(table, Scenario() if scenario is None else scenario, dtype,
+                                   axes, seed)
+    hardware, max_delay = uncertainty.program_settings(axes, table)
+    config = make_config(T, dt, plant=plant, hardware=hardware, max_delay=max_delay)
+    model = cast_tree(PlantParams() if nominal is None else nominal, dtype)
     rows = []
     for name, g in gain_sets.items():
         m, _ = simulate_sharded(ctrl, config, broadcast_tree(g, n, dtype), params, model, scen)
@@ -41,6 +50,7 @@ def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: i
         for i in range(n):
             rows.append({"split": "heldout", "case": "", "gains": name, "Mp_kg": mp_v[i],
                          "disturbance_Nm": ud_v[i], "cost": cost[i],
+                         **{spec.column: table[spec.column].iloc[i] for spec, _ in axes},
                          **{k: np.asarray(getattr(m, k)[i]).item() for k in METRIC_NAMES}})
     runs = [(ctrl, name) for name in gain_sets]
     df, _ = run_cases(runs, PAPER_CASES, T=T, dt=dt, dtype=dtype, plant=plant, record_every=0,
@@ -50,7 +60,8 @@ def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: i
         Metrics(*(jnp.asarray(cases[k].to_numpy()) for k in METRIC_NAMES)), T, weights))
     ev = pd.concat([pd.DataFrame(rows), cases], ignore_index=True)
     ev["fell"] = ev["fell"].astype(bool)
-    ev = ev[["split", "case", "gains", "Mp_kg", "disturbance_Nm", "cost", *METRIC_NAMES]]
+    ev = ev[["split", "case", "gains", "Mp_kg", "disturbance_Nm",
+             *[spec.column for spec, _ in axes], "cost", *METRIC_NAMES]]
     summary = (ev.groupby(["split", "gains"], sort=False)
                .agg(n=("cost", "size"), mean_cost=("cost", "mean"),
                     mean_rms_tracking_error_m=("rms_tracking_error_m", "mean"),

@@ -41,3 +41,23 @@ def sample_batch(mp, ud, dtype, scenario: Scenario | None = None):
     params = broadcast_tree(PlantParams(), n, dtype)._replace(Mp=jnp.asarray(mp, dtype))
     scen = broadcast_tree(base, n, dtype)._replace(disturbance=jnp.asarray(ud, dtype))
     return params, scen
+
+
+def draw_table(mp, disturbance, axes, n: int, key, held_out: bool = False):
+    """The ``n`` plants of a tuning as a sample table (``sample, Mp_kg, disturbance_Nm`` and a
+    column per uncertainty axis, ``_uncertainty.parse_axes``): mass and pulse as
+    :func:`draw_samples` draws them, each further axis from its own stream of ``key``, cycled or
+    (held out) redrawn uniformly over a grid's range as those are; a grid of whole numbers
+    (delays) is cycled in both."""
+    import pandas as pd
+
+    mp_v, ud_v = draw_samples(mp, disturbance, n, key, held_out)
+    table = {"sample": np.arange(n), "Mp_kg": mp_v, "disturbance_Nm": ud_v}
+    for j, (spec, ax) in enumerate(axes):
+        k = jax.random.fold_in(key, 2 + j)
+        if held_out and ax.kind == "grid" and ax.count > 1 and not spec.integer:
+            v = np.asarray(jax.random.uniform(k, (n,), jnp.float64, ax.a, ax.b))
+        else:
+            v = np.resize(np.asarray(ax.values(n, k), dtype=np.float64), n)
+        table[spec.column] = v
+    return pd.DataFrame(table)

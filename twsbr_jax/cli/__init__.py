@@ -1,7 +1,8 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``tune`` and ``bench``.
 
 Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
-passed on as given to the library function it calls, which checks them (one validation layer).
+passed on as text to the library, whose one validation layer (``twsbr_jax._validate``) checks
+them before anything is compiled.
 Errors on bad input are one line ``twsbr: error: ...`` and exit status 2, before anything is
 compiled; a failure to write an output is one line and exit status 1.
 
@@ -43,7 +44,7 @@ def _configure_process() -> None:
     try:
         configure_cpu()
     except RuntimeError:  # main() called where JAX already runs: its settings stay
-        pass
+        sys.stderr.write("twsbr: note: JAX had started already; running with its settings\n")
     jax.config.update("jax_enable_x64", True)
 
 

@@ -19,6 +19,9 @@ def register(sub) -> None:
     p.add_argument("--repeat", default="5", help="timed runs after the warm-up; the median is "
                    "reported (default 5)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--hardware", action="store_true",
+                   help="with the hardware model on: a torque limit, noise on every channel and a "
+                        "one-period delay (docs/model.md §12)")
     p.add_argument("--baselines", action="store_true",
                    help="also time the python / numpy / numba baselines of benchmarks/baselines.py "
                         "on the same LQR loop and check their metrics against the engine's")
@@ -43,7 +46,10 @@ def run(args) -> None:
                          "--plant paper)")
     devices = local_devices(None if args.devices is None
                             else validate.count("devices", args.devices))
-    res = bench_engine(args.controller, samples, T, dt, dtype, devices, repeat, plant)
+    if args.baselines and args.hardware:
+        raise ValueError("--baselines time the ideal loop; leave out --hardware")
+    res = bench_engine(args.controller, samples, T, dt, dtype, devices, repeat, plant,
+                       hardware=args.hardware)
     if args.baselines:
         compare = load_baselines_module("compare")
         res = compare.compare(res, repeat=repeat)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 
-from ._common import add_simulation_args
+from ._common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
 from ._common import progress as _progress
 
 
@@ -13,18 +14,31 @@ def register(sub) -> None:
     p.add_argument("--out", default="results", help="output directory (default results/)")
     p.add_argument("--gains", action="append", default=[], metavar="FILE.json",
                    help="an extra gain set to run beside Table 2's (repeatable)")
+    p.add_argument("--seed", default="0", help="seed of the sensor noise (default 0)")
+    p.add_argument("--mp", default=None, help=argparse.SUPPRESS)  # the cases fix the mass
     add_simulation_args(p)
+    add_uncertainty_args(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> None:
+    from .. import _uncertainty as uncertainty
     from .. import _validate as validate
     from .._store import guard_writes, output_lock
     from ..cases import DEFAULT_RUNS
     from ..gainsets import controller_of_file, load_gains
+    from ..rollout import Scenario
 
     T, dt = validate.horizon(args.T, args.dt)
     dtype, plant = validate.dtype(args.dtype), validate.plant(args.plant)
+    seed = validate.integer("seed", args.seed, minimum=0)
+    kw = uncertainty_kwargs(args, "3")
+    if kw.pop("mp") != "3":
+        raise ValueError("the paper's cases fix the body mass; --param Mp is not for paper")
+    nominal = uncertainty.parse_model(kw.pop("model"))
+    path, _ = uncertainty.resolve_reference(kw.pop("reference"))
+    axes = uncertainty.parse_axes(reference=path, **kw)
+    plant_params, scenario = uncertainty.fixed_values(axes, Scenario(trajectory=path))
     out = validate.writable_dir(args.out)
     runs, extra = list(DEFAULT_RUNS), {}
     for f in args.gains:
@@ -33,10 +47,11 @@ def run(args) -> None:
         runs.append((ctrl, name))
         extra[(ctrl, name)] = g
     with output_lock(out):  # one writer per output directory, from start to end
-        _run(out, runs, extra, T, dt, dtype, plant, guard_writes)
+        _run(out, runs, extra, T, dt, dtype, plant, guard_writes,
+             dict(scenario=scenario, plant_params=plant_params, model=nominal, seed=seed))
 
 
-def _run(out, runs, extra, T, dt, dtype, plant, guard_writes) -> None:
+def _run(out, runs, extra, T, dt, dtype, plant, guard_writes, setting) -> None:
     from .. import _validate as validate
     from ..cases import PAPER_CASES, run_cases
     from ..plots import case_figure
@@ -46,7 +61,7 @@ def _run(out, runs, extra, T, dt, dtype, plant, guard_writes) -> None:
     print(f"twsbr paper: {len(PAPER_CASES)} cases x {len(runs)} runs, T={T:g} s, dt={dt:g} s, "
           f"{validate.dtype_name(dtype)}, plant={plant}", file=sys.stderr)
     df, trajs = run_cases(runs, T=T, dt=dt, dtype=dtype, plant=plant, record_every=record_every,
-                          extra_gains=extra, progress=_progress())
+                          extra_gains=extra, progress=_progress(), **setting)
     suffix = "" if plant == "paper" else f"_{plant}"
     csv = out / f"paper_cases{suffix}.csv"
     a = Scenario().kinematic.a

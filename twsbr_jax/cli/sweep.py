@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_simulation_args
+from ._common import add_simulation_args, add_uncertainty_args, pairs, uncertainty_kwargs
 from ._common import progress as _progress
 
 
@@ -25,7 +25,7 @@ def _add_sweep_args(p) -> None:
     p.add_argument("--gains", default=None,
                    help="gain-set name (paper; search for pid; nominal or scheduled for lqr) "
                         "or FILE.json")
-    p.add_argument("--mp", default="3", help="body mass AXIS [kg] (default 3)")
+    p.add_argument("--mp", default=None, help="body mass AXIS [kg] (default 3)")
     p.add_argument("--disturbance", default="0", help="pulse amplitude AXIS [N m] (default 0)")
     p.add_argument("--disturbance-start", default="10", help="pulse start [s] (default 10)")
     p.add_argument("--disturbance-duration", default="1", help="pulse length [s] (default 1)")
@@ -37,26 +37,17 @@ def _add_sweep_args(p) -> None:
     p.add_argument("--devices", default=None, help="local devices to shard over (default all)")
     p.add_argument("--fresh", action="store_true", help="discard an unfinished earlier run")
     add_simulation_args(p)
-
-
-def _gain_axes(items) -> dict:
-    out = {}
-    for it in items:
-        if "=" not in it:
-            raise ValueError(f"--gain expects NAME=AXIS, got {it!r}")
-        k, v = it.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
+    add_uncertainty_args(p)
 
 
 def _sweep_kwargs(args) -> dict:
     """The sweep's arguments as the command line gave them (``sweep`` checks them)."""
     return dict(
-        controller=args.controller, mp=args.mp, disturbance=args.disturbance, gains=args.gains,
-        gain_axes=_gain_axes(args.gain), samples=args.samples, seed=args.seed, T=args.T,
+        controller=args.controller, disturbance=args.disturbance, gains=args.gains,
+        gain_axes=pairs("--gain", args.gain), samples=args.samples, seed=args.seed, T=args.T,
         dt=args.dt, dtype=args.dtype, chunk=args.chunk, plant=args.plant,
         disturbance_start=args.disturbance_start, disturbance_duration=args.disturbance_duration,
-        devices=args.devices, fresh=args.fresh,
+        devices=args.devices, fresh=args.fresh, **uncertainty_kwargs(args, "3"),
     )
 
 
@@ -78,6 +69,9 @@ def run_map(args) -> None:
     if args.metric not in METRIC_NAMES or args.metric in ("fell",):
         raise ValueError(f"unknown metric {args.metric!r}; choose from "
                          f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
+    from ..controllers import resolve_controller
+
+    resolve_controller(args.controller)  # before the output directory is made
     out = validate.writable_dir(args.out)
     stem = f"map_{args.controller}"
     png = out / f"{stem}_{args.metric}.png"

@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import sys
 
-from ._common import add_simulation_args
+from ._common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
 from ._common import progress as _progress
 
 
 def register(sub) -> None:
     p = sub.add_parser("tune", help="tune SMC / PID gains by gradient descent through the simulation")
     p.add_argument("--controller", required=True, help="smc or pid (or lqr, smc-sign)")
-    p.add_argument("--mp", default="uniform:3:50", metavar="AXIS",
+    p.add_argument("--mp", default=None, metavar="AXIS",
                    help="body mass of the training plants [kg] (default uniform:3:50)")
     p.add_argument("--disturbance", default="0", metavar="AXIS",
                    help="pulse amplitude u_d [N m], 1 s from 10 s (default 0)")
@@ -43,18 +43,20 @@ def register(sub) -> None:
     p.add_argument("--no-eval", action="store_true", help="skip the held-out evaluation")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
     add_simulation_args(p)
+    add_uncertainty_args(p)
     p.set_defaults(func=run)
 
 
 def run(args) -> None:
     from .._tuning import tune
 
-    r = tune(args.controller, mp=args.mp, disturbance=args.disturbance, samples=args.samples,
+    r = tune(args.controller, disturbance=args.disturbance, samples=args.samples,
              seed=args.seed, steps=args.steps, lr=args.lr, schedule=args.schedule,
              clip=args.clip, objective=args.objective, fields=args.fields, initial=args.init,
              T=args.T, dt=args.dt, dtype=args.dtype, plant=args.plant, grad=args.grad,
              checkpoint_every=args.checkpoint_every, evaluate=not args.no_eval,
-             eval_samples=args.eval_samples, eval_T=args.eval_T, out=args.out, progress=_progress())
+             eval_samples=args.eval_samples, eval_T=args.eval_T, out=args.out, progress=_progress(),
+             **uncertainty_kwargs(args, "uniform:3:50"))
     h, m = r.history, r.meta
     print(f"twsbr tune {r.controller}: Mp {m['mp']}, disturbance {m['disturbance']}, "
           f"{m['samples']} samples, {m['steps']} steps, objective {args.objective}, "

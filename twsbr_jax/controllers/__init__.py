@@ -23,6 +23,12 @@ def get_controller(name: str) -> Controller:
         raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}") from None
 
 
+def builtin_name(controller: Controller) -> str | None:
+    """The name under which ``controller`` is built in, or None for a user's own (whatever its
+    ``name``: a user's controller called ``pid`` is not the built-in PID)."""
+    return next((k for k, v in CONTROLLERS.items() if v is controller), None)
+
+
 def resolve_controller(controller: str | Controller) -> Controller:
     """A :class:`Controller` given itself or a built-in name."""
     if isinstance(controller, Controller):

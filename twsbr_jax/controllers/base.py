@@ -17,13 +17,9 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple, Protocol
 
-import jax
-
 from ..params import Coefficients
-from ..plant import RobotState
+from ..plant import RobotState, Scalar
 
-#: A scalar for one robot, ``(N,)`` for a batch of ``N``.
-Scalar = jax.Array
 #: A controller's gains: a pytree of arrays (per robot; a batch adds a leading axis to every leaf).
 Gains = Any
 #: A controller's internal state: a pytree of arrays (``()`` for a static controller).

@@ -1,0 +1,235 @@
+"""The uncertainty axes of sweeps and tuning (docs/model.md §12): physical parameters, initial
+conditions, actuators, sensors and delay, each an AXIS over the samples.
+
+Each axis has a spec: the result column that records its value per sample, where the value goes
+(a ``PlantParams`` field, a ``Scenario`` field, a ``Hardware`` field or one channel of the
+sensors' noise, bias or quantum), the range of meaningful values and whether it needs the
+hardware model. The values are checked here, on the host, before anything is compiled.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from . import _validate as validate
+from .axes import Axis, parse_axis
+from .hardware import CHANNEL_UNITS, CHANNELS, delay_capacity, noise_keys
+from .params import PlantParams
+
+#: Result column of each physical parameter.
+PARAM_COLUMNS = {"Mp": "Mp_kg", "Mw": "Mw_kg", "R": "R_m", "L": "L_m", "d": "d_m", "g": "g_m_s2"}
+#: The largest command delay a program may hold [periods].
+MAX_DELAY_STEPS = 1024
+
+
+class Spec(NamedTuple):
+    name: str  # as the user writes it: "R", "torque_limit", "sensor_noise theta", ...
+    column: str  # result column
+    target: tuple  # ("params", field) | ("scenario", field) | ("hardware", field) | (group, channel)
+    lower: float  # smallest meaningful value ...
+    strict: bool  # ... excluded (True) or allowed (False)
+    hardware: bool  # needs SimConfig.hardware
+    integer: bool = False
+
+
+def _param_spec(field: str) -> Spec:
+    # a wheel mass of 0 is a plant (massless wheels); a radius, track, height, gravity or body
+    # mass of 0 is not (eq. 7 divides by each)
+    return Spec(field, PARAM_COLUMNS[field], ("params", field), 0.0, field != "Mw", False)
+
+
+_SCALARS = {
+    "torque_limit": Spec("torque_limit", "torque_limit_Nm", ("hardware", "torque_limit"), 0.0, True, True),
+    "slew_limit": Spec("slew_limit", "slew_limit_Nm_per_s", ("hardware", "slew_limit"), 0.0, True, True),
+    "motor_tau": Spec("motor_tau", "motor_tau_s", ("hardware", "motor_tau"), 0.0, False, True),
+    "delay_steps": Spec("delay_steps", "delay_steps", ("hardware", "delay_steps"), 0.0, False, True, True),
+    "theta0": Spec("theta0", "theta0_rad", ("scenario", "theta0"), -math.inf, False, False),
+    "heading0": Spec("heading0", "heading0_rad", ("scenario", "heading0"), -math.inf, False, False),
+    "offset_x": Spec("offset_x", "offset_x_m", ("scenario", "offset_x"), -math.inf, False, False),
+    "offset_y": Spec("offset_y", "offset_y_m", ("scenario", "offset_y"), -math.inf, False, False),
+}
+#: Parameters of the built-in paths (reference.py): unit and range.
+_PATH_FIELDS = {"A": ("m", 0.0, True), "B": ("m", 0.0, True), "Omega": ("rad_s", -math.inf, False),
+                "radius": ("m", 0.0, True), "speed": ("m_s", 0.0, True),
+                "heading": ("rad", -math.inf, False)}
+_GROUPS = {"sensor_noise": ("noise", 0.0), "sensor_bias": ("bias", -math.inf),
+           "sensor_quantum": ("quantum", 0.0)}
+
+
+def _channel_spec(group: str, channel: str) -> Spec:
+    field, lower = _GROUPS[group]
+    return Spec(f"{group} {channel}", f"{field}_{channel}_{CHANNEL_UNITS[channel]}",
+                (field, channel), lower, False, True)
+
+
+def _parse(spec: Spec, text) -> Axis:
+    ax = parse_axis(spec.name, text)
+    if spec.integer and (ax.random or any(float(v) != int(v) for v in ax.grid())):
+        raise ValueError(f"{spec.name}: {ax.text()!r} must be a whole number of periods "
+                         "(a value or a grid of integers)")
+    if ax.kind != "normal":  # a normal axis is checked once drawn (check_drawn)
+        _check_lower(spec, np.asarray([ax.a if ax.kind == "value" else min(ax.a, ax.b)]), ax.text())
+    if spec.integer and max(ax.grid()) > MAX_DELAY_STEPS:
+        raise ValueError(f"{spec.name}: {ax.text()!r} is beyond the maximum of {MAX_DELAY_STEPS} "
+                         "periods")
+    return ax
+
+
+def _check_lower(spec: Spec, values: np.ndarray, text: str) -> None:
+    bad = values <= spec.lower if spec.strict else values < spec.lower
+    if np.any(bad):
+        rel = ">" if spec.strict else ">="
+        raise ValueError(f"{spec.name}: {text!r} gives {int(np.sum(bad))} value(s) not {rel} "
+                         f"{spec.lower:g}")
+
+
+def _named(what: str, mapping, allowed) -> dict:
+    mapping = dict(mapping or {})
+    unknown = sorted(set(mapping) - set(allowed))
+    if unknown:
+        raise ValueError(f"unknown {what} {', '.join(unknown)}; choose from {', '.join(allowed)}")
+    return mapping
+
+
+def parse_axes(*, params=None, reference=None, reference_params=None, torque_limit=None,
+               slew_limit=None, motor_tau=None, delay_steps=None, theta0=None, heading0=None,
+               offset_x=None, offset_y=None,
+               sensor_noise=None, sensor_bias=None, sensor_quantum=None) -> list[tuple[Spec, Axis]]:
+    """The given uncertainty axes, parsed and range-checked, in a fixed order (the result
+    columns' order). ``params`` maps ``PlantParams`` fields except ``Mp`` (the sweeps' own ``mp``
+    axis) to AXIS strings; ``reference_params`` the fields of the path ``reference`` (a path
+    object of ``reference.py``); the sensor groups map channels to AXIS strings."""
+    out = []
+    if reference_params:
+        waypoints = not hasattr(reference, "_fields") or "t" in reference._fields
+        fields = [] if waypoints else list(reference._fields)
+        what = f"parameter of the {type(reference).__name__} reference"
+        for field, text in _named(what, reference_params, fields).items():
+            unit, lower, strict = _PATH_FIELDS[field]
+            spec = Spec(f"reference {field}", f"ref_{field}_{unit}", ("trajectory", field), lower,
+                        strict, False)
+            out.append((spec, _parse(spec, text)))
+    fields = [f for f in PlantParams._fields if f != "Mp"]
+    for field, text in _named("parameter", params, fields).items():
+        spec = _param_spec(field)
+        out.append((spec, _parse(spec, text)))
+    scalars = dict(torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
+                   delay_steps=delay_steps, theta0=theta0, heading0=heading0, offset_x=offset_x,
+                   offset_y=offset_y)
+    for key, text in scalars.items():
+        if text is not None:
+            out.append((_SCALARS[key], _parse(_SCALARS[key], text)))
+    for group, mapping in (("sensor_noise", sensor_noise), ("sensor_bias", sensor_bias),
+                           ("sensor_quantum", sensor_quantum)):
+        for ch, text in _named(f"{group.replace('_', ' ')} channel", mapping, CHANNELS).items():
+            spec = _channel_spec(group, ch)
+            out.append((spec, _parse(spec, text)))
+    return out
+
+
+def parse_model(model) -> PlantParams:
+    """The controllers' nominal model: Table 1 with ``model``'s values (``{"Mp": 5.0}``)."""
+    values = _named("model parameter", model, PlantParams._fields)
+    out = {}
+    for field, v in values.items():
+        x = validate.finite(f"model {field}", v)
+        spec = _param_spec(field)
+        _check_lower(spec._replace(name=f"model {field}"), np.asarray([x]), str(v))
+        out[field] = x
+    return PlantParams()._replace(**out)
+
+
+def check_drawn(axes: list[tuple[Spec, Axis]], table: pd.DataFrame) -> None:
+    """Range checks of the drawn values (a normal axis can draw a negative standard deviation)."""
+    for spec, ax in axes:
+        if ax.random:
+            _check_lower(spec, table[spec.column].to_numpy(), ax.text())
+
+
+def needs_noise_replicates(axes) -> bool:
+    """Sensor noise makes every sample a realisation: ``samples`` then replicates grid points."""
+    return any(spec.target[0] == "noise" for spec, _ in axes)
+
+
+def program_settings(axes, table: pd.DataFrame) -> tuple[bool, int]:
+    """``(SimConfig.hardware, SimConfig.max_delay)`` for a sweep with these axes."""
+    hardware = any(spec.hardware for spec, _ in axes)
+    delay = max((int(table[spec.column].max()) for spec, _ in axes if spec.integer), default=0)
+    return hardware, delay_capacity(delay)
+
+
+def apply_rows(axes, rows: pd.DataFrame, params: PlantParams, scenario, dtype, seed: int):
+    """``(params, scenario)`` batched over ``rows`` with each axis's column in its place, and
+    the sensor-noise key of each sample (from its ``sample`` index and ``seed``)."""
+    hw = scenario.hardware
+    groups = {"noise": hw.noise, "bias": hw.bias, "quantum": hw.quantum}
+    for spec, _ in axes:
+        kind, field = spec.target
+        v = jnp.asarray(rows[spec.column].to_numpy(), dtype)
+        if kind == "params":
+            params = params._replace(**{field: v})
+        elif kind == "scenario":
+            scenario = scenario._replace(**{field: v})
+        elif kind == "trajectory":
+            scenario = scenario._replace(trajectory=scenario.trajectory._replace(**{field: v}))
+        elif kind == "hardware":
+            hw = hw._replace(**{field: v})
+        else:
+            groups[kind] = groups[kind]._replace(**{field: v})
+    if any(spec.target[0] == "noise" for spec, _ in axes):
+        hw = hw._replace(noise_key=jnp.asarray(noise_keys(seed, rows["sample"].to_numpy())))
+    hw = hw._replace(noise=groups["noise"], bias=groups["bias"], quantum=groups["quantum"])
+    return params, scenario._replace(hardware=hw)
+
+
+def fingerprint(axes, model: PlantParams) -> dict:
+    return {"axes": {spec.column: ax.text() for spec, ax in axes},
+            "model": {k: float(v) for k, v in model._asdict().items()}}
+
+
+def fixed_values(axes, scenario, plant_params: PlantParams | None = None):
+    """``(plant_params, scenario)`` with each axis's single value in its place, for runs that
+    are not sweeps (``twsbr paper``): every axis must be a VALUE, not a grid or a distribution."""
+    plant_params = PlantParams() if plant_params is None else plant_params
+    hw = scenario.hardware
+    groups = {"noise": hw.noise, "bias": hw.bias, "quantum": hw.quantum}
+    for spec, ax in axes:
+        if ax.kind != "value":
+            raise ValueError(f"{spec.name}: give one value here, not {ax.text()!r}")
+        kind, field = spec.target
+        if kind == "params":
+            plant_params = plant_params._replace(**{field: ax.a})
+        elif kind == "scenario":
+            scenario = scenario._replace(**{field: ax.a})
+        elif kind == "trajectory":
+            scenario = scenario._replace(trajectory=scenario.trajectory._replace(**{field: ax.a}))
+        elif kind == "hardware":
+            hw = hw._replace(**{field: ax.a})
+        else:
+            groups[kind] = groups[kind]._replace(**{field: ax.a})
+    hw = hw._replace(noise=groups["noise"], bias=groups["bias"], quantum=groups["quantum"])
+    return plant_params, scenario._replace(hardware=hw)
+
+
+def resolve_reference(reference):
+    """``(path, fingerprint text)`` of a ``reference`` argument: a path object, a built-in
+    name or a waypoint ``FILE.csv`` (its fingerprint includes the file's SHA-256)."""
+    import hashlib
+    import pathlib
+
+    from .reference import Figure8, path_from_name
+
+    if reference is None:
+        return Figure8(), "figure8"
+    if hasattr(reference, "_fields"):
+        return reference, type(reference).__name__
+    path = path_from_name(reference)
+    text = str(reference)
+    if text.endswith(".csv"):
+        text += " sha256=" + hashlib.sha256(pathlib.Path(text).read_bytes()).hexdigest()
+    return path, text

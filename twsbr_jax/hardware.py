@@ -1,0 +1,142 @@
+"""Real hardware around the controllers (docs/model.md §12): sensors, delay, actuators.
+
+The paper's robot has perfect sensors, no delay and unlimited motor torque. Here what the
+controllers see is a measurement (bias, white Gaussian noise and quantisation per channel, §12.2),
+their command reaches the motors ``D`` periods late (§12.3), and each wheel's torque is slew-rate
+limited, lagged and saturated (§12.4). Every value is a traced leaf of :class:`Hardware`, so a
+sweep over any of them never recompiles; the closed loop runs these functions only when the
+static ``SimConfig.hardware`` is on (``rollout.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .plant import RobotState
+
+#: The measured channels, in the order of the noise vector (docs/model.md §12.2), with the unit
+#: that names them in result columns (``noise_theta_rad``, ``quantum_s_m``, ...).
+CHANNEL_UNITS = {"theta": "rad", "theta_dot": "rad_s", "v": "m_s", "s": "m", "phi": "rad",
+                 "phi_dot": "rad_s", "X": "m", "Y": "m"}
+CHANNELS = tuple(CHANNEL_UNITS)
+
+#: Folded into a sweep's seed to make the sensor-noise stream (apart from the axes' draws).
+NOISE_STREAM = 24158
+
+
+class Channels(NamedTuple):
+    """One value per measured channel (a standard deviation, a bias or a quantum), in its SI unit."""
+
+    theta: float = 0.0  # [rad]
+    theta_dot: float = 0.0  # [rad/s]
+    v: float = 0.0  # [m/s]
+    s: float = 0.0  # [m]
+    phi: float = 0.0  # [rad]
+    phi_dot: float = 0.0  # [rad/s]
+    X: float = 0.0  # [m]
+    Y: float = 0.0  # [m]
+
+
+class Hardware(NamedTuple):
+    """Sensors, delay and actuators of one robot; the defaults are the paper's ideal hardware."""
+
+    torque_limit: float = math.inf  # per-wheel limit C_max on |C_l|, |C_r| [N m]
+    slew_limit: float = math.inf  # on the rate of each motor torque [N m/s]
+    motor_tau: float = 0.0  # time constant of each motor's first-order lag [s] (0: none)
+    delay_steps: float = 0.0  # command delay D [periods], an integer (traced as a float)
+    noise: Channels = Channels()  # standard deviation of the white noise per channel
+    bias: Channels = Channels()  # constant offset per channel
+    quantum: Channels = Channels()  # rounding step per channel (0: none)
+    noise_key: np.ndarray = np.zeros(2, np.uint32)  # the sample's key K_i (raw uint32 PRNG key)
+
+
+def noise_keys(seed: int, samples) -> np.ndarray:
+    """``K_i = fold_in(fold_in(PRNGKey(seed), NOISE_STREAM), i)`` for each sample index ``i``:
+    ``(n, 2)`` uint32, the same whatever chunk or device computes the sample."""
+    base = jax.random.fold_in(jax.random.PRNGKey(seed), NOISE_STREAM)
+    idx = jnp.asarray(np.asarray(samples, np.uint32))
+    return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(idx), np.uint32)
+
+
+def measure(state: RobotState, hw: Hardware, k) -> RobotState:
+    """The measurement at period ``k`` (docs/model.md §12.2): ``Q(x + b + sigma n_k)`` per
+    channel, ``n_k`` drawn from the sample's key folded with ``k``."""
+    dtype = jnp.result_type(state.theta)
+    n = jax.random.normal(jax.random.fold_in(hw.noise_key, k), (len(CHANNELS),), dtype)
+    out = {}
+    for i, ch in enumerate(CHANNELS):
+        y = getattr(state, ch) + getattr(hw.bias, ch) + getattr(hw.noise, ch) * n[i]
+        q = getattr(hw.quantum, ch)
+        safe_q = jnp.where(q > 0, q, 1.0)
+        out[ch] = jnp.where(q > 0, safe_q * jnp.round(y / safe_q), y)
+    return RobotState(**out)
+
+
+class MotorState(NamedTuple):
+    """What the actuators remember between periods."""
+
+    tau_l: jax.Array  # left motor torque of the last period [N m]
+    tau_r: jax.Array  # right motor torque [N m]
+    past: jax.Array  # (max_delay, 2): the commands (C_theta, C_phi) of the last periods, newest first
+
+
+def motor_state(max_delay: int, dtype) -> MotorState:
+    z = jnp.zeros((), dtype)
+    return MotorState(z, z, jnp.zeros((max_delay, 2), dtype))
+
+
+def delayed(hw: Hardware, m: MotorState, c_theta, c_phi):
+    """The command applied this period: the one of ``D`` periods ago (zero before the first)."""
+    if m.past.shape[0] == 0:
+        return c_theta, c_phi
+    d = hw.delay_steps.astype(jnp.int32)
+    old = jnp.take(m.past, jnp.clip(d - 1, 0, m.past.shape[0] - 1), axis=0)
+    return jnp.where(d > 0, old[0], c_theta), jnp.where(d > 0, old[1], c_phi)
+
+
+def remember(m: MotorState, c_theta, c_phi) -> jax.Array:
+    """The delay line after this period: this period's command in front."""
+    if m.past.shape[0] == 0:
+        return m.past
+    return jnp.concatenate([jnp.stack([c_theta, c_phi])[None], m.past[:-1]])
+
+
+def actuate(hw: Hardware, m: MotorState, c_theta, c_phi, u_d, dt):
+    """docs/model.md §12.4: the motors' torques after slew limit and lag, and the wheel torques
+    ``(C_l, C_r)`` after the per-wheel limit, the disturbance included. Returns
+    ``(tau_l, tau_r, C_l, C_r, saturated)``."""
+
+    def motor(cmd, prev):
+        step = hw.slew_limit * dt
+        cmd = jnp.where(jnp.isinf(hw.slew_limit), cmd, prev + jnp.clip(cmd - prev, -step, step))
+        alpha = -jnp.expm1(-dt / jnp.where(hw.motor_tau > 0, hw.motor_tau, 1.0))
+        return jnp.where(hw.motor_tau > 0, prev + alpha * (cmd - prev), cmd)
+
+    tau_l = motor(0.5 * c_theta + 0.5 * c_phi, m.tau_l)
+    tau_r = motor(0.5 * c_theta - 0.5 * c_phi, m.tau_r)
+    pre_l, pre_r = tau_l + 0.5 * u_d, tau_r + 0.5 * u_d
+    lim = hw.torque_limit
+    saturated = (jnp.abs(pre_l) >= lim) | (jnp.abs(pre_r) >= lim)
+    return tau_l, tau_r, jnp.clip(pre_l, -lim, lim), jnp.clip(pre_r, -lim, lim), saturated
+
+
+def delay_capacity(max_steps: int) -> int:
+    """The static delay-line length of a program that must hold ``max_steps``: a power of two
+    (0 for none), so sweeps over different delays mostly share one compiled program."""
+    return 0 if max_steps <= 0 else 1 << (int(max_steps) - 1).bit_length()
+
+
+def program_settings(hw: Hardware) -> tuple[bool, int]:
+    """``(hardware, max_delay)`` of ``SimConfig`` for concrete (possibly batched) values ``hw``:
+    the hardware model is needed as soon as any value differs from the ideal default."""
+    ideal = Hardware()
+    leaves = jax.tree_util.tree_leaves(hw._replace(noise_key=ideal.noise_key))
+    defaults = jax.tree_util.tree_leaves(ideal)
+    needed = any(np.any(np.asarray(x) != np.asarray(d)) for x, d in zip(leaves, defaults))
+    delay = int(np.max(np.asarray(hw.delay_steps))) if needed else 0
+    return needed, delay_capacity(delay)

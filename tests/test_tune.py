@@ -136,3 +136,25 @@ def test_cli_errors_are_one_line_exit_2(bad, needle, tmp_path, capsys):
     assert rc == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twsbr: error:") and needle in lines[0]
+
+
+def test_tune_under_uncertainty_draws_every_axis_and_holds_out_seeds(tmp_path):
+    # noisy, saturated, delayed, parameter-uncertain training plants; the held-out plants come
+    # from eval_seed: other masses, other noise realisations
+    kw = dict(mp="uniform:3:10", samples=2, steps=2, lr=0.05, T=1.0, eval_T=0.5, eval_samples=3,
+              params={"R": "uniform:0.09:0.11"}, torque_limit="4", delay_steps="1",
+              sensor_noise={"theta": "0.002", "phi_dot": "0.01"}, sensor_bias={"theta": "0.005"},
+              progress=False)
+    r = tu.tune("smc", out=tmp_path, **kw)
+    assert np.all(np.isfinite(r.history["loss"]))
+    ev = r.evaluation
+    held = ev[ev["split"] == "heldout"]
+    assert {"R_m", "torque_limit_Nm", "delay_steps", "noise_theta_rad", "bias_theta_rad"} <= set(ev.columns)
+    assert held["R_m"].between(0.09, 0.11).all() and held["R_m"].nunique() == 3
+    doc = json.loads((tmp_path / "tuned_gains.json").read_text())
+    assert doc["uncertainty"]["axes"]["torque_limit_Nm"] == "4"
+    # the same tuning again is the same (noise from the seed); another seed is another draw
+    again = tu.tune("smc", evaluate=False, **kw)
+    np.testing.assert_array_equal(again.history["loss"], r.history["loss"])
+    other = tu.tune("smc", evaluate=False, seed=5, **kw)
+    assert other.history["loss"].iloc[0] != r.history["loss"].iloc[0]

@@ -34,7 +34,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import _sharding as sharding
 from ._sharding import local_devices, pad_batch, shard_batch
 from .controllers import get_controller
-from .hardware import Channels, Hardware, noise_keys
+from .hardware import Channels, Hardware, noise_keys, program_settings
 from .params import PlantParams
 from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
 
@@ -126,7 +126,8 @@ def prepare_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0
     ctrl = get_controller(controller)
     devices = local_devices() if devices is None else list(devices)
     k = len(devices)
-    config = make_config(T, dt, plant=plant, hardware=hardware, max_delay=1 if hardware else 0)
+    config = make_config(T, dt, plant=plant,
+                         **program_settings(BENCH_HARDWARE if hardware else Hardware()))
     mp = bench_mp(samples, dtype) if mp is None else np.asarray(mp)
     g, p, model, s = _batch(ctrl, samples, dtype, mp, hardware)
     g, p, s = (pad_batch(t, samples, k) for t in (g, p, s))

@@ -276,8 +276,7 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
     table.insert(2, "controller", name)
     table.insert(3, "gains", gains_name)
 
-    hardware, max_delay = uncertainty.program_settings(axes, table)
-    config = make_config(T, dt, plant=plant, hardware=hardware, max_delay=max_delay)
+    config = make_config(T, dt, plant=plant, **uncertainty.program_settings(axes, table))
     scenario = Scenario(trajectory=path, disturbance_start=dstart, disturbance_duration=ddur)
     fingerprint = {
         "version": __version__, "controller": name, "gains": gains_name,

@@ -156,11 +156,15 @@ def needs_noise_replicates(axes) -> bool:
     return any(spec.target[0] == "noise" for spec, _ in axes)
 
 
-def program_settings(axes, table: pd.DataFrame) -> tuple[bool, int]:
-    """``(SimConfig.hardware, SimConfig.max_delay)`` for a sweep with these axes."""
+def program_settings(axes, table: pd.DataFrame) -> dict:
+    """The ``SimConfig`` fields ``hardware, max_delay, noisy, quantised`` for a sweep with these
+    axes: static, so a sweep over other values of the same axes reuses its program."""
     hardware = any(spec.hardware for spec, _ in axes)
     delay = max((int(table[spec.column].max()) for spec, _ in axes if spec.integer), default=0)
-    return hardware, delay_capacity(delay)
+    return dict(hardware=hardware, max_delay=delay_capacity(delay),
+                noisy=tuple(ch for ch in CHANNELS if any(s.target == ("noise", ch) for s, _ in axes)),
+                quantised=tuple(ch for ch in CHANNELS
+                                if any(s.target == ("quantum", ch) for s, _ in axes)))
 
 
 def apply_rows(axes, rows: pd.DataFrame, params: PlantParams, scenario, dtype, seed: int):

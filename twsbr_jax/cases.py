@@ -64,9 +64,9 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=j
     base = PlantParams() if plant_params is None else plant_params
     model = PlantParams() if model is None else model
     extra_gains = extra_gains or {}
-    hardware, max_delay = program_settings(scenario.hardware)
-    config = make_config(T, dt, record_every=record_every, plant=plant, hardware=hardware,
-                         max_delay=max_delay)
+    settings = program_settings(scenario.hardware)
+    hardware = settings["hardware"]
+    config = make_config(T, dt, record_every=record_every, plant=plant, **settings)
     n = len(cases)
     params = cast_tree(_stack([base._replace(Mp=c.Mp) for c in cases]), dtype)
     scen = cast_tree(_stack([scenario._replace(disturbance=c.disturbance) for c in cases]), dtype)

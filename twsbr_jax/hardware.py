@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._fast.trig import sincos
 from .plant import RobotState
 
 #: The measured channels, in the order of the noise vector (docs/model.md §12.2), with the unit
@@ -63,17 +64,61 @@ def noise_keys(seed: int, samples) -> np.ndarray:
     return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(idx), np.uint32)
 
 
-def measure(state: RobotState, hw: Hardware, k) -> RobotState:
-    """The measurement at period ``k`` (docs/model.md §12.2): ``Q(x + b + sigma n_k)`` per
-    channel, ``n_k`` drawn from the sample's key folded with ``k``."""
-    dtype = jnp.result_type(state.theta)
-    n = jax.random.normal(jax.random.fold_in(hw.noise_key, k), (len(CHANNELS),), dtype)
+_U = np.uint32
+
+
+def _mix(x):
+    """A 32-bit integer hash with good avalanche (Wellons' ``lowbias32``): 7 operations."""
+    x = x ^ (x >> 16)
+    x = x * _U(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * _U(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def _c(x: int):
+    return _U(x & 0xFFFFFFFF)
+
+
+def standard_normals(key, k, channels=CHANNELS) -> dict:
+    """Independent N(0, 1) draws for period ``k`` of the sample with key ``key`` (uint32 (2,)),
+    float32, one per channel of ``channels`` (docs/model.md §12.2): a counter-based integer hash
+    of (key, k, j) gives uniforms in (0, 1] with 24 bits, Box-Muller turns the pair
+    (U_2i, U_2i+1) into the normals of channels 2i and 2i+1 (tails end at 5.8 sigma). A
+    channel's draw does not depend on which other channels are drawn; the numbers are the same
+    in float32 and float64 runs. As statistically sound as a simulation needs and much cheaper
+    inside the step than ``jax.random.normal`` (benchmarks/README.md)."""
+    base = _mix(key[0] ^ _mix(key[1] + _c(0x9E3779B9) * jnp.asarray(k).astype(_U)))
+
+    def uniform(j):
+        return ((_mix(base + _c(0x632BE5AB * (j + 1))) >> 8).astype(jnp.float32) + 1.0) \
+            * np.float32(2.0 ** -24)
+
     out = {}
-    for i, ch in enumerate(CHANNELS):
-        y = getattr(state, ch) + getattr(hw.bias, ch) + getattr(hw.noise, ch) * n[i]
-        q = getattr(hw.quantum, ch)
-        safe_q = jnp.where(q > 0, q, 1.0)
-        out[ch] = jnp.where(q > 0, safe_q * jnp.round(y / safe_q), y)
+    for i in sorted({CHANNELS.index(ch) // 2 for ch in channels}):
+        r = jnp.sqrt(np.float32(-2.0) * jnp.log(uniform(2 * i)))
+        s, c = sincos(np.float32(2.0 * math.pi) * uniform(2 * i + 1))
+        out[CHANNELS[2 * i]], out[CHANNELS[2 * i + 1]] = r * c, r * s
+    return {ch: out[ch] for ch in channels}
+
+
+def measure(state: RobotState, hw: Hardware, k, noisy=CHANNELS, quantised=CHANNELS) -> RobotState:
+    """The measurement at period ``k`` (docs/model.md §12.2): ``Q(x + b + sigma n_k)`` per
+    channel, ``n_k`` from :func:`standard_normals` of the sample's key and ``k``. ``noisy``,
+    ``quantised``: the channels that may have noise or a quantum (static; the others' are zero),
+    so a program draws and rounds only what its sweep varies."""
+    dtype = jnp.result_type(state.theta)
+    n = standard_normals(hw.noise_key, k, noisy)
+    out = {}
+    for ch in CHANNELS:
+        y = getattr(state, ch) + getattr(hw.bias, ch)
+        if ch in n:
+            y = y + getattr(hw.noise, ch) * n[ch].astype(dtype)
+        if ch in quantised:
+            q = getattr(hw.quantum, ch)
+            safe_q = jnp.where(q > 0, q, 1.0)
+            y = jnp.where(q > 0, safe_q * jnp.round(y / safe_q), y)
+        out[ch] = y
     return RobotState(**out)
 
 
@@ -95,7 +140,14 @@ def delayed(hw: Hardware, m: MotorState, c_theta, c_phi):
     if m.past.shape[0] == 0:
         return c_theta, c_phi
     d = hw.delay_steps.astype(jnp.int32)
-    old = jnp.take(m.past, jnp.clip(d - 1, 0, m.past.shape[0] - 1), axis=0)
+    cap = m.past.shape[0]
+    if cap <= 8:  # a chain of selects vectorises under vmap; a per-sample gather does not
+        old_t, old_p = c_theta, c_phi
+        for j in range(cap):
+            old_t = jnp.where(d == j + 1, m.past[j, 0], old_t)
+            old_p = jnp.where(d == j + 1, m.past[j, 1], old_p)
+        return old_t, old_p
+    old = jnp.take(m.past, jnp.clip(d - 1, 0, cap - 1), axis=0)
     return jnp.where(d > 0, old[0], c_theta), jnp.where(d > 0, old[1], c_phi)
 
 
@@ -131,12 +183,17 @@ def delay_capacity(max_steps: int) -> int:
     return 0 if max_steps <= 0 else 1 << (int(max_steps) - 1).bit_length()
 
 
-def program_settings(hw: Hardware) -> tuple[bool, int]:
-    """``(hardware, max_delay)`` of ``SimConfig`` for concrete (possibly batched) values ``hw``:
-    the hardware model is needed as soon as any value differs from the ideal default."""
+def program_settings(hw: Hardware) -> dict:
+    """The ``SimConfig`` fields (``hardware, max_delay, noisy, quantised``) for concrete
+    (possibly batched) values ``hw``: the hardware model is needed as soon as any value differs
+    from the ideal default; only channels with some noise or quantum draw or round."""
     ideal = Hardware()
     leaves = jax.tree_util.tree_leaves(hw._replace(noise_key=ideal.noise_key))
     defaults = jax.tree_util.tree_leaves(ideal)
     needed = any(np.any(np.asarray(x) != np.asarray(d)) for x, d in zip(leaves, defaults))
-    delay = int(np.max(np.asarray(hw.delay_steps))) if needed else 0
-    return needed, delay_capacity(delay)
+    if not needed:
+        return dict(hardware=False, max_delay=0, noisy=(), quantised=())
+    return dict(hardware=True, max_delay=delay_capacity(int(np.max(np.asarray(hw.delay_steps)))),
+                noisy=tuple(ch for ch in CHANNELS if np.any(np.asarray(getattr(hw.noise, ch)) != 0)),
+                quantised=tuple(ch for ch in CHANNELS
+                                if np.any(np.asarray(getattr(hw.quantum, ch)) != 0)))

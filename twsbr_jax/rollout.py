@@ -69,6 +69,8 @@ class SimConfig(NamedTuple):
     # so a gradient through n steps stores n / checkpoint_every carries instead of n
     hardware: bool = False  # run the sensor, delay and actuator model (docs/model.md §12)
     max_delay: int = 0  # the largest command delay the program holds [periods]
+    noisy: tuple = ()  # the measured channels with sensor noise (the others have none)
+    quantised: tuple = ()  # the measured channels with a quantum
 
 
 def make_config(T: float = 150.0, dt: float = 1e-3, **kw) -> SimConfig:
@@ -118,6 +120,8 @@ class Loop(NamedTuple):
     dtype: Any
     hardware: bool  # SimConfig.hardware
     max_delay: int
+    noisy: tuple  # SimConfig.noisy
+    quantised: tuple  # SimConfig.quantised
 
 
 def _where(cond, a, b):
@@ -177,7 +181,7 @@ def make_loop(controller: Controller, config: SimConfig, gains: Gains, params: P
     return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), scenario,
                 plant_stepper(config.plant, dt), dt, k_start,
                 k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
-                config.max_delay)
+                config.max_delay, config.noisy, config.quantised)
 
 
 def initial_carry(loop: Loop) -> LoopCarry:
@@ -188,7 +192,8 @@ def initial_carry(loop: Loop) -> LoopCarry:
     k0 = jnp.zeros((), jnp.int32)
     # the reference's start heading: equal to state0.phi unless there is a heading error
     phi_d0 = jnp.asarray(start_heading(loop.scenario.trajectory), dtype)
-    seen = measure(state0, loop.scenario.hardware, k0) if loop.hardware else state0
+    seen = (measure(state0, loop.scenario.hardware, k0, loop.noisy, loop.quantised)
+            if loop.hardware else state0)
     obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0)
     return LoopCarry(
         k=k0, state=state0,
@@ -252,7 +257,7 @@ def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
     dtype, dt, scenario, hw = loop.dtype, loop.dt, loop.scenario, loop.scenario.hardware
     gains = loop.join_gains(loop.gain_parts)
     t = c.k.astype(dtype) * dt
-    seen = measure(c.state, hw, c.k)
+    seen = measure(c.state, hw, c.k, loop.noisy, loop.quantised)
     obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
@@ -332,9 +337,10 @@ def simulate_batch(controller: Controller, config: SimConfig, gains: Gains, para
     """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
     every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
 
-    ``scenario.hardware`` is read only when ``config.hardware`` is on (and delays only up to
-    ``config.max_delay``): set them with ``hardware.program_settings(scenario.hardware)``, as
-    :func:`simulate` and the sweeps do."""
+    ``scenario.hardware`` is read only when ``config.hardware`` is on (delays only up to
+    ``config.max_delay``, noise and quanta only on ``config.noisy`` and ``config.quantised``):
+    set them with ``hardware.program_settings(scenario.hardware)``, as :func:`simulate` and the
+    sweeps do."""
     f = functools.partial(rollout, controller, config)
     return jax.vmap(f, in_axes=(0, 0, None, 0))(gains, params, model, scenario)
 
@@ -389,10 +395,9 @@ def simulate(controller: Controller, gains: Gains = None, params: PlantParams | 
     params = PlantParams() if params is None else params
     model = PlantParams() if model is None else model
     scenario = Scenario() if scenario is None else scenario
-    hardware, max_delay = program_settings(scenario.hardware)
     record_every = validate.integer("record_every", record_every, minimum=0)
-    config = make_config(T, dt, record_every=record_every, plant=plant, hardware=hardware,
-                         max_delay=max_delay)
+    config = make_config(T, dt, record_every=record_every, plant=plant,
+                         **program_settings(scenario.hardware))
     one = lambda tree: broadcast_tree(tree, 1, dtype)
     m, tr = simulate_batch(controller, config, one(gains), one(params), cast_tree(model, dtype),
                            one(scenario))

@@ -218,9 +218,8 @@ def tune(controller: str | Controller = "smc", *,
         scenario = scenario._replace(trajectory=path)
     table = draw_table(mp_ax, ud_ax, axes, samples, jax.random.PRNGKey(seed))
     uncertainty.check_drawn(axes, table)
-    hardware, max_delay = uncertainty.program_settings(axes, table)
     config = make_config(T, dt, plant=plant, checkpoint_every=int(checkpoint_every),
-                         hardware=hardware, max_delay=max_delay)
+                         **uncertainty.program_settings(axes, table))
     plan = _Plan(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, axes, nominal,
                  path_text, table, samples, seed, steps, lr, schedule, clip, obj, weights, T, dt, dtype, plant,
                  grad, checkpoint_every, scenario, evaluate, eval_samples, eval_seed, eval_T,

@@ -39,8 +39,7 @@ def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: i
     mp_v, ud_v = table["Mp_kg"].to_numpy(), table["disturbance_Nm"].to_numpy()
     params, scen = batch_from_rows(table, Scenario() if scenario is None else scenario, dtype,
                                    axes, seed)
-    hardware, max_delay = uncertainty.program_settings(axes, table)
-    config = make_config(T, dt, plant=plant, hardware=hardware, max_delay=max_delay)
+    config = make_config(T, dt, plant=plant, **uncertainty.program_settings(axes, table))
     model = cast_tree(PlantParams() if nominal is None else nominal, dtype)
     rows = []
     for name, g in gain_sets.items():

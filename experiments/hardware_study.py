@@ -90,7 +90,7 @@ def sweeps(out: pathlib.Path, T: float) -> dict:
         torque = dict(ENVELOPE, torque_limit="0.5:12:24")
         maps[("torque", label)] = tj.sweep(ctrl, gains=gains, mp="0.5:100:24", samples=4,
                                            out=out / f"map_torque_{label}.csv", **torque, **common)
-        delay = dict(ENVELOPE, delay_steps="0:15:16")
+        delay = dict(ENVELOPE, delay_steps="0:60:16")  # 0 to 60 ms in steps of 4
         maps[("delay", label)] = tj.sweep(ctrl, gains=gains, mp="0.5:100:24", samples=4,
                                           out=out / f"map_delay_{label}.csv", **delay, **common)
     mass = pd.concat(frames, ignore_index=True)

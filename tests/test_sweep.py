@@ -51,6 +51,30 @@ def test_gain_sweep_changes_results_without_recompiling():
     assert a.rms_tracking_error_m.nunique() == 4 and b.rms_tracking_error_m.nunique() == 3
 
 
+def test_uncertainty_axes_change_results_without_recompiling():
+    # every new axis is traced: other values of the same axes reuse the same two programs
+    from twsbr_jax import _sweep as sweep_mod
+
+    def run(**values):
+        return tj.sweep("smc", mp="3", T=0.7, chunk=8, seed=3, **values)
+
+    first = dict(params={"R": "0.09", "d": "0.4:0.5:2"}, torque_limit="3:5:2", slew_limit="500",
+                 motor_tau="0.002", delay_steps="1", sensor_noise={"theta": "0.001"},
+                 sensor_bias={"theta": "0.01"}, sensor_quantum={"s": "0.001"}, theta0="0.02",
+                 heading0="0.1", offset_x="0.05", offset_y="-0.05")
+    second = dict(params={"R": "0.11", "d": "uniform:0.3:0.6"}, torque_limit="6", slew_limit="50:80:2",
+                  motor_tau="0", delay_steps="0:3:4", sensor_noise={"theta": "0.003"},
+                  sensor_bias={"theta": "-0.02"}, sensor_quantum={"s": "0.002"}, theta0="-0.05",
+                  heading0="0", offset_x="0", offset_y="0.1")
+    a = run(**first)
+    keys = set(sweep_mod._PROGRAMS)
+    b = run(**second, samples=2)
+    assert set(sweep_mod._PROGRAMS) == keys
+    new = [k for k in keys if k[2].hardware and k[2].n_steps == 700]
+    assert len(new) == 2 and all(sweep_mod._PROGRAMS[k]._cache_size() == 1 for k in new)
+    assert len(a) == 4 and len(b) == 2 * 2 * 4 and b["rms_tracking_error_m"].nunique() == len(b)
+
+
 def test_sharded_equals_one_device():
     kw = dict(mp="uniform:1:80", samples=10, seed=1, T=2.0, chunk=6)
     one = tj.sweep("smc", devices=1, **kw)

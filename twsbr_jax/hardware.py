@@ -80,6 +80,29 @@ def _c(x: int):
     return _U(x & 0xFFFFFFFF)
 
 
+# Cephes logf on [sqrt(1/2) - 1, sqrt(2) - 1] (float32)
+_LOG32 = (7.0376836292e-2, -1.1514610310e-1, 1.1676998740e-1, -1.2420140846e-1, 1.4249322787e-1,
+          -1.6668057665e-1, 2.0000714765e-1, -2.4999993993e-1, 3.3333331174e-1)
+
+
+def _log32(u):
+    """``log(u)`` for float32 ``u > 0`` (normal), in plain arithmetic (Cephes ``logf``, within
+    a few ulp): the same bits whatever XLA's vector width, unlike ``jnp.log``, whose scalar and
+    vector lowerings differ in the last bits (a batch of one sample would draw other noise)."""
+    bits = jax.lax.bitcast_convert_type(u, jnp.int32)
+    e = ((bits >> 23) - 126).astype(jnp.float32)
+    m = jax.lax.bitcast_convert_type((bits & 0x007FFFFF) | 0x3F000000, jnp.float32)  # [0.5, 1)
+    small = m < np.float32(0.70710677)
+    e = jnp.where(small, e - 1.0, e)
+    x = jnp.where(small, m + m, m) - 1.0
+    z = x * x
+    p = np.float32(_LOG32[0])
+    for c in _LOG32[1:]:
+        p = p * x + np.float32(c)
+    y = x * z * p + np.float32(-2.12194440e-4) * e - 0.5 * z
+    return (x + y) + np.float32(0.693359375) * e
+
+
 def standard_normals(key, k, channels=CHANNELS) -> dict:
     """Independent N(0, 1) draws for period ``k`` of the sample with key ``key`` (uint32 (2,)),
     float32, one per channel of ``channels`` (docs/model.md §12.2): a counter-based integer hash
@@ -96,7 +119,7 @@ def standard_normals(key, k, channels=CHANNELS) -> dict:
 
     out = {}
     for i in sorted({CHANNELS.index(ch) // 2 for ch in channels}):
-        r = jnp.sqrt(np.float32(-2.0) * jnp.log(uniform(2 * i)))
+        r = jnp.sqrt(np.float32(-2.0) * _log32(uniform(2 * i)))
         s, c = sincos(np.float32(2.0 * math.pi) * uniform(2 * i + 1))
         out[CHANNELS[2 * i]], out[CHANNELS[2 * i + 1]] = r * c, r * s
     return {ch: out[ch] for ch in channels}
@@ -178,9 +201,10 @@ def actuate(hw: Hardware, m: MotorState, c_theta, c_phi, u_d, dt):
 
 
 def delay_capacity(max_steps: int) -> int:
-    """The static delay-line length of a program that must hold ``max_steps``: a power of two
-    (0 for none), so sweeps over different delays mostly share one compiled program."""
-    return 0 if max_steps <= 0 else 1 << (int(max_steps) - 1).bit_length()
+    """The static delay-line length of a program that must hold ``max_steps``: 0 for none, else
+    a power of two of at least 4, so sweeps over different delays (up to 4 periods, 5 to 8, ...)
+    share one compiled program."""
+    return 0 if max_steps <= 0 else max(4, 1 << (int(max_steps) - 1).bit_length())
 
 
 def program_settings(hw: Hardware) -> dict:

@@ -96,7 +96,7 @@ def fall_probability_map(df: pd.DataFrame, x: str, y: str, title: str = "") -> F
     each grid cell that fell (several per cell when each is a noise realisation or a Monte-Carlo
     draw), on a fixed 0-1 scale, with the 50 % contour. A matplotlib ``Figure``."""
     p = df.pivot_table(index=y, columns=x, values="fell", aggfunc="mean").astype(float)
-    n = df.groupby([y, x]).size().min()
+    n = int(df.groupby([y, x]).size().min())
     fig = Figure(figsize=(8, 5.5))
     ax = fig.subplots()
     im = ax.pcolormesh(p.columns, p.index, p.to_numpy(), shading="nearest", cmap="magma_r",

@@ -13,6 +13,9 @@ and sets them against this machine's peak: cores x clock x vector lanes x 2 (FMA
 and the L2 bandwidth (64 bytes per cycle per core, the carry of a chunk lives in L2).
 
 Writes ``results/bench_hardware.json``. Run: ``python benchmarks/hardware_cost.py``.
+``--memory`` instead compiles the LQR batch (1,024 robots, float64) at T = 1, 10 and 100 s,
+ideal and with everything on, and writes XLA's buffer plan to ``results/bench_hardware_memory.json``
+(memory flat in T: the metrics are accumulated in the scan's carry).
 """
 
 from __future__ import annotations
@@ -45,7 +48,10 @@ def main(argv=None) -> None:
     ap.add_argument("--controllers", default="lqr,smc,pid")
     ap.add_argument("--dtypes", default="float32,float64")
     ap.add_argument("--out", default=str(HERE.parent / "results" / "bench_hardware.json"))
+    ap.add_argument("--memory", action="store_true", help="buffer sizes against T instead")
     args = ap.parse_args(argv)
+    if args.memory:
+        return memory(HERE.parent / "results" / "bench_hardware_memory.json")
 
     import jax
 
@@ -111,6 +117,31 @@ def main(argv=None) -> None:
            "l2_gbyte_per_s": l2 / 1e9 if l2 else None, "runs": runs}
     pathlib.Path(args.out).write_text(json.dumps(doc, indent=1) + "\n")
     print(f"wrote {args.out}", file=sys.stderr)
+
+
+def memory(path) -> None:
+    import jax
+
+    import twsbr_jax
+
+    twsbr_jax.configure_cpu(devices=1)
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from twsbr_jax import _bench as bench
+
+    rows = []
+    for hardware in (False, True):
+        for T in (1.0, 10.0, 100.0):
+            prep = bench.prepare_engine("lqr", 1024, T, 1e-3, jnp.float64, hardware=hardware)
+            m = prep.compiled.memory_analysis()
+            rows.append({"hardware": hardware, "T": T, "samples": 1024,
+                         "temp_MiB": m.temp_size_in_bytes / 2**20,
+                         "argument_MiB": m.argument_size_in_bytes / 2**20,
+                         "output_MiB": m.output_size_in_bytes / 2**20})
+            print(rows[-1], file=sys.stderr)
+    pathlib.Path(path).write_text(json.dumps({"method": __doc__, "rows": rows}, indent=1) + "\n")
+    print(f"wrote {path}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -153,7 +153,9 @@ def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtyp
     ``scheduled`` (LQR only): ``K`` designed per sample on its true plant (``twsbr_jax.design``),
     times ``k_scale`` where that is swept. ``model``: the controllers' nominal plant."""
     n = len(rows)
-    size = -(-chunk // len(devices)) * len(devices)
+    # at least two samples per device: XLA compiles a batch of one as a scalar program whose
+    # floating-point contractions differ, and a sample's bits would then depend on the chunking
+    size = max(-(-chunk // len(devices)), 2) * len(devices)
     params, scen = batch_from_rows(rows, scenario, dtype, axes, seed)
     g = _apply_gains(gains, names, rows, n, dtype)
     if scheduled:

@@ -1,0 +1,439 @@
+"""An independent NumPy float64 reference of the closed loop with the hardware and uncertainty
+model (docs/model.md §5, §8, §12), used by ``tests/test_hardware.py`` to check the engine.
+
+Written from ``docs/model.md`` alone, without importing ``twsbr_jax``. The one thing taken from
+JAX is the sample's noise key, because §12.2 defines it by ``jax.random``:
+``K_i = fold_in(fold_in(PRNGKey(seed), 24158), i)``; the draws ``n_k`` are §12.2's
+counter-based hash and float32 Box-Muller, written here in NumPy.
+
+What it simulates (a Python loop over the periods, NumPy arrays over a small batch of samples):
+
+* controllers: the LQR with Table 2's ``K`` (§6.1) and the SMC with Table 2's gains, ``sigma =
+  +1``, ``tanh(s / eps)`` with ``eps = 1`` (§6.2), whose internal model is eq. 7 at the ``model``
+  parameters (Table 1, ``Mp = 3 kg``, unless told otherwise);
+* plant: eq. 5 with eq. 7's coefficients from each sample's own ``R, L, d, g, Mp, Mw``, one
+  classical RK4 step per period computed stage by stage (not the engine's closed form), inputs
+  held;
+* reference: the figure-eight of §3 with analytic velocity and acceleration; kinematic law
+  eq. 9 and its exact time derivative by the chain rule written out by hand (§4), both on the
+  *measured* ``X, Y, phi, v, phi'`` (§12.2);
+* §12: per-sample parameters; initial tilt, heading error and tracked-point offset (§12.1);
+  sensor bias, white noise and quantisation on the 8 channels (§12.2); a delay of ``D`` periods
+  through a buffer, zero before the first command (§12.3); per-wheel slew limit, first-order lag,
+  and torque limit with the disturbance included (§12.4);
+* metrics of §8 plus ``saturated_fraction`` (§12.4); the fall at ``|theta| > theta_fall`` or on a
+  non-finite / out-of-bound step (§5), after which the sample is frozen and nothing accumulates.
+
+``hardware=False`` runs the plain loop of §5 (``C_theta + u_d`` straight into the plant), the
+path of the engine without any §12.2-12.4 option.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+# --- docs/model.md §1 (Table 1) --------------------------------------------------------------
+NOMINAL = {"R": 0.1, "L": 0.3, "d": 0.45, "g": 9.8, "Mp": 3.0, "Mw": 0.5}
+# --- §3 reference, §4 kinematic controller (Table 2) -----------------------------------------
+REF_A, REF_B, REF_W = 2.0, 1.0, 2.0 * math.pi / 75.0
+KIN = {"kx": 4.0, "ky": 4.0, "lx": 0.025, "ly": 0.025, "a": 0.45}
+# --- §6 controllers (Table 2 and the project's choices) --------------------------------------
+LQR_K = np.array([[-27.0, -51.0, -334.0, -23.0, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 0.0, 10.0, 1.0]])
+SMC_GAINS = {"c": (1.0, 10.0, 5.0), "eta": (3.5, 11.0, 1.0), "k_v": 50.0, "k_w": 1.0,
+             "eps": 1.0, "sigma": 1.0}
+# --- §12.2 sensor channels, in the order of the noise vector, and their column units ---------
+CHANNELS = ("theta", "theta_dot", "v", "s", "phi", "phi_dot", "X", "Y")
+UNITS = {"theta": "rad", "theta_dot": "rad_s", "v": "m_s", "s": "m", "phi": "rad",
+         "phi_dot": "rad_s", "X": "m", "Y": "m"}
+NOISE_SALT = 24158
+
+#: the metric columns this reference computes (§8 and §12.4)
+METRICS = ("rms_tracking_error_m", "max_abs_theta_deg", "fell", "fell_at_s", "iae_m_s",
+           "ise_m2_s", "rms_torque_Nm", "peak_torque_Nm", "rms_c_theta_Nm", "peak_c_theta_Nm",
+           "chattering_Nm_per_s", "final_tracking_error_m", "alive_s", "saturated_fraction")
+
+#: sweep column of each per-sample parameter (the API of ``tj.sweep``)
+PARAM_COLUMNS = {"R": "R_m", "L": "L_m", "d": "d_m", "g": "g_m_s2", "Mp": "Mp_kg", "Mw": "Mw_kg"}
+
+
+def channel_column(kind: str, ch: str) -> str:
+    """``noise_theta_dot_rad_s`` etc. (``kind`` in noise, bias, quantum)."""
+    return f"{kind}_{ch}_{UNITS[ch]}"
+
+
+def coefficients(R, L, d, g, Mp, Mw):
+    """Eq. 7 with its auxiliary Q and P (docs/model.md §2): (A23, A43, B2, B4, B6)."""
+    Q = Mp * (Mp + 6.0 * Mw) * d / (3.0 * (Mp + 1.5 * Mw) * R)
+    P = 1.0 / d + Mp / (Mp + 1.5 * Mw)
+    A23 = g * (1.0 - 4.0 * d * Mp / (3.0 * Q))
+    A43 = g * Mp / Q
+    B2 = 4.0 * d * P / (3.0 * Q) - 1.0 / (Mp * d)
+    B4 = -P / Q
+    B6 = 6.0 / ((9.0 * Mw + Mp) * R * L)
+    return A23, A43, B2, B4, B6
+
+
+def reference_point(t):
+    """Figure-eight at ``t``: position, velocity, acceleration (analytic)."""
+    w, w2 = REF_W, 2.0 * REF_W
+    s1, c1, s2, c2 = math.sin(w * t), math.cos(w * t), math.sin(w2 * t), math.cos(w2 * t)
+    return (REF_A * s1, REF_B * s2, REF_A * w * c1, REF_B * w2 * c2,
+            -REF_A * w * w * s1, -REF_B * w2 * w2 * s2)
+
+
+def noise_key(seed, i):
+    """``K_i = (K0, K1)``: ``fold_in(fold_in(PRNGKey(seed), 24158), i)`` as two uint32 words
+    (§12.2). The one thing taken from JAX."""
+    import jax
+
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(int(seed)), NOISE_SALT), int(i))
+    return np.asarray(jax.random.key_data(key), dtype=np.uint32).reshape(2)
+
+
+def _mix(x):
+    """§12.2's 32-bit hash on uint32 arrays (wrapping arithmetic)."""
+    x = x ^ (x >> np.uint32(16))
+    x = x * np.uint32(0x7FEB352D)
+    x = x ^ (x >> np.uint32(15))
+    x = x * np.uint32(0x846CA68B)
+    return x ^ (x >> np.uint32(16))
+
+
+def _f32(x):
+    return np.asarray(x, dtype=np.float64).astype(np.float32)
+
+
+def hash_normals(key, n_steps):
+    """``(n_steps, 8)`` float32 standard normals of §12.2 for one sample's key ``(K0, K1)``:
+    ``base = mix(K0 ^ mix(K1 + 0x9E3779B9 k))``, ``U_j = ((mix(base + 0x632BE5AB (j + 1)) >> 8)
+    + 1) 2^-24``, Box-Muller on the pairs ``(U_2i, U_2i+1)`` in float32. Each float32 operation
+    is rounded correctly here (evaluated in float64, which holds the products of two float32
+    exactly, and rounded once), so this differs from any float32 libm only by that libm's
+    error in ``log``, ``sin`` and ``cos`` (a few float32 ulps)."""
+    K0, K1 = np.uint32(key[0]), np.uint32(key[1])
+    k = np.arange(n_steps, dtype=np.uint32)
+    with np.errstate(over="ignore"):
+        base = _mix(K0 ^ _mix(K1 + np.uint32(0x9E3779B9) * k))
+        U = [((_mix(base + np.uint32(0x632BE5AB) * np.uint32(j + 1)) >> np.uint32(8))
+              .astype(np.float64) + 1.0) * 2.0 ** -24 for j in range(8)]  # exact in float32
+    two_pi = np.float64(np.float32(2.0 * math.pi))
+    out = np.empty((n_steps, 8), dtype=np.float32)
+    for i in range(4):
+        r = _f32(np.sqrt(np.float64(_f32(-2.0 * np.float64(_f32(np.log(U[2 * i])))))))
+        ang = np.float64(_f32(two_pi * U[2 * i + 1]))
+        out[:, 2 * i] = _f32(np.float64(r) * np.float64(_f32(np.cos(ang))))
+        out[:, 2 * i + 1] = _f32(np.float64(r) * np.float64(_f32(np.sin(ang))))
+    return out
+
+
+def noise_table(seed, samples, n_steps):
+    """``(N, n_steps, 8)`` standard normal draws ``n_k`` of §12.2 (float32 values, returned as
+    float64) for the sweep samples ``samples`` with seed(s) ``seed``."""
+    seeds = np.broadcast_to(np.asarray(seed, dtype=np.int64), np.shape(samples))
+    out = np.zeros((np.size(samples), n_steps, 8))
+    for j, (sd, i) in enumerate(zip(seeds, np.asarray(samples, dtype=np.int64))):
+        out[j] = hash_normals(noise_key(sd, i), n_steps)
+    return out
+
+
+def _per_sample(x, N, dtype=np.float64):
+    return np.array(np.broadcast_to(np.asarray(x, dtype=dtype), (N,)))
+
+
+def _channels(x, N):
+    """A per-channel option as ``(N, 8)``: None (zeros), a dict channel -> value or (N,) array,
+    or an array broadcastable to ``(N, 8)``."""
+    if x is None:
+        return np.zeros((N, 8))
+    if isinstance(x, dict):
+        unknown = set(x) - set(CHANNELS)
+        if unknown:
+            raise ValueError(f"unknown channels {sorted(unknown)}")
+        out = np.zeros((N, 8))
+        for j, ch in enumerate(CHANNELS):
+            if ch in x:
+                out[:, j] = _per_sample(x[ch], N)
+        return out
+    return np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), (N, 8)))
+
+
+def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=None, g=None,
+             Mw=None, model=None, T=5.0, dt=1e-3, disturbance_start=10.0,
+             disturbance_duration=1.0, theta_fall=math.pi / 2, divergence_bound=1e6,
+             hardware=True, torque_limit=math.inf, slew_limit=math.inf, motor_tau=0.0,
+             noise=None, bias=None, quantum=None, seed=0, sample=None, delay=0, theta0=0.0,
+             heading0=0.0, offset_x=0.0, offset_y=0.0):
+    """Simulate a batch of samples; returns a dict of ``(N,)`` arrays, one per :data:`METRICS`.
+
+    Every per-sample argument is a scalar or an ``(N,)`` array (``N`` from the largest).
+    ``noise``, ``bias``, ``quantum``: dict channel -> value(s) or an ``(N, 8)`` array in the order
+    of :data:`CHANNELS`; ``seed`` and ``sample`` (default ``0 .. N-1``) name each sample's noise
+    key. ``model``: dict overriding Table 1 for the SMC's internal model. ``hardware=False``: the
+    §5 loop (the §12.2-12.4 arguments must then be neutral).
+    """
+    if controller not in ("lqr", "smc"):
+        raise ValueError(controller)
+    per = dict(Mp=Mp, disturbance=disturbance, R=R, L=L, d=d, g=g, Mw=Mw,
+               torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
+               delay=delay, theta0=theta0, heading0=heading0, offset_x=offset_x,
+               offset_y=offset_y, seed=seed, sample=sample)
+    N = max([np.size(v) for v in per.values() if v is not None]
+            + [np.shape(np.asarray(x))[0] for x in (noise, bias, quantum)
+               if x is not None and not isinstance(x, dict) and np.ndim(x) == 2]
+            + [np.size(v) for x in (noise, bias, quantum) if isinstance(x, dict)
+               for v in x.values()])
+    P = {k: _per_sample(NOMINAL[k] if v is None else v, N)
+         for k, v in dict(R=R, L=L, d=d, g=g, Mp=Mp, Mw=Mw).items()}
+    A23, A43, B2, B4, B6 = coefficients(P["R"], P["L"], P["d"], P["g"], P["Mp"], P["Mw"])
+    mdl = dict(NOMINAL, **(model or {}))
+    mA23, mA43, mB2, mB4, mB6 = coefficients(*(float(mdl[k]) for k in ("R", "L", "d", "g", "Mp", "Mw")))
+    amp = _per_sample(disturbance, N)
+    Cmax = _per_sample(torque_limit, N)
+    S = _per_sample(slew_limit, N)
+    Tm = _per_sample(motor_tau, N)
+    D = _per_sample(delay, N, np.int64)
+    sig, b, q = _channels(noise, N), _channels(bias, N), _channels(quantum, N)
+    if not hardware and (np.any(np.isfinite(Cmax)) or np.any(np.isfinite(S)) or np.any(Tm != 0)
+                         or np.any(D != 0) or np.any(sig != 0) or np.any(b != 0)
+                         or np.any(q != 0)):
+        raise ValueError("hardware=False takes no §12.2-12.4 option")
+    if np.any(D < 0) or np.any(q < 0) or np.any(sig < 0) or np.any(Tm < 0):
+        raise ValueError("negative delay, quantum, noise or lag")
+
+    n = int(round(T / dt))
+    k_start = int(round(disturbance_start / dt))
+    k_stop = k_start + int(round(disturbance_duration / dt))
+    sample = np.arange(N) if sample is None else _per_sample(sample, N, np.int64)
+    noisy = hardware and np.any(sig != 0)
+    # (n, 8, N): period, channel, sample (skipped when every sigma is 0: x + b + 0 n = x + b)
+    nz = (np.ascontiguousarray(noise_table(_per_sample(seed, N, np.int64), sample, n)
+                               .transpose(1, 2, 0)) if noisy else None)
+    # channels whose bias / noise / quantum is zero for every sample skip that operation, which
+    # changes nothing (x + 0 = x; a zero quantum leaves the channel alone)
+    use_b, use_sig, use_q = (np.any(z != 0, axis=0) for z in (b, sig, q))
+    q_safe = np.where(q > 0, q, 1.0)
+
+    a, kx, ky, lx, ly = KIN["a"], KIN["kx"], KIN["ky"], KIN["lx"], KIN["ly"]
+    # --- initial state (§3, §12.1) ---
+    xd0, yd0, xdd0, ydd0, _, _ = reference_point(0.0)
+    phi0 = math.atan2(ydd0, xdd0)
+    th = _per_sample(theta0, N)
+    ph = phi0 + _per_sample(heading0, N)
+    X = xd0 + _per_sample(offset_x, N) - a * np.cos(ph)
+    Y = yd0 + _per_sample(offset_y, N) - a * np.sin(ph)
+    s, v, thd, phd = (np.zeros(N) for _ in range(4))
+    s_d, ph_d = np.zeros(N), np.full(N, phi0)
+    tau_l, tau_r = np.zeros(N), np.zeros(N)
+    hist = np.zeros((n, 2, N))  # the controllers' outputs, for the delay buffer (§12.3)
+    cols = np.arange(N)
+    K0, K1 = [float(x) for x in LQR_K[0]], [float(x) for x in LQR_K[1]]
+    step_max = S * dt
+    slew_off = np.isinf(S)  # S = inf skips the slew limit (m' = m)
+    any_lag, all_lag = bool(np.any(Tm > 0)), bool(np.all(Tm > 0))
+    with np.errstate(divide="ignore"):
+        lag = np.where(Tm > 0, -np.expm1(-dt / np.where(Tm > 0, Tm, 1.0)), 1.0)
+
+    # --- metric accumulators (§8) ---
+    count = np.zeros(N)
+    sum_e, sum_e2, last_e, max_th = (np.zeros(N) for _ in range(4))
+    sum_ct2, peak_ct, sum_w2, peak_w, tv_ct, prev_ct, n_sat = (np.zeros(N) for _ in range(7))
+    alive = np.ones(N, dtype=bool)
+    fell_at = np.full(N, np.nan)
+
+    def fin(x):
+        return np.where(np.abs(x) <= 1e30, x, 0.0)  # NaN -> 0 too
+
+    def f(st, U, Cp):
+        """Eq. 4-5: the derivative of the state rows (X, Y, s, v, th, thd, ph, phd), with
+        ``U = C_theta + u_d`` and ``Cp = C_phi`` held."""
+        out = np.empty_like(st)
+        out[0] = st[3] * np.cos(st[6])   # X' = v cos phi
+        out[1] = st[3] * np.sin(st[6])   # Y' = v sin phi
+        out[2] = st[3]                   # s' = v
+        out[3] = A23 * st[4] + B2 * U    # v' = A23 theta + B2 (C_theta + u_d)
+        out[4] = st[5]                   # theta' = theta_dot
+        out[5] = A43 * st[4] + B4 * U    # theta'' = A43 theta + B4 (C_theta + u_d)
+        out[6] = st[7]                   # phi' = phi_dot
+        out[7] = B6 * Cp                 # phi'' = B6 C_phi
+        return out
+
+    with np.errstate(all="ignore"):
+        for k in range(n):
+            if not alive.any():
+                break
+            t = k * dt
+            xd, yd, xdd, ydd, xddd, yddd = reference_point(t)
+            ud = np.where(k_start <= k < k_stop, amp, 0.0)
+            # (1) tracking error of the TRUE tracked point (metrics never see the measurement)
+            ex_t = xd - (X + a * np.cos(ph))
+            ey_t = yd - (Y + a * np.sin(ph))
+            e = np.sqrt(ex_t * ex_t + ey_t * ey_t)
+            # (§12.2) measurement y = Q(x + b + sigma n_k), channels in CHANNELS order
+            if hardware:
+                meas = []
+                for j, xj in enumerate((th, thd, v, s, ph, phd, X, Y)):
+                    yj = xj + b[:, j] if use_b[j] else xj
+                    if use_sig[j]:
+                        yj = yj + sig[:, j] * nz[k, j]
+                    if use_q[j]:
+                        yj = np.where(q[:, j] > 0, q[:, j] * np.round(yj / q_safe[:, j]), yj)
+                    meas.append(yj)
+                mth, mthd, mv, ms, mph, mphd, mX, mY = meas
+            else:
+                mth, mthd, mv, ms, mph, mphd, mX, mY = th, thd, v, s, ph, phd, X, Y
+            # (1) kinematic controller eq. 9 on the measurement, and its exact rate
+            cp, sp = np.cos(mph), np.sin(mph)
+            ex = xd - (mX + a * cp)
+            ey = yd - (mY + a * sp)
+            tx, ty = np.tanh(kx * ex / lx), np.tanh(ky * ey / ly)
+            ux = xdd + lx * tx
+            uy = ydd + ly * ty
+            vd = cp * ux + sp * uy
+            wd = (-sp * ux + cp * uy) / a
+            # (2) controller on the measurement
+            if controller == "lqr":
+                err = (ms - s_d, mv - vd, mth, mthd, mph - ph_d, mphd - wd)
+                Cth = -sum(K0[j] * err[j] for j in range(6))
+                Cph = -sum(K1[j] * err[j] for j in range(6))
+            else:
+                # d/dt along the motion: X' = v cos phi, Y' = v sin phi, phi' = phi_dot (measured)
+                dhx = mv * cp - a * sp * mphd
+                dhy = mv * sp + a * cp * mphd
+                dux = xddd + kx * (1.0 - tx * tx) * (xdd - dhx)
+                duy = yddd + ky * (1.0 - ty * ty) * (ydd - dhy)
+                vd_dot = cp * dux + sp * duy + mphd * (-sp * ux + cp * uy)
+                wd_dot = (-sp * dux + cp * duy - mphd * (cp * ux + sp * uy)) / a
+                (c1, c2, c3), (e1, e2, e3) = SMC_GAINS["c"], SMC_GAINS["eta"]
+                eps, sg = SMC_GAINS["eps"], SMC_GAINS["sigma"]
+                ev, ew = mv - vd, mphd - wd
+                s1 = c1 * (ms - s_d) + ev
+                s2 = c2 * mth + mthd
+                s3 = c3 * (mph - ph_d) + ew
+                tv1 = (vd_dot - c1 * ev - e1 * np.tanh(s1 / eps) - mA23 * mth) / mB2
+                tv2 = (-c2 * mthd - e2 * np.tanh(s2 / eps) - mA43 * mth) / mB4
+                tw = (wd_dot - c3 * ew - e3 * np.tanh(s3 / eps)) / mB6
+                Cth = SMC_GAINS["k_v"] * (tv2 + sg * tv1)
+                Cph = SMC_GAINS["k_w"] * tw
+            Cth, Cph = np.broadcast_to(Cth, (N,)), np.broadcast_to(Cph, (N,))
+            if hardware:
+                # (§12.3) delay buffer: the command of period k - D, zero before the first one
+                hist[k, 0], hist[k, 1] = Cth, Cph
+                j = k - D
+                have = j >= 0
+                jj = np.where(have, j, 0)
+                cth_cmd = np.where(have, hist[jj, 0, cols], 0.0)
+                cph_cmd = np.where(have, hist[jj, 1, cols], 0.0)
+                # (§12.4) per wheel: slew limit, first-order lag, torque limit incl. u_d
+                m_l = 0.5 * cth_cmd + 0.5 * cph_cmd
+                m_r = 0.5 * cth_cmd - 0.5 * cph_cmd
+                ml2 = np.where(slew_off, m_l,
+                               tau_l + np.minimum(np.maximum(m_l - tau_l, -step_max), step_max))
+                mr2 = np.where(slew_off, m_r,
+                               tau_r + np.minimum(np.maximum(m_r - tau_r, -step_max), step_max))
+                if any_lag:  # T_m = 0: tau_k = m'
+                    ntau_l = tau_l + lag * (ml2 - tau_l)
+                    ntau_r = tau_r + lag * (mr2 - tau_r)
+                    if not all_lag:
+                        ntau_l = np.where(Tm > 0, ntau_l, ml2)
+                        ntau_r = np.where(Tm > 0, ntau_r, mr2)
+                else:
+                    ntau_l, ntau_r = ml2, mr2
+                raw_l, raw_r = ntau_l + 0.5 * ud, ntau_r + 0.5 * ud
+                C_l = np.minimum(np.maximum(raw_l, -Cmax), Cmax)
+                C_r = np.minimum(np.maximum(raw_r, -Cmax), Cmax)
+                sat = (np.abs(raw_l) >= Cmax) | (np.abs(raw_r) >= Cmax)
+                U, Cp_in = C_l + C_r, C_l - C_r
+            else:
+                U, Cp_in = Cth + ud, Cph
+                C_l = 0.5 * U + 0.5 * Cph
+                C_r = 0.5 * U - 0.5 * Cph
+                sat = np.zeros(N, dtype=bool)
+                ntau_l, ntau_r = tau_l, tau_r
+            # (4) one classical RK4 step, stage by stage, inputs held
+            x0 = np.stack((X, Y, s, v, th, thd, ph, phd))
+            k1 = f(x0, U, Cp_in)
+            k2 = f(x0 + (0.5 * dt) * k1, U, Cp_in)
+            k3 = f(x0 + (0.5 * dt) * k2, U, Cp_in)
+            k4 = f(x0 + dt * k3, U, Cp_in)
+            x1 = x0 + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            # fall / divergence (§5): the new state and the torques (the controllers' output and,
+            # with the hardware model, the motor torques) finite and within the bound
+            ok = (np.all(np.abs(x1) <= divergence_bound, axis=0)
+                  & (np.abs(Cth) <= divergence_bound) & (np.abs(Cph) <= divergence_bound)
+                  & (np.abs(ntau_l) <= divergence_bound) & (np.abs(ntau_r) <= divergence_bound))
+            th1 = x1[4]
+            fall = alive & (~ok | (np.abs(th1) > theta_fall))
+            # metrics (§8) over the steps alive at their start, the fall step included
+            # (in-place ufuncs with where=alive: a frozen sample's accumulators stay as they are)
+            ct = fin(Cth)
+            cl, cr = fin(C_l), fin(C_r)
+            w = alive
+            np.add(count, 1.0, out=count, where=w)
+            np.add(sum_e, e, out=sum_e, where=w)
+            np.add(sum_e2, e * e, out=sum_e2, where=w)
+            np.copyto(last_e, e, where=w)
+            np.maximum(max_th, fin(np.abs(th1)), out=max_th, where=w)
+            np.add(sum_ct2, ct * ct, out=sum_ct2, where=w)
+            np.maximum(peak_ct, np.abs(ct), out=peak_ct, where=w)
+            np.add(sum_w2, cl * cl + cr * cr, out=sum_w2, where=w)
+            np.maximum(peak_w, np.maximum(np.abs(cl), np.abs(cr)), out=peak_w, where=w)
+            if k > 0:
+                np.add(tv_ct, np.abs(ct - prev_ct), out=tv_ct, where=w)
+            np.copyto(prev_ct, ct, where=w)
+            np.add(n_sat, 1.0, out=n_sat, where=w & sat)
+            # advance the samples that move; a fallen one keeps the step that crossed the
+            # threshold (if it was finite) and is frozen from then on
+            move = alive & ok
+            X, Y, s, v, th, thd, ph, phd = np.where(move, x1, x0)
+            s_d = np.where(move, s_d + vd * dt, s_d)
+            ph_d = np.where(move, ph_d + wd * dt, ph_d)
+            tau_l = np.where(move, ntau_l, tau_l)
+            tau_r = np.where(move, ntau_r, tau_r)
+            fell_at = np.where(fall, (k + 1) * dt, fell_at)
+            alive = alive & ~fall
+
+    nA = np.maximum(count, 1.0)
+    alive_s = count * dt
+    return {
+        "rms_tracking_error_m": np.sqrt(sum_e2 / nA),
+        "max_abs_theta_deg": np.degrees(max_th),
+        "fell": ~alive,
+        "fell_at_s": fell_at,
+        "iae_m_s": sum_e * dt,
+        "ise_m2_s": sum_e2 * dt,
+        "rms_torque_Nm": np.sqrt(sum_w2 / (2.0 * nA)),
+        "peak_torque_Nm": peak_w,
+        "rms_c_theta_Nm": np.sqrt(sum_ct2 / nA),
+        "peak_c_theta_Nm": peak_ct,
+        "chattering_Nm_per_s": tv_ct / np.maximum(alive_s, dt),
+        "final_tracking_error_m": last_e,
+        "alive_s": alive_s,
+        "saturated_fraction": n_sat / nA,
+    }
+
+
+def simulate_rows(df, controller="lqr", *, T, model=None, hardware=True, **kw):
+    """:func:`simulate` of the samples of a sweep table ``df`` (the rows ``tj.sweep`` returns):
+    every per-sample value is read from its column, so the reference does not depend on how the
+    sweep orders its table. A column that is absent means the option's default."""
+    def col(name, default):
+        return df[name].to_numpy() if name in df.columns else default
+
+    args = {k: col(c, None) for k, c in PARAM_COLUMNS.items()}
+    chan = {kind: {ch: df[channel_column(kind, ch)].to_numpy() for ch in CHANNELS
+                   if channel_column(kind, ch) in df.columns}
+            for kind in ("noise", "bias", "quantum")}
+    return simulate(
+        controller, **args, disturbance=col("disturbance_Nm", 0.0), model=model, T=T,
+        hardware=hardware,
+        torque_limit=col("torque_limit_Nm", math.inf),
+        slew_limit=col("slew_limit_Nm_per_s", math.inf),
+        motor_tau=col("motor_tau_s", 0.0),
+        noise=chan["noise"] or None, bias=chan["bias"] or None, quantum=chan["quantum"] or None,
+        seed=col("seed", 0), sample=col("sample", None),
+        delay=np.rint(col("delay_steps", 0)).astype(np.int64),
+        theta0=col("theta0_rad", 0.0), heading0=col("heading0_rad", 0.0),
+        offset_x=col("offset_x_m", 0.0), offset_y=col("offset_y_m", 0.0), **kw)

@@ -138,20 +138,19 @@ def summary(mass: pd.DataFrame, maps: dict) -> pd.DataFrame:
                      "masses_never_fell": f"{len(never)}/{len(p)}",
                      "mean_rms_tracking_error_survivors_m": float(d[~d.fell].rms_tracking_error_m.mean()),
                      "mean_saturated_fraction": float(d.saturated_fraction.mean())})
-    for (kind, label), d in maps.items():
-        if kind != "torque":
-            continue
-        p = d.groupby("torque_limit_Nm")["fell"].mean()
-        rows.append({"run": label, "setting": "torque map",
-                     "smallest_limit_never_fell_Nm": float(p[p == 0].index.min()) if (p == 0).any() else np.nan,
-                     "fall_probability": float(d.fell.mean()), "samples": len(d)})
-    for (kind, label), d in maps.items():
-        if kind != "delay":
-            continue
-        p = d.groupby("delay_steps")["fell"].mean()
-        rows.append({"run": label, "setting": "delay map",
-                     "largest_delay_never_fell": float(p[p == 0].index.max()) if (p == 0).any() else np.nan,
-                     "fall_probability": float(d.fell.mean()), "samples": len(d)})
+    # per map: the column, the summary's name and which end of the safe values it reports
+    kinds = {"torque": ("torque_limit_Nm", "smallest_limit_never_fell_Nm", min),
+             "delay": ("delay_steps", "largest_delay_never_fell", max)}
+    for kind in kinds:
+        col, name, end = kinds[kind]
+        for (k, label), d in maps.items():
+            if k != kind:
+                continue
+            p = d.groupby(col)["fell"].mean()
+            safe = p[p == 0].index
+            rows.append({"run": label, "setting": f"{kind} map",
+                         name: float(end(safe)) if len(safe) else np.nan,
+                         "fall_probability": float(d.fell.mean()), "samples": len(d)})
     return pd.DataFrame(rows)
 
 

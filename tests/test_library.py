@@ -161,8 +161,10 @@ def test_broadcast_tree_keeps_batched_leaves_given_a_template():
 
 def test_no_file_cites_anything_outside_the_repository():
     texts = [p for p in ROOT.rglob("*") if p.suffix in (".py", ".md", ".toml", ".sh", ".json")
-             and not {".venv", ".git", "build"} & set(p.parts) and p != pathlib.Path(__file__).resolve()]
+             and not {".venv", ".git", "build"} & set(p.parts)]
     assert (ROOT / "docs" / "model.md").is_file()
+    # the names of what a clone does not have, built so that this file does not contain them
+    outside = ("SPEC" + ".md", ".." + "/shared", "SPEC" + " section")
     bad = [str(p.relative_to(ROOT)) for p in texts
-           if any(s in p.read_text(errors="replace") for s in ("SPEC.md", "../shared", "SPEC section"))]
+           if any(s in p.read_text(errors="replace") for s in outside)]
     assert bad == []

@@ -224,6 +224,7 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
     """
     from ._store import ChunkStore
 
+    given = {k: v for k, v in locals().items() if k in uncertainty.KEYWORDS}  # the arguments
     ctrl = resolve_controller(controller)
     name = ctrl.name
     T, dt = validate.horizon(T, dt)
@@ -250,14 +251,7 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
         scheduled = gains == "scheduled"
     else:
         gains_name, base = _resolve_gains(ctrl, gains)
-    path, path_text = uncertainty.resolve_reference(reference)
-    axes = uncertainty.parse_axes(
-        params=params, reference=path, reference_params=reference_params,
-        torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
-        delay_steps=delay_steps, theta0=theta0, heading0=heading0, offset_x=offset_x,
-        offset_y=offset_y, sensor_noise=sensor_noise, sensor_bias=sensor_bias,
-        sensor_quantum=sensor_quantum)
-    nominal = uncertainty.parse_model(model)
+    path, path_text, axes, nominal = uncertainty.parse(**given)
     devs = local_devices(None if devices is None else validate.count("devices", devices))
     if out is not None:
         out = validate.writable_file(out)

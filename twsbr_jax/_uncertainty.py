@@ -167,28 +167,43 @@ def program_settings(axes, table: pd.DataFrame) -> dict:
                                 if any(s.target == ("quantum", ch) for s, _ in axes)))
 
 
+def _place(spec: Spec, value, params: PlantParams, scenario, groups: dict):
+    """``(params, scenario)`` with ``value`` where ``spec`` puts it; a sensor group's channel goes
+    into ``groups`` (noise, bias, quantum), put back by :func:`_with_groups`."""
+    kind, field = spec.target
+    if kind == "params":
+        return params._replace(**{field: value}), scenario
+    if kind == "scenario":
+        return params, scenario._replace(**{field: value})
+    if kind == "trajectory":
+        return params, scenario._replace(trajectory=scenario.trajectory._replace(**{field: value}))
+    if kind == "hardware":
+        return params, scenario._replace(hardware=scenario.hardware._replace(**{field: value}))
+    groups[kind] = groups[kind]._replace(**{field: value})
+    return params, scenario
+
+
+def _groups(scenario) -> dict:
+    hw = scenario.hardware
+    return {"noise": hw.noise, "bias": hw.bias, "quantum": hw.quantum}
+
+
+def _with_groups(scenario, groups: dict):
+    return scenario._replace(hardware=scenario.hardware._replace(**groups))
+
+
 def apply_rows(axes, rows: pd.DataFrame, params: PlantParams, scenario, dtype, seed: int):
     """``(params, scenario)`` batched over ``rows`` with each axis's column in its place, and
     the sensor-noise key of each sample (from its ``sample`` index and ``seed``)."""
-    hw = scenario.hardware
-    groups = {"noise": hw.noise, "bias": hw.bias, "quantum": hw.quantum}
+    groups = _groups(scenario)
     for spec, _ in axes:
-        kind, field = spec.target
         v = jnp.asarray(rows[spec.column].to_numpy(), dtype)
-        if kind == "params":
-            params = params._replace(**{field: v})
-        elif kind == "scenario":
-            scenario = scenario._replace(**{field: v})
-        elif kind == "trajectory":
-            scenario = scenario._replace(trajectory=scenario.trajectory._replace(**{field: v}))
-        elif kind == "hardware":
-            hw = hw._replace(**{field: v})
-        else:
-            groups[kind] = groups[kind]._replace(**{field: v})
+        params, scenario = _place(spec, v, params, scenario, groups)
+    scenario = _with_groups(scenario, groups)
     if any(spec.target[0] == "noise" for spec, _ in axes):
-        hw = hw._replace(noise_key=jnp.asarray(noise_keys(seed, rows["sample"].to_numpy())))
-    hw = hw._replace(noise=groups["noise"], bias=groups["bias"], quantum=groups["quantum"])
-    return params, scenario._replace(hardware=hw)
+        keys = jnp.asarray(noise_keys(seed, rows["sample"].to_numpy()))
+        scenario = scenario._replace(hardware=scenario.hardware._replace(noise_key=keys))
+    return params, scenario
 
 
 def fingerprint(axes, model: PlantParams) -> dict:
@@ -200,24 +215,12 @@ def fixed_values(axes, scenario, plant_params: PlantParams | None = None):
     """``(plant_params, scenario)`` with each axis's single value in its place, for runs that
     are not sweeps (``twsbr paper``): every axis must be a VALUE, not a grid or a distribution."""
     plant_params = PlantParams() if plant_params is None else plant_params
-    hw = scenario.hardware
-    groups = {"noise": hw.noise, "bias": hw.bias, "quantum": hw.quantum}
+    groups = _groups(scenario)
     for spec, ax in axes:
         if ax.kind != "value":
             raise ValueError(f"{spec.name}: give one value here, not {ax.text()!r}")
-        kind, field = spec.target
-        if kind == "params":
-            plant_params = plant_params._replace(**{field: ax.a})
-        elif kind == "scenario":
-            scenario = scenario._replace(**{field: ax.a})
-        elif kind == "trajectory":
-            scenario = scenario._replace(trajectory=scenario.trajectory._replace(**{field: ax.a}))
-        elif kind == "hardware":
-            hw = hw._replace(**{field: ax.a})
-        else:
-            groups[kind] = groups[kind]._replace(**{field: ax.a})
-    hw = hw._replace(noise=groups["noise"], bias=groups["bias"], quantum=groups["quantum"])
-    return plant_params, scenario._replace(hardware=hw)
+        plant_params, scenario = _place(spec, ax.a, plant_params, scenario, groups)
+    return plant_params, _with_groups(scenario, groups)
 
 
 def resolve_reference(reference):
@@ -237,3 +240,17 @@ def resolve_reference(reference):
     if text.endswith(".csv"):
         text += " sha256=" + hashlib.sha256(pathlib.Path(text).read_bytes()).hexdigest()
     return path, text
+
+
+#: The uncertainty keywords that ``sweep`` and ``tune`` take and pass on to :func:`parse`.
+KEYWORDS = ("params", "model", "reference", "reference_params", "torque_limit", "slew_limit",
+            "motor_tau", "delay_steps", "sensor_noise", "sensor_bias", "sensor_quantum", "theta0",
+            "heading0", "offset_x", "offset_y")
+
+
+def parse(model=None, reference=None, **axes):
+    """All uncertainty keywords (:data:`KEYWORDS`) checked at once: ``(path, path_text, axes,
+    nominal)`` -- the reference path and its fingerprint text, the parsed axes
+    (:func:`parse_axes`) and the controllers' nominal model (:func:`parse_model`)."""
+    path, path_text = resolve_reference(reference)
+    return path, path_text, parse_axes(reference=path, **axes), parse_model(model)

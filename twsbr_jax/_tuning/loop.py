@@ -177,6 +177,7 @@ def tune(controller: str | Controller = "smc", *,
     ``seed``), the held-out plants theirs from ``eval_seed``. The paper's five cases of the
     evaluation run on the ideal hardware with Table 1's other parameters.
     """
+    given = {k: v for k, v in locals().items() if k in uncertainty.KEYWORDS}  # the arguments
     ctrl = resolve_controller(controller)
     samples = validate.count("samples", samples)
     steps = validate.count("steps", steps)
@@ -200,14 +201,7 @@ def tune(controller: str | Controller = "smc", *,
         checkpoint_every = max(100, int(round(math.sqrt(n_steps)))) if grad == "reverse" else 0
     else:
         checkpoint_every = validate.integer("checkpoint_every", checkpoint_every, minimum=0)
-    path, path_text = uncertainty.resolve_reference(reference)
-    axes = uncertainty.parse_axes(
-        params=params, reference=path, reference_params=reference_params,
-        torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
-        delay_steps=delay_steps, theta0=theta0, heading0=heading0, offset_x=offset_x,
-        offset_y=offset_y, sensor_noise=sensor_noise, sensor_bias=sensor_bias,
-        sensor_quantum=sensor_quantum)
-    nominal = uncertainty.parse_model(model)
+    path, path_text, axes, nominal = uncertainty.parse(**given)
     init_name, init_gains = _resolve_initial(ctrl, initial)
     kind = builtin_name(ctrl)  # None for a user's controller: every field tunable
     fields = _fields(fields, kind, init_gains)

@@ -35,9 +35,7 @@ def run(args) -> None:
     kw = uncertainty_kwargs(args, "3")
     if kw.pop("mp") != "3":
         raise ValueError("the paper's cases fix the body mass; --param Mp is not for paper")
-    nominal = uncertainty.parse_model(kw.pop("model"))
-    path, _ = uncertainty.resolve_reference(kw.pop("reference"))
-    axes = uncertainty.parse_axes(reference=path, **kw)
+    path, _, axes, nominal = uncertainty.parse(**kw)
     plant_params, scenario = uncertainty.fixed_values(axes, Scenario(trajectory=path))
     out = validate.writable_dir(args.out)
     runs, extra = list(DEFAULT_RUNS), {}

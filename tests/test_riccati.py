@@ -10,9 +10,13 @@ from helpers import eq5_matrices
 from twsbr_jax.params import PlantParams, paper_coefficients
 from twsbr_jax.riccati import lqr_gain, solve_care
 
-# Both solvers are backward stable, so they differ by about cond(CARE) * eps. The random systems
-# below are scaled so that cond stays below ~1e3; measured: worst 3e-13 over 140 draws, n = 2..8.
-_RTOL_SCIPY = 1e-10
+# The reference is scipy's Schur solution polished by two Newton-Kleinman steps: the Schur method
+# alone is not accurate enough to judge by (at Mp = 500 kg its own CARE residual is 5e-11 and it is
+# 1e-10 off the polished solution, while this solver is 1.4e-13 off it). A forward error of a good
+# solve is about cond(CARE) * eps, so the tolerance follows the problem's condition number
+# (_care_condition, the Byers / Kenney-Hewer estimate), not one CPU's rounding: measured on an AMD
+# EPYC (AVX2), the error is at most 0.6 cond * eps over the systems below; 10x leaves room.
+_COND_FACTOR = 10.0
 # Residual relative to the size of its terms: what a backward-stable solve leaves.
 _RTOL_RESIDUAL = 1e-12
 # Central differences with h = 1e-6 in float64: truncation ~h^2 |P'''|, rounding ~eps |P| / h.
@@ -45,11 +49,39 @@ def _residual(A, B, Q, R, P):
     return np.abs(res).max() / scale
 
 
-def _check_solution(A, B, Q, R, rtol=_RTOL_SCIPY):
+def _reference(A, B, Q, R, steps=2):
+    """scipy's CARE solution, polished by Newton-Kleinman steps with scipy's Lyapunov solver."""
+    G = B @ np.linalg.solve(R, B.T)
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    for _ in range(steps):
+        P = scipy.linalg.solve_continuous_lyapunov((A - G @ P).T, -(Q + P @ G @ P))
+        P = 0.5 * (P + P.T)
+    return P
+
+
+def _care_condition(A, B, Q, R, P):
+    """Relative condition number of the CARE at ``P`` (Byers 1985; Kenney & Hewer 1990): the
+    sensitivity of ``P`` to relative changes of ``A``, ``G = B R^-1 B^T`` and ``Q``, from the
+    Lyapunov operator of the closed loop in Kronecker form (fine for n <= 8)."""
+    n = A.shape[0]
+    eye = np.eye(n)
+    G = B @ np.linalg.solve(R, B.T)
+    Ac = A - G @ P
+    Linv = np.linalg.inv(np.kron(Ac.T, eye) + np.kron(eye, Ac.T))  # row-major vec
+    transpose = np.zeros((n * n, n * n))  # vec(Z^T) = transpose @ vec(Z)
+    transpose[np.arange(n * n), (np.arange(n * n) % n) * n + np.arange(n * n) // n] = 1.0
+    theta = Linv @ (np.kron(eye, P) @ transpose + np.kron(P, eye))  # Z -> Z^T P + P Z
+    pi = Linv @ np.kron(P, P)  # Z -> P Z P
+    norm = np.linalg.norm
+    return (norm(Linv, 2) * norm(Q) + norm(theta, 2) * norm(A) + norm(pi, 2) * norm(G)) / norm(P)
+
+
+def _check_solution(A, B, Q, R, residual_rtol=_RTOL_RESIDUAL):
     P = np.asarray(_care(A, B, Q, R))
-    P_ref = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    P_ref = _reference(A, B, Q, R)
+    rtol = _COND_FACTOR * _care_condition(A, B, Q, R, P_ref) * np.finfo(np.float64).eps
     np.testing.assert_allclose(P, P_ref, rtol=0, atol=rtol * np.abs(P_ref).max())
-    assert _residual(A, B, Q, R, P) < _RTOL_RESIDUAL
+    assert _residual(A, B, Q, R, P) < residual_rtol
     np.testing.assert_array_equal(P, P.T)
     K = np.asarray(_gain(A, B, Q, R))
     np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ P_ref), rtol=0,
@@ -65,11 +97,11 @@ def test_random_systems_match_scipy(n):
 
 def test_open_loop_unstable_system():
     # Shift the spectrum right so every open-loop mode is unstable: the sign iteration must still
-    # pick the stable subspace of the Hamiltonian. This problem is worse conditioned (|P| ~ 4e4):
-    # scipy's own CARE residual is 7e-12 here, this solver's 4e-13, so the two agree to 1e-10
-    # only; the residual check keeps its tolerance.
+    # pick the stable subspace of the Hamiltonian. This problem is worse conditioned (|P| ~ 4e4,
+    # cond ~ 9e4): this solver's residual is 4e-13 to 7.5e-13 by CPU and the polished reference's
+    # own 3e-13, so the residual is asked 1e-11 here.
     A, B, Q, R = _system(5, 7)
-    _check_solution(A + 2.0 * np.eye(5), B, Q, R, rtol=1e-9)
+    _check_solution(A + 2.0 * np.eye(5), B, Q, R, residual_rtol=1e-11)
 
 
 @pytest.mark.parametrize(

@@ -49,25 +49,27 @@ def main(argv=None) -> None:
     jax.config.update("jax_enable_x64", True)
     import distributed
 
+    import twsbr_jax as tj
     from twsbr_jax._dask import open_executor
-    from twsbr_jax._sweep import sweep
+    from twsbr_jax.axes import Grid
 
     chunks = 16
     chunk = a.samples // chunks
     tmp = pathlib.Path(tempfile.mkdtemp(prefix="bench_cluster_"))
 
-    def kw(T):
-        return dict(controller=a.controller, mp=f"1:60:{a.samples}", T=T, chunk=chunk, fresh=True)
+    def plan(T):
+        space = tj.Space(plant=tj.PlantParams(Mp=Grid(1.0, 60.0, a.samples)))
+        return tj.plan_sweep(a.controller, space, sim=tj.SimOptions(T=T))
 
     def timed(T, executor, name, devices=None):
         out = tmp / f"{name}.csv"
         t = time.perf_counter()
         if executor is None:
-            sweep(**kw(T), out=out, devices=devices)
+            tj.sweep(plan(T), out=out, execution=tj.Execution(chunk=chunk, devices=devices), fresh=True)
             dt = time.perf_counter() - t
         else:
             with distributed.get_task_stream(client=executor._client) as ts:
-                sweep(**kw(T), out=out, executor=executor)
+                tj.sweep(plan(T), out=out, execution=tj.Execution(chunk=chunk, executor=executor), fresh=True)
                 dt = time.perf_counter() - t
             computing = sum(s["stop"] - s["start"] for task in ts.data for s in task["startstops"]
                             if s["action"] == "compute")

@@ -37,7 +37,7 @@ from matplotlib.figure import Figure
 
 import twsbr_jax as tj
 from twsbr_jax import _provenance
-from twsbr_jax import _uncertainty as uncertainty
+from twsbr_jax.axes import Grid
 from twsbr_jax.cases import DEFAULT_RUNS, PAPER_CASES, run_cases
 from twsbr_jax.gainsets import load_gains
 from twsbr_jax.maps import fall_probability_map
@@ -46,12 +46,11 @@ from twsbr_jax.rollout import Scenario
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TUNED = ROOT / "results" / "tune_smc" / "tuned_gains.json"
-ENVELOPE = dict(
-    torque_limit="5", delay_steps="1",
-    sensor_noise={"theta": "0.001", "theta_dot": "0.004", "v": "0.01", "phi_dot": "0.004",
-                  "X": "0.002", "Y": "0.002"},
-    sensor_bias={"theta": "0.0087"},
-    sensor_quantum={"s": "0.0006", "phi": "0.004"},
+ENVELOPE = tj.Hardware(
+    torque_limit=5.0, delay_steps=1.0,
+    noise=tj.Channels(theta=0.001, theta_dot=0.004, v=0.01, phi_dot=0.004, X=0.002, Y=0.002),
+    bias=tj.Channels(theta=0.0087),
+    quantum=tj.Channels(s=0.0006, phi=0.004),
 )
 # (controller, gain set, label): Table 2's LQR and SMC, the tuned SMC, the stabilising PID, the
 # LQR designed on the nominal model (Table 2's PID falls even on ideal hardware)
@@ -59,7 +58,7 @@ RUNS = (("lqr", "paper", "lqr_paper"), ("lqr", "nominal", "lqr_nominal"),
         ("smc", "paper", "smc_paper"), ("smc", str(TUNED), "smc_tuned"),
         ("pid", "search", "pid_search"))
 REPLICATES = 8
-MASSES = "0.5:100:48"
+MASSES = Grid(0.5, 100.0, 48)
 
 
 
@@ -71,13 +70,12 @@ def _record(settings: dict) -> dict:
 
 def paper_cases(out: pathlib.Path, T: float) -> pd.DataFrame:
     _, tuned = load_gains(TUNED, "smc")
-    axes = uncertainty.parse_axes(**ENVELOPE)
-    plant_params, scenario = uncertainty.fixed_values(axes, Scenario())
+    plant_params, scenario = tj.PlantParams(), Scenario(hardware=ENVELOPE)
     runs = list(DEFAULT_RUNS) + [("smc", "tuned")]
     df, trajs = run_cases(runs, T=T, record_every=50, scenario=scenario, plant_params=plant_params,
                           extra_gains={("smc", "tuned"): tuned}, progress=True)
     _provenance.write_csv(df, out / "paper_cases.csv", _record({
-        "T": T, "dt": 1e-3, "dtype": "float64", "plant": "paper", "envelope": ENVELOPE,
+        "T": T, "dt": 1e-3, "dtype": "float64", "plant": "paper", "envelope": ENVELOPE._asdict(),
         "runs": [list(r) for r in runs], "tuned_gains": tuned._asdict(),
         "plant_params": plant_params._asdict(), "scenario": scenario}), "%.10g")
     a = scenario.kinematic.a
@@ -89,19 +87,25 @@ def paper_cases(out: pathlib.Path, T: float) -> pd.DataFrame:
 
 
 def sweeps(out: pathlib.Path, T: float) -> dict:
-    common = dict(T=T, chunk=512, seed=0, progress=True)
+    sim, execution = tj.SimOptions(T=T), tj.Execution(chunk=512)
+
+    def sweep(ctrl, gains, out, mp, hardware=None, samples=1):
+        plan = tj.plan_sweep(ctrl, tj.Space(plant=tj.PlantParams(Mp=mp), hardware=hardware),
+                             gains=gains, samples=samples, seed=0, sim=sim)
+        # fresh: this script regenerates results/, whatever the files held before
+        return tj.sweep(plan, out=out, execution=execution, progress=True, fresh=True)
+
     frames, maps = [], {}
     for ctrl, gains, label in RUNS:
-        ideal = tj.sweep(ctrl, gains=gains, mp=MASSES, out=out / f"mass_{label}_ideal.csv", **common)
-        hw = tj.sweep(ctrl, gains=gains, mp=MASSES, samples=REPLICATES,
-                      out=out / f"mass_{label}_envelope.csv", **ENVELOPE, **common)
+        ideal = sweep(ctrl, gains, out / f"mass_{label}_ideal.csv", MASSES)
+        hw = sweep(ctrl, gains, out / f"mass_{label}_envelope.csv", MASSES, ENVELOPE, REPLICATES)
         frames += [ideal.assign(setting="ideal", run=label), hw.assign(setting="envelope", run=label)]
-        torque = dict(ENVELOPE, torque_limit="0.5:12:24")
-        maps[("torque", label)] = tj.sweep(ctrl, gains=gains, mp="0.5:100:24", samples=4,
-                                           out=out / f"map_torque_{label}.csv", **torque, **common)
-        delay = dict(ENVELOPE, delay_steps="0:60:16")  # 0 to 60 ms in steps of 4
-        maps[("delay", label)] = tj.sweep(ctrl, gains=gains, mp="0.5:100:24", samples=4,
-                                          out=out / f"map_delay_{label}.csv", **delay, **common)
+        torque = ENVELOPE._replace(torque_limit=Grid(0.5, 12.0, 24))
+        maps[("torque", label)] = sweep(ctrl, gains, out / f"map_torque_{label}.csv",
+                                        Grid(0.5, 100.0, 24), torque, 4)
+        delay = ENVELOPE._replace(delay_steps=Grid(0.0, 60.0, 16))  # 0 to 60 ms in steps of 4
+        maps[("delay", label)] = sweep(ctrl, gains, out / f"map_delay_{label}.csv",
+                                       Grid(0.5, 100.0, 24), delay, 4)
     mass = pd.concat(frames, ignore_index=True)
     keep = ["run", "setting", "sample", "Mp_kg", "fell", "fell_at_s", "rms_tracking_error_m",
             "max_abs_theta_deg", "peak_torque_Nm", "saturated_fraction", "dt_too_coarse"]

@@ -30,6 +30,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 import twsbr_jax as tj
+from twsbr_jax.axes import Grid, LogUniform, Uniform
 from twsbr_jax.maps import draw_map, mc_summary
 
 RUNS = (("lqr", "paper"), ("smc", "paper"), ("pid", "search"))
@@ -49,25 +50,26 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = pathlib.Path(args.out) / "robustness"
     out.mkdir(parents=True, exist_ok=True)
-    common = dict(T=args.T, progress=True, chunk=1024)
+    sim, execution = tj.SimOptions(T=args.T), tj.Execution(chunk=1024)
 
-    def sweep(ctrl, out, **kw):
+    def sweep(ctrl, gains, out, mp, disturbance=0.0, samples=1):
         if args.figures_only:
             return pd.read_csv(out)
-        return tj.sweep(ctrl, out=out, **kw)
+        space = tj.Space(plant=tj.PlantParams(Mp=mp), scenario=tj.Scenario(disturbance=disturbance))
+        plan = tj.plan_sweep(ctrl, space, gains=gains, samples=samples, seed=0, sim=sim)
+        # fresh: this script regenerates results/, whatever the files held before
+        return tj.sweep(plan, out=out, execution=execution, progress=True, fresh=True)
 
     mass, maps, mcs = {}, {}, []
     for ctrl, gains in RUNS:
-        mass[ctrl] = sweep(ctrl, gains=gains, mp=f"0.5:100:{args.mass_points}",
-                              out=out / f"mass_{ctrl}.csv", **common)
+        mass[ctrl] = sweep(ctrl, gains, out / f"mass_{ctrl}.csv", Grid(0.5, 100.0, args.mass_points))
         n = args.map_points
-        maps[ctrl] = sweep(ctrl, gains=gains, mp=f"0.5:100:{n}", disturbance=f"0:800:{n}",
-                              out=out / f"map_{ctrl}.csv", **common)
+        maps[ctrl] = sweep(ctrl, gains, out / f"map_{ctrl}.csv", Grid(0.5, 100.0, n), Grid(0.0, 800.0, n))
         draw_map(maps[ctrl], "rms_tracking_error_m",
                  title=f"{ctrl} ({gains}): RMS tracking error, T = {args.T:g} s"
                  ).savefig(out / f"map_{ctrl}.png", dpi=110)
-        mcs.append(sweep(ctrl, gains=gains, mp="loguniform:0.5:100", disturbance="uniform:0:5",
-                            samples=args.mc_samples, seed=0, out=out / f"mc_{ctrl}.csv", **common))
+        mcs.append(sweep(ctrl, gains, out / f"mc_{ctrl}.csv", LogUniform(0.5, 100.0), Uniform(0.0, 5.0),
+                         samples=args.mc_samples))
 
     summary = mc_summary(pd.concat(mcs, ignore_index=True))
     summary.to_csv(out / "mc_summary.csv", index=False, float_format="%.6g")

@@ -37,3 +37,25 @@ def run_twsbr(args, env_extra=None, pre="", timeout=600):
     code = f"import sys; {pre}from twsbr_jax.cli import main; sys.exit(main(sys.argv[1:]))"
     return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True,
                           text=True, timeout=timeout)
+
+
+_EXECUTION = ("chunk", "devices", "executor", "max_in_flight")
+_RUN = ("out", "progress", "fresh", "invocation")
+
+
+def text_plan(controller, **text):
+    """A sweep's plan from the command line's texts (``--mp 2:6:3`` is ``mp="2:6:3"``), through
+    the CLI's own translation: the tests of the engine's behaviour read as its command lines."""
+    from twsbr_jax.cli._plans import plan_from_text
+
+    return plan_from_text(controller, **text)
+
+
+def text_sweep(controller, **kw):
+    """``twsbr_jax.sweep`` of :func:`text_plan`; ``chunk, devices, executor, max_in_flight`` go to
+    its :class:`~twsbr_jax.Execution`, ``out, progress, fresh, invocation`` to ``sweep``."""
+    import twsbr_jax as tj
+
+    execution = tj.Execution(**{k: kw.pop(k) for k in _EXECUTION if k in kw})
+    run = {k: kw.pop(k) for k in _RUN if k in kw}
+    return tj.sweep(text_plan(controller, **kw), execution=execution, **run)

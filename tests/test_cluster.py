@@ -1,4 +1,4 @@
-"""Sweeps on an executor (``sweep(..., executor=...)``) and on a Dask cluster of real worker
+"""Sweeps on an executor (``text_sweep(..., executor=...)``) and on a Dask cluster of real worker
 processes (``--scheduler local:2``): the same bytes as in-process, a worker SIGKILLed while it
 computes a chunk loses nothing, a killed driver resumes, backends are not mixed, and bad
 scheduler input is one line and exit 2. The tests that start a cluster are marked ``cluster``
@@ -10,11 +10,10 @@ import subprocess
 import sys
 
 import pytest
-from helpers import SWEEP_ARGS, run_twsbr
+from helpers import SWEEP_ARGS, run_twsbr, text_sweep
 
 from twsbr_jax import _store
 from twsbr_jax._store import ChunkStore
-from twsbr_jax._sweep import sweep
 
 KW = dict(controller="lqr", mp="2:20:10", disturbance="0:0.5:2", T=0.3, chunk=4)
 
@@ -28,11 +27,11 @@ def _leftovers(root):
 def test_thread_pool_executor_gives_the_same_rows(tmp_path):
     """The driver loop (bounded in flight, results saved in completion order) on a plain
     ``concurrent.futures`` executor: same bytes as in-process, with and without an output."""
-    ref = sweep(**KW, out=tmp_path / "a.csv")
+    ref = text_sweep(**KW, out=tmp_path / "a.csv")
     with cf.ThreadPoolExecutor(2) as ex:
-        df = sweep(**KW, out=tmp_path / "b.csv", executor=ex, max_in_flight=3)
+        df = text_sweep(**KW, out=tmp_path / "b.csv", executor=ex, max_in_flight=3)
         assert (tmp_path / "b.csv").read_bytes() == (tmp_path / "a.csv").read_bytes()
-        mem = sweep(**KW, executor=ex)
+        mem = text_sweep(**KW, executor=ex)
     assert df.equals(ref)
     assert _store.to_csv_bytes(mem) == _store.to_csv_bytes(ref)
 

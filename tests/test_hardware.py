@@ -40,6 +40,7 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import text_sweep
 
 import twsbr_jax as tj
 
@@ -57,7 +58,7 @@ METRICS = list(hr.METRICS)
 def sweep(controller="lqr", **kw):
     kw.setdefault("T", T)
     kw.setdefault("chunk", CHUNK)
-    return tj.sweep(controller, **kw)
+    return text_sweep(controller, **kw)
 
 
 def reference(df, controller="lqr", *, hardware=True, **kw):

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import text_sweep
 
 import twsbr_jax as tj
 from twsbr_jax import interop
@@ -156,7 +157,7 @@ def test_digital_stability_matches_the_sweep():
     the discrete and continuous systems of each row; at dt = 30 ms the 3 kg loop is stable and
     the heavier ones are not, so both outcomes are checked."""
     dt = 0.03
-    df = tj.sweep("lqr", mp="3:200:3", gains="nominal", T=dt, dt=dt)
+    df = text_sweep("lqr", mp="3:200:3", gains="nominal", T=dt, dt=dt)
     assert set(df["stable_digital"]) == {True, False}
     for _, row in df.iterrows():
         p = _p(Mp=row["Mp_kg"])

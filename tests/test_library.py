@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import text_sweep
 
 import twsbr_jax as tj
 from twsbr_jax.controllers.lqr import PAPER_K
@@ -111,8 +112,8 @@ def test_user_controller_sweeps_like_the_builtin_it_equals():
     # with k_i = 0 and Table 2's entries it is the paper's LQR, written another way: the same
     # metrics to round-off (sums in another order), and the same linear stability
     kw = dict(mp="2:300:5", disturbance="0:2:2", T=3.0, chunk=8)  # falls from ~200 kg in 3 s
-    mine = tj.sweep(FEEDBACK, **kw)
-    ref = tj.sweep("lqr", **kw)
+    mine = text_sweep(FEEDBACK, **kw)
+    ref = text_sweep("lqr", **kw)
     assert (mine["controller"] == "feedback").all() and (mine["gains"] == "paper").all()
     for col in ("rms_tracking_error_m", "max_abs_theta_deg", "peak_torque_Nm", "spectral_radius"):
         np.testing.assert_allclose(mine[col], ref[col], rtol=1e-9, err_msg=col)
@@ -122,11 +123,11 @@ def test_user_controller_sweeps_like_the_builtin_it_equals():
 
 
 def test_user_controller_gain_axes_and_tuning(tmp_path):
-    df = tj.sweep(FEEDBACK, mp="3", gain_axes={"k_th": "-400:-300:3", "k_i": "-1:0:2"}, T=1.0)
+    df = text_sweep(FEEDBACK, mp="3", gain_axes={"k_th": "-400:-300:3", "k_i": "-1:0:2"}, T=1.0)
     assert len(df) == 6 and {"k_th", "k_i"} <= set(df.columns)
     assert sorted(set(df["k_th"])) == [-400.0, -350.0, -300.0]
     with pytest.raises(ValueError, match="k_x"):
-        tj.sweep(FEEDBACK, gain_axes={"k_x": "1"}, T=1.0)
+        text_sweep(FEEDBACK, gain_axes={"k_x": "1"}, T=1.0)
     r = tj.tune(FEEDBACK, fields=("k_th", "k_om"), mp="3:10:2", samples=2, steps=3, lr=0.05,
                 T=1.0, eval_T=0.5, eval_samples=2, out=tmp_path, progress=False)
     loss = r.history["loss"].to_numpy()

@@ -17,10 +17,10 @@ import threading
 import time
 
 import pytest
+from helpers import text_sweep
 
 from twsbr_jax import _store
 from twsbr_jax._store import WriteError, guard_writes, output_lock
-from twsbr_jax._sweep import sweep
 
 KW = dict(controller="lqr", mp="2:4:10", T=0.5, chunk=2)  # 10 samples, 5 chunks
 N_CHUNKS = 5
@@ -29,14 +29,15 @@ N_CHUNKS = 5
 # and waits for a line on stdin before sweeping (so its start-up cost is paid beforehand).
 SCRIPT = f"""
 import logging, sys, jax
+sys.path.insert(0, {str(pathlib.Path(__file__).parent)!r})
+from helpers import text_sweep
 logging.basicConfig(level=logging.INFO, format="twsbr: %(message)s")  # the library's notes
 jax.config.update("jax_enable_x64", True)
-from twsbr_jax._sweep import sweep
 if "--ready" in sys.argv:
     print("ready", flush=True)
     sys.stdin.readline()
 try:
-    sweep(**{KW!r}, out=sys.argv[1], fresh="--fresh" in sys.argv)
+    text_sweep(**{KW!r}, out=sys.argv[1], fresh="--fresh" in sys.argv)
 except ValueError as e:
     sys.stderr.write(f"twsbr: error: {{e}}\\n")
     sys.exit(2)
@@ -75,7 +76,7 @@ def _leftovers(root: pathlib.Path) -> list[str]:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> bytes:
     out = tmp_path_factory.mktemp("ref") / "ref.csv"
-    sweep(**KW, out=out)
+    text_sweep(**KW, out=out)
     return out.read_bytes()
 
 
@@ -169,7 +170,7 @@ def test_lock_within_one_process(tmp_path):
 def test_sweep_inside_a_lock_on_its_directory(tmp_path, reference):
     out = tmp_path / "res" / "a.csv"
     with output_lock(tmp_path / "res"):
-        sweep(**KW, out=out)
+        text_sweep(**KW, out=out)
     assert out.read_bytes() == reference and _leftovers(tmp_path) == []
 
 
@@ -194,7 +195,7 @@ def _message(out, reason, kept) -> str:
 def _resume(out, reference, caplog, kept):
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="twsbr_jax"):  # the library logs its notes
-        sweep(**KW, out=out)
+        text_sweep(**KW, out=out)
     assert out.read_bytes() == reference
     if kept:
         assert f"resuming {out}: {kept}/{N_CHUNKS} chunks on disk" in caplog.messages
@@ -214,7 +215,7 @@ def test_enospc_fault_keeps_chunks_and_resumes(tmp_path, reference, monkeypatch,
     out = tmp_path / "a.csv"
     monkeypatch.setenv("TWSBR_FAULT", "enospc:2")
     with pytest.raises(WriteError) as e:
-        sweep(**KW, out=out)
+        text_sweep(**KW, out=out)
     assert str(e.value) == _message(out, "No space left on device", 2)
     parts = tmp_path / "a.csv.parts"
     assert sorted(os.listdir(parts)) == ["manifest.json", "part-000000.csv", "part-000001.csv"]
@@ -237,7 +238,7 @@ def test_directory_removed_under_the_sweep(tmp_path, reference, monkeypatch, cap
 
     monkeypatch.setattr(_store.ChunkStore, "save", save_then_remove)
     with pytest.raises(WriteError) as e:
-        sweep(**KW, out=out)
+        text_sweep(**KW, out=out)
     assert str(e.value) == _message(out, "No such file or directory", 0)
     assert _leftovers(tmp_path) == []
     monkeypatch.undo()
@@ -275,7 +276,7 @@ def test_real_full_disk(tmpfs, reference, caplog, size):
     assert _mount("-o", f"remount,size={size}", str(tmpfs)).returncode == 0
     out = tmpfs / "a.csv"
     with pytest.raises(WriteError) as e:
-        sweep(**KW, out=out)
+        text_sweep(**KW, out=out)
     pattern = re.escape(_message(out, "No space left on device", "@@")).replace("@@", r"(\d+)")
     m = re.fullmatch(pattern, str(e.value))
     assert m, str(e.value)
@@ -303,7 +304,7 @@ def test_real_read_only_file_system(tmpfs, reference, monkeypatch, caplog):
     monkeypatch.setattr(_store.ChunkStore, "save", save_then_remount)
     try:
         with pytest.raises(WriteError) as e:
-            sweep(**KW, out=out)
+            text_sweep(**KW, out=out)
     finally:
         assert _mount("-o", "remount,rw", str(tmpfs)).returncode == 0
     assert str(e.value) == _message(out, "Read-only file system", 2)

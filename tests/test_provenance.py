@@ -13,12 +13,12 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
+from helpers import text_sweep
 
 import twsbr_jax
 from twsbr_jax import _provenance
 from twsbr_jax._replay import replay
 from twsbr_jax._store import ChunkStore
-from twsbr_jax._sweep import sweep
 from twsbr_jax.cli import main
 from twsbr_jax.controllers import smc
 from twsbr_jax.metrics import METRIC_NAMES
@@ -43,7 +43,7 @@ def lqr_sweep(tmp_path_factory):
     gfile = d / "mine.json"
     gfile.write_text(json.dumps({"controller": "lqr", "name": "mine", "gains": {"K": K}}))
     out = d / "s.csv"
-    sweep("lqr", mp="2:6:3", disturbance="0:1:2", gains=str(gfile), gain_axes={"k_scale": "0.9:1.1:2"},
+    text_sweep("lqr", mp="2:6:3", disturbance="0:1:2", gains=str(gfile), gain_axes={"k_scale": "0.9:1.1:2"},
           T=0.8, disturbance_start=0.2, disturbance_duration=0.3, chunk=4, out=out,
           invocation=INVOCATION)
     return out, K
@@ -66,7 +66,10 @@ def test_sidecar_records_the_settings_and_the_environment(lqr_sweep):
     assert (s["disturbance_start"], s["disturbance_duration"]) == (0.2, 0.3)
     assert s["reference_path"]["type"] == "Figure8" and s["reference_path"]["A"] == 2.0
     assert s["program"]["hardware"] is False and s["samples_total"] == 12
-    assert rec["arguments"]["mp"] == "2:6:3" and rec["arguments"]["gain_axes"] == {"k_scale": "0.9:1.1:2"}
+    plan = s["plan"]  # the typed plan, from which replay rebuilds the sweep
+    assert plan["space"]["plant"]["Mp"] == {"axis": "grid", "lo": 2.0, "hi": 6.0, "n": 3}
+    assert plan["space"]["gains"] == {"k_scale": {"axis": "grid", "lo": 0.9, "hi": 1.1, "n": 2}}
+    assert twsbr_jax.SweepPlan.from_dict(plan).gains.name == "mine"
     if "git" in rec:  # run from a checkout
         assert len(rec["git"]["commit"]) == 40 and isinstance(rec["git"]["dirty"], bool)
 
@@ -119,7 +122,7 @@ def test_resume_refuses_another_environment(tmp_path, monkeypatch, capsys, caplo
         with monkeypatch.context() as m:
             m.setattr(ChunkStore, "finish", lambda self, provenance=None: (_ for _ in ()).throw(_Stop()))
             with pytest.raises(_Stop):
-                sweep("lqr", **kw)
+                text_sweep("lqr", **kw)
 
     interrupted()
     manifest = out.with_name("r.csv.parts") / "manifest.json"
@@ -128,14 +131,14 @@ def test_resume_refuses_another_environment(tmp_path, monkeypatch, capsys, caplo
     doc["environment"]["jax"] = "0.0.1"  # as if started with another JAX
     manifest.write_text(json.dumps(doc))
     with pytest.raises(ValueError, match=r"another environment \(jax '0.0.1' -> .*--fresh"):
-        sweep("lqr", **kw)
+        text_sweep("lqr", **kw)
     assert main(["sweep", "--controller", "lqr", "--mp", "2:4:4", "--T", "0.2", "--chunk", "2",
                  "--out", str(out)]) == 2
     _one_line_error(capsys, "another environment", "--fresh")
     del doc["environment"]  # a manifest of an older twsbr: resumes, with a note
     manifest.write_text(json.dumps(doc))
     with caplog.at_level(logging.INFO, logger="twsbr_jax"):  # a note is a logging record
-        df = sweep("lqr", **kw)
+        df = text_sweep("lqr", **kw)
     assert len(df) == 4 and "recorded no environment" in caplog.text
     assert _provenance.read(out)["kind"] == "sweep"
 
@@ -176,7 +179,7 @@ def test_replay_round_trip_ideal_lqr(lqr_sweep, tmp_path, capsys):
 
 def test_replay_scheduled_lqr(tmp_path):
     out = tmp_path / "sch.csv"
-    sweep("lqr", mp="2:20:2", gains="scheduled", gain_axes={"k_scale": "0.8:1.2:2"}, T=0.5, out=out)
+    text_sweep("lqr", mp="2:20:2", gains="scheduled", gain_axes={"k_scale": "0.8:1.2:2"}, T=0.5, out=out)
     r = replay(out, 3, out=tmp_path)
     # the per-sample Riccati design runs on a batch of another size here than in the sweep's
     # chunk, and its LAPACK calls may differ in the last bits (seen: 2e-15 relative): within rtol
@@ -187,7 +190,7 @@ def test_replay_scheduled_lqr(tmp_path):
 def hardware_sweep(tmp_path_factory):
     """SMC with sensor noise, delay, a torque limit and an initial tilt, to Parquet: some fall."""
     out = tmp_path_factory.mktemp("hw") / "h.parquet"
-    df = sweep("smc", mp="3:20:2", theta0="0.1:0.6:2", T=1.5, torque_limit="0.2:3:2",
+    df = text_sweep("smc", mp="3:20:2", theta0="0.1:0.6:2", T=1.5, torque_limit="0.2:3:2",
                delay_steps="0:4:2", sensor_noise={"theta": "0.02", "v": "0.05"}, chunk=8, out=out,
                invocation=INVOCATION)
     return out, df
@@ -275,8 +278,8 @@ def test_replay_refuses_a_users_controller(tmp_path, capsys):
 
     mine = Controller("mine", *smc()[1:])  # the built-in law, but a user's own object
     out = tmp_path / "u.csv"
-    sweep(mine, mp="3", T=0.1, out=out)
-    assert "user's own Controller" in _provenance.read(out)["arguments"]["unreplayable"]
+    text_sweep(mine, mp="3", T=0.1, out=out)
+    assert _provenance.read(out)["settings"]["plan"]["builtin"] is False
     assert main(["replay", str(out), "--sample", "0"]) == 2
     _one_line_error(capsys, "cannot be replayed", "user's own Controller object")
 
@@ -300,7 +303,7 @@ def test_replay_other_axes_and_a_waypoint_file(tmp_path):
     parameter, slew limit, motor lag, bias, quantum, initial heading and offset, another nominal
     model; then a waypoint file, changed after the sweep (the provenance holds the spline)."""
     out = tmp_path / "o.csv"
-    sweep("lqr", mp="3", params={"d": "uniform:0.4:0.5"}, samples=2, reference="circle",
+    text_sweep("lqr", mp="3", params={"d": "uniform:0.4:0.5"}, samples=2, reference="circle",
           reference_params={"radius": "1:2:2"}, slew_limit="50", motor_tau="0.01",
           sensor_bias={"theta": "0.005"}, sensor_quantum={"s": "0.001"}, heading0="0.1",
           offset_x="0.05", model={"Mp": 4.0}, T=0.5, out=out)
@@ -310,7 +313,7 @@ def test_replay_other_axes_and_a_waypoint_file(tmp_path):
     wp = tmp_path / "path.csv"
     wp.write_text("t,x,y\n0,0,0\n1,0.2,0.1\n2,0.5,0.1\n3,0.9,0.3\n")
     out = tmp_path / "w.csv"
-    sweep("pid", mp="2:6:2", reference=str(wp), T=0.5, out=out)
+    text_sweep("pid", mp="2:6:2", reference=str(wp), T=0.5, out=out)
     wp.write_text("t,x,y\n0,0,0\n1,5,5\n2,9,9\n")  # the file changes; the sweep's path does not
     r = replay(out, 1, out=tmp_path)
     assert r.matches and r.max_rel_diff == 0.0

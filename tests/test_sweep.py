@@ -5,15 +5,14 @@ sharded vs one device, resumable output under SIGKILL, damaged chunks, byte-iden
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import SWEEP_ARGS, run_twsbr
+from helpers import SWEEP_ARGS, run_twsbr, text_sweep
 
-import twsbr_jax as tj
 from twsbr_jax.axes import parse_axis
 from twsbr_jax.maps import cvar, mc_summary
 
 
 def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
-    df = tj.sweep("lqr", mp="60:80:41", T=150.0, chunk=64)
+    df = text_sweep("lqr", mp="60:80:41", T=150.0, chunk=64)
     first_fall = df.loc[df.fell, "Mp_kg"].min()
     first_unstable = df.loc[~df.stable_linear, "Mp_kg"].min()
     assert np.isfinite(first_fall) and abs(first_fall - first_unstable) <= 2.0
@@ -23,15 +22,15 @@ def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
 
 
 def test_design_product_and_monte_carlo():
-    df = tj.sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
+    df = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
                   samples=4, seed=3, T=0.2)
     assert len(df) == 3 * 2 * 4
     assert set(np.round(df.Mp_kg, 9)) == {2.0, 3.0, 4.0}
     assert df.eta2.between(5, 20).all() and df.eta2.nunique() == len(df)
-    again = tj.sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
+    again = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
                      samples=4, seed=3, T=0.2)
     pd.testing.assert_frame_equal(df, again)
-    other = tj.sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
+    other = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
                      samples=4, seed=4, T=0.2)
     assert not np.allclose(df.eta2, other.eta2)
 
@@ -40,9 +39,9 @@ def test_gain_sweep_changes_results_without_recompiling():
     from twsbr_jax import _sweep as sweep_mod
 
     sweep_mod._PROGRAMS.clear()  # a cache: what other tests compiled must not count here
-    a = tj.sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8)
+    a = text_sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8)
     keys = set(sweep_mod._PROGRAMS)
-    b = tj.sweep("lqr", mp="5", gain_axes={"k_scale": "0.5:1.5:3"}, T=1.0, chunk=8)
+    b = text_sweep("lqr", mp="5", gain_axes={"k_scale": "0.5:1.5:3"}, T=1.0, chunk=8)
     assert set(sweep_mod._PROGRAMS) == keys and len(keys) == 2  # simulation + eigenvalues
     # each program was traced and compiled once for both grids and gain sets
     assert all(sweep_mod._PROGRAMS[k]._cache_size() == 1 for k in keys)
@@ -54,7 +53,7 @@ def test_uncertainty_axes_change_results_without_recompiling():
     from twsbr_jax import _sweep as sweep_mod
 
     def run(**values):
-        return tj.sweep("smc", mp="3", T=0.7, chunk=8, seed=3, **values)
+        return text_sweep("smc", mp="3", T=0.7, chunk=8, seed=3, **values)
 
     first = dict(params={"R": "0.09", "d": "0.4:0.5:2"}, torque_limit="3:5:2", slew_limit="500",
                  motor_tau="0.002", delay_steps="1", sensor_noise={"theta": "0.001"},
@@ -75,8 +74,8 @@ def test_uncertainty_axes_change_results_without_recompiling():
 
 def test_sharded_equals_one_device():
     kw = dict(mp="uniform:1:80", samples=10, seed=1, T=2.0, chunk=6)
-    one = tj.sweep("smc", devices=1, **kw)
-    two = tj.sweep("smc", devices=2, **kw)
+    one = text_sweep("smc", devices=1, **kw)
+    two = text_sweep("smc", devices=2, **kw)
     pd.testing.assert_frame_equal(one, two, check_exact=False, rtol=1e-13)
 
 
@@ -98,7 +97,7 @@ def test_axis_parsing_errors():
         with pytest.raises(ValueError):
             parse_axis("mp", bad, positive=True)
     with pytest.raises(ValueError, match="non-positive"):
-        tj.sweep("lqr", mp="normal:1:5", samples=50, T=0.1)
+        text_sweep("lqr", mp="normal:1:5", samples=50, T=0.1)
 
 
 
@@ -161,7 +160,7 @@ def test_parquet_output(tmp_path, reference_csv):
 
 def test_scheduled_lqr_holds_where_the_fixed_gain_falls():
     kw = dict(mp="20:200:3", T=20.0)
-    fixed = tj.sweep("lqr", gains="paper", **kw)
-    sched = tj.sweep("lqr", gains="scheduled", **kw)
+    fixed = text_sweep("lqr", gains="paper", **kw)
+    sched = text_sweep("lqr", gains="scheduled", **kw)
     assert fixed.fell.tolist() == [False, True, True]
     assert not sched.fell.any() and sched.stable_linear.all() and (sched.gains == "scheduled").all()

@@ -34,7 +34,7 @@ import pickle
 import signal
 from typing import Any, NamedTuple
 
-_PLANS: collections.OrderedDict = collections.OrderedDict()  # digest -> SweepPlan, per process
+_PLANS: collections.OrderedDict = collections.OrderedDict()  # digest -> TaskPlan, per process
 _MAX_PLANS = 8
 
 
@@ -43,7 +43,7 @@ class ClusterError(RuntimeError):
     times than the scheduler retries, the scheduler gone); the chunks saved are kept."""
 
 
-class SweepPlan(NamedTuple):
+class TaskPlan(NamedTuple):
     """What every chunk of one sweep shares (the arguments of ``_sweep.run_chunk`` but rows)."""
 
     controller: Any
@@ -54,7 +54,7 @@ class SweepPlan(NamedTuple):
     kw: dict  # chunk, scenario, names, scheduled, axes, seed, model
 
 
-def pack(plan: SweepPlan) -> tuple[str, bytes]:
+def pack(plan: TaskPlan) -> tuple[str, bytes]:
     """``(digest, payload)`` of a plan: plain pickle where it can (built-in controllers pickle by
     reference), else cloudpickle (a user's controller defined in a script or notebook)."""
     try:
@@ -66,7 +66,7 @@ def pack(plan: SweepPlan) -> tuple[str, bytes]:
     return hashlib.sha256(payload).hexdigest(), payload
 
 
-def _plan(digest: str, payload: bytes) -> SweepPlan:
+def _plan(digest: str, payload: bytes) -> TaskPlan:
     plan = _PLANS.get(digest)
     if plan is None:
         plan = _PLANS[digest] = pickle.loads(payload)

@@ -5,7 +5,7 @@ versions, the backend and its devices, the XLA options in force (``XLA_FLAGS``, 
 options of :mod:`twsbr_jax._config`), the git commit of the package's source tree when it runs
 from a checkout, the invocation (command line or study file, recorded verbatim), the settings
 (T, dt, dtype, plant, the gain values used, the scenario, the seed, ...) and, for a sweep, its
-arguments exactly as given, from which ``twsbr replay`` recomputes one sample.
+plan (``twsbr_jax.plan.SweepPlan.to_dict``), from which ``twsbr replay`` recomputes one sample.
 
 Where it goes: a CSV's in a sidecar ``FILE.meta.json`` (the CSV's bytes stay what they were;
 the sidecar holds the CSV's SHA-256, so a stale sidecar is told apart), a Parquet's in its schema
@@ -119,11 +119,10 @@ def git_info() -> dict | None:
     return {"commit": commit, "dirty": dirty}
 
 
-def collect(kind: str, settings: dict, *, invocation: dict | None = None,
-            arguments: dict | None = None) -> dict:
+def collect(kind: str, settings: dict, *, invocation: dict | None = None) -> dict:
     """The provenance of a ``kind`` output (``sweep``, ``tune``, ``paper``, ``map``, ``replay``):
-    the environment, the host, the git commit, ``invocation`` verbatim, the ``settings`` and
-    (sweeps) the ``arguments`` a replay reruns with."""
+    the environment, the host, the git commit, ``invocation`` verbatim and the ``settings`` (a
+    sweep's hold its plan, ``settings["plan"]``, from which a replay reruns)."""
     import jax
     import pandas as pd
 
@@ -147,8 +146,6 @@ def collect(kind: str, settings: dict, *, invocation: dict | None = None,
     g = git_info()
     if g is not None:
         rec["git"] = g
-    if arguments is not None:
-        rec["arguments"] = arguments
     return rec
 
 

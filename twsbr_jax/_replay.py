@@ -1,8 +1,9 @@
 """``twsbr replay``: recompute one sample of a sweep from its provenance and record it.
 
-The sweep's arguments, as its provenance recorded them (``twsbr_jax._provenance``), rebuild its
-settings and sample table (``sweep(..., _plan=True)``; the gain values and the reference path
-come from the recorded settings, so a gains or waypoint file changed since does not matter). The
+The sweep's plan, as its provenance recorded it (``twsbr_jax._provenance``,
+``twsbr_jax.plan.SweepPlan``), rebuilds its settings and sample table (``_sweep.prepare``; the
+plan holds the gain values and the reference path, so a gains or waypoint file changed since does
+not matter). The
 sample's inputs must equal the file's row; the sample is then run again through the sweep's own
 batched program (``_sweep.run_chunk``: padded to two samples on one device, as every chunk of a
 sweep has at least two samples per device, since a batch of one compiles differently), with its
@@ -71,41 +72,24 @@ def _read_rows(path: pathlib.Path) -> pd.DataFrame:
         raise ValueError(f"{str(path)!r} cannot be read as a sweep table ({e})") from None
 
 
-def _reference(rec: dict):
-    from . import reference
-
-    spec = dict(rec)
-    cls = getattr(reference, spec.pop("type"), None)
-    if cls is None or not hasattr(cls, "_fields"):
-        raise ValueError("the provenance names an unknown reference path")
-    return cls(**{k: np.asarray(v, np.float64) if isinstance(v, list) else float(v)
-                  for k, v in spec.items()})
-
-
 def plan_of(prov: dict, source):
-    """The :class:`~twsbr_jax._sweep.SweepPlan` of a sweep's provenance ``prov``."""
-    from ._sweep import sweep
-    from .controllers import CONTROLLERS
-    from .gainsets import gains_from_dict
+    """The prepared plan (``twsbr_jax._sweep.Prepared``) of a sweep's provenance ``prov``."""
+    from ._sweep import prepare
+    from .plan import SweepPlan
 
     if prov.get("kind") != "sweep":
         raise ValueError(f"{str(source)!r} is a {prov.get('kind')} output; replay recomputes "
                          "samples of sweeps (twsbr sweep, twsbr map)")
-    args = dict(prov.get("arguments") or {})
-    if "unreplayable" in args or not args:
-        why = args.get("unreplayable", "its provenance records no sweep arguments")
-        raise ValueError(f"{str(source)!r} cannot be replayed: {why}")
-    settings = prov["settings"]
-    ctrl = CONTROLLERS.get(args["controller"])
-    if ctrl is None:
-        raise ValueError(f"{str(source)!r} names an unknown controller {args['controller']!r}")
-    gname = settings["gains"]
-    if not (ctrl is CONTROLLERS["lqr"] and gname in ("nominal", "scheduled")):
-        args["gains"] = (gname, gains_from_dict(ctrl, settings["gains_values"], source="provenance"))
-    if "reference_path" in settings:
-        args["reference"] = _reference(settings["reference_path"])
-    args.pop("chunk", None)
-    return sweep(**args, _plan=True)
+    d = (prov.get("settings") or {}).get("plan")
+    if not d:
+        raise ValueError(f"{str(source)!r} cannot be replayed: its provenance records no sweep plan")
+    try:
+        plan = SweepPlan.from_dict(d)
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{str(source)!r} cannot be replayed: its plan is damaged ({e})") from None
+    except ValueError as e:
+        raise ValueError(f"{str(source)!r} cannot be replayed: {e}") from None
+    return prepare(plan)
 
 
 def _same(a, b, rtol: float) -> bool:

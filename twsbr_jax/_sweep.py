@@ -16,7 +16,8 @@ the output file and joined at the end.
 
 from __future__ import annotations
 
-import itertools
+import json
+import logging
 import pathlib
 from typing import Any, NamedTuple
 
@@ -29,13 +30,15 @@ from . import __version__
 from . import _uncertainty as uncertainty
 from . import _validate as validate
 from ._sharding import batched_program, local_devices, pad_batch
-from .axes import Axis, check_positive, parse_axis
+from .axes import Axis, check_positive, draw, parse_axis
 from .controllers import CONTROLLERS, Controller, resolve_controller
-from .gainsets import load_gains, named_gains
+from .gainsets import named_gains
 from .linear import linear_stability
 from .metrics import METRIC_NAMES
 from .params import PlantParams
 from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
+
+log = logging.getLogger(__name__)
 
 
 def gain_axis_names(controller: str | Controller) -> dict[str, tuple[str, int | None]]:
@@ -56,32 +59,26 @@ def gain_axis_names(controller: str | Controller) -> dict[str, tuple[str, int | 
     return names
 
 
-def sample_table(mp: Axis, disturbance: Axis, gain_axes: dict[str, Axis], samples: int,
-                 seed: int, extra: dict[str, Axis] | None = None,
+def sample_table(axes: dict[str, Axis], samples: int, seed: int,
                  replicate: bool = False) -> pd.DataFrame:
-    """One row per sample: the product of the grid axes, times ``samples`` Monte-Carlo draws when
-    any axis is random or ``replicate`` (sensor noise: each sample its own realisation); each
-    random axis drawn from its own stream of ``seed``. ``extra``: more columns and their axes."""
-    extra = dict(extra or {})
-    axes = [mp, disturbance] + list(gain_axes.values()) + list(extra.values())
-    cols = ["Mp_kg", "disturbance_Nm"] + list(gain_axes) + list(extra)
-    grid = [a.grid() if not a.random else None for a in axes]
-    grid_axes = [i for i, g in enumerate(grid) if g is not None]
-    rand_axes = [i for i, g in enumerate(grid) if g is None]
-    points = list(itertools.product(*[grid[i] for i in grid_axes]))
-    n_mc = samples if rand_axes or replicate else 1
-    key = jax.random.PRNGKey(seed)
-    draws = {i: axes[i].draw(n_mc * len(points), jax.random.fold_in(key, i)) for i in rand_axes}
-    data = {c: np.empty(len(points) * n_mc) for c in cols}
-    for j, pt in enumerate(points):
-        sl = slice(j * n_mc, (j + 1) * n_mc)
-        for i, v in zip(grid_axes, pt):
-            data[cols[i]][sl] = v
-    for i, d in draws.items():
-        data[cols[i]][:] = d
-    df = pd.DataFrame(data)
+    """One row per sample, a column per axis (``{column: axis}``, in the columns' order): the
+    product of the deterministic axes (the last varying fastest), each point repeated
+    ``samples`` times when any axis is random or ``replicate`` (sensor noise: each sample its own
+    realisation). A random axis's value is drawn per sample from ``seed``, its column and the
+    sample index (:func:`twsbr_jax.axes.draw`)."""
+    cols = list(axes)
+    grid_cols = [c for c in cols if not axes[c].random]
+    rand_cols = [c for c in cols if axes[c].random]
+    n_mc = samples if rand_cols or replicate else 1
+    mesh = np.meshgrid(*[axes[c].points() for c in grid_cols], indexing="ij")
+    n = (mesh[0].size if mesh else 1) * n_mc
+    index = np.arange(n)
+    data = {c: np.repeat(m.ravel(), n_mc) for c, m in zip(grid_cols, mesh)}
+    for c in rand_cols:
+        data[c] = draw(axes[c], seed, c, index)
+    df = pd.DataFrame({c: data[c] for c in cols})
     df.insert(0, "seed", seed)
-    df.insert(0, "sample", np.arange(len(df)))
+    df.insert(0, "sample", index)
     return df
 
 
@@ -193,102 +190,119 @@ def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtyp
     return out
 
 
-def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gains=None,
-          gain_axes: dict[str, str] | None = None, samples: int = 1, seed: int = 0,
-          T: float = 150.0, dt: float = 1e-3, dtype="float64", chunk: int = 1024,
-          plant: str = "paper", disturbance_start: float = 10.0,
-          disturbance_duration: float = 1.0, out=None, progress: bool = False,
-          devices: int | None = None, fresh: bool = False,
-          params: dict[str, str] | None = None, model: dict[str, float] | None = None,
-          reference=None, reference_params: dict[str, str] | None = None,
-          torque_limit=None, slew_limit=None, motor_tau=None, delay_steps=None,
-          sensor_noise: dict[str, str] | None = None, sensor_bias: dict[str, str] | None = None,
-          sensor_quantum: dict[str, str] | None = None, theta0=None, heading0=None,
-          offset_x=None, offset_y=None, executor=None,
-          max_in_flight: int | None = None, invocation: dict | None = None,
-          _check_only: bool = False, _plan: bool = False) -> pd.DataFrame:
-    """Run a sweep and return one row per sample (columns: ``sample, seed, Mp_kg,
-    disturbance_Nm``, the swept gains, the uncertainty axes given, every metric, the
-    linear-stability columns).
+class Prepared(NamedTuple):
+    """A :class:`~twsbr_jax.plan.SweepPlan` made ready to run: its sample table, its program's
+    configuration, its gains and scenario (``twsbr replay`` reruns samples from it)."""
 
-    Uncertainty (docs/model.md §12; each an AXIS, each recorded as a column): ``params`` maps
-    the other physical parameters (``Mw, R, L, d, g``) to axes; ``model`` sets the controllers'
-    nominal model (``{"Mp": 5.0}``; default Table 1); ``torque_limit`` per wheel [N m],
-    ``slew_limit`` [N m/s], ``motor_tau`` [s], ``delay_steps`` [periods]; ``sensor_noise``,
-    ``sensor_bias``, ``sensor_quantum`` map channels (``theta, theta_dot, v, s, phi, phi_dot,
-    X, Y``) to axes in the channel's SI unit; ``theta0`` [rad], ``heading0`` [rad],
-    ``offset_x``, ``offset_y`` [m] the initial conditions; ``reference``: the path
-    (``figure8`` by default, ``circle``, ``line``, a waypoint ``FILE.csv`` of ``t,x,y`` or a
-    path object), ``reference_params`` its parameters as axes (``{"A": "1:3:5"}``; figure8
-    ``A, B, Omega``, circle ``radius, Omega``, line ``speed, heading``). With sensor noise, ``samples``
-    replicates every grid point (each sample is its own noise realisation).
+    ctrl: Controller
+    config: Any
+    gains: Any  # the base gains (None for scheduled LQR before design)
+    scenario: Scenario
+    names: dict
+    scheduled: bool
+    axes: list
+    seed: int
+    model: PlantParams
+    table: pd.DataFrame
+    dtype: Any
+    fingerprint: dict
+    path: Any  # the reference path
 
-    ``controller`` is a built-in name or a :class:`~twsbr_jax.controllers.Controller` (a user's
-    own: its gains a NamedTuple, sweepable by field name). Numbers may be given as their text
-    (as the command line passes them); every argument is checked here, before anything is
-    compiled. ``mp``, ``disturbance`` and the values of ``gain_axes`` (e.g. ``{"c1": "0.5:2:4"}``) are AXIS
-    strings (:mod:`twsbr_jax.axes`). ``gains`` is a gain-set name (``"paper"``; for LQR also
-    ``"nominal"``, designed by Riccati on the nominal 3 kg model of ``plant``, or
-    ``"scheduled"``, designed per sample on its true plant), a path to a gains JSON file, or a
-    gains pytree. With ``out`` (``.csv`` or ``.parquet``) the rows are
-    also written, resumably: a run interrupted and started again with the same arguments
-    continues from its last complete chunk. ``fresh`` discards such partial work. The output
-    carries its provenance (``twsbr_jax._provenance``: a CSV's ``OUT.meta.json``, a Parquet's
-    schema metadata), ``invocation`` (e.g. ``{"argv": [...]}``) recorded in it verbatim.
 
-    ``executor``: anything with ``submit(fn, *args) -> concurrent.futures.Future`` (a Dask
-    ``client.get_executor()``, a ``concurrent.futures`` pool); each chunk is then one task
-    (``twsbr_jax._distribute``), at most ``max_in_flight`` at once (default: twice the workers'
-    threads), computed on the worker's own devices (``devices`` per worker). The rows are the
-    same bytes as in-process. Default: in this process, chunk after chunk.
-    """
-    from . import _provenance
-    from ._store import ChunkStore
+def _lower(space) -> dict:
+    """The sweep's axes from a :class:`~twsbr_jax.plan.Space`: ``mp``, ``disturbance``, the gain
+    axes and the uncertainty keywords of ``_uncertainty.parse`` (axis objects where a leaf is
+    given: an axis, or a number other than its default), and the fixed leaves without a column."""
+    from .plan import HARDWARE_AXES, SCENARIO_AXES, _differs
 
-    given = {k: v for k, v in locals().items() if k in uncertainty.KEYWORDS}  # the arguments
-    arguments = _replay_arguments(dict(locals()))
-    ctrl = resolve_controller(controller)
-    name = ctrl.name
-    T, dt = validate.horizon(T, dt)
-    dt_ = validate.dtype(dtype)
-    dtype_name = validate.dtype_name(dt_)
-    plant = validate.plant(plant)
-    samples = validate.count("samples", samples)
-    chunk = validate.count("chunk", chunk)
-    seed = validate.integer("seed", seed, minimum=0)
-    dstart = validate.non_negative("disturbance start", disturbance_start)
-    ddur = validate.non_negative("disturbance duration", disturbance_duration)
-    mp_ax = parse_axis("mp", mp, positive=True)
-    d_ax = parse_axis("disturbance", disturbance)
-    names_all = gain_axis_names(ctrl)
-    gain_axes = dict(gain_axes or {})
+    plant, scen, hw = space.plant, space.scenario, space.hardware_
+    default_plant, default_scen, default_hw = PlantParams(), Scenario(), type(hw)()
+    params = {f: getattr(plant, f) for f in PlantParams._fields
+              if f != "Mp" and _differs(getattr(plant, f), getattr(default_plant, f))}
+    given = {f: getattr(scen, f) for f in SCENARIO_AXES[1:]
+             if _differs(getattr(scen, f), getattr(default_scen, f))}
+    given.update({f: getattr(hw, f) for f in HARDWARE_AXES
+                  if _differs(getattr(hw, f), getattr(default_hw, f))})
+    for group, field in (("sensor_noise", "noise"), ("sensor_bias", "bias"), ("sensor_quantum", "quantum")):
+        channels = getattr(hw, field)
+        given[group] = {ch: v for ch, v in channels._asdict().items() if _differs(v, 0.0)}
+    traj = scen.trajectory
+    ref_params = {}
+    if "t" not in traj._fields:
+        default_traj = type(traj)()
+        ref_params = {f: getattr(traj, f) for f in traj._fields
+                      if _differs(getattr(traj, f), getattr(default_traj, f))}
+        traj = default_traj
+    base = scen._replace(trajectory=traj, disturbance=0.0, theta0=0.0, heading0=0.0, offset_x=0.0,
+                         offset_y=0.0, hardware=default_hw)
+    return dict(mp=plant.Mp, disturbance=scen.disturbance, gain_axes=dict(space.gains),
+                params=params, reference=traj, reference_params=ref_params, base=base, **given)
+
+
+def _parsed(plan) -> dict:
+    """The axes of ``plan``, parsed and range-checked: ``mp``, ``disturbance``, ``gains`` (name
+    -> axis), ``axes`` (the uncertainty axes, ``(spec, axis)``), ``columns`` (every result column
+    of an axis -> its axis), the reference ``path`` and its fingerprint ``path_text``, the
+    controllers' ``nominal`` plant, the ``base`` scenario (the fixed leaves without a column)."""
+    low = _lower(plan.space)
+    base = low.pop("base")
+    validate.non_negative("disturbance start", base.disturbance_start)
+    validate.non_negative("disturbance duration", base.disturbance_duration)
+    validate.positive("theta_fall", base.theta_fall)
+    validate.positive("divergence_bound", base.divergence_bound)
+    mp_ax = parse_axis("mp", low.pop("mp"), positive=True)
+    d_ax = parse_axis("disturbance", low.pop("disturbance"))
+    names_all = gain_axis_names(plan.controller)
+    gain_axes = low.pop("gain_axes")
     unknown = sorted(set(gain_axes) - set(names_all))
     if unknown:
-        raise ValueError(f"unknown gain axis {', '.join(unknown)} for {name}; choose from "
-                         f"{', '.join(names_all)}")
+        raise ValueError(f"unknown gain axis {', '.join(unknown)} for {plan.controller.name}; "
+                         f"choose from {', '.join(names_all)}")
     g_axes = {k: parse_axis(k, v) for k, v in gain_axes.items()}
-    scheduled = ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled")
-    if scheduled:
-        gains_name, base = str(gains), None
-        scheduled = gains == "scheduled"
-    else:
-        gains_name, base = _resolve_gains(ctrl, gains)
-    path, path_text, axes, nominal = uncertainty.parse(**given)
-    devices = None if devices is None else validate.count("devices", devices)
-    devs = local_devices(devices) if executor is None else None  # a worker resolves its own
-    if max_in_flight is not None:
-        max_in_flight = validate.count("max_in_flight", max_in_flight)
-    if out is not None:
-        out = validate.writable_file(out, create=not _check_only)
-        if out.suffix not in (".csv", ".parquet"):
-            raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
+    model = {f: v for f, v in plan.model._asdict().items() if v != getattr(PlantParams(), f)}
+    path, path_text, axes, nominal = uncertainty.parse(model=model, **low)
+    columns = {"Mp_kg": mp_ax, "disturbance_Nm": d_ax, **g_axes, **{spec.column: ax for spec, ax in axes}}
+    return dict(mp=mp_ax, disturbance=d_ax, gains=g_axes, axes=axes, columns=columns, path=path,
+                path_text=path_text, nominal=nominal, model_given=bool(model), base=base)
 
-    if gains_name in ("nominal", "scheduled") and base is None and not _check_only:  # designed on the nominal model
+
+def plan_axes(plan) -> dict[str, Axis]:
+    """Every result column of an axis of ``plan`` -> its axis (a fixed value is ``Values(x)``),
+    in the table's order, without building the table."""
+    return _parsed(plan)["columns"]
+
+
+def check_plan(plan) -> None:
+    """Every check of :func:`prepare` (the axes' ranges, the gain names, the drawn values),
+    nothing designed or compiled: what :func:`~twsbr_jax.plan.plan_sweep` runs."""
+    prepare(plan, design=False)
+
+
+def prepare(plan, *, design: bool = True) -> Prepared:
+    """The sample table and settings of ``plan``; ``design=False``: checks only (no gains
+    designed by Riccati)."""
+    ctrl = plan.controller
+    name = ctrl.name
+    sim = plan.sim
+    T, dt = sim.T, sim.dt
+    dt_ = validate.dtype(sim.dtype)
+    p = _parsed(plan)
+    base_scen, mp_ax, d_ax, g_axes, axes = p["base"], p["mp"], p["disturbance"], p["gains"], p["axes"]
+    dstart, ddur = base_scen.disturbance_start, base_scen.disturbance_duration
+    names_all = gain_axis_names(ctrl)
+    gains_name = plan.gains.name
+    scheduled = ctrl is CONTROLLERS["lqr"] and plan.gains.values is None and gains_name in ("nominal", "scheduled")
+    if scheduled:
+        base = None
+        scheduled = gains_name == "scheduled"
+    else:
+        base = plan.gains.values if plan.gains.values is not None else named_gains(ctrl, gains_name)
+    path, path_text, nominal = p["path"], p["path_text"], p["nominal"]
+    if gains_name in ("nominal", "scheduled") and base is None and design:  # on the nominal model
         from .design import nominal_gains
 
-        base = nominal_gains(plant, nominal=nominal)
-    table = sample_table(mp_ax, d_ax, g_axes, samples, seed,
-                         extra={spec.column: ax for spec, ax in axes},
+        base = nominal_gains(sim.plant, nominal=nominal)
+    table = sample_table(p["columns"], plan.samples, plan.seed,
                          replicate=uncertainty.needs_noise_replicates(axes))
     check_positive("mp", table["Mp_kg"].to_numpy(), mp_ax.text())
     uncertainty.check_drawn(axes, table)
@@ -296,52 +310,118 @@ def sweep(controller: str | Controller = "lqr", *, mp="3", disturbance="0", gain
         raise ValueError("the sweep has no samples")
     table.insert(2, "controller", name)
     table.insert(3, "gains", gains_name)
-
-    config = make_config(T, dt, plant=plant, **uncertainty.program_settings(axes, table))
-    if _check_only:  # twsbr run: every argument checked, nothing compiled or written
-        return None
-    scenario = Scenario(trajectory=path, disturbance_start=dstart, disturbance_duration=ddur)
+    config = make_config(T, dt, plant=sim.plant, **uncertainty.program_settings(axes, table))
+    scenario = base_scen._replace(trajectory=path)
     fingerprint = {
         "version": __version__, "controller": name, "gains": gains_name,
-        "gains_values": jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), base._asdict()),
+        "gains_values": None if base is None else
+        jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), base._asdict()),
         "mp": mp_ax.text(), "disturbance": d_ax.text(),
-        "gain_axes": {k: a.text() for k, a in g_axes.items()}, "samples": samples, "seed": seed,
-        "T": T, "dt": dt, "dtype": dtype_name, "chunk": chunk, "plant": plant,
+        "gain_axes": {k: a.text() for k, a in g_axes.items()}, "samples": plan.samples,
+        "seed": plan.seed, "T": T, "dt": dt, "dtype": sim.dtype, "plant": sim.plant,
         "disturbance_start": dstart, "disturbance_duration": ddur,
     }
-    if axes or model or path_text != "figure8":  # absent otherwise: earlier manifests resume
+    if axes or p["model_given"] or path_text != "figure8":
         fingerprint["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
-    if _plan:  # twsbr replay: the settings of this sweep, nothing run
-        return SweepPlan(ctrl, config, base, scenario, names_all, scheduled, axes, seed, nominal,
-                         table, dt_, fingerprint)
+    return Prepared(ctrl, config, base, scenario, names_all, scheduled, axes, plan.seed, nominal,
+                    table, dt_, fingerprint, path)
+
+
+def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool = False,
+          invocation: dict | None = None) -> pd.DataFrame:
+    """Run the sweep ``plan`` (:func:`twsbr_jax.plan_sweep`) and return one row per sample
+    (columns: ``sample, seed, controller, gains, Mp_kg, disturbance_Nm``, the swept gains, the
+    other axes given, every metric, the linear-stability columns).
+
+    ``out`` (``.csv`` or ``.parquet``): the rows are also written, resumably: a run interrupted
+    and started again with the same plan continues from its last complete chunk. A finished
+    output of the same plan and environment is read back, not recomputed; one of another plan is
+    refused unless ``fresh`` (which also discards unfinished work). The output carries its
+    provenance (a CSV's ``OUT.meta.json``, a Parquet's schema metadata): the plan, the
+    environment and ``invocation`` (e.g. ``{"argv": [...]}``) verbatim.
+
+    ``execution``: :class:`~twsbr_jax.plan.Execution` (chunk size, devices, an executor). The
+    rows are the same bytes in-process or on an executor.
+    """
+    from . import _provenance
+    from ._store import ChunkStore
+    from .plan import Execution, SweepPlan
+
+    if not isinstance(plan, SweepPlan):
+        raise ValueError(f"sweep takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")
+    ex = Execution() if execution is None else execution
+    if not isinstance(ex, Execution):
+        raise ValueError(f"execution must be a twsbr_jax.Execution, got {type(ex).__name__}")
+    if out is not None:
+        out = validate.writable_file(out)
+        if out.suffix not in (".csv", ".parquet"):
+            raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
+    devs = local_devices(ex.devices) if ex.executor is None else None  # a worker resolves its own
+    prep = prepare(plan)
+    table, chunk, name = prep.table, ex.chunk, prep.ctrl.name
+    fingerprint = dict(prep.fingerprint, chunk=chunk, plan=plan.to_dict())
     n_chunks = -(-len(table) // chunk)
+    provenance = None
+    if out is not None:
+        provenance = _provenance.collect(
+            "sweep", dict(fingerprint, samples_total=len(table), program=prep.config._asdict(),
+                          reference_path=dict(type=type(prep.path).__name__, **prep.path._asdict()),
+                          model=prep.model, chunks=n_chunks),
+            invocation=invocation)
+        done = _finished(out, provenance, fresh)
+        if done is not None:
+            return done
     # the store takes the output's lock first (one writer per output) and holds it to the end
     store = (ChunkStore(out, fingerprint, n_chunks, fresh=fresh,
                         environment=_provenance.environment) if out is not None else None)
-    kw = dict(chunk=chunk, scenario=scenario, names=names_all, scheduled=scheduled, axes=axes,
-              seed=seed, model=nominal)
-    provenance = None
+    kw = dict(chunk=chunk, scenario=prep.scenario, names=prep.names, scheduled=prep.scheduled,
+              axes=prep.axes, seed=prep.seed, model=prep.model)
     try:
-        if out is not None:
-            provenance = _provenance.collect(
-                "sweep", dict(fingerprint, samples_total=len(table), program=config._asdict(),
-                              reference_path=dict(type=type(path).__name__, **path._asdict()),
-                              model=nominal, chunks=n_chunks),
-                invocation=invocation, arguments=arguments)
-        if executor is not None:
+        if ex.executor is not None:
             from . import _distribute
 
-            plan = _distribute.SweepPlan(ctrl, config, base, dtype_name, devices, kw)
+            task = _distribute.TaskPlan(prep.ctrl, prep.config, prep.gains, plan.sim.dtype, ex.devices, kw)
             return _run_chunks(table, store, n_chunks, chunk, name, progress, None, provenance=provenance,
-                               executor=executor, plan=plan, max_in_flight=max_in_flight)
+                               executor=ex.executor, plan=task, max_in_flight=ex.max_in_flight)
         from ._distribute import chunk_meta
 
         return _run_chunks(table, store, n_chunks, chunk, name, progress,
-                           lambda rows: run_chunk(ctrl, config, base, rows, dtype=dt_, devices=devs, **kw),
+                           lambda rows: run_chunk(prep.ctrl, prep.config, prep.gains, rows,
+                                                  dtype=prep.dtype, devices=devs, **kw),
                            meta=chunk_meta(devs), provenance=provenance)
     finally:
         if store is not None:
             store.close()
+
+
+def _finished(out: pathlib.Path, provenance: dict, fresh: bool) -> pd.DataFrame | None:
+    """A finished output of ``out``: its rows when its provenance records this plan and
+    environment (nothing is rewritten); a ``ValueError`` when it records another plan (unless
+    ``fresh``); None when there is none (or ``fresh``)."""
+    from . import _provenance
+
+    if fresh or not out.exists():
+        return None
+    try:
+        old = _provenance.read(out)
+    except ValueError:
+        old = None
+    if old is None or old.get("kind") != "sweep":
+        raise ValueError(f"{str(out)!r} exists and is not a twsbr sweep output; pass --fresh to "
+                         "replace it")
+    if _provenance.stale(out, old):
+        raise ValueError(f"{str(out)!r} changed after its provenance was written; pass --fresh to "
+                         "replace it")
+    same_plan = old.get("settings", {}).get("plan") == json.loads(json.dumps(provenance["settings"]["plan"]))
+    if not same_plan:
+        raise ValueError(f"{str(out)!r} holds a finished sweep of another plan; pass --fresh to "
+                         "replace it, or write to another file")
+    if old.get("environment") != provenance["environment"]:
+        diff = _provenance.environment_diff(old.get("environment") or {}, provenance["environment"])
+        raise ValueError(f"{str(out)!r} holds the same plan computed in another environment "
+                         f"({'; '.join(diff)}); pass --fresh to recompute it")
+    log.info("%s is complete (the same plan and environment): nothing to do", out)
+    return pd.read_parquet(out) if out.suffix == ".parquet" else pd.read_csv(out)
 
 
 def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=None, *,
@@ -389,67 +469,3 @@ def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=Non
     if store is not None:
         return store.finish(provenance)  # the rows exactly as written, whether resumed or not
     return pd.concat([frames[i] for i in range(n_chunks)], ignore_index=True)
-
-
-class SweepPlan(NamedTuple):
-    """A sweep's settings as :func:`sweep` checked them (``_plan=True``; ``twsbr replay``)."""
-
-    ctrl: Controller
-    config: Any
-    gains: Any  # the base gains (None for scheduled LQR before design)
-    scenario: Scenario
-    names: dict
-    scheduled: bool
-    axes: list
-    seed: int
-    model: PlantParams
-    table: pd.DataFrame
-    dtype: Any
-    fingerprint: dict
-
-
-def _replay_arguments(call: dict) -> dict:
-    """The arguments of a :func:`sweep` call as JSON, for its provenance and ``twsbr replay``;
-    ``{"unreplayable": why}`` where they cannot be (a user's own controller, a value that JSON
-    cannot hold). The gain values used are in the settings; ``gains`` here is the name or file."""
-    from . import _provenance
-    from .controllers import builtin_name
-
-    ctrl = call["controller"]
-    if isinstance(ctrl, Controller) and builtin_name(ctrl) is None:
-        return {"unreplayable": f"the sweep ran a user's own Controller object ({ctrl.name!r}), "
-                                "which cannot be rebuilt from a file"}
-    skip = {"out", "progress", "fresh", "devices", "invocation", "_plan", "_check_only", "executor",
-            "max_in_flight", "ChunkStore", "given",
-            "_provenance"}
-    out = {}
-    for k, v in call.items():
-        if k in skip:
-            continue
-        if k == "controller":
-            v = ctrl if isinstance(ctrl, str) else builtin_name(ctrl)
-        elif k == "gains" and not (v is None or isinstance(v, (str, pathlib.Path))):
-            v = "custom"
-        elif k == "dtype":
-            v = validate.dtype_name(validate.dtype(v)) if not isinstance(v, str) else v
-        elif k == "reference" and hasattr(v, "_fields"):
-            v = type(v).__name__  # rebuilt from the settings' reference_path
-        try:
-            out[k] = _provenance.jsonable(v)
-        except TypeError as e:
-            return {"unreplayable": f"argument {k}: {e}"}
-    return out
-
-
-def _resolve_gains(ctrl: Controller, gains) -> tuple[str, Any]:
-    """``(name, gains)`` of a sweep's ``gains`` argument (see :func:`sweep`)."""
-    if gains is None or gains == "paper":
-        return "paper", ctrl.default_gains()
-    if isinstance(gains, (str, pathlib.Path)):
-        g = str(gains)
-        if g.endswith(".json") or pathlib.Path(g).exists():
-            return load_gains(g, ctrl)
-        return g, named_gains(ctrl, g)
-    if isinstance(gains, tuple) and len(gains) == 2 and isinstance(gains[0], str):
-        return gains
-    return "custom", gains

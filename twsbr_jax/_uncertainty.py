@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from . import _validate as validate
-from .axes import Axis, parse_axis
+from .axes import Axis, Normal, parse_axis
 from .hardware import CHANNEL_UNITS, CHANNELS, delay_capacity, noise_keys
 from .hardware import program_settings as _fixed_settings
 from .params import PlantParams
@@ -70,12 +70,12 @@ def _channel_spec(group: str, channel: str) -> Spec:
 
 def _parse(spec: Spec, text) -> Axis:
     ax = parse_axis(spec.name, text)
-    if spec.integer and (ax.random or any(float(v) != int(v) for v in ax.grid())):
+    if spec.integer and (ax.random or any(float(v) != int(v) for v in ax.points())):
         raise ValueError(f"{spec.name}: {ax.text()!r} must be a whole number of periods "
                          "(a value or a grid of integers)")
-    if ax.kind != "normal":  # a normal axis is checked once drawn (check_drawn)
-        _check_lower(spec, np.asarray([ax.a if ax.kind == "value" else min(ax.a, ax.b)]), ax.text())
-    if spec.integer and max(ax.grid()) > MAX_DELAY_STEPS:
+    if not isinstance(ax, Normal):  # a normal axis is checked once drawn (check_drawn)
+        _check_lower(spec, np.asarray([ax.support()[0]]), ax.text())
+    if spec.integer and max(ax.points()) > MAX_DELAY_STEPS:
         raise ValueError(f"{spec.name}: {ax.text()!r} is beyond the maximum of {MAX_DELAY_STEPS} "
                          "periods")
     return ax
@@ -226,9 +226,9 @@ def fixed_values(axes, scenario, plant_params: PlantParams | None = None):
     plant_params = PlantParams() if plant_params is None else plant_params
     groups = _groups(scenario)
     for spec, ax in axes:
-        if ax.kind != "value":
+        if not ax.fixed:
             raise ValueError(f"{spec.name}: give one value here, not {ax.text()!r}")
-        plant_params, scenario = _place(spec, ax.a, plant_params, scenario, groups)
+        plant_params, scenario = _place(spec, float(ax.points()[0]), plant_params, scenario, groups)
     return plant_params, _with_groups(scenario, groups)
 
 

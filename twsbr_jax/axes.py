@@ -1,55 +1,278 @@
-"""Sweep axes: ``VALUE``, a grid ``LO:HI:COUNT`` (inclusive, evenly spaced), or a Monte-Carlo
-distribution ``uniform:LO:HI``, ``loguniform:LO:HI``, ``normal:MEAN:STD`` drawn with
-``jax.random`` from ``--seed``."""
+"""Sweep axes: the values a swept leaf takes over the samples.
+
+Five typed axes, each checked when built (one clear ``ValueError``):
+
+* :class:`Values` ``(v1, v2, ...)``: the given points (one of them: a fixed value);
+* :class:`Grid` ``(lo, hi, n)``: ``n`` evenly spaced points, both ends included;
+* :class:`Uniform` ``(lo, hi)``, :class:`LogUniform` ``(lo, hi)`` and :class:`Normal`
+  ``(mean, std)``: Monte-Carlo distributions.
+
+The deterministic axes (values, grids) span a product over the samples; each random axis gets
+one draw per sample, a function of the sweep's seed, the axis's result column (not its position
+among the arguments) and the sample's index (:func:`draw`), so a sample's values do not depend
+on what else the sweep holds or on how it is split into chunks.
+
+The command line's text grammar (``VALUE``, ``V1,V2,...``, ``LO:HI:COUNT``, ``uniform:LO:HI``,
+``loguniform:LO:HI``, ``normal:MEAN:STD``) is read into these objects by :func:`parse_axis`, which
+only the command line and study files use; :meth:`text` writes it back.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from typing import NamedTuple
+import zlib
+from typing import Any, ClassVar, Union
 
-import jax
 import numpy as np
 
-KINDS = ("value", "grid", "uniform", "loguniform", "normal")
+__all__ = ["Values", "Grid", "Uniform", "LogUniform", "Normal", "AxisLike", "is_axis", "as_axis",
+           "parse_axis", "axis_from_json"]
 
 
-class Axis(NamedTuple):
-    name: str
-    kind: str  # one of KINDS
-    a: float  # value, LO or MEAN
-    b: float = math.nan  # HI or STD
-    count: int = 1  # grid points
+def _g(x: float) -> str:
+    return f"{x:g}"
+
+
+def _number(what: str, x) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{what} must be a number, got {x!r}")
+    x = float(x)
+    if not math.isfinite(x):
+        raise ValueError(f"{what} must be finite, got {x!r}")
+    return x
+
+
+class _Axis:
+    """What every axis has: ``random``, ``points()`` (deterministic axes), ``support()``,
+    ``text()`` and ``to_json()``."""
+
+    random: ClassVar[bool] = False
+    kind: ClassVar[str] = ""
+
+    def points(self) -> np.ndarray:
+        raise TypeError(f"{self!r} is random: it has no grid points")
 
     @property
-    def random(self) -> bool:
-        return self.kind in ("uniform", "loguniform", "normal")
+    def count(self) -> int:
+        return len(self.points())
 
-    def grid(self) -> np.ndarray:
-        """The deterministic points of a value or grid axis."""
-        if self.kind == "value":
-            return np.asarray([self.a])
-        return np.linspace(self.a, self.b, self.count)
+    @property
+    def fixed(self) -> bool:
+        """One value, the same for every sample."""
+        return not self.random and self.count == 1
 
-    def draw(self, n: int, key) -> np.ndarray:
-        """``n`` draws of a Monte-Carlo axis (float64, reproducible from ``key``)."""
-        if self.kind == "uniform":
-            x = jax.random.uniform(key, (n,), minval=self.a, maxval=self.b, dtype=np.float64)
-        elif self.kind == "loguniform":
-            x = np.exp(jax.random.uniform(key, (n,), minval=math.log(self.a),
-                                          maxval=math.log(self.b), dtype=np.float64))
-        else:
-            x = self.a + self.b * jax.random.normal(key, (n,), dtype=np.float64)
-        return np.asarray(x, dtype=np.float64)
+    def support(self) -> tuple[float, float]:
+        """Smallest and largest value the axis can give."""
+        p = self.points()
+        return float(p.min()), float(p.max())
 
-    def values(self, n_samples: int, key) -> np.ndarray:
-        return self.draw(n_samples, key) if self.random else self.grid()
+    def to_json(self) -> dict:
+        return {"axis": self.kind, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}}
+
+
+@dataclasses.dataclass(frozen=True, init=False)
+class Values(_Axis):
+    """The given values, in order; ``Values(x)`` is the fixed value ``x``."""
+
+    values: tuple[float, ...]
+    kind: ClassVar[str] = "values"
+
+    def __init__(self, *values):
+        if len(values) == 1 and isinstance(values[0], (list, tuple, np.ndarray)):
+            values = tuple(values[0])
+        if not values:
+            raise ValueError("Values() needs at least one value")
+        object.__setattr__(self, "values", tuple(_number("Values: each value", v) for v in values))
+
+    def points(self) -> np.ndarray:
+        return np.asarray(self.values, np.float64)
 
     def text(self) -> str:
-        if self.kind == "value":
-            return f"{self.a:g}"
-        if self.kind == "grid":
-            return f"{self.a:g}:{self.b:g}:{self.count}"
-        return f"{self.kind}:{self.a:g}:{self.b:g}"
+        return ",".join(_g(v) for v in self.values)
+
+    def to_json(self) -> dict:
+        return {"axis": "values", "values": list(self.values)}
+
+    def __repr__(self) -> str:
+        return f"Values({', '.join(repr(v) for v in self.values)})"
+
+
+@dataclasses.dataclass(frozen=True)
+class Grid(_Axis):
+    """``n`` evenly spaced points from ``lo`` to ``hi``, both included."""
+
+    lo: float
+    hi: float
+    n: int
+    kind: ClassVar[str] = "grid"
+
+    def __post_init__(self):
+        lo, hi = _number("Grid: lo", self.lo), _number("Grid: hi", self.hi)
+        if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
+            raise ValueError(f"Grid: n must be a whole number >= 1, got {self.n!r}")
+        if self.n > 1 and not lo < hi:
+            raise ValueError(f"Grid({lo:g}, {hi:g}, {self.n}) needs lo < hi")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+        object.__setattr__(self, "n", int(self.n))
+
+    def points(self) -> np.ndarray:
+        return np.linspace(self.lo, self.hi, self.n)
+
+    def text(self) -> str:
+        return f"{_g(self.lo)}:{_g(self.hi)}:{self.n}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Uniform(_Axis):
+    """Uniform on ``[lo, hi)``."""
+
+    lo: float
+    hi: float
+    random: ClassVar[bool] = True
+    kind: ClassVar[str] = "uniform"
+
+    def __post_init__(self):
+        lo, hi = _number("Uniform: lo", self.lo), _number("Uniform: hi", self.hi)
+        if not lo < hi:
+            raise ValueError(f"Uniform({lo:g}, {hi:g}) needs lo < hi")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+
+    def support(self) -> tuple[float, float]:
+        return self.lo, self.hi
+
+    def _from_unit(self, u):
+        return self.lo + (self.hi - self.lo) * u
+
+    def text(self) -> str:
+        return f"uniform:{_g(self.lo)}:{_g(self.hi)}"
+
+
+@dataclasses.dataclass(frozen=True)
+class LogUniform(_Axis):
+    """``exp(U)`` with ``U`` uniform on ``[log lo, log hi)``; ``0 < lo < hi``."""
+
+    lo: float
+    hi: float
+    random: ClassVar[bool] = True
+    kind: ClassVar[str] = "loguniform"
+
+    def __post_init__(self):
+        lo, hi = _number("LogUniform: lo", self.lo), _number("LogUniform: hi", self.hi)
+        if not 0 < lo < hi:
+            raise ValueError(f"LogUniform({lo:g}, {hi:g}) needs 0 < lo < hi")
+        object.__setattr__(self, "lo", lo)
+        object.__setattr__(self, "hi", hi)
+
+    def support(self) -> tuple[float, float]:
+        return self.lo, self.hi
+
+    def text(self) -> str:
+        return f"loguniform:{_g(self.lo)}:{_g(self.hi)}"
+
+
+@dataclasses.dataclass(frozen=True)
+class Normal(_Axis):
+    """Normal with ``mean`` and standard deviation ``std >= 0`` (unbounded: a positive quantity
+    is checked once drawn)."""
+
+    mean: float
+    std: float
+    random: ClassVar[bool] = True
+    kind: ClassVar[str] = "normal"
+
+    def __post_init__(self):
+        mean, std = _number("Normal: mean", self.mean), _number("Normal: std", self.std)
+        if std < 0:
+            raise ValueError(f"Normal({mean:g}, {std:g}) needs std >= 0")
+        object.__setattr__(self, "mean", mean)
+        object.__setattr__(self, "std", std)
+
+    def support(self) -> tuple[float, float]:
+        return (self.mean, self.mean) if self.std == 0 else (-math.inf, math.inf)
+
+    def text(self) -> str:
+        return f"normal:{_g(self.mean)}:{_g(self.std)}"
+
+
+Axis = Union[Values, Grid, Uniform, LogUniform, Normal]
+#: A swept leaf: a plain number (a fixed value) or an axis.
+AxisLike = Union[float, Axis]
+_KINDS: dict[str, type] = {"values": Values, "grid": Grid, "uniform": Uniform,
+                           "loguniform": LogUniform, "normal": Normal}
+
+
+def is_axis(x) -> bool:
+    return isinstance(x, _Axis)
+
+
+def as_axis(x, what: str = "value") -> Axis:
+    """An axis as it is, a number as the fixed value ``Values(x)``."""
+    if is_axis(x):
+        return x
+    return Values(_number(what, x))
+
+
+def axis_from_json(d: dict) -> Axis:
+    d = dict(d)
+    cls = _KINDS.get(d.pop("axis", None))
+    if cls is None:
+        raise ValueError(f"unknown axis {d!r}")
+    if cls is Values:
+        return Values(*d["values"])
+    return cls(**d)
+
+
+def _column_key(seed: int, column: str):
+    import jax
+
+    return jax.random.fold_in(jax.random.PRNGKey(seed), zlib.crc32(column.encode()))
+
+
+def _draw_program():
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def draw(key, index, kind, a, b):
+        def one(i):
+            k = jax.random.fold_in(key, i)
+            u = jax.random.uniform(k, (), jnp.float64)
+            z = jax.random.normal(k, (), jnp.float64)
+            return jnp.where(kind == 0, a + (b - a) * u,
+                             jnp.where(kind == 1, jnp.exp(jnp.log(a) + (jnp.log(b) - jnp.log(a)) * u),
+                                       a + b * z))
+
+        return jax.vmap(one)(index)
+
+    return draw
+
+
+_DRAW: list[Any] = []
+
+
+def draw(axis: Axis, seed: int, column: str, index) -> np.ndarray:
+    """The values of a random ``axis`` for the samples ``index`` (integers), float64: each a
+    function of ``seed``, the axis's result ``column`` and the sample's index only. Needs JAX's
+    64-bit mode (the command line sets it)."""
+    import jax
+
+    if not jax.config.jax_enable_x64:
+        raise ValueError("drawing Monte-Carlo axes needs JAX's 64-bit mode: "
+                           "jax.config.update('jax_enable_x64', True) before computing anything")
+    if not _DRAW:
+        _DRAW.append(_draw_program())
+    index = np.asarray(index, np.uint32)
+    if isinstance(axis, Normal):
+        kind, a, b = 2, axis.mean, axis.std
+    else:
+        kind, a, b = (0 if isinstance(axis, Uniform) else 1), axis.lo, axis.hi
+    return np.asarray(_DRAW[0](_column_key(seed, column), index, kind, a, b), np.float64)
+
+
+# -- the text grammar (the command line and study files only) ---------------------------------
 
 
 def _num(name, text, part):
@@ -63,25 +286,40 @@ def _num(name, text, part):
 
 
 def parse_axis(name: str, text, *, positive: bool = False) -> Axis:
-    """Parse an AXIS string; ``positive`` demands every value be > 0 (masses)."""
-    if isinstance(text, (int, float)):
-        text = repr(float(text))
-    t = str(text).strip()
+    """An axis from its text (or an axis object, checked as text is); ``positive`` demands every
+    value be > 0 (masses). Errors name ``name``."""
+    if is_axis(text):
+        ax = text
+        t = ax.text()
+    else:
+        if isinstance(text, (int, float)) and not isinstance(text, bool):
+            text = repr(float(text))
+        t = str(text).strip()
+        ax = _parse_text(name, t)
+    if positive and not isinstance(ax, Normal) and ax.support()[0] <= 0:
+        raise ValueError(f"{name}: values must be > 0, got {t!r}")
+    return ax
+
+
+def _parse_text(name: str, t: str) -> Axis:
     parts = t.split(":")
+    if len(parts) == 1 and "," in t:
+        return Values(*(_num(name, t, p) for p in t.split(",")))
     if len(parts) == 1:
-        ax = Axis(name, "value", _num(name, t, parts[0]))
-    elif len(parts) == 3 and parts[0] in ("uniform", "loguniform", "normal"):
+        return Values(_num(name, t, parts[0]))
+    if len(parts) == 3 and parts[0] in ("uniform", "loguniform", "normal"):
         lo, hi = _num(name, t, parts[1]), _num(name, t, parts[2])
         kind = parts[0]
         if kind == "normal":
             if hi < 0:
                 raise ValueError(f"{name}: the standard deviation in {t!r} must be >= 0")
-        elif not lo < hi:
+            return Normal(lo, hi)
+        if not lo < hi:
             raise ValueError(f"{name}: {t!r} needs LO < HI")
         if kind == "loguniform" and lo <= 0:
             raise ValueError(f"{name}: loguniform needs LO > 0, got {t!r}")
-        ax = Axis(name, kind, lo, hi)
-    elif len(parts) == 3:
+        return Uniform(lo, hi) if kind == "uniform" else LogUniform(lo, hi)
+    if len(parts) == 3:
         lo, hi = _num(name, t, parts[0]), _num(name, t, parts[1])
         try:
             n = int(parts[2])
@@ -91,14 +329,9 @@ def parse_axis(name: str, text, *, positive: bool = False) -> Axis:
             raise ValueError(f"{name}: COUNT in {t!r} must be >= 1")
         if n > 1 and not lo < hi:
             raise ValueError(f"{name}: grid {t!r} needs LO < HI")
-        ax = Axis(name, "grid", lo, hi, n)
-    else:
-        raise ValueError(f"{name}: cannot read {t!r}; expected VALUE, LO:HI:COUNT, "
-                         "uniform:LO:HI, loguniform:LO:HI or normal:MEAN:STD")
-    if positive:
-        if ax.kind in ("value", "grid", "uniform", "loguniform") and ax.a <= 0:
-            raise ValueError(f"{name}: values must be > 0, got {t!r}")
-    return ax
+        return Grid(lo, hi, n)
+    raise ValueError(f"{name}: cannot read {t!r}; expected VALUE, V1,V2,..., LO:HI:COUNT, "
+                     "uniform:LO:HI, loguniform:LO:HI or normal:MEAN:STD")
 
 
 def check_positive(name: str, values: np.ndarray, text: str) -> None:

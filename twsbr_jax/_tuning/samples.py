@@ -6,14 +6,34 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..axes import Axis, parse_axis
+from ..axes import Axis, Grid, LogUniform, Normal, Uniform, parse_axis
 from ..params import PlantParams
 from ..rollout import Scenario, broadcast_tree
 
 
 def sample_axis(name, spec, positive: bool = False) -> Axis:
-    """An AXIS string (or an already parsed :class:`~twsbr_jax.axes.Axis`)."""
-    return spec if isinstance(spec, Axis) else parse_axis(name, spec, positive=positive)
+    """An axis from its text (or an axis object, checked the same way)."""
+    return parse_axis(name, spec, positive=positive)
+
+
+def _values(ax, n: int, key) -> np.ndarray:
+    """``n`` values of ``ax`` for a tuning: a random axis as ``n`` draws from one stream of
+    ``key`` (the tuning's own sampling, unchanged since its results were made), a value or grid
+    as its points."""
+    f64 = jnp.float64
+    if isinstance(ax, Uniform):
+        return np.asarray(jax.random.uniform(key, (n,), f64, ax.lo, ax.hi), np.float64)
+    if isinstance(ax, LogUniform):
+        return np.asarray(np.exp(jax.random.uniform(key, (n,), f64, np.log(ax.lo), np.log(ax.hi))),
+                          np.float64)
+    if isinstance(ax, Normal):
+        return np.asarray(ax.mean + ax.std * jax.random.normal(key, (n,), f64), np.float64)
+    return ax.points()
+
+
+def _held_out(ax, n: int, key) -> np.ndarray:
+    """A grid replaced by a uniform draw over its range: masses that were not tuned on."""
+    return np.asarray(jax.random.uniform(key, (n,), jnp.float64, ax.lo, ax.hi))
 
 
 def draw_samples(mp, disturbance, n: int, key, held_out: bool = False):
@@ -23,10 +43,10 @@ def draw_samples(mp, disturbance, n: int, key, held_out: bool = False):
     k_mp, k_ud = jax.random.split(key)
     out = []
     for ax, k in ((mp, k_mp), (disturbance, k_ud)):
-        if held_out and ax.kind == "grid" and ax.count > 1:
-            v = np.asarray(jax.random.uniform(k, (n,), jnp.float64, ax.a, ax.b))
+        if held_out and isinstance(ax, Grid) and ax.count > 1:
+            v = _held_out(ax, n, k)
         else:
-            v = np.resize(np.asarray(ax.values(n, k), dtype=np.float64), n)
+            v = np.resize(_values(ax, n, k), n)
         out.append(v)
     if not np.all(np.isfinite(out[0]) & (out[0] > 0)):
         raise ValueError(f"mp: {mp.text()!r} drew {int(np.sum(~(out[0] > 0)))} non-positive "
@@ -55,9 +75,9 @@ def draw_table(mp, disturbance, axes, n: int, key, held_out: bool = False):
     table = {"sample": np.arange(n), "Mp_kg": mp_v, "disturbance_Nm": ud_v}
     for j, (spec, ax) in enumerate(axes):
         k = jax.random.fold_in(key, 2 + j)
-        if held_out and ax.kind == "grid" and ax.count > 1 and not spec.integer:
-            v = np.asarray(jax.random.uniform(k, (n,), jnp.float64, ax.a, ax.b))
+        if held_out and isinstance(ax, Grid) and ax.count > 1 and not spec.integer:
+            v = _held_out(ax, n, k)
         else:
-            v = np.resize(np.asarray(ax.values(n, k), dtype=np.float64), n)
+            v = np.resize(_values(ax, n, k), n)
         table[spec.column] = v
     return pd.DataFrame(table)

@@ -25,5 +25,5 @@ def run(args) -> None:
         print(json.dumps(rec, indent=1, sort_keys=True))
         return
     first = ("kind", "created_utc", "version", "git", "invocation", "data_file", "environment",
-             "settings", "arguments")
+             "settings")
     print(format_text({**{k: rec[k] for k in first if k in rec}, **rec}))

@@ -49,43 +49,46 @@ def _add_sweep_args(p) -> None:
     add_uncertainty_args(p)
 
 
-def _sweep_kwargs(args) -> dict:
-    """The sweep's arguments as the command line gave them (``sweep`` checks them)."""
-    return dict(
-        controller=args.controller, disturbance=args.disturbance, gains=args.gains,
+def sweep_plan(args):
+    """The sweep's :class:`~twsbr_jax.SweepPlan` from its flags (every value checked)."""
+    from ._plans import plan_from_text
+
+    return plan_from_text(
+        args.controller, disturbance=args.disturbance, gains=args.gains,
         gain_axes=pairs("--gain", args.gain), samples=args.samples, seed=args.seed, T=args.T,
-        dt=args.dt, dtype=args.dtype, chunk=args.chunk, plant=args.plant,
-        disturbance_start=args.disturbance_start, disturbance_duration=args.disturbance_duration,
-        devices=args.devices, fresh=args.fresh, invocation=getattr(args, "invocation", None),
-        **uncertainty_kwargs(args, "3"),
-    )
+        dt=args.dt, dtype=args.dtype, plant=args.plant, disturbance_start=args.disturbance_start,
+        disturbance_duration=args.disturbance_duration, **uncertainty_kwargs(args, "3"))
+
+
+def execution(args, check_only: bool):
+    """The sweep's :class:`~twsbr_jax.Execution` (its executor set once the cluster is open);
+    the local devices are checked here when the sweep runs in this process."""
+    from .._dask import parse_scheduler
+    from .._sharding import local_devices
+    from ..plan import Execution
+
+    ex = Execution(chunk=args.chunk, devices=args.devices)
+    if parse_scheduler(args.scheduler, args.scheduler_file) is None:
+        local_devices(ex.devices)
+    return ex
 
 
 def run_sweep(args, check_only: bool = False) -> None:
-    from .._dask import open_executor, parse_scheduler
+    import dataclasses
+
+    from .. import _validate as validate
+    from .._dask import open_executor
     from .._sweep import sweep
 
-    if parse_scheduler(args.scheduler, args.scheduler_file) is not None or check_only:
-        sweep(**_sweep_kwargs(args), out=args.out, _check_only=True)  # before a cluster starts
+    plan, ex = sweep_plan(args), execution(args, check_only)
+    validate.writable_file(args.out, create=False)
     if check_only:
         return
     with open_executor(args.scheduler, args.scheduler_file) as executor:
-        df = sweep(**_sweep_kwargs(args), out=args.out, progress=_progress(), executor=executor)
+        df = sweep(plan, out=args.out, execution=dataclasses.replace(ex, executor=executor),
+                   progress=_progress(), fresh=args.fresh, invocation=getattr(args, "invocation", None))
     print(f"twsbr sweep: {len(df)} samples, {int(df['fell'].sum())} fell -> {args.out}",
           file=sys.stderr)
-
-
-def _map_axes(kw) -> tuple[list[str], list[str]]:
-    """The axis columns the sweep's table will have, and those that vary (before it runs)."""
-    from .. import _uncertainty as uncertainty
-    from ..axes import parse_axis
-
-    axes = {"Mp_kg": parse_axis("mp", kw["mp"], positive=True),
-            "disturbance_Nm": parse_axis("disturbance", kw["disturbance"])}
-    axes.update({k: parse_axis(k, v) for k, v in kw["gain_axes"].items()})
-    _, _, extra, _ = uncertainty.parse(**{k: kw[k] for k in uncertainty.KEYWORDS})
-    axes.update({spec.column: ax for spec, ax in extra})
-    return list(axes), [c for c, a in axes.items() if a.random or a.count > 1]
 
 
 def _file_part(text: str) -> str:
@@ -95,37 +98,33 @@ def _file_part(text: str) -> str:
 
 
 def run_map(args, check_only: bool = False) -> None:
+    import dataclasses
+
     from .. import _validate as validate
-    from .._dask import open_executor, parse_scheduler
+    from .._dask import open_executor
     from .._store import guard_writes, output_lock
-    from .._sweep import _resolve_gains, sweep
-    from ..controllers import CONTROLLERS, resolve_controller
+    from .._sweep import plan_axes, sweep
     from ..maps import draw_map, mc_summary, pick_axes
     from ..metrics import METRIC_NAMES
 
     if args.metric not in METRIC_NAMES or args.metric in ("fell",):
         raise ValueError(f"unknown metric {args.metric!r}; choose from "
                          f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
-    ctrl = resolve_controller(args.controller)  # before the output directory is made
-    kw = _sweep_kwargs(args)
-    columns, varying = _map_axes(kw)
-    x, y = pick_axes(columns, varying, args.x, args.y)
-    if ctrl is CONTROLLERS["lqr"] and args.gains in ("nominal", "scheduled"):
-        gains = args.gains
-    else:
-        gains = _resolve_gains(ctrl, args.gains)[0]
-    cluster = parse_scheduler(args.scheduler, args.scheduler_file) is not None
+    plan, ex = sweep_plan(args), execution(args, check_only)  # before the output directory is made
+    axes = plan_axes(plan)
+    x, y = pick_axes(list(axes), [c for c, a in axes.items() if not a.fixed], args.x, args.y)
+    ctrl, gains = plan.controller, plan.gains.name
     out = validate.writable_dir(args.out, create=not check_only)
     stem = "_".join(_file_part(p) for p in ("map", ctrl.name, gains, x, y) if p is not None)
     csv, png = out / f"{stem}.csv", out / f"{stem}_{args.metric}.png"
     summary_csv = out / f"{stem}_summary.csv"
-    if cluster or check_only:
-        sweep(**kw, out=csv, _check_only=True)  # bad input before a cluster starts
     if check_only:
         return
     with output_lock(out):  # one writer per output directory (the sweep locks its CSV too)
         with open_executor(args.scheduler, args.scheduler_file) as executor:
-            df = sweep(**kw, out=csv, progress=_progress(), executor=executor)
+            df = sweep(plan, out=csv, execution=dataclasses.replace(ex, executor=executor),
+                       progress=_progress(), fresh=args.fresh,
+                       invocation=getattr(args, "invocation", None))
         summary = mc_summary(df)
         from .. import _provenance
 

@@ -1,0 +1,184 @@
+"""The typed library API: axis objects, the sample space of the model's pytrees, the plan and its
+JSON, the same rows as the command line, and the width of the public signatures."""
+
+from __future__ import annotations
+
+import inspect
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from helpers import run_twsbr
+
+import twsbr_jax as tj
+from twsbr_jax import axes
+from twsbr_jax.axes import Grid, LogUniform, Normal, Uniform, Values
+from twsbr_jax.kinematic import KinematicGains
+
+
+@pytest.mark.parametrize("make, needle", [
+    (lambda: Grid(1.0, 1.0, 3), "needs lo < hi"),
+    (lambda: Grid(0.0, 1.0, 0), "n must be a whole number >= 1"),
+    (lambda: Grid(0.0, 1.0, 2.5), "n must be a whole number >= 1"),
+    (lambda: Grid(0.0, float("inf"), 2), "hi must be finite"),
+    (lambda: Values(), "at least one value"),
+    (lambda: Values(1.0, float("nan")), "must be finite"),
+    (lambda: Values("1"), "must be a number"),
+    (lambda: Uniform(2.0, 1.0), "needs lo < hi"),
+    (lambda: LogUniform(0.0, 1.0), "needs 0 < lo < hi"),
+    (lambda: Normal(0.0, -1.0), "needs std >= 0"),
+])
+def test_axes_are_checked_when_built(make, needle):
+    with pytest.raises(ValueError, match=needle):
+        make()
+
+
+@pytest.mark.parametrize("text, axis", [
+    ("3", Values(3.0)), ("0,0.5", Values(0.0, 0.5)), ("-0.5:0.5:3", Grid(-0.5, 0.5, 3)),
+    ("uniform:-1:1", Uniform(-1.0, 1.0)), ("loguniform:0.5:100", LogUniform(0.5, 100.0)),
+    ("normal:-0.01:0.005", Normal(-0.01, 0.005)),
+])
+def test_text_grammar_reads_into_axis_objects_and_back(text, axis):
+    assert axes.parse_axis("x", text) == axis
+    assert axes.parse_axis("x", axis.text()) == axis
+    assert axes.axis_from_json(json.loads(json.dumps(axis.to_json()))) == axis
+
+
+def test_draws_depend_on_seed_column_and_sample_index_only():
+    # a sample's value is the same whichever samples are drawn with it, and differs by column
+    ax = Uniform(0.0, 1.0)
+    whole = axes.draw(ax, 7, "R_m", np.arange(100))
+    part = axes.draw(ax, 7, "R_m", np.arange(40, 60))
+    np.testing.assert_array_equal(whole[40:60], part)
+    assert not np.array_equal(whole, axes.draw(ax, 7, "L_m", np.arange(100)))
+    assert not np.array_equal(whole, axes.draw(ax, 8, "R_m", np.arange(100)))
+    assert 0.0 <= whole.min() and whole.max() < 1.0
+
+
+def _space(**over):
+    kw = dict(
+        plant=tj.PlantParams(Mp=Grid(2.0, 8.0, 3), d=Uniform(0.42, 0.48)),
+        scenario=tj.Scenario(disturbance=Values(0.0, 0.4), theta0=Values(-0.05, 0.05)),
+        hardware=tj.Hardware(torque_limit=6.0, noise=tj.Channels(theta=2e-3)),
+        gains={"k_scale": Grid(0.8, 1.2, 2)},
+    )
+    kw.update(over)
+    return tj.Space(**kw)
+
+
+def test_plan_round_trips_through_json():
+    plan = tj.plan_sweep(tj.LQR, _space(), gains="paper", samples=2, seed=4,
+                         sim=tj.SimOptions(T=0.1, dtype="float32"))
+    again = tj.SweepPlan.from_json(plan.to_json())
+    assert again == plan and again.to_json() == plan.to_json()
+    assert tj.plan_sweep(tj.LQR, _space(), samples=3, seed=4, sim=tj.SimOptions(T=0.1)) != plan
+    # gain values given as a pytree round-trip as values
+    g = tj.SMC.default_gains()._replace(eta=np.asarray([5.0, 6.0, 7.0]))
+    smc = tj.plan_sweep(tj.SMC, tj.Space(gains={"c1": Values(1.0, 2.0)}), gains=g, sim=tj.SimOptions(T=0.1))
+    assert tj.SweepPlan.from_json(smc.to_json()) == smc
+
+
+def test_user_controller_is_recorded_by_name_and_passed_back():
+    mine = tj.LQR._replace(name="mine")
+    plan = tj.plan_sweep(mine, tj.Space(), sim=tj.SimOptions(T=0.1))
+    with pytest.raises(ValueError, match="user's own Controller object"):
+        tj.SweepPlan.from_json(plan.to_json())
+    assert tj.SweepPlan.from_json(plan.to_json(), controller=mine) == plan
+
+
+@pytest.mark.parametrize("make, needle", [
+    (lambda: tj.Space(scenario=tj.Scenario(theta_fall=Grid(1.0, 1.5, 2))), "scenario.theta_fall: an axis"),
+    (lambda: tj.Space(scenario=tj.Scenario(disturbance_start=Values(1.0, 2.0))),
+     "scenario.disturbance_start: an axis"),
+    (lambda: tj.Space(scenario=tj.Scenario(kinematic=KinematicGains(kx=Values(1.0, 2.0)))),
+     "scenario.kinematic.kx: an axis"),
+    (lambda: tj.Space(hardware=tj.Hardware(noise_key=np.ones(2, np.uint32))), "noise_key"),
+    (lambda: tj.Space(scenario=tj.Scenario(hardware=tj.Hardware(torque_limit=5.0)),
+                      hardware=tj.Hardware(delay_steps=1.0)), "the hardware is given twice"),
+    (lambda: tj.Space(plant=tj.PlantParams(R="0.1")), "plant.R: expected a number or an axis"),
+    (lambda: tj.Space(gains={"c1": "1:2:3"}), "expected a number or an axis"),
+])
+def test_space_refuses_what_has_no_column(make, needle):
+    with pytest.raises(ValueError, match=needle):
+        make()
+
+
+@pytest.mark.parametrize("kw, needle", [
+    (dict(space=tj.Space(gains={"zeta": Values(1.0)})), "unknown gain axis zeta"),
+    (dict(space=tj.Space(plant=tj.PlantParams(Mp=Grid(-1.0, 2.0, 3)))), "mp: values must be > 0"),
+    (dict(space=tj.Space(hardware=tj.Hardware(delay_steps=Values(0.5)))), "whole number of periods"),
+    (dict(gains="nonesuch"), "no gain set 'nonesuch'"),
+    (dict(gains=tj.PID.default_gains()), "must be a gain-set name, a gains file or a LQRGains"),
+    (dict(samples=0), "samples must be at least 1"),
+])
+def test_plan_sweep_checks_before_anything_is_compiled(kw, needle):
+    kw = dict(dict(space=tj.Space(), sim=tj.SimOptions(T=0.1)), **kw)
+    with pytest.raises(ValueError, match=needle):
+        tj.plan_sweep(tj.LQR, kw.pop("space"), **kw)
+
+
+def test_library_rows_equal_the_command_lines(tmp_path):
+    """The same space through the typed API and through ``twsbr sweep`` (two processes, both
+    configured as the CLI configures itself): the same CSV bytes."""
+    script = tmp_path / "lib.py"
+    script.write_text(f"""
+import twsbr_jax as tj
+tj.configure_cpu()
+import jax
+jax.config.update("jax_enable_x64", True)
+from twsbr_jax.axes import Grid, Uniform, Values
+space = tj.Space(
+    plant=tj.PlantParams(Mp=Grid(2.0, 8.0, 3), d=Uniform(0.42, 0.48)),
+    scenario=tj.Scenario(disturbance=Values(0.0, 0.4), theta0=Grid(-0.05, 0.05, 2)),
+    hardware=tj.Hardware(torque_limit=6.0, noise=tj.Channels(theta=2e-3)),
+    gains={{"k_scale": Grid(0.8, 1.2, 2)}},
+)
+plan = tj.plan_sweep(tj.LQR, space, gains="paper", samples=2, seed=3, sim=tj.SimOptions(T=0.3))
+tj.sweep(plan, out={str(tmp_path / "lib.csv")!r}, execution=tj.Execution(chunk=16))
+""")
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    r = run_twsbr(["sweep", "--controller", "lqr", "--mp", "2:8:3", "--param", "d=uniform:0.42:0.48",
+                   "--disturbance", "0,0.4", "--theta0", "-0.05:0.05:2", "--torque-limit", "6",
+                   "--sensor-noise", "theta=2e-3", "--gain", "k_scale=0.8:1.2:2", "--samples", "2",
+                   "--seed", "3", "--T", "0.3", "--chunk", "16", "--out", str(tmp_path / "cli.csv")])
+    assert r.returncode == 0, r.stderr
+    lib = pd.read_csv(tmp_path / "lib.csv")
+    assert len(lib) == 3 * 2 * 2 * 2 * 2 and lib["d_m"].nunique() == len(lib)
+    assert (tmp_path / "lib.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()
+
+
+def test_finished_output_is_never_overwritten_by_accident(tmp_path):
+    out = tmp_path / "x.csv"
+    base = ["sweep", "--mp", "2:4:2", "--T", "0.05", "--out", str(out)]
+    assert run_twsbr([*base, "--controller", "lqr"]).returncode == 0
+    first, stamp = out.read_bytes(), out.stat().st_mtime_ns
+    again = run_twsbr([*base, "--controller", "lqr"])  # the same plan: complete, nothing rewritten
+    assert again.returncode == 0 and "is complete" in again.stderr, again.stderr
+    assert out.stat().st_mtime_ns == stamp
+    other = run_twsbr([*base, "--controller", "smc"])
+    assert other.returncode == 2 and other.stderr.count("\n") == 1, other.stderr
+    assert "holds a finished sweep of another plan" in other.stderr and "--fresh" in other.stderr
+    assert out.read_bytes() == first
+    assert run_twsbr([*base, "--controller", "smc", "--fresh"]).returncode == 0
+    assert pd.read_csv(out)["controller"].eq("smc").all()
+
+
+def test_public_signatures_are_narrow():
+    """No public function of the package's top level takes more than 12 parameters."""
+    wide = {}
+    for name in tj.__dir__():
+        obj = getattr(tj, name)
+        if name.startswith("_") or not callable(obj) or isinstance(obj, type):
+            continue
+        try:
+            n = len(inspect.signature(obj).parameters)
+        except (TypeError, ValueError):
+            continue
+        if n > 12:
+            wide[name] = n
+    assert set(wide) <= {"tune"}, wide  # tune: its typed form is not done yet (see the README)

@@ -62,18 +62,19 @@ def test_baselines_agree_with_engine(capsys):
 
 
 @pytest.mark.parametrize("args,needle", [
-    (["--samples", "0"], "samples"),
-    (["--samples", "1.5"], "samples"),
-    (["--repeat", "0"], "repeat"),
-    (["--devices", "99"], "devices"),
-    (["--devices", "0"], "devices"),
-    (["--controller", "mpc"], "controller"),
-    (["--dtype", "float16"], "dtype"),
-    (["--T", "-1"], "T"),
-    (["--controller", "smc", "--baselines"], "baselines"),
+    (["--samples", "0"], "samples must be at least 1, got '0'"),
+    (["--samples", "1.5"], "samples must be an integer, got '1.5'"),
+    (["--repeat", "0"], "repeat must be at least 1, got '0'"),
+    (["--devices", "99"], "devices must be between 1 and"),
+    (["--devices", "0"], "devices must be at least 1, got '0'"),
+    (["--controller", "mpc"], "controller must be lqr, smc or pid, got 'mpc'"),
+    (["--dtype", "float16"], "dtype must be float32 or float64, got 'float16'"),
+    (["--T", "-1"], "T must be positive and finite, got '-1'"),
+    (["--controller", "smc", "--baselines"], "--baselines exist for the paper's LQR loop only"),
 ])
 def test_bad_input_is_one_line_exit_2(capsys, args, needle):
     code, out, err = _run(capsys, *args)
     assert code == 2
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("twsbr: error:") and needle in lines[0]
+    assert len(lines) == 1 and lines[0].startswith("twsbr: error:"), lines
+    assert needle.lower() in lines[0].lower(), lines

@@ -64,16 +64,18 @@ def test_map_over_mass_and_torque_limit(tmp_path, capsys):
     assert pathlib.Path(f"{stem}_summary.csv").exists()
 
 
-@pytest.mark.parametrize("extra", [["--x", "bogus"], ["--x", "mp", "--y", "Mp_kg"],
-                                   ["--x", "c1"]])  # c1 is not swept here
-def test_map_bad_axis_is_one_line_exit_2_before_anything_is_made(extra, tmp_path, capsys):
+@pytest.mark.parametrize("extra,needle", [
+    (["--x", "bogus"], "unknown map axis 'bogus'; choose from Mp_kg, disturbance_Nm"),  # listed
+    (["--x", "mp", "--y", "Mp_kg"], "the map's two axes are both Mp_kg"),
+    (["--x", "c1"], "unknown map axis 'c1'"),  # c1 is not swept here
+])
+def test_map_bad_axis_is_one_line_exit_2_before_anything_is_made(extra, needle, tmp_path, capsys):
     out = tmp_path / "m"
     assert main(["map", "--controller", "smc", "--mp", "1:5:2", "--out", str(out)] + extra) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("twsbr: error: "), err
+    assert needle.lower() in err[0].lower(), err
     assert not out.exists()
-    if extra[1] == "bogus":
-        assert "Mp_kg, disturbance_Nm" in err[0]  # the valid names are listed
 
 
 def test_axis_names_and_defaults():
@@ -261,15 +263,23 @@ def test_summary_bad_inputs_one_line_exit_2(tmp_path, capsys):
     (tmp_path / "empty.csv").write_text("")
     (tmp_path / "bad.parquet").write_text("not parquet")
     (tmp_path / "x.txt").write_text("fell\nTrue\n")
-    bad = [[str(tmp_path / "missing.csv")], [str(good), "--by", "controller,nope"],
-           [str(tmp_path / "table.csv")], [str(tmp_path / "empty.csv")],
-           [str(tmp_path / "bad.parquet")], [str(tmp_path / "x.txt")],
-           [str(good), "--by", "controller,,gains"], [str(good), "--metrics", "happiness"],
-           [str(good), "--out", str(tmp_path / "s.txt")]]
-    for argv in bad:
+    bad = [  # (argv, what its one line says)
+        ([str(tmp_path / "missing.csv")], f"no such file: '{tmp_path / 'missing.csv'}'"),
+        ([str(good), "--by", "controller,nope"], f"unknown column nope in '{good}'"),
+        ([str(tmp_path / "table.csv")], "table.csv' is not a sweep table (no column 'fell')"),
+        ([str(tmp_path / "empty.csv")], "empty.csv' as a sweep table: No columns to parse"),
+        ([str(tmp_path / "bad.parquet")], "bad.parquet' as a sweep table: Could not open Parquet"),
+        ([str(tmp_path / "x.txt")], "x.txt' as a sweep table: not .csv or .parquet"),
+        ([str(good), "--by", "controller,,gains"],
+         "--by expects comma-separated column names, got 'controller,,gains'"),
+        ([str(good), "--metrics", "happiness"], f"unknown column happiness in '{good}'"),
+        ([str(good), "--out", str(tmp_path / "s.txt")], "s.txt' must end in .csv"),
+    ]
+    for argv, needle in bad:
         assert main(["summary"] + argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("twsbr: error: "), (argv, err)
+        assert needle.lower() in err[0].lower(), (argv, err)
 
 
 def test_mc_summary_default_columns_reproduce_the_committed_file():

@@ -125,13 +125,14 @@ def test_few_steps_reduce_loss_and_outputs_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("bad, needle", [
-    (["--objective", "median"], "objective"),
-    (["--objective", "cvar:1.5"], "objective"),
-    (["--steps", "0"], "steps"),
-    (["--grad", "sideways"], "grad"),
-    (["--fields", "c,sigma"], "fields"),
-    (["--controller", "mpc"], "controller"),
-    (["--mp", "uniform:5:1"], "mp"),
+    (["--objective", "median"], "objective must be 'mean' or 'cvar:ALPHA', got 'median'"),
+    (["--objective", "cvar:1.5"], "ALPHA in 'cvar:1.5' must be a number in (0, 1]"),
+    (["--steps", "0"], "steps must be at least 1, got '0'"),
+    (["--grad", "sideways"], "grad must be forward or reverse, got 'sideways'"),
+    (["--fields", "c,sigma"],
+     "tuned fields for smc must be some of c, eta, k_v, k_w, eps, got c, sigma"),
+    (["--controller", "mpc"], "unknown controller 'mpc'"),
+    (["--mp", "uniform:5:1"], "mp: 'uniform:5:1' needs LO < HI"),
 ])
 def test_cli_errors_are_one_line_exit_2(bad, needle, tmp_path, capsys):
     argv = ["tune", "--controller", "smc", "--out", str(tmp_path), "--T", "1"]
@@ -139,7 +140,8 @@ def test_cli_errors_are_one_line_exit_2(bad, needle, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2
     lines = err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("twsbr: error:") and needle in lines[0]
+    assert len(lines) == 1 and lines[0].startswith("twsbr: error:"), lines
+    assert needle.lower() in lines[0].lower(), lines
 
 
 def test_tune_under_uncertainty_draws_every_axis_and_holds_out_seeds(tmp_path):

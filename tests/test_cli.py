@@ -181,3 +181,42 @@ def test_real_process_exit_code(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert r.stderr.startswith("twsbr: error: mp")
+
+
+NEGATIVE = [  # (controller, flag, a value starting with "-DIGIT" or "NAME=-", its column, values)
+    ("lqr", "--disturbance", "-0.5:0.5:3", "disturbance_Nm", [-0.5, 0.0, 0.5]),
+    ("lqr", "--theta0", "-0.05:0.05:3", "theta0_rad", [-0.05, 0.0, 0.05]),
+    ("smc", "--gain", "c1=-1:1:3", "c1", [-1.0, 0.0, 1.0]),
+    ("lqr", "--sensor-bias", "theta=-0.01:0.01:3", "bias_theta_rad", [-0.01, 0.0, 0.01]),
+]
+
+
+@pytest.mark.parametrize("controller,flag,value,column,values", NEGATIVE,
+                         ids=[n[1] for n in NEGATIVE])
+def test_negative_axis_in_both_flag_forms(controller, flag, value, column, values, tmp_path,
+                                          capsys):
+    """``--flag -0.5:0.5:3`` is ``--flag=-0.5:0.5:3`` (argparse took the first for an option)."""
+    import pandas as pd
+
+    argv = ["sweep", "--controller", controller, "--T", "0.02", "--samples", "1"]
+    spaced, joined = tmp_path / "spaced.csv", tmp_path / "joined.csv"
+    assert main(argv + [flag, value, "--out", str(spaced)]) == 0, capsys.readouterr().err
+    assert main(argv + [f"{flag}={value}", "--out", str(joined)]) == 0, capsys.readouterr().err
+    assert spaced.read_bytes() == joined.read_bytes()
+    assert sorted(pd.read_csv(spaced)[column]) == pytest.approx(values)
+
+
+def test_negative_values_are_joined_only_to_flags_that_take_one():
+    from twsbr_jax import _study
+    from twsbr_jax.cli import build_parser
+
+    sweep = _study.subparsers(build_parser())["sweep"]
+    join = sweep.join_negative_values
+    assert join(["--disturbance", "-0.5:0.5:3", "--theta0", "-.1", "--mp", "-3"]) == \
+        ["--disturbance=-0.5:0.5:3", "--theta0=-.1", "--mp=-3"]
+    assert join(["--gain", "c1=-1:1:3", "--disturbance=-1:1:3"]) == \
+        ["--gain", "c1=-1:1:3", "--disturbance=-1:1:3"]  # nothing to join
+    assert join(["--fresh", "-1:1:3"]) == ["--fresh", "-1:1:3"]  # a flag without a value
+    assert join(["--theta0", "--", "-1:1:3"]) == ["--theta0", "--", "-1:1:3"]  # not a value
+    assert join(["--", "--theta0", "-1:1:3"]) == ["--", "--theta0", "-1:1:3"]  # not an option
+    assert join(["--theta", "-1:1:3"]) == ["--theta=-1:1:3"]  # a unique prefix of --theta0

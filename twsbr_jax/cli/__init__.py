@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import re
 import sys
 
 from . import bench, info, paper, replay, summary, sweep, tune
@@ -25,10 +26,51 @@ QUIET_HELP = ("no progress bars and no notes (warnings, errors and the results s
               "before or after the subcommand")
 
 
+#: A value that argparse would take for an option: ``-0.5:0.5:3``, ``-.5:1:3``, ``-1e-3`` (it
+#: knows only plain negative numbers such as ``-3``, ``-0.5``).
+_NEGATIVE = re.compile(r"^-[0-9.]")
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, no usage block
         sys.stderr.write(f"twsbr: error: {message}\n")
         raise SystemExit(2)
+
+    def parse_known_args(self, args=None, namespace=None):
+        # each parser joins its own options' values: the top level's and, when argparse hands
+        # it the rest of the command line, the subcommand's (a study file's jobs too)
+        args = sys.argv[1:] if args is None else list(args)
+        return super().parse_known_args(self.join_negative_values(args), namespace)
+
+    def join_negative_values(self, argv: list) -> list:
+        """``--flag -0.5:0.5:3`` as ``--flag=-0.5:0.5:3`` where ``--flag`` takes one value.
+
+        argparse takes a negative grid or range for an option, as it takes neither for a
+        negative number (``-3``, ``-0.5`` pass). Which flags take a value is the parser's own
+        knowledge (an option whose ``nargs`` is None), so a new flag is covered by itself;
+        ``--`` ends the options.
+        """
+        takes = {o for a in self._actions if a.option_strings and a.nargs is None
+                 for o in a.option_strings}
+        options = set(self._option_string_actions)
+        out, i = [], 0
+        while i < len(argv):
+            tok = argv[i]
+            if tok == "--":
+                return out + argv[i:]
+            takes_value = tok in takes
+            if not takes_value and tok.startswith("--") and tok not in options \
+                    and self.allow_abbrev:  # a unique prefix (--dist): argparse resolves it
+                matches = [o for o in options if o.startswith(tok)]
+                takes_value = bool(matches) and all(o in takes for o in matches)
+            if takes_value and i + 1 < len(argv):
+                value = argv[i + 1]
+                out += [f"{tok}={value}"] if _NEGATIVE.match(value) else [tok, value]
+                i += 2
+                continue
+            out.append(tok)
+            i += 1
+        return out
 
 
 def build_parser() -> argparse.ArgumentParser:

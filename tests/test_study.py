@@ -164,6 +164,51 @@ def test_bad_study_is_one_line_exit_2_and_nothing_runs(text, line, what, tmp_pat
     assert set(sweep_module._PROGRAMS) == programs  # nothing compiled
 
 
+SHARED = [  # (study text, the line named, the message after "[KIND.NAME] out: ")
+    ('[sweep.a]\ncontroller = "lqr"\nout = "{t}/x.csv"\n\n'
+     '[sweep.b]\ncontroller = "smc"\nout = "{t}/./x.csv"\n', 7,
+     "[sweep.b] out: '{t}/./x.csv' is also the output of [sweep.a] (line 3)"),
+    ('[defaults.sweep]\nout = "{t}/x.csv"\n\n[sweep.a]\ncontroller = "lqr"\n\n'
+     '[sweep.b]\ncontroller = "smc"\n', 2,
+     "[sweep.b] out: '{t}/x.csv' is also the output of [sweep.a] (line 2)"),
+    ('[sweep.a]\ncontroller = "lqr"\nout = "{t}/x.csv"\n\n'
+     '[summary.a]\nfiles = ["{t}/x.csv"]\nout = "{t}/x.csv"\n', 7,
+     "[summary.a] out: '{t}/x.csv' is also the output of [sweep.a] (line 3)"),
+    ('[map.a]\ncontroller = "smc"\nmp = "1:5:2"\nout = "{t}/m"\n\n'
+     '[map.b]\ncontroller = "smc"\nmp = "2:6:2"\nout = "{t}/m/"\n', 9,
+     "[map.b] out: '{t}/m/' is also the output of [map.a] (line 4)"),
+    ('[tune.a]\ncontroller = "smc"\nout = "{t}/tu"\n\n'
+     '[tune.b]\ncontroller = "pid"\nout = "{t}/tu"\n', 7,
+     "[tune.b] out: '{t}/tu' is also the output of [tune.a] (line 3)"),
+]
+
+
+@pytest.mark.parametrize("check", [False, True], ids=["run", "check"])
+@pytest.mark.parametrize("text,line,what", SHARED, ids=["sweeps", "defaults", "summary", "maps",
+                                                        "tunings"])
+def test_jobs_sharing_an_output_are_refused(text, line, what, check, tmp_path, capsys):
+    """The second job would replace the first's files: refused before the first runs."""
+    study = tmp_path / "s.toml"
+    study.write_text(text.replace("{t}", str(tmp_path)))
+    assert main(["run", str(study)] + (["--check"] if check else [])) == 2
+    lines = _errors(capsys.readouterr().err)
+    assert lines == [f"twsbr: error: {study}:{line}: {what.replace('{t}', str(tmp_path))}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
+
+
+def test_jobs_writing_other_files_of_one_directory_are_accepted(tmp_path, capsys):
+    """Maps of two controllers, a paper run and a tuning name their files apart."""
+    study = tmp_path / "s.toml"
+    study.write_text(f"""[defaults]\nT = 0.02\nout = "{tmp_path}/d"\n
+[map.lqr]\ncontroller = "lqr"\nmp = "1:5:2"\n
+[map.smc]\ncontroller = "smc"\nmp = "1:5:2"\n
+[paper.p]\n
+[tune.t]\ncontroller = "smc"\n
+[sweep.s]\ncontroller = "lqr"\nout = "{tmp_path}/d/s.csv"\n""")
+    assert main(["run", str(study), "--check"]) == 0, capsys.readouterr().err
+    assert "5 jobs checked" in capsys.readouterr().err
+
+
 def test_missing_study_file_and_defaults_no_job_takes(tmp_path, capsys):
     assert main(["run", str(tmp_path / "none.toml")]) == 2
     lines = _errors(capsys.readouterr().err)

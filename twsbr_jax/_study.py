@@ -19,6 +19,8 @@ Every job is translated and parsed, then checked by the library (its ``check_onl
 every argument validated, nothing compiled or written), before the first job runs. An error
 is one line naming the file, the line, the job and the key:
 ``STUDY.toml:12: [sweep.lqr] mp: ...``.
+Two jobs that would write the same output are refused the same way, at the second one's ``out``
+(:meth:`Study.check_outputs`).
 """
 
 from __future__ import annotations
@@ -345,6 +347,7 @@ class Study:
 
     def check(self) -> None:
         """Each job's library checks (its ``check_only`` path), before any job computes."""
+        self.check_outputs()
         for job in self.jobs:
             fn = job.args.func
             if "check_only" not in inspect.signature(fn).parameters:
@@ -354,11 +357,62 @@ class Study:
             except ValueError as e:
                 raise self._mapped(job, str(e)) from None
 
+    def check_outputs(self) -> None:
+        """No two jobs write the same output: the second would replace the first's files.
+
+        A sweep's or a summary's output is its file; a directory is shared by jobs that write
+        other files there (a paper, a tuning and maps of other controllers), so the output of a
+        job that writes a directory is the directory with what names its files (:data:`_NAMED`).
+        """
+        seen: dict = {}
+        for job in self.jobs:
+            out = _output(job)
+            if out is None:
+                continue
+            shown, identity = out
+            if identity in seen:
+                first = seen[identity]
+                table, written = job.sources.get("out", ((job.kind, job.name), None))
+                raise self.error(table + ((written,) if written else ()), f"{job.kind}.{job.name}",
+                                 written or "out", f"{shown!r} is also the output of "
+                                 f"[{first.kind}.{first.name}] (line {self._out_line(first)})")
+            seen[identity] = job
+
+    def _out_line(self, job: Job) -> int:
+        table, written = job.sources.get("out", ((job.kind, job.name), None))
+        return self.line(table + ((written,) if written else ()))
+
     def run_job(self, job: Job) -> None:
         try:
             job.args.func(job.args)
         except ValueError as e:
             raise self._mapped(job, str(e)) from None
+
+
+#: Jobs whose ``--out`` is a file: the same file is the same output whatever the kind.
+_FILE_OUTPUTS = ("sweep", "summary")
+#: Jobs whose ``--out`` is a directory: the arguments that name the files written there (a map's
+#: ``map_CONTROLLER_GAINS_X_Y``, the paper's ``paper_cases[_PLANT]``, a replay's
+#: ``STEM_sampleI``; a tuning's names are fixed). Two jobs of a kind with the same values in the
+#: same directory replace each other's files.
+_NAMED = {"map": ("controller", "gains", "x", "y"), "paper": ("plant",), "tune": (),
+          "replay": ("file", "sample")}
+
+
+def _output(job: Job):
+    """``(out as given, identity)`` of what ``job`` writes, or None where it writes nothing."""
+    ns = job.args
+    out = getattr(ns, "out", None)
+    if job.kind == "replay" and out is None:  # its default: the directory of FILE
+        out = str(pathlib.Path(ns.file).parent)
+    if out is None or (job.kind not in _FILE_OUTPUTS and job.kind not in _NAMED):
+        return None
+    where = pathlib.Path(out).expanduser().resolve()
+    if job.kind in _FILE_OUTPUTS:
+        return out, ("file", where)
+    names = tuple(str(pathlib.Path(ns.file).stem) if k == "file" else getattr(ns, k, None)
+                  for k in _NAMED[job.kind])
+    return out, (job.kind, where, names)
 
 
 def _words(message: str) -> list[str]:

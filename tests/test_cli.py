@@ -27,88 +27,151 @@ def files(tmp_path):
     return tmp_path
 
 
+# (argv, what its one line on stderr says: a fragment, or a tuple of fragments, of the problem the
+# case is for; {t} is the case's folder), so that an early check failing for another reason fails
 BAD = [
-    ["sweep", "--controller", "lqr", "--mp", "-3", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--mp", "0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--mp", "nan", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--mp", "1:2:x", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--mp", "uniform:5:1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--disturbance", "1::2", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--dt", "0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--dt", "-0.001", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--T", "inf", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--T", "0.0001", "--dt", "0.001", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "mpc", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--plant", "quantum", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--dtype", "float16", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--samples", "0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--chunk", "0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--seed", "x", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--devices", "99", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gain", "zeta=1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gain", "c1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/missing.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/notjson.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/unknown.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/shape.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/nan.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/inf.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "smc", "--gains", "{t}/other.json", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--out", "{t}/ro/file/o.csv"],
-    ["sweep", "--controller", "lqr", "--out", "{t}/o.txt"],
-    ["sweep", "--controller", "lqr", "--out", "{t}"],
-    ["map", "--controller", "lqr", "--metric", "happiness", "--out", "{t}/m"],
-    ["paper", "--T", "-1", "--out", "{t}/p"],
-    ["paper", "--dtype", "int8", "--out", "{t}/p"],
-    ["paper", "--gains", "{t}/notjson.json", "--out", "{t}/p"],
-    ["paper", "--out", "{t}/ro/file"],
+    (["sweep", "--controller", "lqr", "--mp", "-3", "--out", "{t}/o.csv"],
+     "mp: values must be > 0, got '-3'"),
+    (["sweep", "--controller", "lqr", "--mp", "0", "--out", "{t}/o.csv"],
+     "mp: values must be > 0, got '0'"),
+    (["sweep", "--controller", "lqr", "--mp", "nan", "--out", "{t}/o.csv"],
+     "mp: 'nan' in 'nan' is not finite"),
+    (["sweep", "--controller", "lqr", "--mp", "1:2:x", "--out", "{t}/o.csv"],
+     "mp: COUNT 'x' in '1:2:x' is not an integer"),
+    (["sweep", "--controller", "lqr", "--mp", "uniform:5:1", "--out", "{t}/o.csv"],
+     "mp: 'uniform:5:1' needs LO < HI"),
+    (["sweep", "--controller", "lqr", "--disturbance", "1::2", "--out", "{t}/o.csv"],
+     "disturbance: '' in '1::2' is not a number"),
+    (["sweep", "--controller", "lqr", "--dt", "0", "--out", "{t}/o.csv"],
+     "dt must be positive and finite, got '0'"),
+    (["sweep", "--controller", "lqr", "--dt", "-0.001", "--out", "{t}/o.csv"],
+     "dt must be positive and finite, got '-0.001'"),
+    (["sweep", "--controller", "lqr", "--T", "inf", "--out", "{t}/o.csv"],
+     "T must be positive and finite, got 'inf'"),
+    (["sweep", "--controller", "lqr", "--T", "0.0001", "--dt", "0.001", "--out", "{t}/o.csv"],
+     "T (0.0001 s) must be at least dt (0.001 s)"),
+    (["sweep", "--controller", "mpc", "--out", "{t}/o.csv"], "unknown controller 'mpc'"),
+    (["sweep", "--controller", "lqr", "--plant", "quantum", "--out", "{t}/o.csv"],
+     "unknown plant 'quantum'"),
+    (["sweep", "--controller", "lqr", "--dtype", "float16", "--out", "{t}/o.csv"],
+     "dtype must be float32 or float64, got 'float16'"),
+    (["sweep", "--controller", "lqr", "--samples", "0", "--out", "{t}/o.csv"],
+     "samples must be at least 1, got '0'"),
+    (["sweep", "--controller", "lqr", "--chunk", "0", "--out", "{t}/o.csv"],
+     "chunk must be at least 1, got '0'"),
+    (["sweep", "--controller", "lqr", "--seed", "x", "--out", "{t}/o.csv"],
+     "seed must be an integer, got 'x'"),
+    (["sweep", "--controller", "lqr", "--devices", "99", "--out", "{t}/o.csv"],
+     ("devices must be between 1 and", "got 99")),  # the upper bound: this machine's
+    (["sweep", "--controller", "smc", "--gain", "zeta=1", "--out", "{t}/o.csv"],
+     "unknown gain axis zeta for smc"),
+    (["sweep", "--controller", "smc", "--gain", "c1", "--out", "{t}/o.csv"],
+     "--gain expects NAME=VALUE, got 'c1'"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/missing.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/missing.json' does not exist"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/notjson.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/notjson.json' is not valid JSON"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/unknown.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/unknown.json': unknown key(s) zeta for smc"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/shape.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/shape.json': c must have shape [3], got [2]"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/nan.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/nan.json': eta has non-finite values"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/inf.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/inf.json': k_v has non-finite values inf"),
+    (["sweep", "--controller", "smc", "--gains", "{t}/other.json", "--out", "{t}/o.csv"],
+     "gains file '{t}/other.json' is for controller 'pid', not 'smc'"),
+    (["sweep", "--controller", "lqr", "--out", "{t}/ro/file/o.csv"],
+     "output directory '{t}/ro/file' cannot be created"),
+    (["sweep", "--controller", "lqr", "--out", "{t}/o.txt"],
+     "output file '{t}/o.txt' must end in .csv or .parquet"),
+    (["sweep", "--controller", "lqr", "--out", "{t}"], "output file '{t}' is a directory"),
+    (["map", "--controller", "lqr", "--metric", "happiness", "--out", "{t}/m"],
+     "unknown metric 'happiness'"),
+    (["paper", "--T", "-1", "--out", "{t}/p"], "T must be positive and finite, got '-1'"),
+    (["paper", "--dtype", "int8", "--out", "{t}/p"],
+     "dtype must be float32 or float64, got 'int8'"),
+    (["paper", "--gains", "{t}/notjson.json", "--out", "{t}/p"],
+     "gains file '{t}/notjson.json' is not valid JSON"),
+    (["paper", "--out", "{t}/ro/file"], "output directory '{t}/ro/file' cannot be created"),
     # the uncertainty model: bad values, unknown names, bad waypoint files
-    ["sweep", "--controller", "lqr", "--torque-limit", "-2", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--torque-limit", "0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--slew-limit", "0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--motor-tau", "-0.01", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--sensor-noise", "theta=-0.1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--sensor-noise", "theta=normal:0:1", "--samples", "50",
-     "--out", "{t}/o.csv"],  # draws negative standard deviations
-    ["sweep", "--controller", "lqr", "--sensor-noise", "yaw=0.1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--sensor-quantum", "s=-1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--sensor-bias", "theta", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--delay-steps", "5000", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--delay-steps", "0.5", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--delay-steps", "-1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--param", "R=0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--param", "d=-0.1:0.5:3", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--param", "Mw=-1", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--param", "mass=3", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--param", "Mp=3", "--mp", "4", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--model", "g=0", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--model", "Mp=x", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "{t}/missing.csv", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "{t}/wp_short.csv", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "{t}/wp_back.csv", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "{t}/wp_cols.csv", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "spiral", "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "circle", "--reference-param", "A=1",
-     "--out", "{t}/o.csv"],
-    ["sweep", "--controller", "lqr", "--reference", "circle", "--reference-param", "radius=0",
-     "--out", "{t}/o.csv"],
-    ["tune", "--controller", "smc", "--torque-limit", "-1", "--out", "{t}/tu"],
-    ["tune", "--controller", "smc", "--sensor-noise", "phi=-1", "--out", "{t}/tu"],
-    ["paper", "--torque-limit", "1:5:3", "--out", "{t}/p"],  # one value for the five cases
-    ["paper", "--param", "Mp=5", "--out", "{t}/p"],
-    ["sweep", "--controller", "lqr"],  # missing --out
-    ["frobnicate"],
+    (["sweep", "--controller", "lqr", "--torque-limit", "-2", "--out", "{t}/o.csv"],
+     "torque_limit: '-2' gives 1 value(s) not > 0"),
+    (["sweep", "--controller", "lqr", "--torque-limit", "0", "--out", "{t}/o.csv"],
+     "torque_limit: '0' gives 1 value(s) not > 0"),
+    (["sweep", "--controller", "lqr", "--slew-limit", "0", "--out", "{t}/o.csv"],
+     "slew_limit: '0' gives 1 value(s) not > 0"),
+    (["sweep", "--controller", "lqr", "--motor-tau", "-0.01", "--out", "{t}/o.csv"],
+     "motor_tau: '-0.01' gives 1 value(s) not >= 0"),
+    (["sweep", "--controller", "lqr", "--sensor-noise", "theta=-0.1", "--out", "{t}/o.csv"],
+     "sensor_noise theta: '-0.1' gives 1 value(s) not >= 0"),
+    (["sweep", "--controller", "lqr", "--sensor-noise", "theta=normal:0:1", "--samples", "50",
+      "--out", "{t}/o.csv"],  # draws negative standard deviations (how many: the seed's)
+     ("sensor_noise theta: 'normal:0:1' gives", "value(s) not >= 0")),
+    (["sweep", "--controller", "lqr", "--sensor-noise", "yaw=0.1", "--out", "{t}/o.csv"],
+     "unknown sensor noise channel yaw"),
+    (["sweep", "--controller", "lqr", "--sensor-quantum", "s=-1", "--out", "{t}/o.csv"],
+     "sensor_quantum s: '-1' gives 1 value(s) not >= 0"),
+    (["sweep", "--controller", "lqr", "--sensor-bias", "theta", "--out", "{t}/o.csv"],
+     "--sensor-bias expects NAME=VALUE, got 'theta'"),
+    (["sweep", "--controller", "lqr", "--delay-steps", "5000", "--out", "{t}/o.csv"],
+     "delay_steps: '5000' is beyond the maximum of 1024 periods"),
+    (["sweep", "--controller", "lqr", "--delay-steps", "0.5", "--out", "{t}/o.csv"],
+     "delay_steps: '0.5' must be a whole number of periods"),
+    (["sweep", "--controller", "lqr", "--delay-steps", "-1", "--out", "{t}/o.csv"],
+     "delay_steps: '-1' gives 1 value(s) not >= 0"),
+    (["sweep", "--controller", "lqr", "--param", "R=0", "--out", "{t}/o.csv"],
+     "R: '0' gives 1 value(s) not > 0"),
+    (["sweep", "--controller", "lqr", "--param", "d=-0.1:0.5:3", "--out", "{t}/o.csv"],
+     "d: '-0.1:0.5:3' gives 1 value(s) not > 0"),
+    (["sweep", "--controller", "lqr", "--param", "Mw=-1", "--out", "{t}/o.csv"],
+     "Mw: '-1' gives 1 value(s) not >= 0"),
+    (["sweep", "--controller", "lqr", "--param", "mass=3", "--out", "{t}/o.csv"],
+     "unknown parameter mass"),
+    (["sweep", "--controller", "lqr", "--param", "Mp=3", "--mp", "4", "--out", "{t}/o.csv"],
+     "give the body mass once: --mp or --param Mp=..., not both"),
+    (["sweep", "--controller", "lqr", "--model", "g=0", "--out", "{t}/o.csv"],
+     "model g: '0' gives 1 value(s) not > 0"),
+    (["sweep", "--controller", "lqr", "--model", "Mp=x", "--out", "{t}/o.csv"],
+     "model Mp must be a number, got 'x'"),
+    (["sweep", "--controller", "lqr", "--reference", "{t}/missing.csv", "--out", "{t}/o.csv"],
+     "waypoint file '{t}/missing.csv' does not exist"),
+    (["sweep", "--controller", "lqr", "--reference", "{t}/wp_short.csv", "--out", "{t}/o.csv"],
+     "waypoint file '{t}/wp_short.csv': need at least 3 points, got 2"),
+    (["sweep", "--controller", "lqr", "--reference", "{t}/wp_back.csv", "--out", "{t}/o.csv"],
+     "waypoint file '{t}/wp_back.csv': t must increase strictly; row 3 has t = 1 after 2"),
+    (["sweep", "--controller", "lqr", "--reference", "{t}/wp_cols.csv", "--out", "{t}/o.csv"],
+     "waypoint file '{t}/wp_cols.csv' needs the columns t, x, y; missing t"),
+    (["sweep", "--controller", "lqr", "--reference", "spiral", "--out", "{t}/o.csv"],
+     "unknown reference 'spiral'"),
+    (["sweep", "--controller", "lqr", "--reference", "circle", "--reference-param", "A=1",
+      "--out", "{t}/o.csv"], "unknown parameter of the Circle reference A"),
+    (["sweep", "--controller", "lqr", "--reference", "circle", "--reference-param", "radius=0",
+      "--out", "{t}/o.csv"], "reference radius: '0' gives 1 value(s) not > 0"),
+    (["tune", "--controller", "smc", "--torque-limit", "-1", "--out", "{t}/tu"],
+     "torque_limit: '-1' gives 1 value(s) not > 0"),
+    (["tune", "--controller", "smc", "--sensor-noise", "phi=-1", "--out", "{t}/tu"],
+     "sensor_noise phi: '-1' gives 1 value(s) not >= 0"),
+    (["paper", "--torque-limit", "1:5:3", "--out", "{t}/p"],
+     "torque_limit: give one value here, not '1:5:3'"),  # one value for the five cases
+    (["paper", "--param", "Mp=5", "--out", "{t}/p"],
+     "the paper's cases fix the body mass; --param Mp is not for paper"),
+    (["sweep", "--controller", "lqr"],
+     "the following arguments are required: --out"),  # missing --out
+    (["frobnicate"], "invalid choice: 'frobnicate'"),
 ]
 
 
-@pytest.mark.parametrize("argv", BAD, ids=[" ".join(a[:4]) for a in BAD])
-def test_bad_input_is_one_line_and_exit_2(argv, files, capsys):
+@pytest.mark.parametrize("argv,needle", BAD, ids=[" ".join(a[:4]) for a, _ in BAD])
+def test_bad_input_is_one_line_and_exit_2(argv, needle, files, capsys):
     args = [a.replace("{t}", str(files)) for a in argv]
     assert main(args) == 2
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("twsbr: error: "), err
     assert "Traceback" not in err
+    for fragment in (needle,) if isinstance(needle, str) else needle:
+        assert fragment.replace("{t}", str(files)).lower() in lines[0].lower(), lines[0]
 
 
 def test_real_process_exit_code(tmp_path):
@@ -118,3 +181,42 @@ def test_real_process_exit_code(tmp_path):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines() == [r.stderr.strip()]
     assert r.stderr.startswith("twsbr: error: mp")
+
+
+NEGATIVE = [  # (controller, flag, a value starting with "-DIGIT" or "NAME=-", its column, values)
+    ("lqr", "--disturbance", "-0.5:0.5:3", "disturbance_Nm", [-0.5, 0.0, 0.5]),
+    ("lqr", "--theta0", "-0.05:0.05:3", "theta0_rad", [-0.05, 0.0, 0.05]),
+    ("smc", "--gain", "c1=-1:1:3", "c1", [-1.0, 0.0, 1.0]),
+    ("lqr", "--sensor-bias", "theta=-0.01:0.01:3", "bias_theta_rad", [-0.01, 0.0, 0.01]),
+]
+
+
+@pytest.mark.parametrize("controller,flag,value,column,values", NEGATIVE,
+                         ids=[n[1] for n in NEGATIVE])
+def test_negative_axis_in_both_flag_forms(controller, flag, value, column, values, tmp_path,
+                                          capsys):
+    """``--flag -0.5:0.5:3`` is ``--flag=-0.5:0.5:3`` (argparse took the first for an option)."""
+    import pandas as pd
+
+    argv = ["sweep", "--controller", controller, "--T", "0.02", "--samples", "1"]
+    spaced, joined = tmp_path / "spaced.csv", tmp_path / "joined.csv"
+    assert main(argv + [flag, value, "--out", str(spaced)]) == 0, capsys.readouterr().err
+    assert main(argv + [f"{flag}={value}", "--out", str(joined)]) == 0, capsys.readouterr().err
+    assert spaced.read_bytes() == joined.read_bytes()
+    assert sorted(pd.read_csv(spaced)[column]) == pytest.approx(values)
+
+
+def test_negative_values_are_joined_only_to_flags_that_take_one():
+    from twsbr_jax import _study
+    from twsbr_jax.cli import build_parser
+
+    sweep = _study.subparsers(build_parser())["sweep"]
+    join = sweep.join_negative_values
+    assert join(["--disturbance", "-0.5:0.5:3", "--theta0", "-.1", "--mp", "-3"]) == \
+        ["--disturbance=-0.5:0.5:3", "--theta0=-.1", "--mp=-3"]
+    assert join(["--gain", "c1=-1:1:3", "--disturbance=-1:1:3"]) == \
+        ["--gain", "c1=-1:1:3", "--disturbance=-1:1:3"]  # nothing to join
+    assert join(["--fresh", "-1:1:3"]) == ["--fresh", "-1:1:3"]  # a flag without a value
+    assert join(["--theta0", "--", "-1:1:3"]) == ["--theta0", "--", "-1:1:3"]  # not a value
+    assert join(["--", "--theta0", "-1:1:3"]) == ["--", "--theta0", "-1:1:3"]  # not an option
+    assert join(["--theta", "-1:1:3"]) == ["--theta=-1:1:3"]  # a unique prefix of --theta0

@@ -108,6 +108,19 @@ def test_printed_study_runs_as_the_command_line(tmp_path, capsys):
     assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()
 
 
+def test_a_negative_grid_runs_as_the_command_line(tmp_path, capsys):
+    """``disturbance = "-0.5:0.5:3"`` becomes ``--disturbance -0.5:0.5:3``, which the parser
+    joins (argparse took a negative grid for an option)."""
+    study = tmp_path / "s.toml"
+    study.write_text(f'[sweep.neg]\ncontroller = "lqr"\ndisturbance = "-0.5:0.5:3"\nT = 0.02\n'
+                     f'out = "{tmp_path}/run.csv"\n')
+    assert main(["sweep", "--controller", "lqr", "--disturbance=-0.5:0.5:3", "--T", "0.02",
+                 "--out", str(tmp_path / "cli.csv")]) == 0
+    assert main(["run", str(study)]) == 0, capsys.readouterr().err
+    assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()
+    assert sorted(pd.read_csv(tmp_path / "run.csv").disturbance_Nm) == [-0.5, 0.0, 0.5]
+
+
 GOOD_JOB = """\
 [sweep.first]
 controller = "lqr"
@@ -127,11 +140,11 @@ BAD = [  # (study text after GOOD_JOB, the line named, what the message says)
     ('[sweep.lqr]\ncontroller = "mpc"\nout = "{t}/o.csv"\n', 7,
      "[sweep.lqr] controller: unknown controller"),
     ('[sweep.lqr]\ncontroller = "lqr"\nout = "{t}/o.csv"\n[sweep.lqr.param]\nR = "-1"\n', 10,
-     "[sweep.lqr] param: R"),
+     "[sweep.lqr] param: R: '-1' gives 1 value(s) not > 0"),
     ('[map.smc]\ncontroller = "smc"\nmetric = "joy"\nout = "{t}/m"\n', 8,
      "[map.smc] metric: unknown metric"),
-    ('[tune.smc]\ncontroller = "smc"\nsteps = 0\nout = "{t}/tu"\n', 8, "[tune.smc] steps:"),
-    ('[sweep.lqr]\ncontroller = "lqr"\n', 6, "[sweep.lqr] the following arguments are required"),
+    ('[tune.smc]\ncontroller = "smc"\nsteps = 0\nout = "{t}/tu"\n', 8, "[tune.smc] steps: steps must be at least 1"),
+    ('[sweep.lqr]\ncontroller = "lqr"\n', 6, "[sweep.lqr] the following arguments are required: --out"),
     ('[swoop.lqr]\ncontroller = "lqr"\n', 6, "unknown job kind 'swoop'"),
     ('[run.again]\nstudy = "x.toml"\n', 6, "unknown job kind 'run'"),
     ('[sweep.lqr]\ncontroller = "lqr\nout = "{t}/o.csv"\n', 7, "invalid TOML"),
@@ -149,6 +162,51 @@ def test_bad_study_is_one_line_exit_2_and_nothing_runs(text, line, what, tmp_pat
     assert what in lines[0], lines
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
     assert set(sweep_module._PROGRAMS) == programs  # nothing compiled
+
+
+SHARED = [  # (study text, the line named, the message after "[KIND.NAME] out: ")
+    ('[sweep.a]\ncontroller = "lqr"\nout = "{t}/x.csv"\n\n'
+     '[sweep.b]\ncontroller = "smc"\nout = "{t}/./x.csv"\n', 7,
+     "[sweep.b] out: '{t}/./x.csv' is also the output of [sweep.a] (line 3)"),
+    ('[defaults.sweep]\nout = "{t}/x.csv"\n\n[sweep.a]\ncontroller = "lqr"\n\n'
+     '[sweep.b]\ncontroller = "smc"\n', 2,
+     "[sweep.b] out: '{t}/x.csv' is also the output of [sweep.a] (line 2)"),
+    ('[sweep.a]\ncontroller = "lqr"\nout = "{t}/x.csv"\n\n'
+     '[summary.a]\nfiles = ["{t}/x.csv"]\nout = "{t}/x.csv"\n', 7,
+     "[summary.a] out: '{t}/x.csv' is also the output of [sweep.a] (line 3)"),
+    ('[map.a]\ncontroller = "smc"\nmp = "1:5:2"\nout = "{t}/m"\n\n'
+     '[map.b]\ncontroller = "smc"\nmp = "2:6:2"\nout = "{t}/m/"\n', 9,
+     "[map.b] out: '{t}/m/' is also the output of [map.a] (line 4)"),
+    ('[tune.a]\ncontroller = "smc"\nout = "{t}/tu"\n\n'
+     '[tune.b]\ncontroller = "pid"\nout = "{t}/tu"\n', 7,
+     "[tune.b] out: '{t}/tu' is also the output of [tune.a] (line 3)"),
+]
+
+
+@pytest.mark.parametrize("check", [False, True], ids=["run", "check"])
+@pytest.mark.parametrize("text,line,what", SHARED, ids=["sweeps", "defaults", "summary", "maps",
+                                                        "tunings"])
+def test_jobs_sharing_an_output_are_refused(text, line, what, check, tmp_path, capsys):
+    """The second job would replace the first's files: refused before the first runs."""
+    study = tmp_path / "s.toml"
+    study.write_text(text.replace("{t}", str(tmp_path)))
+    assert main(["run", str(study)] + (["--check"] if check else [])) == 2
+    lines = _errors(capsys.readouterr().err)
+    assert lines == [f"twsbr: error: {study}:{line}: {what.replace('{t}', str(tmp_path))}"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
+
+
+def test_jobs_writing_other_files_of_one_directory_are_accepted(tmp_path, capsys):
+    """Maps of two controllers, a paper run and a tuning name their files apart."""
+    study = tmp_path / "s.toml"
+    study.write_text(f"""[defaults]\nT = 0.02\nout = "{tmp_path}/d"\n
+[map.lqr]\ncontroller = "lqr"\nmp = "1:5:2"\n
+[map.smc]\ncontroller = "smc"\nmp = "1:5:2"\n
+[paper.p]\n
+[tune.t]\ncontroller = "smc"\n
+[sweep.s]\ncontroller = "lqr"\nout = "{tmp_path}/d/s.csv"\n""")
+    assert main(["run", str(study), "--check"]) == 0, capsys.readouterr().err
+    assert "5 jobs checked" in capsys.readouterr().err
 
 
 def test_missing_study_file_and_defaults_no_job_takes(tmp_path, capsys):

@@ -54,8 +54,7 @@ def space_from_text(*, mp="3", disturbance="0", gain_axes=None, disturbance_star
 
 def model_from_text(model) -> PlantParams:
     """The controllers' nominal plant from ``{"Mp": "5"}`` (Table 1 elsewhere)."""
-    values = uncertainty._named("model parameter", model, PlantParams._fields)
-    return PlantParams(**{f: validate.finite(f"model {f}", v) for f, v in values.items()})
+    return uncertainty.parse_model(model)  # checked with the text as given
 
 
 def plan_from_text(controller, *, gains=None, samples="1", seed="0", T="150", dt="0.001",

@@ -46,7 +46,7 @@ _RUN = ("out", "progress", "fresh", "invocation")
 def text_plan(controller, **text):
     """A sweep's plan from the command line's texts (``--mp 2:6:3`` is ``mp="2:6:3"``), through
     the CLI's own translation: the tests of the engine's behaviour read as its command lines."""
-    from twsbr_jax.cli._plans import plan_from_text
+    from twsbr_jax._text import plan_from_text
 
     return plan_from_text(controller, **text)
 

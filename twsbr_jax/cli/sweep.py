@@ -51,7 +51,7 @@ def _add_sweep_args(p) -> None:
 
 def sweep_plan(args):
     """The sweep's :class:`~twsbr_jax.SweepPlan` from its flags (every value checked)."""
-    from ._plans import plan_from_text
+    from .._text import plan_from_text
 
     return plan_from_text(
         args.controller, disturbance=args.disturbance, gains=args.gains,

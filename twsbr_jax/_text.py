@@ -2,18 +2,19 @@
 axes from the AXIS grammar (:func:`twsbr_jax.axes.parse_axis`), a :class:`~twsbr_jax.Space` of
 the model's pytrees, :class:`~twsbr_jax.SimOptions` and a :class:`~twsbr_jax.SweepPlan`.
 
-This is the only place that reads the text grammar of sweeps; the library takes objects.
+The command line and study files are its only users: the text grammar of sweeps is read here
+and nowhere else; the rest of the library takes objects.
 """
 
 from __future__ import annotations
 
-from .. import _uncertainty as uncertainty
-from .. import _validate as validate
-from ..axes import parse_axis
-from ..hardware import CHANNELS, Channels, Hardware
-from ..params import PlantParams
-from ..plan import SimOptions, Space, SweepPlan, plan_sweep
-from ..rollout import Scenario
+from . import _uncertainty as uncertainty
+from . import _validate as validate
+from .axes import parse_axis
+from .hardware import CHANNELS, Channels, Hardware
+from .params import PlantParams
+from .plan import SimOptions, Space, SweepPlan, plan_sweep
+from .rollout import Scenario
 
 _SCENARIO_FLAGS = ("theta0", "heading0", "offset_x", "offset_y")
 _HARDWARE_FLAGS = ("torque_limit", "slew_limit", "motor_tau", "delay_steps")

@@ -72,7 +72,7 @@ def paper_cases(out: pathlib.Path, T: float) -> pd.DataFrame:
     _, tuned = load_gains(TUNED, "smc")
     plant_params, scenario = tj.PlantParams(), Scenario(hardware=ENVELOPE)
     runs = list(DEFAULT_RUNS) + [("smc", "tuned")]
-    df, trajs = run_cases(runs, T=T, record_every=50, scenario=scenario, plant_params=plant_params,
+    df, trajs = run_cases(runs, sim=tj.SimOptions(T=T), record_every=50, scenario=scenario, plant_params=plant_params,
                           extra_gains={("smc", "tuned"): tuned}, progress=True)
     _provenance.write_csv(df, out / "paper_cases.csv", _record({
         "T": T, "dt": 1e-3, "dtype": "float64", "plant": "paper", "envelope": ENVELOPE._asdict(),

@@ -88,7 +88,7 @@ def _mass_batch(mps):
 
 def paper_cases(plant: str, T: float) -> pd.DataFrame:
     """The five cases for every run of ``RUNS`` on ``plant``; the columns of ``cases.run_cases``."""
-    return run_cases(RUNS, PAPER_CASES, T=T, dt=DT, dtype=DTYPE, plant=plant, record_every=0)[0]
+    return run_cases(RUNS, PAPER_CASES, sim=tj.SimOptions(T=T, dt=DT, dtype=DTYPE, plant=plant), record_every=0)[0]
 
 
 def robustness(mps, T: float) -> pd.DataFrame:

@@ -39,6 +39,7 @@ import pandas as pd
 
 import twsbr_jax as tj
 from twsbr_jax._sharding import simulate_sharded
+from twsbr_jax.axes import Uniform
 from twsbr_jax.metrics import METRIC_NAMES
 from twsbr_jax.params import PlantParams
 from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config
@@ -46,7 +47,7 @@ from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config
 OUT = pathlib.Path(__file__).resolve().parents[1] / "results" / "tune_smc"
 
 # training
-MP_AXIS = "uniform:3:50"
+MP_AXIS = Uniform(3.0, 50.0)
 SAMPLES = 64
 SEED = 0
 STEPS = 60
@@ -155,8 +156,10 @@ def after_study() -> int:
 def main() -> int:
     OUT.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    r = tj.tune("smc", mp=MP_AXIS, samples=SAMPLES, seed=SEED, steps=STEPS, lr=LR, T=T_TUNE,
-                grad=GRAD, eval_T=T_EVAL, out=OUT, progress=True)
+    plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=MP_AXIS)), optimizer=tj.Adam(lr=LR),
+                          steps=STEPS, evaluation=tj.Evaluation(T=T_EVAL), sim=tj.SimOptions(T=T_TUNE),
+                          gradient=tj.Gradient(GRAD), samples=SAMPLES, seed=SEED)
+    r = tj.tune(plan, out=OUT, progress=True)
     t_tune = time.perf_counter() - t0
     df = mass_grid({"paper": r.initial, "tuned": r.gains})
     df.to_csv(OUT / "mass_grid.csv", index=False, float_format="%.10g")

@@ -153,12 +153,14 @@ def test_multistart_tune_resumes_finished_seeds(tmp_path):
 
     import pandas as pd
 
-    from twsbr_jax import _tuning as tu
+    import twsbr_jax as tj
+    from twsbr_jax.axes import Uniform
 
-    kw = dict(mp="uniform:3:10", samples=2, steps=1, lr=0.05, T=0.5, eval_T=0.3, eval_samples=2,
-              progress=False, out=tmp_path)
+    plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 10.0))),
+                          optimizer=tj.Adam(lr=0.05), steps=1, evaluation=tj.Evaluation(samples=2, T=0.3),
+                          sim=tj.SimOptions(T=0.5), samples=2)
     with cf.ThreadPoolExecutor(2) as ex:
-        r = tu.tune("smc", seeds=2, executor=ex, **kw)
+        r = tj.tune_multistart(plan, seeds=2, executor=ex, out=tmp_path)
     table = pd.read_csv(tmp_path / "seeds.csv")
     assert list(table["seed"]) == [0, 1] and r.meta["eval_seed"] == 2
     best = int(table["seed"][table["heldout_mean_cost"].idxmin()])
@@ -172,7 +174,7 @@ def test_multistart_tune_resumes_finished_seeds(tmp_path):
     assert table["initial_loss"][0] != table["initial_loss"][1]
     kept = (tmp_path / "seed-000" / "result.pickle").stat().st_mtime_ns
     (tmp_path / "seed-001" / "result.pickle").unlink()
-    again = tu.tune("smc", seeds=2, **kw)  # in this process, seed 1 only
+    again = tj.tune_multistart(plan, seeds=2, out=tmp_path)  # in this process, seed 1 only
     assert (tmp_path / "seed-000" / "result.pickle").stat().st_mtime_ns == kept
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "seeds.csv").drop(columns="seconds"),
                                   table.drop(columns="seconds"))

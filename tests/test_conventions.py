@@ -50,7 +50,7 @@ def _helps(command) -> dict:
 def _gain_axis_words(controller):
     """The names ``--gain`` takes, as the help writes them (``c1..c3`` for a vector field)."""
     fields = {}
-    for field, index in gain_axis_names(controller).values():
+    for field, index in gain_axis_names(CONTROLLERS[controller]).values():
         fields[field] = 0 if index is None else max(fields.get(field, 0), index + 1)
     if controller == "lqr":
         return ["k_scale"]

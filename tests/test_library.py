@@ -128,8 +128,12 @@ def test_user_controller_gain_axes_and_tuning(tmp_path):
     assert sorted(set(df["k_th"])) == [-400.0, -350.0, -300.0]
     with pytest.raises(ValueError, match="k_x"):
         text_sweep(FEEDBACK, gain_axes={"k_x": "1"}, T=1.0)
-    r = tj.tune(FEEDBACK, fields=("k_th", "k_om"), mp="3:10:2", samples=2, steps=3, lr=0.05,
-                T=1.0, eval_T=0.5, eval_samples=2, out=tmp_path, progress=False)
+    from twsbr_jax.axes import Grid
+
+    plan = tj.plan_tuning(FEEDBACK, tj.Space(plant=tj.PlantParams(Mp=Grid(3.0, 10.0, 2))),
+                          gains=tj.Tunable(fields=("k_th", "k_om")), optimizer=tj.Adam(lr=0.05), steps=3,
+                          evaluation=tj.Evaluation(samples=2, T=0.5), sim=tj.SimOptions(T=1.0), samples=2)
+    r = tj.tune(plan, out=tmp_path)
     loss = r.history["loss"].to_numpy()
     assert np.all(np.isfinite(loss)) and loss.min() < loss[0] and r.best_step > 0
     assert float(r.gains.k_th) < 0 and float(r.gains.k_i) == 0.0  # signs kept, zero stays zero

@@ -297,9 +297,10 @@ def test_mc_summary_default_columns_reproduce_the_committed_file():
 
 @pytest.fixture(scope="module")
 def case_trajs():
+    import twsbr_jax as tj
     from twsbr_jax.cases import run_cases
 
-    return run_cases(runs=(("lqr", "paper"),), T=0.2, record_every=20)
+    return run_cases(runs=(("lqr", "paper"),), sim=tj.SimOptions(T=0.2), record_every=20)
 
 
 def _spans(ax):

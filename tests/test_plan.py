@@ -169,16 +169,42 @@ def test_finished_output_is_never_overwritten_by_accident(tmp_path):
 
 
 def test_public_signatures_are_narrow():
-    """No public function of the package's top level takes more than 12 parameters."""
+    """No public function of the package (its top level and its public modules) takes more than
+    12 parameters."""
+    import importlib
+    import pkgutil
+
     wide = {}
-    for name in tj.__dir__():
-        obj = getattr(tj, name)
-        if name.startswith("_") or not callable(obj) or isinstance(obj, type):
-            continue
-        try:
+    modules = [tj] + [importlib.import_module(f"twsbr_jax.{m.name}") for m in pkgutil.iter_modules(tj.__path__)
+                      if not m.name.startswith("_") and m.name not in ("cli", "dask_worker")]
+    for mod in modules:
+        for name, obj in vars(mod).items():
+            if name.startswith("_") or not inspect.isfunction(obj) or not obj.__module__.startswith("twsbr_jax"):
+                continue
             n = len(inspect.signature(obj).parameters)
-        except (TypeError, ValueError):
-            continue
-        if n > 12:
-            wide[name] = n
-    assert set(wide) <= {"tune"}, wide  # tune: its typed form is not done yet (see the README)
+            if n > 12:
+                wide[f"{obj.__module__}.{name}"] = n
+    assert not wide, wide
+
+
+def test_robustness_map_is_a_library_function_the_cli_calls(tmp_path):
+    """``tj.robustness_map`` (data and a Figure) writes what ``twsbr map`` writes, byte for byte."""
+    space = tj.Space(plant=tj.PlantParams(Mp=Grid(2.0, 80.0, 4)), scenario=tj.Scenario(disturbance=Values(0.0, 0.5)))
+    plan = tj.plan_sweep(tj.LQR, space, sim=tj.SimOptions(T=0.3))
+    r = tj.robustness_map(plan, "max_abs_theta_deg", out=tmp_path / "lib")
+    assert (r.x, r.y) == ("Mp_kg", "disturbance_Nm") and len(r.table) == 8
+    assert r.figure.axes and set(r.summary["controller"]) == {"lqr"}
+    cli = run_twsbr(["map", "--controller", "lqr", "--mp", "2:80:4", "--disturbance", "0,0.5", "--T", "0.3",
+                     "--metric", "max_abs_theta_deg", "--out", str(tmp_path / "cli")])
+    assert cli.returncode == 0, cli.stderr
+    for f in r.files:
+        if f.suffix == ".csv":
+            assert f.read_bytes() == (tmp_path / "cli" / f.name).read_bytes(), f.name
+        else:
+            assert (tmp_path / "cli" / f.name).is_file()
+    with pytest.raises(ValueError, match="unknown metric 'fell'"):
+        tj.robustness_map(plan, "fell")
+    mem = tj.robustness_map(plan, "rms_tracking_error_m")  # in memory: nothing written
+    from twsbr_jax._store import to_csv_bytes
+
+    assert mem.files == () and to_csv_bytes(mem.table) == to_csv_bytes(r.table)

@@ -12,6 +12,8 @@ from twsbr_jax import _tuning as tu
 from twsbr_jax import cli
 from twsbr_jax._tuning import loop as tu_loop
 from twsbr_jax._tuning import parametrisation as tu_par
+from twsbr_jax._tuning import plan as tu_plan
+from twsbr_jax.axes import Grid, Uniform
 from twsbr_jax.gainsets import load_gains, named_gains
 from twsbr_jax.params import PlantParams
 from twsbr_jax.rollout import cast_tree, make_config
@@ -29,7 +31,7 @@ _FALL_FLOOR = 4.0
 
 def _loss(mp, ud, T, checkpoint_every=0, controller="smc", objective=("mean", 1.0)):
     ctrl = tj.get_controller(controller)
-    init = named_gains(controller, tu_loop.DEFAULT_INITIAL.get(controller, "paper"))
+    init = named_gains(controller, tu_plan.DEFAULT_INITIAL.get(controller, "paper"))
     par = tu.make_parametrisation(controller, init, tu_par.DEFAULT_FIELDS[controller])
     params, scen = tu.sample_batch(np.asarray(mp, float), np.asarray(ud, float), jnp.float64)
     # the pulse starts inside the short horizon, so the tilt loop is excited
@@ -96,8 +98,10 @@ def test_pid_parametrisation_keeps_signs_and_zeros():
 
 
 def test_few_steps_reduce_loss_and_outputs_round_trip(tmp_path):
-    r = tu.tune("smc", mp="3:10:2", samples=2, steps=3, lr=0.05, T=1.0, eval_T=0.5,
-                eval_samples=2, out=tmp_path, progress=False)
+    plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=Grid(3.0, 10.0, 2))),
+                          optimizer=tj.Adam(lr=0.05), steps=3, evaluation=tj.Evaluation(samples=2, T=0.5),
+                          sim=tj.SimOptions(T=1.0), samples=2)
+    r = tj.tune(plan, out=tmp_path)
     loss = r.history["loss"].to_numpy()
     assert loss[-1] < loss[0]
     assert r.history["nonfinite_grads"].sum() == 0
@@ -147,11 +151,12 @@ def test_cli_errors_are_one_line_exit_2(bad, needle, tmp_path, capsys):
 def test_tune_under_uncertainty_draws_every_axis_and_holds_out_seeds(tmp_path):
     # noisy, saturated, delayed, parameter-uncertain training plants; the held-out plants come
     # from eval_seed: other masses, other noise realisations
-    kw = dict(mp="uniform:3:10", samples=2, steps=2, lr=0.05, T=1.0, eval_T=0.5, eval_samples=3,
-              params={"R": "uniform:0.09:0.11"}, torque_limit="4", delay_steps="1",
-              sensor_noise={"theta": "0.002", "phi_dot": "0.01"}, sensor_bias={"theta": "0.005"},
-              progress=False)
-    r = tu.tune("smc", out=tmp_path, **kw)
+    space = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 10.0), R=Uniform(0.09, 0.11)),
+                     hardware=tj.Hardware(torque_limit=4.0, delay_steps=1.0,
+                                          noise=tj.Channels(theta=0.002, phi_dot=0.01),
+                                          bias=tj.Channels(theta=0.005)))
+    kw = dict(optimizer=tj.Adam(lr=0.05), steps=2, sim=tj.SimOptions(T=1.0), samples=2)
+    r = tj.tune(tj.plan_tuning("smc", space, evaluation=tj.Evaluation(samples=3, T=0.5), **kw), out=tmp_path)
     assert np.all(np.isfinite(r.history["loss"]))
     ev = r.evaluation
     held = ev[ev["split"] == "heldout"]
@@ -160,7 +165,8 @@ def test_tune_under_uncertainty_draws_every_axis_and_holds_out_seeds(tmp_path):
     doc = json.loads((tmp_path / "tuned_gains.json").read_text())
     assert doc["uncertainty"]["axes"]["torque_limit_Nm"] == "4"
     # the same tuning again is the same (noise from the seed); another seed is another draw
-    again = tu.tune("smc", evaluate=False, **kw)
+    again = tj.tune(tj.plan_tuning("smc", space, evaluation=None, **kw))
+    assert again.evaluation is None
     np.testing.assert_array_equal(again.history["loss"], r.history["loss"])
-    other = tu.tune("smc", evaluate=False, seed=5, **kw)
+    other = tj.tune(tj.plan_tuning("smc", space, evaluation=None, seed=5, **kw))
     assert other.history["loss"].iloc[0] != r.history["loss"].iloc[0]

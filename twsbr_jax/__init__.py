@@ -13,9 +13,17 @@ import logging as _logging
 
 from ._config import configure_cpu as configure_cpu
 from ._sweep import sweep as sweep
+from ._tuning import Adam as Adam
 from ._tuning import CostWeights as CostWeights
+from ._tuning import Evaluation as Evaluation
+from ._tuning import Gradient as Gradient
+from ._tuning import Objective as Objective
+from ._tuning import Tunable as Tunable
+from ._tuning import TunePlan as TunePlan
 from ._tuning import TuneResult as TuneResult
+from ._tuning import plan_tuning as plan_tuning
 from ._tuning import tune as tune
+from ._tuning import tune_multistart as tune_multistart
 from .controllers import LQR as LQR
 from .controllers import PID as PID
 from .controllers import SMC as SMC
@@ -27,6 +35,8 @@ from .controllers import SMCGains as SMCGains
 from .controllers import get_controller as get_controller
 from .hardware import Channels as Channels
 from .hardware import Hardware as Hardware
+from .maps import MapResult as MapResult
+from .maps import robustness_map as robustness_map
 from .metrics import METRIC_NAMES as METRIC_NAMES
 from .metrics import Metrics as Metrics
 from .params import PlantParams as PlantParams

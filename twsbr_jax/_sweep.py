@@ -31,7 +31,7 @@ from . import _uncertainty as uncertainty
 from . import _validate as validate
 from ._sharding import batched_program, local_devices, pad_batch
 from .axes import Axis, check_positive, draw, parse_axis
-from .controllers import CONTROLLERS, Controller, resolve_controller
+from .controllers import CONTROLLERS, Controller
 from .gainsets import named_gains
 from .linear import linear_stability
 from .metrics import METRIC_NAMES
@@ -41,10 +41,9 @@ from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
 log = logging.getLogger(__name__)
 
 
-def gain_axis_names(controller: str | Controller) -> dict[str, tuple[str, int | None]]:
+def gain_axis_names(ctrl: Controller) -> dict[str, tuple[str, int | None]]:
     """Sweepable gain names -> (gains field, index): a scalar field by its name, entry ``i`` of a
     vector field as ``NAME{i+1}`` (``c1``, ``eta2``). LQR: ``k_scale``, a factor on ``K``."""
-    ctrl = resolve_controller(controller)
     if ctrl is CONTROLLERS["lqr"]:
         return {"k_scale": ("K", None)}
     base = ctrl.default_gains()

@@ -36,14 +36,15 @@ def _stack(trees):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=jnp.float64,
-              plant="paper", record_every=100, scenario: Scenario | None = None,
+def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, sim=None, record_every=100,
+              scenario: Scenario | None = None,
               extra_gains: dict | None = None, progress: bool = False,
               plant_params: PlantParams | None = None, model: PlantParams | None = None,
               seed: int = 0, gains_used: dict | None = None):
     """Every case for every ``(controller, gain-set)``: returns ``(DataFrame, trajectories)``.
 
-    A controller is a built-in name or a :class:`~twsbr_jax.controllers.Controller`.
+    A controller is a built-in name or a :class:`~twsbr_jax.controllers.Controller`; ``sim`` a
+    :class:`~twsbr_jax.SimOptions` (T, dt, dtype, plant; default 150 s at 1 ms, float64).
 
     ``trajectories[(controller, gains_name)]`` is a batched :class:`Trajectory` (case axis
     first) or ``None`` when ``record_every = 0``. ``extra_gains`` maps
@@ -56,10 +57,10 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, T=150.0, dt=1e-3, dtype=j
     ``"controller/gains" ->`` the gains each run used, one set per case (for the provenance).
     """
     from .hardware import noise_keys, program_settings
+    from .plan import SimOptions
 
-    dtype = validate.dtype(dtype)
-    T, dt = validate.horizon(T, dt)
-    plant = validate.plant(plant)
+    sim = SimOptions() if sim is None else sim
+    dtype, T, dt, plant = validate.dtype(sim.dtype), sim.T, sim.dt, sim.plant
     record_every = validate.integer("record_every", record_every, minimum=0)
     scenario = Scenario() if scenario is None else scenario
     base = PlantParams() if plant_params is None else plant_params

@@ -434,3 +434,57 @@ def fall_probability_map(df: pd.DataFrame, x: str, y: str, title: str = "") -> F
     ax.set(xlabel=LABELS.get(x, x), ylabel=LABELS.get(y, y), title=title)
     fig.tight_layout()
     return fig
+
+
+class MapResult(NamedTuple):
+    """A robustness map: the sweep's rows, their Monte-Carlo summary, the figure, the axes drawn
+    and the files written (none without ``out``)."""
+
+    table: pd.DataFrame
+    summary: pd.DataFrame
+    figure: Figure
+    x: str
+    y: str | None
+    files: tuple
+
+
+def robustness_map(plan, metric: str = "rms_tracking_error_m", *, x: str | None = None,
+                   y: str | None = None, out=None, execution=None, progress: bool = False,
+                   fresh: bool = False, invocation: dict | None = None) -> MapResult:
+    """The map of ``metric`` over the sweep ``plan`` (:func:`twsbr_jax.plan_sweep`) with its fall
+    boundary, and its Monte-Carlo summary. ``x``, ``y``: the columns on the map's axes (default:
+    the first two swept axes; ``y`` none: a line plot). With ``out`` (a directory) it writes
+    ``map_CTRL_GAINS_X[_Y].csv`` (the sweep, resumable, as :func:`twsbr_jax.sweep` writes it), the
+    figure ``..._METRIC.png`` and ``..._summary.csv``, holding the directory's lock meanwhile.
+    Everything is checked before anything runs."""
+    import re
+
+    from . import _provenance
+    from . import _validate as validate
+    from ._store import guard_writes, output_lock
+    from ._sweep import plan_axes, sweep
+    from .metrics import METRIC_NAMES
+
+    if metric not in METRIC_NAMES or metric in ("fell",):
+        raise ValueError(f"unknown metric {metric!r}; choose from "
+                         f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
+    axes = plan_axes(plan)
+    x, y = pick_axes(list(axes), [c for c, a in axes.items() if not a.fixed], x, y)
+    ctrl, gains = plan.controller.name, plan.gains.name
+    title = f"{ctrl} ({gains}): {metric}"
+    if out is None:
+        df = sweep(plan, execution=execution, progress=progress)
+        return MapResult(df, mc_summary(df), draw_map(df, metric, x=x, y=y, title=title), x, y, ())
+    out = validate.writable_dir(out)
+    part = lambda t: re.sub(r"[^A-Za-z0-9._-]+", "_", str(t)).strip("_") or "_"
+    stem = "_".join(part(p) for p in ("map", ctrl, gains, x, y) if p is not None)
+    csv, png, summary_csv = out / f"{stem}.csv", out / f"{stem}_{metric}.png", out / f"{stem}_summary.csv"
+    with output_lock(out):  # one writer per output directory (the sweep locks its CSV too)
+        df = sweep(plan, out=csv, execution=execution, progress=progress, fresh=fresh, invocation=invocation)
+        summary = mc_summary(df)
+        rec = _provenance.collect("map", {"sweep_file": csv.name, "metric": metric}, invocation=invocation)
+        fig = draw_map(df, metric, x=x, y=y, title=title)
+        with guard_writes(out):
+            fig.savefig(png, dpi=110, metadata=_provenance.png_metadata(csv.name))
+            _provenance.write_csv(summary, summary_csv, rec, "%.6g")
+    return MapResult(df, summary, fig, x, y, (csv, png, summary_csv))

@@ -22,19 +22,13 @@ from .. import _uncertainty as uncertainty
 from .. import _validate as validate
 from .._sharding import local_devices, pad_batch, shard_batch
 from .._store import output_lock
-from ..controllers import Controller, builtin_name, resolve_controller
-from ..gainsets import load_gains, named_gains
+from ..controllers import builtin_name
 from ..params import PlantParams
-from ..rollout import Scenario, cast_tree, make_config, rollout
-from .cost import CostWeights, aggregate, parse_objective, sample_cost
-from .parametrisation import Parametrisation, default_fields, make_parametrisation
+from ..rollout import cast_tree, make_config, rollout
+from .cost import CostWeights, aggregate, sample_cost
+from .parametrisation import Parametrisation, make_parametrisation
+from .plan import Adam, TunePlan
 from .samples import draw_table, sample_axis
-
-GRAD_MODES = ("forward", "reverse")
-SCHEDULES = ("constant", "cosine")
-#: Starting gains when none are given: Table 2's, except the PID's, which do not stabilise
-#: the loop (README), so the ``search`` set.
-DEFAULT_INITIAL = {"pid": "search"}
 
 
 def make_loss(controller, config, par: Parametrisation, n: int, T: float, weights: CostWeights,
@@ -122,168 +116,93 @@ class TuneResult(NamedTuple):
     provenance: dict | None = None  # of the written files (twsbr_jax._provenance), with out
 
 
-def _resolve_initial(ctrl: Controller, initial):
-    if initial is None:
-        initial = DEFAULT_INITIAL.get(builtin_name(ctrl), "paper")
-    if isinstance(initial, str):
-        if initial.endswith(".json"):
-            return load_gains(initial, ctrl)
-        return initial, named_gains(ctrl, initial)
-    return "initial", initial
+class Prepared(NamedTuple):
+    """A :class:`~twsbr_jax._tuning.plan.TunePlan` made ready to run: the training table, the
+    program's configuration, the parametrisation and what the plan leaves to defaults."""
 
-
-def _fields(fields, ctrl_name, initial) -> tuple:
-    if fields is None:
-        return tuple(default_fields(ctrl_name, initial))
-    if isinstance(fields, str):
-        fields = [f.strip() for f in fields.split(",")]
-    return tuple(f for f in fields if f)
-
-
-def tune(controller: str | Controller = "smc", *,
-         # sample set
-         mp="uniform:3:50", disturbance="0", samples: int = 32, seed: int = 0,
-         # optimisation
-         steps: int = 50, lr: float = 0.1, schedule: str = "constant", clip: float = 1.0,
-         objective: str = "mean",
-         fields: tuple | str | None = None, initial=None, weights: CostWeights = CostWeights(),
-         # simulation
-         T: float = 150.0, dt: float = 1e-3, dtype="float64", plant: str = "paper",
-         grad: str = "forward", checkpoint_every: int | None = None, scenario=None,
-         # uncertainty (docs/model.md §12), as for sweep(): drawn jointly per training sample
-         params: dict | None = None, model: dict | None = None, reference=None,
-         reference_params: dict | None = None, torque_limit=None,
-         slew_limit=None, motor_tau=None, delay_steps=None, sensor_noise: dict | None = None,
-         sensor_bias: dict | None = None, sensor_quantum: dict | None = None, theta0=None,
-         heading0=None, offset_x=None, offset_y=None,
-         # held-out evaluation (None: same as tuning; eval_seed None: seed + 1)
-         evaluate: bool = True, eval_samples: int | None = None, eval_seed: int | None = None,
-         eval_T: float | None = None,
-         # output
-         out=None, progress: bool = True,
-         # multi-start (_tuning/multistart.py)
-         seeds: int = 1, executor=None, invocation: dict | None = None,
-         _check_only: bool = False) -> TuneResult:
-    """Tune ``controller``'s gains by Adam on the batch loss (``_tuning/cost.py``).
-
-    ``controller`` is a built-in name (``smc``, ``pid``, ...) or a :class:`Controller` whose
-    gains are a NamedTuple. ``mp`` and ``disturbance`` are AXIS strings (or parsed axes) for the
-    plant mass [kg] and the pulse amplitude [N m] of the ``samples`` training plants, drawn from
-    ``seed``. ``fields``: the gains to tune (names or ``"c,eta"``; default ``c, eta`` for the
-    SMC, ``kp, ki, kd`` for the PID, every field for a user's controller). ``initial``: a
-    gain-set name, a gains JSON file or a gains pytree (default Table 2, the ``search`` set for
-    the PID). Numbers may be given as their text (as the command line passes them); every
-    argument is checked here, before anything is compiled. ``out``: a directory to receive
-    ``tuned_gains.json``, ``tuning.csv``, ``tuning.png`` and ``tuning_eval.csv``; the CSVs
-    carry their provenance in ``FILE.meta.json`` (``twsbr_jax._provenance``), ``invocation``
-    recorded in it verbatim.
-
-    The uncertainty keywords are those of :func:`~twsbr_jax.sweep` (each an AXIS): every
-    training plant draws its own parameters, hardware and noise realisation (its noise key from
-    ``seed``), the held-out plants theirs from ``eval_seed``. The paper's five cases of the
-    evaluation run on the ideal hardware with Table 1's other parameters.
-
-    ``seeds=K``: K independent tunings (training seeds ``seed .. seed+K-1``) scored on one
-    held-out set (``eval_seed`` default ``seed + K``), one task each on ``executor`` (anything
-    with ``submit(fn, *args)``, e.g. a Dask ``client.get_executor()``) or one after the other
-    here; returns the best on the held-out set, ``meta["multistart"]`` the table of all, and
-    resumes the finished ones under ``out`` (``_tuning/multistart.py``).
-    """
-    call = dict(locals())  # the arguments as given, for the tunings of a multi-start
-    given = {k: v for k, v in locals().items() if k in uncertainty.KEYWORDS}  # the arguments
-    ctrl = resolve_controller(controller)
-    samples = validate.count("samples", samples)
-    steps = validate.count("steps", steps)
-    lr = validate.positive("lr", lr)
-    clip = validate.positive("clip", clip)
-    seed = validate.integer("seed", seed, minimum=0)
-    obj = parse_objective(objective)
-    T, dt = validate.horizon(T, dt)
-    eval_T = T if eval_T is None else validate.horizon(eval_T, dt, name="eval_T")[0]
-    eval_samples = samples if eval_samples is None else validate.count("eval_samples", eval_samples)
-    seeds = validate.count("seeds", seeds)
-    eval_seed = seed + seeds if eval_seed is None else validate.integer("eval_seed", eval_seed, minimum=0)
-    dtype = validate.dtype(dtype)
-    plant = validate.plant(plant)
-    mp_ax, ud_ax = sample_axis("mp", mp, positive=True), sample_axis("disturbance", disturbance)
-    if schedule not in SCHEDULES:
-        raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {schedule!r}")
-    if grad not in GRAD_MODES:
-        raise ValueError(f"grad must be forward or reverse, got {grad!r}")
-    n_steps = int(round(T / dt))
-    if checkpoint_every is None:  # only reverse mode stores the carries
-        checkpoint_every = max(100, int(round(math.sqrt(n_steps)))) if grad == "reverse" else 0
-    else:
-        checkpoint_every = validate.integer("checkpoint_every", checkpoint_every, minimum=0)
-    path, path_text, axes, nominal = uncertainty.parse(**given)
-    init_name, init_gains = _resolve_initial(ctrl, initial)
-    kind = builtin_name(ctrl)  # None for a user's controller: every field tunable
-    fields = _fields(fields, kind, init_gains)
-    par = make_parametrisation(kind, init_gains, fields, ctrl.name)
-    out_dir = None if out is None else validate.writable_dir(out, create=not _check_only)
-    scenario = (Scenario() if scenario is None else scenario)
-    if reference is not None:
-        scenario = scenario._replace(trajectory=path)
-    table = draw_table(mp_ax, ud_ax, axes, samples, jax.random.PRNGKey(seed))
-    uncertainty.check_drawn(axes, table)
-    config = make_config(T, dt, plant=plant, checkpoint_every=int(checkpoint_every),
-                         **uncertainty.program_settings(axes, table, scenario.hardware))
-    if _check_only:  # twsbr run: every argument checked, nothing compiled or written
-        return None
-    plan = _Plan(ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, axes, nominal,
-                 path_text, table, samples, seed, steps, lr, schedule, clip, obj, weights, T, dt, dtype, plant,
-                 grad, checkpoint_every, scenario, evaluate, eval_samples, eval_seed, eval_T,
-                 out_dir, progress, invocation)
-    # one writer per output directory, held from here until the files are written
-    with output_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
-        if seeds > 1 or executor is not None:
-            from .multistart import tune_seeds
-
-            return tune_seeds(call, seeds, seed, eval_seed, executor, out_dir, progress)
-        return _optimise(plan)
-
-
-class _Plan(NamedTuple):
-    """A tuning's settings, checked by :func:`tune`."""
-
-    ctrl: Controller
     config: Any
     par: Parametrisation
-    init_name: str
-    init_gains: Any
-    fields: tuple
     mp_ax: Any
     ud_ax: Any
     axes: list  # the uncertainty axes (_uncertainty.parse_axes)
     nominal: PlantParams  # the controllers' model
     path_text: str  # the reference path, as the gains file records it
     table: Any  # the training sample table
-    samples: int
-    seed: int
-    steps: int
-    lr: float
-    schedule: str
-    clip: float
-    obj: tuple
-    weights: CostWeights
-    T: float
-    dt: float
+    scenario: Any  # the base scenario
     dtype: Any
-    plant: str
-    grad: str
     checkpoint_every: int
-    scenario: Any
-    evaluate: bool
     eval_samples: int
     eval_seed: int
     eval_T: float
-    out_dir: Any
-    progress: bool
-    invocation: dict | None = None
 
 
-def _optimise(plan: _Plan) -> TuneResult:
-    """The body of :func:`tune`, its arguments checked: the Adam loop, the evaluation, the files."""
+def prepare_tuning(plan, *, seeds: int = 1) -> Prepared:
+    """Every check of a tuning and its derived settings (``seeds``: the held-out seed defaults to
+    the training seed + ``seeds``)."""
+    from .._sweep import _lower
+
+    sim = plan.sim
+    T, dt = sim.T, sim.dt
+    ev = plan.evaluation
+    eval_T = T if ev is None or ev.T is None else validate.horizon(ev.T, dt, name="eval_T")[0]
+    eval_samples = plan.samples if ev is None or ev.samples is None else ev.samples
+    eval_seed = plan.seed + seeds if ev is None or ev.seed is None else ev.seed
+    dtype = validate.dtype(sim.dtype)
+    low = _lower(plan.space)
+    base = low.pop("base")
+    low.pop("gain_axes")
+    mp_ax, ud_ax = sample_axis("mp", low.pop("mp"), positive=True), sample_axis("disturbance", low.pop("disturbance"))
+    n_steps = int(round(T / dt))
+    checkpoint_every = plan.gradient.checkpoint_every
+    if checkpoint_every is None:  # only reverse mode stores the carries
+        checkpoint_every = max(100, int(round(math.sqrt(n_steps)))) if plan.gradient.mode == "reverse" else 0
+    model = {f: v for f, v in plan.model._asdict().items() if v != getattr(PlantParams(), f)}
+    path, path_text, axes, nominal = uncertainty.parse(model=model, **low)
+    par = make_parametrisation(builtin_name(plan.controller), plan.initial, plan.fields, plan.controller.name)
+    scenario = base._replace(trajectory=path)
+    table = draw_table(mp_ax, ud_ax, axes, plan.samples, jax.random.PRNGKey(plan.seed))
+    uncertainty.check_drawn(axes, table)
+    config = make_config(T, dt, plant=sim.plant, checkpoint_every=int(checkpoint_every),
+                         **uncertainty.program_settings(axes, table, scenario.hardware))
+    return Prepared(config, par, mp_ax, ud_ax, axes, nominal, path_text, table, scenario, dtype,
+                    int(checkpoint_every), eval_samples, eval_seed, eval_T)
+
+
+def tune(plan, *, out=None, progress: bool = False, invocation: dict | None = None) -> TuneResult:
+    """Run the tuning ``plan`` (:func:`twsbr_jax.plan_tuning`): the optimiser on the batch loss
+    (``_tuning/cost.py``) with exact gradients through the closed loop, then the held-out
+    evaluation. ``out``: a directory to receive ``tuned_gains.json``, ``tuning.csv``,
+    ``tuning.png`` and ``tuning_eval.csv``; the CSVs carry their provenance in ``FILE.meta.json``
+    (``twsbr_jax._provenance``), ``invocation`` recorded in it verbatim. Returns the iterate with
+    the lowest training loss (the initial one included)."""
+    if not isinstance(plan, TunePlan):
+        raise ValueError(f"tune takes a TunePlan (twsbr_jax.plan_tuning), got {type(plan).__name__}")
+    out_dir = None if out is None else validate.writable_dir(out)
+    # one writer per output directory, held from here until the files are written
+    with output_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
+        return _optimise(plan, prepare_tuning(plan), out_dir, progress, invocation)
+
+
+def tune_multistart(plan, *, seeds: int, executor=None, out=None, progress: bool = False,
+                    invocation: dict | None = None) -> TuneResult:
+    """``seeds`` independent tunings of ``plan`` (training seeds ``seed .. seed+K-1``) scored on
+    one held-out set (its seed ``seed + K`` unless the plan's evaluation sets one), one task each on
+    ``executor`` (anything with ``submit(fn, *args)``, e.g. a Dask ``client.get_executor()``) or
+    one after the other here; returns the best on the held-out set, ``meta["multistart"]`` the
+    table of all, and resumes the finished ones under ``out`` (``_tuning/multistart.py``)."""
+    from .multistart import tune_seeds
+
+    if not isinstance(plan, TunePlan):
+        raise ValueError(f"tune_multistart takes a TunePlan (twsbr_jax.plan_tuning), got {type(plan).__name__}")
+    seeds = validate.count("seeds", seeds)
+    prep = prepare_tuning(plan, seeds=seeds)
+    out_dir = None if out is None else validate.writable_dir(out)
+    with output_lock(out_dir) if out_dir is not None else contextlib.nullcontext():
+        return tune_seeds(plan, seeds, prep.eval_seed, executor, out_dir, progress)
+
+
+def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> TuneResult:
+    """The body of :func:`tune`: the optimiser's loop, the evaluation, the files."""
     import optax
     import pandas as pd
     from tqdm.auto import tqdm
@@ -291,10 +210,11 @@ def _optimise(plan: _Plan) -> TuneResult:
     from .._sweep import batch_from_rows
     from .report import evaluate_gains, write_outputs
 
-    (ctrl, config, par, init_name, init_gains, fields, mp_ax, ud_ax, axes, nominal, path_text, table,
-     samples, seed, steps, lr, schedule, clip, obj, weights, T, dt, dtype, plant, grad, checkpoint_every,
-     scenario, evaluate, eval_samples, eval_seed, eval_T, out_dir, progress, invocation) = plan
-    params, scen = batch_from_rows(table, scenario, dtype, axes, seed)
+    ctrl, par, samples, steps, dtype = plan.controller, prep.par, plan.samples, plan.steps, prep.dtype
+    T, dt, weights, obj = plan.sim.T, plan.sim.dt, plan.objective.weights, plan.objective.pair
+    init_name, init_gains, fields, grad = plan.initial_name, plan.initial, plan.fields, plan.gradient.mode
+    axes, nominal, scenario, config = prep.axes, prep.nominal, prep.scenario, prep.config
+    params, scen = batch_from_rows(prep.table, scenario, dtype, axes, plan.seed)
     devices = local_devices()
     k = min(len(devices), samples)
     params, scen = (pad_batch(t, samples, k) for t in (params, scen))
@@ -303,8 +223,7 @@ def _optimise(plan: _Plan) -> TuneResult:
     model = cast_tree(nominal, dtype)
 
     loss_fn = make_loss(ctrl, config, par, samples, T, weights, obj, dtype, devices[:k])
-    rate = lr if schedule == "constant" else optax.cosine_decay_schedule(lr, steps, alpha=0.01)
-    opt = optax.chain(optax.clip_by_global_norm(clip), optax.adam(rate))
+    opt = plan.optimizer.transform(steps) if isinstance(plan.optimizer, Adam) else plan.optimizer
 
     @jax.jit
     def step_fn(z, opt_state, params, model, scen):
@@ -344,22 +263,25 @@ def _optimise(plan: _Plan) -> TuneResult:
     tuned = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), par.to_gains(best[2]))
     if builtin_name(ctrl) == "pid":
         tuned = tuned._replace(n_filter=jnp.asarray(init_gains.n_filter, jnp.float64))
+    opt_meta = (dict(lr=plan.optimizer.lr, schedule=plan.optimizer.schedule, clip=plan.optimizer.clip)
+                if isinstance(plan.optimizer, Adam) else dict(optimizer="an optax GradientTransformation"))
     meta = dict(note=f"found by twsbr tune ({obj[0]}{'' if obj[0] == 'mean' else f':{obj[1]:g}'} "
                      f"of the per-sample cost of twsbr_jax/_tuning/cost.py) from the {init_name!r} set",
-                mp=mp_ax.text(), disturbance=ud_ax.text(), samples=samples, seed=seed,
-                steps=steps, lr=lr, schedule=schedule, clip=clip, T=T, dt=dt, fields=list(fields), grad=grad,
-                checkpoint_every=int(checkpoint_every),
+                mp=prep.mp_ax.text(), disturbance=prep.ud_ax.text(), samples=samples, seed=plan.seed,
+                steps=steps, **opt_meta, T=T, dt=dt, fields=list(fields), grad=grad,
+                checkpoint_every=prep.checkpoint_every,
                 initial_loss=float(history["loss"].iloc[0]), best_loss=float(best[0]),
                 best_step=int(best[1]))
-    if axes or nominal != PlantParams() or path_text != "figure8":
-        meta["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
+    if axes or nominal != PlantParams() or prep.path_text != "figure8":
+        meta["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=prep.path_text)
 
     evaluation = summary = None
+    evaluate, plant = plan.evaluation is not None, plan.sim.plant
     if evaluate:
         evaluation, summary = evaluate_gains(
-            ctrl, {init_name: init_gains, "tuned": tuned}, mp_ax, ud_ax, eval_samples,
-            eval_seed, T=eval_T, dt=dt, dtype=dtype, plant=plant, weights=weights, scenario=scenario,
-            axes=axes, nominal=nominal)
+            ctrl, {init_name: init_gains, "tuned": tuned}, prep.mp_ax, prep.ud_ax, prep.eval_samples,
+            prep.eval_seed, T=prep.eval_T, dt=dt, dtype=dtype, plant=plant, weights=weights,
+            scenario=scenario, axes=axes, nominal=nominal)
     provenance = None
     if out_dir is not None:
         from .. import _provenance
@@ -371,7 +293,7 @@ def _optimise(plan: _Plan) -> TuneResult:
             dtype=dtype_name(dtype), plant=plant, program=config._asdict(),
             scenario=scenario._replace(trajectory=dict(type=type(scenario.trajectory).__name__,
                                                        **scenario.trajectory._asdict())),
-            evaluate=evaluate, eval_samples=eval_samples, eval_seed=eval_seed, eval_T=eval_T),
+            evaluate=evaluate, eval_samples=prep.eval_samples, eval_seed=prep.eval_seed, eval_T=prep.eval_T),
             invocation=invocation)
     result = TuneResult(ctrl.name, tuned, init_gains, init_name, int(best[1]), history,
                         evaluation, summary, meta, seconds, provenance)

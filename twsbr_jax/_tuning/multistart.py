@@ -26,23 +26,23 @@ import numpy as np
 log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/_logging.py)
 
 
-def _digest(kw: dict) -> str:
+def _digest(plan) -> str:
     try:
-        data = pickle.dumps(kw, protocol=4)
+        data = pickle.dumps(plan, protocol=4)
     except (pickle.PicklingError, AttributeError, TypeError):
         import cloudpickle
 
-        data = cloudpickle.dumps(kw, protocol=4)
+        data = cloudpickle.dumps(plan, protocol=4)
     return hashlib.sha256(data).hexdigest()
 
 
-def tune_seed_task(kw: dict):
-    """One tuning (``tune(**kw)``, in this process on its own devices), its arrays on the host."""
+def tune_seed_task(plan):
+    """One tuning (``tune(plan)``, in this process on its own devices), its arrays on the host."""
     import jax
 
     from .loop import tune
 
-    r = tune(**kw)
+    r = tune(plan)
     host = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return r._replace(gains=host(r.gains), initial=host(r.initial))
 
@@ -56,9 +56,12 @@ def _score(r) -> float:
     return float(r.meta["best_loss"])
 
 
-def tune_seeds(call: dict, seeds: int, seed: int, eval_seed: int, executor, out_dir, progress: bool):
-    """The K tunings of ``tune(**call)`` (see the module docstring); returns the best one's
-    ``TuneResult``, its ``meta`` with the table of all of them."""
+def tune_seeds(plan, seeds: int, eval_seed: int, executor, out_dir, progress: bool):
+    """The K tunings of ``plan`` from its seed on (see the module docstring), each evaluated on
+    the held-out plants of ``eval_seed``; returns the best one's ``TuneResult``, its ``meta`` with
+    the table of all of them."""
+    import dataclasses
+
     import pandas as pd
     from tqdm.auto import tqdm
 
@@ -66,8 +69,9 @@ def tune_seeds(call: dict, seeds: int, seed: int, eval_seed: int, executor, out_
     from .._store import _atomic_write, guard_writes
     from .report import write_outputs
 
-    base = dict(call, seeds=1, executor=None, out=None, progress=False, eval_seed=eval_seed)
-    tasks = [dict(base, seed=seed + k) for k in range(seeds)]
+    seed = plan.seed
+    evaluation = None if plan.evaluation is None else dataclasses.replace(plan.evaluation, seed=eval_seed)
+    tasks = [dataclasses.replace(plan, seed=seed + k, evaluation=evaluation) for k in range(seeds)]
     digests = [_digest(t) for t in tasks]
     results: dict = {}
     todo = []

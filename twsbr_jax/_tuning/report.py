@@ -9,7 +9,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._sharding import simulate_sharded
-from ..controllers import resolve_controller
 from ..gainsets import save_gains
 from ..metrics import METRIC_NAMES, Metrics
 from ..params import PlantParams
@@ -18,7 +17,7 @@ from .cost import CostWeights, sample_cost
 from .samples import draw_table, sample_axis
 
 
-def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: int, *,
+def evaluate_gains(ctrl, gain_sets: dict, mp, disturbance, n: int, seed: int, *,
                    T=150.0, dt=1e-3, dtype=jnp.float64, plant="paper",
                    weights: CostWeights = CostWeights(), scenario: Scenario | None = None,
                    axes=(), nominal: PlantParams | None = None):
@@ -29,7 +28,6 @@ def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: i
 
     from ..cases import PAPER_CASES, run_cases
 
-    ctrl = resolve_controller(controller)
     mp_ax, ud_ax = sample_axis("mp", mp, positive=True), sample_axis("disturbance", disturbance)
     from .. import _uncertainty as uncertainty
     from .._sweep import batch_from_rows
@@ -53,7 +51,9 @@ def evaluate_gains(controller, gain_sets: dict, mp, disturbance, n: int, seed: i
                          **{spec.column: table[spec.column].iloc[i] for spec, _ in axes},
                          **{k: np.asarray(getattr(m, k)[i]).item() for k in METRIC_NAMES}})
     runs = [(ctrl, name) for name in gain_sets]
-    df, _ = run_cases(runs, PAPER_CASES, T=T, dt=dt, dtype=dtype, plant=plant, record_every=0,
+    from ..plan import SimOptions
+
+    df, _ = run_cases(runs, PAPER_CASES, sim=SimOptions(T=T, dt=dt, dtype=dtype, plant=plant), record_every=0,
                       scenario=scenario, extra_gains={(ctrl.name, k): v for k, v in gain_sets.items()})
     cases = df.drop(columns=["controller"]).assign(split="paper_case")
     cases["cost"] = np.asarray(sample_cost(

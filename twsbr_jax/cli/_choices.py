@@ -56,7 +56,7 @@ def gain_axes() -> str:
         if name == "smc-sign":  # the same gains as smc
             continue
         fields: dict[str, int] = {}
-        for field, index in gain_axis_names(name).values():
+        for field, index in gain_axis_names(CONTROLLERS[name]).values():
             fields[field] = 0 if index is None else max(fields.get(field, 0), index + 1)
         items = [f if n == 0 else f"{f}1..{f}{n}" for f, n in fields.items()]
         if name == "lqr":

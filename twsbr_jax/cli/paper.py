@@ -63,7 +63,9 @@ def _run(out, runs, extra, T, dt, dtype, plant, guard_writes, setting, invocatio
     print(f"twsbr paper: {len(PAPER_CASES)} cases x {len(runs)} runs, T={T:g} s, dt={dt:g} s, "
           f"{validate.dtype_name(dtype)}, plant={plant}", file=sys.stderr)
     used = {}
-    df, trajs = run_cases(runs, T=T, dt=dt, dtype=dtype, plant=plant, record_every=record_every,
+    from ..plan import SimOptions
+
+    df, trajs = run_cases(runs, sim=SimOptions(T=T, dt=dt, dtype=dtype, plant=plant), record_every=record_every,
                           extra_gains=extra, progress=_progress(), gains_used=used, **setting)
     sc = setting["scenario"]
     rec = _provenance.collect("paper", dict(

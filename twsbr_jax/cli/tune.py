@@ -52,28 +52,44 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args, check_only: bool = False) -> None:
-    from .._dask import open_executor, parse_scheduler
-    from .._tuning import tune
+def tuning_plan(args):
+    """The tuning's :class:`~twsbr_jax.TunePlan` from its flags (every value checked)."""
+    from .. import _validate as validate
+    from .._text import model_from_text, space_from_text
+    from .._tuning.cost import parse_objective
+    from .._tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable, plan_tuning
+    from ..plan import SimOptions
 
-    if parse_scheduler(args.scheduler, args.scheduler_file) is not None or check_only:
-        _tune(tune, args, None, _check_only=True)  # bad input before a cluster starts
+    kw = uncertainty_kwargs(args, "uniform:3:50")
+    model = model_from_text(kw.pop("model"))
+    space = space_from_text(disturbance=args.disturbance, **kw)
+    evaluation = None if args.no_eval else Evaluation(samples=args.eval_samples, T=args.eval_T)
+    return plan_tuning(
+        args.controller, space, gains=Tunable(initial=args.init, fields=args.fields), model=model,
+        optimizer=Adam(lr=args.lr, schedule=args.schedule, clip=args.clip),
+        steps=validate.count("steps", args.steps), objective=Objective(*parse_objective(args.objective)),
+        evaluation=evaluation, sim=SimOptions(T=args.T, dt=args.dt, dtype=args.dtype, plant=args.plant),
+        gradient=Gradient(args.grad, args.checkpoint_every), samples=validate.count("samples", args.samples),
+        seed=validate.integer("seed", args.seed, minimum=0))
+
+
+def run(args, check_only: bool = False) -> None:
+    from .. import _validate as validate
+    from .._dask import open_executor
+    from .._tuning import tune, tune_multistart
+
+    plan = tuning_plan(args)
+    seeds = validate.count("seeds", args.seeds)
+    validate.writable_dir(args.out, create=False)
     if check_only:
         return
+    run = dict(out=args.out, progress=_progress(), invocation=getattr(args, "invocation", None))
     with open_executor(args.scheduler, args.scheduler_file) as executor:
-        r = _tune(tune, args, executor)
+        if seeds > 1 or executor is not None:
+            r = tune_multistart(plan, seeds=seeds, executor=executor, **run)
+        else:
+            r = tune(plan, **run)
     _report(r, args)
-
-
-def _tune(tune, args, executor, **check):
-    return tune(args.controller, disturbance=args.disturbance, samples=args.samples,
-                seed=args.seed, steps=args.steps, lr=args.lr, schedule=args.schedule,
-                clip=args.clip, objective=args.objective, fields=args.fields, initial=args.init,
-                T=args.T, dt=args.dt, dtype=args.dtype, plant=args.plant, grad=args.grad,
-                checkpoint_every=args.checkpoint_every, evaluate=not args.no_eval,
-                eval_samples=args.eval_samples, eval_T=args.eval_T, out=args.out, progress=_progress(),
-                seeds=args.seeds, executor=executor, invocation=getattr(args, "invocation", None),
-                **check, **uncertainty_kwargs(args, "uniform:3:50"))
 
 
 def _report(r, args) -> None:

@@ -207,8 +207,8 @@ def test_negative_axis_in_both_flag_forms(controller, flag, value, column, value
 
 
 def test_negative_values_are_joined_only_to_flags_that_take_one():
-    from twsbr_jax import _study
     from twsbr_jax.cli import build_parser
+    from twsbr_jax.cli import study as _study
 
     sweep = _study.subparsers(build_parser())["sweep"]
     join = sweep.join_negative_values

@@ -6,9 +6,9 @@ import pathlib
 import pandas as pd
 import pytest
 
-from twsbr_jax import _study
 from twsbr_jax import _sweep as sweep_module
 from twsbr_jax.cli import build_parser, main
+from twsbr_jax.cli import study as _study
 
 STUDY = """\
 # a small study: defaults, a sweep, a map and a tuning

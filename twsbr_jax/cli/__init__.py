@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     except SystemExit as e:  # a usage error (exit 2, one line), --help or --version (exit 0)
         return e.code if isinstance(e.code, int) else 2
     if getattr(args, "print_study", False):
-        from .._study import print_study
+        from .study import print_study
 
         sys.stdout.write(print_study(parser, args))
         return 0

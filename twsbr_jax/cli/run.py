@@ -1,4 +1,4 @@
-"""``twsbr run STUDY.toml``: the jobs of a study file (``twsbr_jax._study``), in file order.
+"""``twsbr run STUDY.toml``: the jobs of a study file (``twsbr_jax.cli.study``), in file order.
 
 Every job is translated, parsed and checked before the first one runs; an error names the
 file, the line, the job and the key (``STUDY.toml:12: [sweep.lqr] mp: ...``), exit status 2.
@@ -19,8 +19,8 @@ def register(sub) -> None:
 
 
 def run(args) -> None:
-    from .. import _study
     from . import build_parser
+    from . import study as _study
 
     study = _study.Study(args.study, build_parser())
     jobs = study.parse()

@@ -478,7 +478,7 @@ def _toml_value(v) -> str:
 def print_study(parser: argparse.ArgumentParser, args) -> str:
     """The study file equivalent to a parsed command line ``args``: only the keys given or
     differing from their defaults."""
-    from .cli._common import pairs
+    from ._common import pairs
 
     kind = args.command
     keys = job_keys(subparsers(parser)[kind])

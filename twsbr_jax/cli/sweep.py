@@ -60,7 +60,7 @@ def sweep_plan(args):
         disturbance_duration=args.disturbance_duration, **uncertainty_kwargs(args, "3"))
 
 
-def execution(args, check_only: bool):
+def execution(args, check_only: bool = False):
     """The sweep's :class:`~twsbr_jax.Execution` (its executor set once the cluster is open);
     the local devices are checked here when the sweep runs in this process."""
     from .._dask import parse_scheduler
@@ -74,20 +74,29 @@ def execution(args, check_only: bool):
 
 
 def run_sweep(args, check_only: bool = False) -> None:
+    plan, ex = sweep_plan(args), execution(args, check_only)
+    sweep_job(plan, ex, out=args.out, fresh=args.fresh, scheduler=args.scheduler,
+              scheduler_file=args.scheduler_file, invocation=getattr(args, "invocation", None),
+              check_only=check_only)
+
+
+def sweep_job(plan, ex, *, out, fresh=False, scheduler=None, scheduler_file=None, invocation=None,
+              check_only: bool = False) -> None:
+    """``twsbr sweep`` once its plan and execution are built: the flags' path and a study's
+    ``[sweep.NAME]`` both run it with the objects."""
     import dataclasses
 
     from .. import _validate as validate
     from .._dask import open_executor
     from .._sweep import sweep
 
-    plan, ex = sweep_plan(args), execution(args, check_only)
-    validate.writable_file(args.out, create=False)
+    validate.writable_file(out, create=False)
     if check_only:
         return
-    with open_executor(args.scheduler, args.scheduler_file) as executor:
-        df = sweep(plan, out=args.out, execution=dataclasses.replace(ex, executor=executor),
-                   progress=_progress(), fresh=args.fresh, invocation=getattr(args, "invocation", None))
-    print(f"twsbr sweep: {len(df)} samples, {int(df['fell'].sum())} fell -> {args.out}",
+    with open_executor(scheduler, scheduler_file) as executor:
+        df = sweep(plan, out=out, execution=dataclasses.replace(ex, executor=executor),
+                   progress=_progress(), fresh=fresh, invocation=invocation)
+    print(f"twsbr sweep: {len(df)} samples, {int(df['fell'].sum())} fell -> {out}",
           file=sys.stderr)
 
 
@@ -97,42 +106,63 @@ def _file_part(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", str(text)).strip("_") or "_"
 
 
+def check_metric(metric: str) -> str:
+    from ..metrics import METRIC_NAMES
+
+    if metric not in METRIC_NAMES or metric in ("fell",):
+        raise ValueError(f"unknown metric {metric!r}; choose from "
+                         f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
+    return metric
+
+
+def map_axes(plan, x=None, y=None) -> tuple:
+    """The map's ``(x, y)`` columns of ``plan`` (:func:`twsbr_jax.maps.pick_axes`)."""
+    from .._sweep import plan_axes
+    from ..maps import pick_axes
+
+    axes = plan_axes(plan)
+    return pick_axes(list(axes), [c for c, a in axes.items() if not a.fixed], x, y)
+
+
 def run_map(args, check_only: bool = False) -> None:
+    check_metric(args.metric)
+    plan, ex = sweep_plan(args), execution(args, check_only)  # before the output directory is made
+    map_job(plan, ex, out=args.out, metric=args.metric, x=args.x, y=args.y, fresh=args.fresh,
+            scheduler=args.scheduler, scheduler_file=args.scheduler_file,
+            invocation=getattr(args, "invocation", None), check_only=check_only)
+
+
+def map_job(plan, ex, *, out, metric="rms_tracking_error_m", x=None, y=None, fresh=False,
+            scheduler=None, scheduler_file=None, invocation=None, check_only: bool = False) -> None:
+    """``twsbr map`` once its plan and execution are built (the flags' path and a study's)."""
     import dataclasses
 
+    from .. import _provenance
     from .. import _validate as validate
     from .._dask import open_executor
     from .._store import guard_writes, output_lock
-    from .._sweep import plan_axes, sweep
-    from ..maps import draw_map, mc_summary, pick_axes
-    from ..metrics import METRIC_NAMES
+    from .._sweep import sweep
+    from ..maps import draw_map, mc_summary
 
-    if args.metric not in METRIC_NAMES or args.metric in ("fell",):
-        raise ValueError(f"unknown metric {args.metric!r}; choose from "
-                         f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
-    plan, ex = sweep_plan(args), execution(args, check_only)  # before the output directory is made
-    axes = plan_axes(plan)
-    x, y = pick_axes(list(axes), [c for c, a in axes.items() if not a.fixed], args.x, args.y)
+    check_metric(metric)
+    x, y = map_axes(plan, x, y)
     ctrl, gains = plan.controller, plan.gains.name
-    out = validate.writable_dir(args.out, create=not check_only)
+    out = validate.writable_dir(out, create=not check_only)
     stem = "_".join(_file_part(p) for p in ("map", ctrl.name, gains, x, y) if p is not None)
-    csv, png = out / f"{stem}.csv", out / f"{stem}_{args.metric}.png"
+    csv, png = out / f"{stem}.csv", out / f"{stem}_{metric}.png"
     summary_csv = out / f"{stem}_summary.csv"
     if check_only:
         return
     with output_lock(out):  # one writer per output directory (the sweep locks its CSV too)
-        with open_executor(args.scheduler, args.scheduler_file) as executor:
+        with open_executor(scheduler, scheduler_file) as executor:
             df = sweep(plan, out=csv, execution=dataclasses.replace(ex, executor=executor),
-                       progress=_progress(), fresh=args.fresh,
-                       invocation=getattr(args, "invocation", None))
+                       progress=_progress(), fresh=fresh, invocation=invocation)
         summary = mc_summary(df)
-        from .. import _provenance
-
-        rec = _provenance.collect("map", {"sweep_file": csv.name, "metric": args.metric},
-                                  invocation=getattr(args, "invocation", None))
+        rec = _provenance.collect("map", {"sweep_file": csv.name, "metric": metric},
+                                  invocation=invocation)
         with guard_writes(out):
-            draw_map(df, args.metric, x=x, y=y,
-                     title=f"{ctrl.name} ({gains}): {args.metric}").savefig(
+            draw_map(df, metric, x=x, y=y,
+                     title=f"{ctrl.name} ({gains}): {metric}").savefig(
                 png, dpi=110, metadata=_provenance.png_metadata(csv.name))
             _provenance.write_csv(summary, summary_csv, rec, "%.6g")
     print(summary.to_string(index=False))

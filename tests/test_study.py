@@ -83,19 +83,32 @@ PRINTED = [
 
 
 @pytest.mark.parametrize("argv", PRINTED, ids=[a[0] for a in PRINTED])
-def test_print_study_parses_back_to_the_same_arguments(argv, tmp_path, capsys):
+def test_print_study_builds_the_same_objects_as_the_command_line(argv, tmp_path, capsys):
+    """A sweep's or a map's study job is the plan and execution its flags give; another kind's
+    is the namespace its parser gives."""
+    from twsbr_jax.cli import sweep as cli_sweep
+
     argv = [a.replace("{t}", str(tmp_path)) for a in argv]
     assert main(argv + ["--print-study"]) == 0
     text = capsys.readouterr().out
     assert not list(tmp_path.iterdir())  # printed, nothing run
     path = tmp_path / "printed.toml"
     path.write_text(text)
-    job, = _study.Study(path, build_parser()).parse()
+    job, = _study.Study(path, build_parser()).build()
     direct = build_parser().parse_args(argv)
+    assert job.invocation["study"] == text and job.invocation["job"] == job.label
+    if job.typed:
+        assert job.args is None
+        assert job.plan == cli_sweep.sweep_plan(direct)
+        assert job.execution == cli_sweep.execution(direct)
+        names = ["out", "fresh", "scheduler", "scheduler_file"] + \
+            (["metric", "x", "y"] if job.kind == "map" else [])
+        assert job.options == {k: getattr(direct, k) for k in names}
+        return
     strip = ("invocation", "func")
     got = {k: v for k, v in vars(job.args).items() if k not in strip}
     assert got == {k: v for k, v in vars(direct).items() if k not in strip}
-    assert job.args.invocation["argv"] == job.argv and job.args.invocation["study"] == text
+    assert job.args.func is direct.func and job.args.invocation == job.invocation
 
 
 def test_printed_study_runs_as_the_command_line(tmp_path, capsys):
@@ -238,10 +251,10 @@ def test_jobs_run_in_file_order_with_kind_defaults(tmp_path):
             "[map.b]\ncontroller = 'lqr'\nout = 'b'\n"
             "[sweep.c]\ncontroller = 'smc'\nT = 3\nout = 'c.csv'\n")
     (tmp_path / "s.toml").write_text(text)
-    jobs = _study.Study(tmp_path / "s.toml", build_parser()).parse()
-    assert [(j.kind, j.name, j.args.T) for j in jobs] == [("sweep", "a", "2"), ("map", "b", "1"),
-                                                           ("sweep", "c", "3")]
-    assert pathlib.Path(jobs[0].args.out) == pathlib.Path("a.csv")  # relative to the cwd
+    jobs = _study.Study(tmp_path / "s.toml", build_parser()).build()
+    assert [(j.kind, j.name, j.plan.sim.T) for j in jobs] == [("sweep", "a", 2.0), ("map", "b", 1.0),
+                                                               ("sweep", "c", 3.0)]
+    assert pathlib.Path(jobs[0].options["out"]) == pathlib.Path("a.csv")  # relative to the cwd
 
 
 def test_a_new_subcommand_gets_its_keys_and_positional_arrays(tmp_path):
@@ -257,6 +270,6 @@ def test_a_new_subcommand_gets_its_keys_and_positional_arrays(tmp_path):
     p.set_defaults(func=lambda args: None)
     (tmp_path / "s.toml").write_text("[summary.all]\nfiles = ['a.csv', '-b.csv']\nby = 'gains'\n"
                                      "[summary.all.sensor-noise]\ntheta = 0.01\n")
-    job, = _study.Study(tmp_path / "s.toml", parser).parse()
+    job, = _study.Study(tmp_path / "s.toml", parser).build()
     assert job.args.files == ["a.csv", "-b.csv"] and job.args.by == "gains"
     assert job.args.sensor_noise == ["theta=0.01"]

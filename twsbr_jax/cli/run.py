@@ -1,7 +1,7 @@
 """``twsbr run STUDY.toml``: the jobs of a study file (``twsbr_jax.cli.study``), in file order.
 
-Every job is translated, parsed and checked before the first one runs; an error names the
-file, the line, the job and the key (``STUDY.toml:12: [sweep.lqr] mp: ...``), exit status 2.
+Every job is built and checked before the first one runs; an error names the file, the line,
+the job and the key (``STUDY.toml:12: [sweep.lqr] mp: ...``), exit status 2.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ def register(sub) -> None:
                                    "tune, ... in file order (README, Study files)")
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("--check", action="store_true",
-                   help="only check every job (parse and validate), run none")
+                   help="only check every job (build and validate it), run none")
     p.set_defaults(func=run)
 
 
@@ -23,12 +23,12 @@ def run(args) -> None:
     from . import study as _study
 
     study = _study.Study(args.study, build_parser())
-    jobs = study.parse()
+    jobs = study.build()
     study.check()
     if args.check:
         print(f"twsbr run: {args.study}: {len(jobs)} jobs checked", file=sys.stderr)
         return
     for i, job in enumerate(jobs, start=1):
-        print(f"twsbr run: job {i}/{len(jobs)} [{job.kind}.{job.name}]: twsbr "
-              f"{' '.join(job.argv)}", file=sys.stderr)
+        print(f"twsbr run: job {i}/{len(jobs)} [{job.label}] ({args.study}:{job.line})",
+              file=sys.stderr)
         study.run_job(job)  # a failure to write: one line after the job's own (exit 1)

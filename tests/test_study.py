@@ -273,3 +273,81 @@ def test_a_new_subcommand_gets_its_keys_and_positional_arrays(tmp_path):
     job, = _study.Study(tmp_path / "s.toml", parser).build()
     assert job.args.files == ["a.csv", "-b.csv"] and job.args.by == "gains"
     assert job.args.sensor_noise == ["theta=0.01"]
+
+
+BY_KEY = [  # (study text, the line named, what the message says): the line is the key's
+    # a bad value given in [defaults] names the defaults' line, for the job that takes it
+    ('[defaults]\nT = -1\n\n[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n', 2,
+     "[sweep.a] T: T must be positive"),
+    ('[defaults.sweep]\nmp = "3:1:2"\n\n[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n', 2,
+     "[sweep.a] mp: grid '3:1:2' needs LO < HI"),
+    # a bad mp axis on line 6, after other keys
+    ('[sweep.a]\ncontroller = "lqr"\nT = 0.05\ndisturbance = "0:1:2"\nout = "{t}/a.csv"\n'
+     'mp = "uniform:5:1"\n', 6, "[sweep.a] mp: 'uniform:5:1' needs LO < HI"),
+    # an unknown gain name for the controller: the gain table's key line, or the inline table's
+    ('[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n\n[sweep.a.gain]\nk_scale = "0.5:1:2"\n'
+     'c1 = "1:2:2"\n', 7, "[sweep.a] gain: unknown gain axis c1 for lqr; choose from k_scale"),
+    ('[sweep.a]\ncontroller = "smc"\ngain = {c1 = 1, k_scale = 2}\nout = "{t}/a.csv"\n', 3,
+     "[sweep.a] gain: unknown gain axis k_scale for smc"),
+    # fine as text, bad for this controller: a gain set LQR does not have
+    ('[sweep.a]\ncontroller = "lqr"\ngains = "search"\nout = "{t}/a.csv"\n', 3,
+     "[sweep.a] gains:"),
+    # a range the whole plan checks: a negative radius drawn from a normal axis
+    ('[sweep.a]\ncontroller = "lqr"\nsamples = 20\nout = "{t}/a.csv"\n[sweep.a.param]\n'
+     'Mw = 1\nR = "normal:0.1:1"\n', 7, "[sweep.a] param: R: 'normal:0.1:1' gives"),
+    # two keys together: T below dt names T (here from [defaults]), a mass given twice the second
+    ('[defaults]\nT = 0.0005\n[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n', 2,
+     "[sweep.a] T: T (0.0005 s) must be at least dt"),
+    ('[sweep.a]\ncontroller = "lqr"\nmp = 3\nparam = {Mp = 4}\nout = "{t}/a.csv"\n', 4,
+     "[sweep.a] param: give the body mass once"),
+    ('[map.a]\ncontroller = "lqr"\nmp = "1:2:2"\ny = "Mp_kg"\nx = "mp"\nout = "{t}/m"\n', 4,
+     "[map.a] y: the map's two axes are both Mp_kg"),
+    # a kind without typed objects: the key that fails its check alone, from [defaults] too
+    ('[defaults]\nseed = -1\n\n[tune.t]\ncontroller = "smc"\nout = "{t}/tu"\n', 2,
+     "[tune.t] seed: seed must be at least 0"),
+]
+
+
+@pytest.mark.parametrize("check", [False, True], ids=["run", "check"])
+@pytest.mark.parametrize("text,line,what", BY_KEY, ids=[f"{i}" for i in range(len(BY_KEY))])
+def test_an_error_names_the_line_its_key_was_read_from(text, line, what, check, tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(text.replace("{t}", str(tmp_path)))
+    programs = set(sweep_module._PROGRAMS)
+    assert main(["run", str(study)] + (["--check"] if check else [])) == 2
+    lines = _errors(capsys.readouterr().err)
+    assert len(lines) == 1 and lines[0].startswith(f"twsbr: error: {study}:{line}: {what}"), lines
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
+    assert set(sweep_module._PROGRAMS) == programs  # nothing compiled
+
+
+def test_the_line_is_found_from_the_key_not_from_the_message(tmp_path, capsys, monkeypatch):
+    """A converter whose message names other keys (or none) still names its own key's line."""
+    from twsbr_jax import _text
+
+    def reworded(text):
+        raise ValueError(f"disturbance and seed: T out of range for {text!r}")
+
+    monkeypatch.setitem(_text.CONVERTERS, "mp", reworded)
+    study = tmp_path / "s.toml"
+    study.write_text(f'[defaults]\nseed = 1\n[sweep.a]\ncontroller = "lqr"\ndisturbance = 0\n'
+                     f'T = 0.05\nmp = "1:2:2"\nout = "{tmp_path}/a.csv"\n')
+    assert main(["run", str(study)]) == 2
+    lines = _errors(capsys.readouterr().err)
+    assert lines == [f"twsbr: error: {study}:7: [sweep.a] mp: disturbance and seed: T out of "
+                     "range for '1:2:2'"]
+
+
+def test_a_study_sweep_gives_the_bytes_of_its_command_line(tmp_path, capsys):
+    """Numbers, tables and defaults of a study job against the same flags."""
+    study = tmp_path / "s.toml"
+    study.write_text(f'[defaults]\nT = 0.05\n[sweep.a]\ncontroller = "smc"\nmp = 2\n'
+                     f'disturbance = "0:0.5:2"\nseed = 2\nsamples = 2\ntorque-limit = 30\n'
+                     f'out = "{tmp_path}/run.csv"\n[sweep.a.param]\nR = "uniform:0.09:0.11"\n'
+                     f'[sweep.a.gain]\nc1 = 1.5\n[sweep.a.sensor-noise]\ntheta = 0.001\n')
+    assert main(["run", str(study)]) == 0, capsys.readouterr().err
+    assert main(["sweep", "--controller", "smc", "--mp", "2", "--disturbance", "0:0.5:2",
+                 "--seed", "2", "--samples", "2", "--torque-limit", "30", "--T", "0.05",
+                 "--param", "R=uniform:0.09:0.11", "--gain", "c1=1.5", "--sensor-noise",
+                 "theta=0.001", "--out", str(tmp_path / "cli.csv")]) == 0
+    assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()

@@ -2,8 +2,10 @@
 ``info``, ``replay`` and ``run``.
 
 Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
-passed on as text to the library, whose one validation layer (``twsbr_jax._validate``) checks
-them before anything is compiled.
+passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax._text``),
+whose one validation layer (``twsbr_jax._validate``) checks them before anything is compiled.
+Study files (``twsbr run``, :mod:`twsbr_jax.cli.study`) live here too: the library imports
+nothing of this package.
 Errors on bad input are one line ``twsbr: error: ...`` and exit status 2, before anything is
 compiled; a failure to write an output is one line and exit status 1.
 

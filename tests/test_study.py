@@ -6,9 +6,9 @@ import pathlib
 import pandas as pd
 import pytest
 
-from twsbr_jax import _study
 from twsbr_jax import _sweep as sweep_module
 from twsbr_jax.cli import build_parser, main
+from twsbr_jax.cli import study as _study
 
 STUDY = """\
 # a small study: defaults, a sweep, a map and a tuning
@@ -83,19 +83,32 @@ PRINTED = [
 
 
 @pytest.mark.parametrize("argv", PRINTED, ids=[a[0] for a in PRINTED])
-def test_print_study_parses_back_to_the_same_arguments(argv, tmp_path, capsys):
+def test_print_study_builds_the_same_objects_as_the_command_line(argv, tmp_path, capsys):
+    """A sweep's or a map's study job is the plan and execution its flags give; another kind's
+    is the namespace its parser gives."""
+    from twsbr_jax.cli import sweep as cli_sweep
+
     argv = [a.replace("{t}", str(tmp_path)) for a in argv]
     assert main(argv + ["--print-study"]) == 0
     text = capsys.readouterr().out
     assert not list(tmp_path.iterdir())  # printed, nothing run
     path = tmp_path / "printed.toml"
     path.write_text(text)
-    job, = _study.Study(path, build_parser()).parse()
+    job, = _study.Study(path, build_parser()).build()
     direct = build_parser().parse_args(argv)
+    assert job.invocation["study"] == text and job.invocation["job"] == job.label
+    if job.typed:
+        assert job.args is None
+        assert job.plan == cli_sweep.sweep_plan(direct)
+        assert job.execution == cli_sweep.execution(direct)
+        names = ["out", "fresh", "scheduler", "scheduler_file"] + \
+            (["metric", "x", "y"] if job.kind == "map" else [])
+        assert job.options == {k: getattr(direct, k) for k in names}
+        return
     strip = ("invocation", "func")
     got = {k: v for k, v in vars(job.args).items() if k not in strip}
     assert got == {k: v for k, v in vars(direct).items() if k not in strip}
-    assert job.args.invocation["argv"] == job.argv and job.args.invocation["study"] == text
+    assert job.args.func is direct.func and job.args.invocation == job.invocation
 
 
 def test_printed_study_runs_as_the_command_line(tmp_path, capsys):
@@ -238,10 +251,10 @@ def test_jobs_run_in_file_order_with_kind_defaults(tmp_path):
             "[map.b]\ncontroller = 'lqr'\nout = 'b'\n"
             "[sweep.c]\ncontroller = 'smc'\nT = 3\nout = 'c.csv'\n")
     (tmp_path / "s.toml").write_text(text)
-    jobs = _study.Study(tmp_path / "s.toml", build_parser()).parse()
-    assert [(j.kind, j.name, j.args.T) for j in jobs] == [("sweep", "a", "2"), ("map", "b", "1"),
-                                                           ("sweep", "c", "3")]
-    assert pathlib.Path(jobs[0].args.out) == pathlib.Path("a.csv")  # relative to the cwd
+    jobs = _study.Study(tmp_path / "s.toml", build_parser()).build()
+    assert [(j.kind, j.name, j.plan.sim.T) for j in jobs] == [("sweep", "a", 2.0), ("map", "b", 1.0),
+                                                               ("sweep", "c", 3.0)]
+    assert pathlib.Path(jobs[0].options["out"]) == pathlib.Path("a.csv")  # relative to the cwd
 
 
 def test_a_new_subcommand_gets_its_keys_and_positional_arrays(tmp_path):
@@ -257,6 +270,84 @@ def test_a_new_subcommand_gets_its_keys_and_positional_arrays(tmp_path):
     p.set_defaults(func=lambda args: None)
     (tmp_path / "s.toml").write_text("[summary.all]\nfiles = ['a.csv', '-b.csv']\nby = 'gains'\n"
                                      "[summary.all.sensor-noise]\ntheta = 0.01\n")
-    job, = _study.Study(tmp_path / "s.toml", parser).parse()
+    job, = _study.Study(tmp_path / "s.toml", parser).build()
     assert job.args.files == ["a.csv", "-b.csv"] and job.args.by == "gains"
     assert job.args.sensor_noise == ["theta=0.01"]
+
+
+BY_KEY = [  # (study text, the line named, what the message says): the line is the key's
+    # a bad value given in [defaults] names the defaults' line, for the job that takes it
+    ('[defaults]\nT = -1\n\n[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n', 2,
+     "[sweep.a] T: T must be positive"),
+    ('[defaults.sweep]\nmp = "3:1:2"\n\n[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n', 2,
+     "[sweep.a] mp: grid '3:1:2' needs LO < HI"),
+    # a bad mp axis on line 6, after other keys
+    ('[sweep.a]\ncontroller = "lqr"\nT = 0.05\ndisturbance = "0:1:2"\nout = "{t}/a.csv"\n'
+     'mp = "uniform:5:1"\n', 6, "[sweep.a] mp: 'uniform:5:1' needs LO < HI"),
+    # an unknown gain name for the controller: the gain table's key line, or the inline table's
+    ('[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n\n[sweep.a.gain]\nk_scale = "0.5:1:2"\n'
+     'c1 = "1:2:2"\n', 7, "[sweep.a] gain: unknown gain axis c1 for lqr; choose from k_scale"),
+    ('[sweep.a]\ncontroller = "smc"\ngain = {c1 = 1, k_scale = 2}\nout = "{t}/a.csv"\n', 3,
+     "[sweep.a] gain: unknown gain axis k_scale for smc"),
+    # fine as text, bad for this controller: a gain set LQR does not have
+    ('[sweep.a]\ncontroller = "lqr"\ngains = "search"\nout = "{t}/a.csv"\n', 3,
+     "[sweep.a] gains:"),
+    # a range the whole plan checks: a negative radius drawn from a normal axis
+    ('[sweep.a]\ncontroller = "lqr"\nsamples = 20\nout = "{t}/a.csv"\n[sweep.a.param]\n'
+     'Mw = 1\nR = "normal:0.1:1"\n', 7, "[sweep.a] param: R: 'normal:0.1:1' gives"),
+    # two keys together: T below dt names T (here from [defaults]), a mass given twice the second
+    ('[defaults]\nT = 0.0005\n[sweep.a]\ncontroller = "lqr"\nout = "{t}/a.csv"\n', 2,
+     "[sweep.a] T: T (0.0005 s) must be at least dt"),
+    ('[sweep.a]\ncontroller = "lqr"\nmp = 3\nparam = {Mp = 4}\nout = "{t}/a.csv"\n', 4,
+     "[sweep.a] param: give the body mass once"),
+    ('[map.a]\ncontroller = "lqr"\nmp = "1:2:2"\ny = "Mp_kg"\nx = "mp"\nout = "{t}/m"\n', 4,
+     "[map.a] y: the map's two axes are both Mp_kg"),
+    # a kind without typed objects: the key that fails its check alone, from [defaults] too
+    ('[defaults]\nseed = -1\n\n[tune.t]\ncontroller = "smc"\nout = "{t}/tu"\n', 2,
+     "[tune.t] seed: seed must be at least 0"),
+]
+
+
+@pytest.mark.parametrize("check", [False, True], ids=["run", "check"])
+@pytest.mark.parametrize("text,line,what", BY_KEY, ids=[f"{i}" for i in range(len(BY_KEY))])
+def test_an_error_names_the_line_its_key_was_read_from(text, line, what, check, tmp_path, capsys):
+    study = tmp_path / "s.toml"
+    study.write_text(text.replace("{t}", str(tmp_path)))
+    programs = set(sweep_module._PROGRAMS)
+    assert main(["run", str(study)] + (["--check"] if check else [])) == 2
+    lines = _errors(capsys.readouterr().err)
+    assert len(lines) == 1 and lines[0].startswith(f"twsbr: error: {study}:{line}: {what}"), lines
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
+    assert set(sweep_module._PROGRAMS) == programs  # nothing compiled
+
+
+def test_the_line_is_found_from_the_key_not_from_the_message(tmp_path, capsys, monkeypatch):
+    """A converter whose message names other keys (or none) still names its own key's line."""
+    from twsbr_jax import _text
+
+    def reworded(text):
+        raise ValueError(f"disturbance and seed: T out of range for {text!r}")
+
+    monkeypatch.setitem(_text.CONVERTERS, "mp", reworded)
+    study = tmp_path / "s.toml"
+    study.write_text(f'[defaults]\nseed = 1\n[sweep.a]\ncontroller = "lqr"\ndisturbance = 0\n'
+                     f'T = 0.05\nmp = "1:2:2"\nout = "{tmp_path}/a.csv"\n')
+    assert main(["run", str(study)]) == 2
+    lines = _errors(capsys.readouterr().err)
+    assert lines == [f"twsbr: error: {study}:7: [sweep.a] mp: disturbance and seed: T out of "
+                     "range for '1:2:2'"]
+
+
+def test_a_study_sweep_gives_the_bytes_of_its_command_line(tmp_path, capsys):
+    """Numbers, tables and defaults of a study job against the same flags."""
+    study = tmp_path / "s.toml"
+    study.write_text(f'[defaults]\nT = 0.05\n[sweep.a]\ncontroller = "smc"\nmp = 2\n'
+                     f'disturbance = "0:0.5:2"\nseed = 2\nsamples = 2\ntorque-limit = 30\n'
+                     f'out = "{tmp_path}/run.csv"\n[sweep.a.param]\nR = "uniform:0.09:0.11"\n'
+                     f'[sweep.a.gain]\nc1 = 1.5\n[sweep.a.sensor-noise]\ntheta = 0.001\n')
+    assert main(["run", str(study)]) == 0, capsys.readouterr().err
+    assert main(["sweep", "--controller", "smc", "--mp", "2", "--disturbance", "0:0.5:2",
+                 "--seed", "2", "--samples", "2", "--torque-limit", "30", "--T", "0.05",
+                 "--param", "R=uniform:0.09:0.11", "--gain", "c1=1.5", "--sensor-noise",
+                 "theta=0.001", "--out", str(tmp_path / "cli.csv")]) == 0
+    assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()

@@ -100,12 +100,6 @@ def sweep_job(plan, ex, *, out, fresh=False, scheduler=None, scheduler_file=None
           file=sys.stderr)
 
 
-def _file_part(text: str) -> str:
-    import re
-
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", str(text)).strip("_") or "_"
-
-
 def check_metric(metric: str) -> str:
     from ..metrics import METRIC_NAMES
 
@@ -137,33 +131,17 @@ def map_job(plan, ex, *, out, metric="rms_tracking_error_m", x=None, y=None, fre
     """``twsbr map`` once its plan and execution are built (the flags' path and a study's)."""
     import dataclasses
 
-    from .. import _provenance
     from .. import _validate as validate
     from .._dask import open_executor
-    from .._store import guard_writes, output_lock
-    from .._sweep import sweep
-    from ..maps import draw_map, mc_summary
+    from ..maps import robustness_map
 
     check_metric(metric)
     x, y = map_axes(plan, x, y)
-    ctrl, gains = plan.controller, plan.gains.name
     out = validate.writable_dir(out, create=not check_only)
-    stem = "_".join(_file_part(p) for p in ("map", ctrl.name, gains, x, y) if p is not None)
-    csv, png = out / f"{stem}.csv", out / f"{stem}_{metric}.png"
-    summary_csv = out / f"{stem}_summary.csv"
     if check_only:
         return
-    with output_lock(out):  # one writer per output directory (the sweep locks its CSV too)
-        with open_executor(scheduler, scheduler_file) as executor:
-            df = sweep(plan, out=csv, execution=dataclasses.replace(ex, executor=executor),
-                       progress=_progress(), fresh=fresh, invocation=invocation)
-        summary = mc_summary(df)
-        rec = _provenance.collect("map", {"sweep_file": csv.name, "metric": metric},
-                                  invocation=invocation)
-        with guard_writes(out):
-            draw_map(df, metric, x=x, y=y,
-                     title=f"{ctrl.name} ({gains}): {metric}").savefig(
-                png, dpi=110, metadata=_provenance.png_metadata(csv.name))
-            _provenance.write_csv(summary, summary_csv, rec, "%.6g")
-    print(summary.to_string(index=False))
-    print(f"twsbr map: wrote {csv}, {png}, {summary_csv}", file=sys.stderr)
+    with open_executor(scheduler, scheduler_file) as executor:  # the map holds the directory's lock
+        r = robustness_map(plan, metric, x=x, y=y, out=out, execution=dataclasses.replace(ex, executor=executor),
+                           progress=_progress(), fresh=fresh, invocation=invocation)
+    print(r.summary.to_string(index=False))
+    print(f"twsbr map: wrote {', '.join(str(f) for f in r.files)}", file=sys.stderr)

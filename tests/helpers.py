@@ -39,7 +39,7 @@ def run_twsbr(args, env_extra=None, pre="", timeout=600):
                           text=True, timeout=timeout)
 
 
-_EXECUTION = ("chunk", "devices", "executor", "max_in_flight")
+_EXECUTION = ("chunk", "devices", "executor", "max_in_flight", "slots")
 _RUN = ("out", "progress", "fresh", "invocation")
 
 

@@ -51,6 +51,7 @@ from .plant import RobotState as RobotState
 from .plant import paper_dynamics as paper_dynamics
 from .rollout import Scenario as Scenario
 from .rollout import SimConfig as SimConfig
+from .rollout import Slots as Slots
 from .rollout import Trajectory as Trajectory
 from .rollout import make_config as make_config
 from .rollout import simulate as simulate

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .rollout import rollout
+from .rollout import Slots, rollout, run_slots
 
 SAMPLE = PartitionSpec("sample")
 SHARED = PartitionSpec()
@@ -55,6 +55,18 @@ def batched_program(one, devices):
     """``jit`` of ``vmap(one)`` over ``(gains, params, model, scenario)`` (``model`` shared),
     split over ``devices`` with ``shard_map`` when there is more than one."""
     f = jax.vmap(one, in_axes=(0, 0, None, 0))
+    if len(devices) > 1:
+        mesh = Mesh(np.asarray(devices), ("sample",))
+        f = jax.shard_map(f, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, SAMPLE),
+                          out_specs=SAMPLE, check_vma=False)
+    return jax.jit(f)
+
+
+def pool_program(controller, config, devices, slots: Slots):
+    """``jit`` of :func:`~twsbr_jax.rollout.run_slots` over ``(gains, params, model, scenario)``
+    (``model`` shared): each device runs its share of the pool on its own ``slots.slots`` lanes,
+    with early exit and refill (``shard_map`` when there is more than one device)."""
+    f = lambda g, p, m, s: run_slots(controller, config, g, p, m, s, slots)
     if len(devices) > 1:
         mesh = Mesh(np.asarray(devices), ("sample",))
         f = jax.shard_map(f, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, SAMPLE),

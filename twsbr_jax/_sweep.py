@@ -29,14 +29,15 @@ import pandas as pd
 from . import __version__
 from . import _uncertainty as uncertainty
 from . import _validate as validate
-from ._sharding import batched_program, local_devices, pad_batch
+from ._sharding import batched_program, local_devices, pad_batch, pool_program
 from .axes import Axis, check_positive, draw, parse_axis
 from .controllers import CONTROLLERS, Controller
 from .gainsets import named_gains
 from .linear import linear_stability
 from .metrics import METRIC_NAMES
 from .params import PlantParams
-from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
+from .reference import Figure8
+from .rollout import Scenario, Slots, broadcast_tree, cast_tree, make_config
 
 log = logging.getLogger(__name__)
 
@@ -99,13 +100,6 @@ def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
     return g
 
 
-def _sim_one(controller, config):
-    def one(gains, params, model, scenario):
-        return rollout(controller, config, gains, params, model, scenario)[0]
-
-    return one
-
-
 def _lin_one(controller, config):
     def one(gains, params, model, scenario):
         return linear_stability(controller, gains, params, model, config.dt, config.plant)
@@ -116,14 +110,17 @@ def _lin_one(controller, config):
 _PROGRAMS: dict = {}
 
 
-def _compiled(kind, controller, config, devices):
-    """One compiled program per (kind, controller, config, devices): a new grid or gain set of
-    the same chunk size reuses it. The eigenvalue program runs on one device: LAPACK's
-    eigenvalue kernel was seen to stall when two host devices called it at once."""
-    key = (kind, controller, config, tuple(devices))
+def _compiled(kind, controller, config, devices, slots: Slots = Slots()):
+    """One compiled program per (kind, controller, config, devices, slots): a new grid or gain
+    set of the same chunk size reuses it. The simulation is the slot program (``run_slots``:
+    early exit of fallen samples, lanes refilled); the eigenvalue program runs on one device:
+    LAPACK's eigenvalue kernel was seen to stall when two host devices called it at once."""
+    key = (kind, controller, config, tuple(devices), slots if kind == "sim" else None)
     if key not in _PROGRAMS:
-        make = _sim_one if kind == "sim" else _lin_one
-        _PROGRAMS[key] = batched_program(make(controller, config), list(devices))
+        if kind == "sim":
+            _PROGRAMS[key] = pool_program(controller, config, list(devices), slots)
+        else:
+            _PROGRAMS[key] = batched_program(_lin_one(controller, config), list(devices))
     return _PROGRAMS[key]
 
 
@@ -162,7 +159,7 @@ def chunk_inputs(config, gains, rows: pd.DataFrame, *, dtype, scenario: Scenario
 def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtype,
               scenario: Scenario, names, devices, with_linear=True,
               scheduled: bool = False, axes=(), seed: int = 0,
-              model: PlantParams | None = None) -> pd.DataFrame:
+              model: PlantParams | None = None, slots: Slots = Slots()) -> pd.DataFrame:
     """Simulate one chunk of the table; returns its rows with every metric column.
     ``scheduled`` (LQR only): ``K`` designed per sample on its true plant (``twsbr_jax.design``),
     times ``k_scale`` where that is swept. ``model``: the controllers' nominal plant."""
@@ -173,7 +170,7 @@ def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtyp
     g, params, scen, model = chunk_inputs(config, gains, rows, dtype=dtype, scenario=scenario,
                                           names=names, scheduled=scheduled, axes=axes, seed=seed,
                                           model=model, size=size)
-    m = _compiled("sim", controller, config, devices)(g, params, model, scen)
+    m = _compiled("sim", controller, config, devices, slots)(g, params, model, scen)
     lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None
     m, lin = jax.device_get((m, lin))
     out = rows.reset_index(drop=True).copy()
@@ -234,8 +231,10 @@ def _lower(space) -> dict:
         traj = default_traj
     base = scen._replace(trajectory=traj, disturbance=0.0, theta0=0.0, heading0=0.0, offset_x=0.0,
                          offset_y=0.0, hardware=default_hw)
-    return dict(mp=plant.Mp, disturbance=scen.disturbance, gain_axes=dict(space.gains),
-                params=params, reference=traj, reference_params=ref_params, base=base, **given)
+    # the default path is the reference not given (its fingerprint text "figure8", as before)
+    default_path = type(traj) is Figure8 and traj == Figure8() and not ref_params
+    return dict(mp=plant.Mp, disturbance=scen.disturbance, gain_axes=dict(space.gains), params=params,
+                reference=None if default_path else traj, reference_params=ref_params, base=base, **given)
 
 
 def _parsed(plan) -> dict:
@@ -364,6 +363,9 @@ def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool
     if out is not None:
         provenance = _provenance.collect(
             "sweep", dict(fingerprint, samples_total=len(table), program=prep.config._asdict(),
+                          scheduling=dict(chunk=chunk, slots=ex.slots.slots, block=ex.slots.block,
+                                          devices=None if devs is None else len(devs),
+                                          executor=None if ex.executor is None else type(ex.executor).__name__),
                           reference_path=dict(type=type(prep.path).__name__, **prep.path._asdict()),
                           model=prep.model, chunks=n_chunks),
             invocation=invocation)
@@ -374,7 +376,7 @@ def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool
     store = (ChunkStore(out, fingerprint, n_chunks, fresh=fresh,
                         environment=_provenance.environment) if out is not None else None)
     kw = dict(chunk=chunk, scenario=prep.scenario, names=prep.names, scheduled=prep.scheduled,
-              axes=prep.axes, seed=prep.seed, model=prep.model)
+              axes=prep.axes, seed=prep.seed, model=prep.model, slots=ex.slots)
     try:
         if ex.executor is not None:
             from . import _distribute

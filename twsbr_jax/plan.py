@@ -54,7 +54,7 @@ from .controllers import CONTROLLERS, Controller, builtin_name, resolve_controll
 from .hardware import CHANNELS, Channels, Hardware
 from .kinematic import KinematicGains
 from .params import PlantParams
-from .rollout import Scenario
+from .rollout import Scenario, Slots
 
 __all__ = ["Space", "SimOptions", "Execution", "SweepPlan", "plan_sweep"]
 
@@ -207,15 +207,23 @@ class Execution:
     local devices to shard each chunk over (default all; on an executor, per worker),
     ``executor`` anything with ``submit(fn, *args) -> Future`` (a Dask
     ``client.get_executor()``, a ``concurrent.futures`` pool: each chunk one task), at most
-    ``max_in_flight`` chunks at once (default twice the workers' threads). Checked when built."""
+    ``max_in_flight`` chunks at once (default twice the workers' threads); ``slots`` the lanes per
+    device and the steps between refills of the simulation (:class:`~twsbr_jax.rollout.Slots`: a
+    fallen sample's lane takes the next sample; a sample's result does not depend on any of
+    these). Checked when built."""
 
     chunk: int = 1024
     devices: int | None = None
     executor: Any = None
     max_in_flight: int | None = None
+    slots: Slots = Slots()
 
     def __post_init__(self):
         object.__setattr__(self, "chunk", validate.count("chunk", self.chunk))
+        if not isinstance(self.slots, Slots):
+            raise ValueError(f"slots must be a twsbr_jax.Slots, got {type(self.slots).__name__}")
+        object.__setattr__(self, "slots", Slots(validate.count("slots", self.slots.slots),
+                                                validate.count("block", self.slots.block)))
         if self.devices is not None:
             object.__setattr__(self, "devices", validate.count("devices", self.devices))
         if self.max_in_flight is not None:

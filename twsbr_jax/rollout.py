@@ -374,6 +374,86 @@ def rollout(controller: Controller, config: SimConfig, gains: Gains, params: Pla
     return finalize(carry.acc, ~carry.alive, carry.fell_at, config.dt), traj
 
 
+class Slots(NamedTuple):
+    """How a forward batch is scheduled (``run_slots``): ``slots`` lanes per device, each taking
+    the next pending sample when its own one is done; ``block`` steps between two looks at which
+    lanes are done. Neither changes a sample's result (tests/test_slots.py)."""
+
+    slots: int = 256  # measured: 64 lanes cost 2-3x per sample-step of 256, 512 no gain (README)
+    block: int = 500
+
+
+def _block_length(n_steps: int, target: int) -> tuple[int, bool]:
+    """A block length near ``target`` that divides ``n_steps`` (every sample then ends on a block
+    boundary), or ``target`` itself with a guarded step when no divisor is close."""
+    target = max(1, min(target, n_steps))
+    for b in range(target, max(target // 2, 1) - 1, -1):
+        if n_steps % b == 0:
+            return b, False
+    return target, True
+
+
+def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+              model: PlantParams, scenario: Scenario, slots: Slots = Slots()) -> Metrics:
+    """The metrics of a pool of samples (a leading sample axis on ``gains``, ``params`` and
+    ``scenario``; ``model`` shared) on ``slots.slots`` lanes: a ``lax.while_loop`` over blocks of
+    ``slots.block`` steps; after each block a lane whose sample fell, diverged or reached the
+    horizon writes that sample's metrics and starts the next pending sample from its own start
+    (each lane has its own step counter); the loop ends when no sample is left. A sample's
+    arithmetic is that of :func:`rollout`, on a batch of ``slots.slots`` lanes whatever the pool's
+    size: its result does not depend on which lane, pool, device or worker computed it, nor on
+    when its neighbours fell. Forward only (``while_loop`` has no reverse mode)."""
+    n = config.n_steps
+    size = jax.tree_util.tree_leaves(params)[0].shape[0]
+    lanes = slots.slots
+    block, guarded = _block_length(n, slots.block)
+    plain = config._replace(checkpoint_every=0, record_every=0)
+
+    def inputs(idx):
+        j = jnp.minimum(idx, size - 1)
+        return jax.tree_util.tree_map(lambda x: x[j], (gains, params, scenario))
+
+    def start(g, p, s):
+        return initial_carry(make_loop(controller, plain, g, p, model, s))
+
+    def run_block(g, p, s, c):
+        loop = make_loop(controller, plain, g, p, model, s)
+        if not guarded:
+            return advance(loop, plain, c, block)
+        body = lambda c, _: (_where(c.k < n, step(loop, c), c), None)
+        return jax.lax.scan(body, c, None, length=block)[0]
+
+    def metrics(c):
+        return finalize(c.acc, ~c.alive, c.fell_at, config.dt)
+
+    idx0 = jnp.arange(lanes, dtype=jnp.int32)
+    carry0 = jax.vmap(start)(*inputs(idx0))
+    m0 = jax.vmap(metrics)(carry0)
+    out0 = jax.tree_util.tree_map(lambda v: jnp.zeros((size,) + v.shape[1:], v.dtype), m0)
+
+    def cond(st):
+        return jnp.any(st[0] < size)
+
+    def body(st):
+        idx, carry, nxt, out = st
+        carry = jax.vmap(run_block)(*inputs(idx), carry)
+        done = (idx < size) & ((~carry.alive) | (carry.k >= n))
+        # each pool row written by the lane that finished it, if any (a one-hot select: XLA:CPU's
+        # multi-output fusion fails to compile the equivalent scatter inside this loop)
+        hit = (idx[None, :] == jnp.arange(size, dtype=jnp.int32)[:, None]) & done[None, :]
+        lane, written = jnp.argmax(hit, axis=1), jnp.any(hit, axis=1)
+        m = jax.vmap(metrics)(carry)
+        out = jax.tree_util.tree_map(lambda o, v: jnp.where(written, v[lane], o), out, m)
+        new_idx = jnp.where(done, nxt + jnp.cumsum(done) - 1, idx).astype(jnp.int32)
+        fresh = jax.vmap(start)(*inputs(new_idx))
+        carry = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, carry)
+        return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out
+
+    st = jax.lax.while_loop(cond, body, (idx0, carry0, jnp.asarray(lanes, jnp.int32), out0))
+    return st[3]
+
+
 @functools.partial(jax.jit, static_argnames=("controller", "config"))
 def simulate_batch(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
                    model: PlantParams, scenario: Scenario):

@@ -12,9 +12,11 @@ gradients or the rest of the batch.
 
 The pieces: :func:`step` advances one period, :func:`advance` runs ``n`` of them (one scan, or
 rematerialised blocks for reverse-mode gradients), :func:`rollout` records a decimated trajectory
-when asked and returns the metrics. The step runs the fast forms of ``twsbr_jax._fast`` (the
-paper plant's RK4 written out, the vectorisable sin/cos, the gains split into scalars), each
-equal to the readable model to round-off.
+when asked and returns the metrics. :func:`run_slots` is the forward engine of sweeps: a pool of
+samples on a fixed number of lanes, a fallen sample's lane refilled with the next one, the loop
+ended once no sample is left (metrics equal to :func:`rollout`'s to round-off). The step runs
+the fast forms of ``twsbr_jax._fast`` (the paper plant's RK4 written out, the vectorisable
+sin/cos, the gains split into scalars), each equal to the readable model to round-off.
 """
 
 from __future__ import annotations

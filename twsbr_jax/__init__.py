@@ -12,6 +12,7 @@ __version__ = "0.1.0"
 import logging as _logging
 
 from ._config import configure_cpu as configure_cpu
+from ._sweep import plan_sweep as plan_sweep
 from ._sweep import sweep as sweep
 from ._tuning import Adam as Adam
 from ._tuning import CostWeights as CostWeights
@@ -45,7 +46,6 @@ from .plan import Execution as Execution
 from .plan import SimOptions as SimOptions
 from .plan import Space as Space
 from .plan import SweepPlan as SweepPlan
-from .plan import plan_sweep as plan_sweep
 from .plant import Inputs as Inputs
 from .plant import RobotState as RobotState
 from .plant import paper_dynamics as paper_dynamics

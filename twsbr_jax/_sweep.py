@@ -30,12 +30,13 @@ from . import __version__
 from . import _uncertainty as uncertainty
 from . import _validate as validate
 from ._sharding import batched_program, local_devices, pad_batch, pool_program
-from .axes import Axis, check_positive, draw, parse_axis
-from .controllers import CONTROLLERS, Controller
+from .axes import Axis, check_positive, draw, is_axis, parse_axis
+from .controllers import CONTROLLERS, Controller, resolve_controller
 from .gainsets import named_gains
 from .linear import linear_stability
 from .metrics import METRIC_NAMES
 from .params import PlantParams
+from .plan import HARDWARE_AXES, SCENARIO_AXES, Execution, GainSet, SimOptions, Space, SweepPlan, _differs
 from .reference import Figure8
 from .rollout import Scenario, Slots, broadcast_tree, cast_tree, make_config
 
@@ -209,8 +210,6 @@ def _lower(space) -> dict:
     """The sweep's axes from a :class:`~twsbr_jax.plan.Space`: ``mp``, ``disturbance``, the gain
     axes and the uncertainty keywords of ``_uncertainty.parse`` (axis objects where a leaf is
     given: an axis, or a number other than its default), and the fixed leaves without a column."""
-    from .plan import HARDWARE_AXES, SCENARIO_AXES, _differs
-
     plant, scen, hw = space.plant, space.scenario, space.hardware_
     default_plant, default_scen, default_hw = PlantParams(), Scenario(), type(hw)()
     params = {f: getattr(plant, f) for f in PlantParams._fields
@@ -260,7 +259,7 @@ def _parsed(plan) -> dict:
     model = {f: v for f, v in plan.model._asdict().items() if v != getattr(PlantParams(), f)}
     path, path_text, axes, nominal = uncertainty.parse(model=model, **low)
     columns = {"Mp_kg": mp_ax, "disturbance_Nm": d_ax, **g_axes, **{spec.column: ax for spec, ax in axes}}
-    return dict(mp=mp_ax, disturbance=d_ax, gains=g_axes, axes=axes, columns=columns, path=path,
+    return dict(mp=mp_ax, disturbance=d_ax, gains=g_axes, names=names_all, axes=axes, columns=columns, path=path,
                 path_text=path_text, nominal=nominal, model_given=bool(model), base=base)
 
 
@@ -270,10 +269,56 @@ def plan_axes(plan) -> dict[str, Axis]:
     return _parsed(plan)["columns"]
 
 
-def check_plan(plan) -> None:
-    """Every check of :func:`prepare` (the axes' ranges, the gain names, the drawn values),
-    nothing designed or compiled: what :func:`~twsbr_jax.plan.plan_sweep` runs."""
-    prepare(plan, design=False)
+def plan_sweep(controller: str | Controller, space: Space | None = None, *, gains="paper",
+               model: PlantParams | None = None, samples: int = 1, seed: int = 0,
+               sim: SimOptions | None = None) -> SweepPlan:
+    """The plan of a sweep of ``controller`` (a :class:`~twsbr_jax.controllers.Controller`, or
+    a built-in name) over ``space``.
+
+    ``gains``: a gain-set name (``"paper"``; ``"search"`` for PID; for LQR ``"nominal"``,
+    designed by Riccati on the nominal ``model``, or ``"scheduled"``, designed per sample on its
+    true plant), a gains file (``pathlib.Path`` or a ``.json`` name), or a gains pytree of the
+    controller's type (``tj.SMCGains(...)``). ``model``: the controllers' nominal plant (default
+    Table 1). ``samples``: Monte-Carlo draws per grid point (when any axis is random or a sensor
+    noisy). ``sim``: :class:`SimOptions`. Everything is checked here, before anything is
+    compiled (the ranges of the axes too)."""
+    ctrl = resolve_controller(controller)
+    space = Space() if space is None else space
+    if not isinstance(space, Space):
+        raise ValueError(f"space must be a twsbr_jax.Space, got {type(space).__name__}")
+    model = PlantParams() if model is None else model
+    if not isinstance(model, PlantParams) or any(is_axis(v) for v in model):
+        raise ValueError("model must be a PlantParams of numbers (the controllers' nominal plant)")
+    sim = SimOptions() if sim is None else sim
+    if not isinstance(sim, SimOptions):
+        raise ValueError(f"sim must be a twsbr_jax.SimOptions, got {type(sim).__name__}")
+    plan = SweepPlan(controller=ctrl, space=space, gains=_gain_set(ctrl, gains), model=model,
+                     samples=validate.count("samples", samples),
+                     seed=validate.integer("seed", seed, minimum=0), sim=sim)
+    prepare(plan, design=False)  # every check, nothing designed or compiled
+    return plan
+
+
+def _gain_set(ctrl: Controller, gains) -> GainSet:
+    from .gainsets import load_gains
+
+    if isinstance(gains, GainSet):
+        return gains
+    if gains is None or gains == "paper":
+        return GainSet("paper")
+    if ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled"):
+        return GainSet(str(gains))
+    if isinstance(gains, (str, pathlib.Path)):
+        g = str(gains)
+        if g.endswith(".json") or pathlib.Path(g).exists():
+            return GainSet(*load_gains(g, ctrl))
+        named_gains(ctrl, g)  # an unknown set is an error here
+        return GainSet(g)
+    base = ctrl.default_gains()
+    if type(gains) is not type(base):
+        raise ValueError(f"gains for {ctrl.name} must be a gain-set name, a gains file or a "
+                         f"{type(base).__name__}, got {type(gains).__name__}")
+    return GainSet("custom", gains)
 
 
 def prepare(plan, *, design: bool = True) -> Prepared:
@@ -286,8 +331,7 @@ def prepare(plan, *, design: bool = True) -> Prepared:
     dt_ = validate.dtype(sim.dtype)
     p = _parsed(plan)
     base_scen, mp_ax, d_ax, g_axes, axes = p["base"], p["mp"], p["disturbance"], p["gains"], p["axes"]
-    dstart, ddur = base_scen.disturbance_start, base_scen.disturbance_duration
-    names_all = gain_axis_names(ctrl)
+    dstart, ddur, names_all = base_scen.disturbance_start, base_scen.disturbance_duration, p["names"]
     gains_name = plan.gains.name
     scheduled = ctrl is CONTROLLERS["lqr"] and plan.gains.values is None and gains_name in ("nominal", "scheduled")
     if scheduled:
@@ -343,7 +387,6 @@ def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool
     """
     from . import _provenance
     from ._store import ChunkStore
-    from .plan import Execution, SweepPlan
 
     if not isinstance(plan, SweepPlan):
         raise ValueError(f"sweep takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")

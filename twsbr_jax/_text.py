@@ -16,10 +16,11 @@ from __future__ import annotations
 
 from . import _uncertainty as uncertainty
 from . import _validate as validate
+from ._sweep import plan_sweep
 from .axes import parse_axis
 from .hardware import Channels, Hardware
 from .params import PlantParams
-from .plan import SimOptions, Space, SweepPlan, plan_sweep
+from .plan import SimOptions, Space, SweepPlan
 from .rollout import Scenario
 
 _SCENARIO_FLAGS = ("theta0", "heading0", "offset_x", "offset_y")

@@ -125,52 +125,42 @@ class Grid(_Axis):
 
 
 @dataclasses.dataclass(frozen=True)
-class Uniform(_Axis):
-    """Uniform on ``[lo, hi)``."""
+class _Range(_Axis):
+    """A random axis over ``[lo, hi)`` (``positive``: ``0 < lo`` too)."""
 
     lo: float
     hi: float
     random: ClassVar[bool] = True
-    kind: ClassVar[str] = "uniform"
+    positive: ClassVar[bool] = False
 
     def __post_init__(self):
-        lo, hi = _number("Uniform: lo", self.lo), _number("Uniform: hi", self.hi)
-        if not lo < hi:
-            raise ValueError(f"Uniform({lo:g}, {hi:g}) needs lo < hi")
+        name = type(self).__name__
+        lo, hi = _number(f"{name}: lo", self.lo), _number(f"{name}: hi", self.hi)
+        if not (lo < hi and (lo > 0 or not self.positive)):
+            raise ValueError(f"{name}({lo:g}, {hi:g}) needs {'0 < lo < hi' if self.positive else 'lo < hi'}")
         object.__setattr__(self, "lo", lo)
         object.__setattr__(self, "hi", hi)
 
     def support(self) -> tuple[float, float]:
         return self.lo, self.hi
 
-    def _from_unit(self, u):
-        return self.lo + (self.hi - self.lo) * u
-
     def text(self) -> str:
-        return f"uniform:{_g(self.lo)}:{_g(self.hi)}"
+        return f"{self.kind}:{_g(self.lo)}:{_g(self.hi)}"
 
 
 @dataclasses.dataclass(frozen=True)
-class LogUniform(_Axis):
+class Uniform(_Range):
+    """Uniform on ``[lo, hi)``."""
+
+    kind: ClassVar[str] = "uniform"
+
+
+@dataclasses.dataclass(frozen=True)
+class LogUniform(_Range):
     """``exp(U)`` with ``U`` uniform on ``[log lo, log hi)``; ``0 < lo < hi``."""
 
-    lo: float
-    hi: float
-    random: ClassVar[bool] = True
     kind: ClassVar[str] = "loguniform"
-
-    def __post_init__(self):
-        lo, hi = _number("LogUniform: lo", self.lo), _number("LogUniform: hi", self.hi)
-        if not 0 < lo < hi:
-            raise ValueError(f"LogUniform({lo:g}, {hi:g}) needs 0 < lo < hi")
-        object.__setattr__(self, "lo", lo)
-        object.__setattr__(self, "hi", hi)
-
-    def support(self) -> tuple[float, float]:
-        return self.lo, self.hi
-
-    def text(self) -> str:
-        return f"loguniform:{_g(self.lo)}:{_g(self.hi)}"
+    positive: ClassVar[bool] = True
 
 
 @dataclasses.dataclass(frozen=True)

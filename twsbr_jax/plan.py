@@ -42,7 +42,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import pathlib
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -50,13 +49,13 @@ import numpy as np
 
 from . import _validate as validate
 from .axes import AxisLike, axis_from_json, is_axis
-from .controllers import CONTROLLERS, Controller, builtin_name, resolve_controller
+from .controllers import Controller, builtin_name, resolve_controller
 from .hardware import CHANNELS, Channels, Hardware
 from .kinematic import KinematicGains
 from .params import PlantParams
 from .rollout import Scenario, Slots
 
-__all__ = ["Space", "SimOptions", "Execution", "SweepPlan", "plan_sweep"]
+__all__ = ["Space", "SimOptions", "Execution", "SweepPlan"]
 
 #: JSON layout of a plan.
 FORMAT = 1
@@ -241,7 +240,7 @@ class GainSet(NamedTuple):
 @dataclasses.dataclass(frozen=True, eq=False)
 class SweepPlan:
     """Everything a sweep computes (not how it runs: :class:`Execution`). Built by
-    :func:`plan_sweep`; equal plans compute the same rows."""
+    :func:`~twsbr_jax.plan_sweep`; equal plans compute the same rows."""
 
     controller: Controller
     space: Space
@@ -298,60 +297,6 @@ class SweepPlan:
 
     def __hash__(self) -> int:
         return hash(self.to_json())
-
-
-def plan_sweep(controller: str | Controller, space: Space | None = None, *, gains="paper",
-               model: PlantParams | None = None, samples: int = 1, seed: int = 0,
-               sim: SimOptions | None = None) -> SweepPlan:
-    """The plan of a sweep of ``controller`` (a :class:`~twsbr_jax.controllers.Controller`, or
-    a built-in name) over ``space``.
-
-    ``gains``: a gain-set name (``"paper"``; ``"search"`` for PID; for LQR ``"nominal"``,
-    designed by Riccati on the nominal ``model``, or ``"scheduled"``, designed per sample on its
-    true plant), a gains file (``pathlib.Path`` or a ``.json`` name), or a gains pytree of the
-    controller's type (``tj.SMCGains(...)``). ``model``: the controllers' nominal plant (default
-    Table 1). ``samples``: Monte-Carlo draws per grid point (when any axis is random or a sensor
-    noisy). ``sim``: :class:`SimOptions`. Everything is checked here, before anything is
-    compiled (the ranges of the axes too)."""
-    from ._sweep import check_plan
-
-    ctrl = resolve_controller(controller)
-    space = Space() if space is None else space
-    if not isinstance(space, Space):
-        raise ValueError(f"space must be a twsbr_jax.Space, got {type(space).__name__}")
-    model = PlantParams() if model is None else model
-    if not isinstance(model, PlantParams) or any(is_axis(v) for v in model):
-        raise ValueError("model must be a PlantParams of numbers (the controllers' nominal plant)")
-    sim = SimOptions() if sim is None else sim
-    if not isinstance(sim, SimOptions):
-        raise ValueError(f"sim must be a twsbr_jax.SimOptions, got {type(sim).__name__}")
-    plan = SweepPlan(controller=ctrl, space=space, gains=_gain_set(ctrl, gains), model=model,
-                     samples=validate.count("samples", samples),
-                     seed=validate.integer("seed", seed, minimum=0), sim=sim)
-    check_plan(plan)
-    return plan
-
-
-def _gain_set(ctrl: Controller, gains) -> GainSet:
-    from .gainsets import load_gains, named_gains
-
-    if isinstance(gains, GainSet):
-        return gains
-    if gains is None or gains == "paper":
-        return GainSet("paper")
-    if ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled"):
-        return GainSet(str(gains))
-    if isinstance(gains, (str, pathlib.Path)):
-        g = str(gains)
-        if g.endswith(".json") or pathlib.Path(g).exists():
-            return GainSet(*load_gains(g, ctrl))
-        named_gains(ctrl, g)  # an unknown set is an error here
-        return GainSet(g)
-    base = ctrl.default_gains()
-    if type(gains) is not type(base):
-        raise ValueError(f"gains for {ctrl.name} must be a gain-set name, a gains file or a "
-                         f"{type(base).__name__}, got {type(gains).__name__}")
-    return GainSet("custom", gains)
 
 
 # -- JSON of the pytrees, their leaves numbers or axes ----------------------------------------

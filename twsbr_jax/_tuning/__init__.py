@@ -18,6 +18,7 @@ from .cost import sample_cost as sample_cost
 from .loop import TuneResult as TuneResult
 from .loop import loss_and_grad as loss_and_grad
 from .loop import make_loss as make_loss
+from .loop import plan_tuning as plan_tuning
 from .loop import tune as tune
 from .loop import tune_multistart as tune_multistart
 from .parametrisation import Parametrisation as Parametrisation
@@ -30,7 +31,6 @@ from .plan import Gradient as Gradient
 from .plan import Objective as Objective
 from .plan import Tunable as Tunable
 from .plan import TunePlan as TunePlan
-from .plan import plan_tuning as plan_tuning
 from .report import evaluate_gains as evaluate_gains
 from .report import tuning_figure as tuning_figure
 from .report import write_outputs as write_outputs

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import pathlib
 import time
 from typing import Any, NamedTuple
 
@@ -22,12 +23,13 @@ from .. import _uncertainty as uncertainty
 from .. import _validate as validate
 from .._sharding import local_devices, pad_batch, shard_batch
 from .._store import output_lock
-from ..controllers import builtin_name
+from ..controllers import Controller, builtin_name, resolve_controller
 from ..params import PlantParams
+from ..plan import SimOptions, Space
 from ..rollout import cast_tree, make_config, rollout
 from .cost import CostWeights, aggregate, sample_cost
-from .parametrisation import Parametrisation, make_parametrisation
-from .plan import Adam, TunePlan
+from .parametrisation import Parametrisation, default_fields, make_parametrisation
+from .plan import DEFAULT_INITIAL, DEFAULT_SPACE, Adam, Evaluation, Gradient, Objective, Tunable, TunePlan
 from .samples import draw_table, sample_axis
 
 
@@ -166,6 +168,57 @@ def prepare_tuning(plan, *, seeds: int = 1) -> Prepared:
                          **uncertainty.program_settings(axes, table, scenario.hardware))
     return Prepared(config, par, mp_ax, ud_ax, axes, nominal, path_text, table, scenario, dtype,
                     int(checkpoint_every), eval_samples, eval_seed, eval_T)
+
+
+def plan_tuning(controller: str | Controller, space: Space | None = None, *, gains: Tunable | None = None,
+                model: PlantParams | None = None, optimizer=None, steps: int = 50,
+                objective: Objective | None = None, evaluation: Evaluation | None = Evaluation(),
+                sim: SimOptions | None = None, gradient: Gradient | None = None, samples: int = 32,
+                seed: int = 0) -> TunePlan:
+    """The plan of a tuning of ``controller``'s gains over the training plants of ``space``
+    (default Mp ~ U(3, 50) kg): ``samples`` plants drawn from ``seed``, ``steps`` steps of
+    ``optimizer`` on ``objective``, gradients by ``gradient``; ``evaluation`` None skips the
+    held-out evaluation. Everything is checked here, before anything is compiled."""
+    ctrl = resolve_controller(controller)
+    space = DEFAULT_SPACE if space is None else space
+    if not isinstance(space, Space):
+        raise ValueError(f"space must be a twsbr_jax.Space, got {type(space).__name__}")
+    if space.gains:
+        raise ValueError(f"a tuning's space has no gain axes ({', '.join(space.gains)}): the gains "
+                         "are what it tunes")
+    gains = Tunable() if gains is None else gains
+    optimizer = Adam() if optimizer is None else optimizer
+    if not isinstance(optimizer, Adam) and not (hasattr(optimizer, "init") and hasattr(optimizer, "update")):
+        raise ValueError("optimizer must be twsbr_jax.Adam or an optax.GradientTransformation")
+    model = PlantParams() if model is None else model
+    initial = gains.initial if gains.initial is not None else DEFAULT_INITIAL.get(builtin_name(ctrl), "paper")
+    init_name, init_gains = _initial(ctrl, initial)
+    fields = gains.fields if gains.fields is not None else tuple(default_fields(builtin_name(ctrl), init_gains))
+    plan = TunePlan(controller=ctrl, space=space, initial_name=init_name, initial=init_gains,
+                    fields=fields, model=model, optimizer=optimizer,
+                    steps=validate.count("steps", steps),
+                    objective=Objective() if objective is None else objective, evaluation=evaluation,
+                    sim=SimOptions() if sim is None else sim,
+                    gradient=Gradient() if gradient is None else gradient,
+                    samples=validate.count("samples", samples),
+                    seed=validate.integer("seed", seed, minimum=0))
+    prepare_tuning(plan)  # every check, nothing compiled
+    return plan
+
+
+def _initial(ctrl: Controller, initial):
+    from ..gainsets import load_gains, named_gains
+
+    if isinstance(initial, (str, pathlib.Path)):
+        initial = str(initial)
+        if initial.endswith(".json"):
+            return load_gains(initial, ctrl)
+        return initial, named_gains(ctrl, initial)
+    base = ctrl.default_gains()
+    if type(initial) is not type(base):
+        raise ValueError(f"initial gains for {ctrl.name} must be a gain-set name, a gains file or a "
+                         f"{type(base).__name__}, got {type(initial).__name__}")
+    return "initial", initial
 
 
 def tune(plan, *, out=None, progress: bool = False, invocation: dict | None = None) -> TuneResult:

@@ -574,10 +574,11 @@ def _sweep_objects(kind: str, v: _Values):
     from .. import _validate as validate
     from .._dask import parse_scheduler
     from .._sharding import local_devices
+    from .._sweep import _gain_set
     from .._text import CONVERTERS, GROUPS, assemble_space, gain_axis, model_value
     from ..controllers import resolve_controller
     from ..params import PlantParams
-    from ..plan import Execution, SimOptions, _gain_set
+    from ..plan import Execution, SimOptions
     from . import sweep as cli_sweep
 
     ctrl = v.one("controller", resolve_controller)
@@ -684,8 +685,9 @@ def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: di
     are made again here, column by column; any other error of the plan is the job's."""
     from .. import _sweep
     from .. import _uncertainty as uncertainty
+    from .._sweep import plan_sweep
     from ..axes import check_positive
-    from ..plan import GainSet, SweepPlan, plan_sweep
+    from ..plan import GainSet, SweepPlan
 
     try:
         return plan_sweep(ctrl, space, gains=gains, model=model, samples=samples, seed=seed, sim=sim)

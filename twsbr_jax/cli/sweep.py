@@ -60,7 +60,7 @@ def sweep_plan(args):
         disturbance_duration=args.disturbance_duration, **uncertainty_kwargs(args, "3"))
 
 
-def execution(args, check_only: bool = False):
+def execution(args):
     """The sweep's :class:`~twsbr_jax.Execution` (its executor set once the cluster is open);
     the local devices are checked here when the sweep runs in this process."""
     from .._dask import parse_scheduler
@@ -74,7 +74,7 @@ def execution(args, check_only: bool = False):
 
 
 def run_sweep(args, check_only: bool = False) -> None:
-    plan, ex = sweep_plan(args), execution(args, check_only)
+    plan, ex = sweep_plan(args), execution(args)
     sweep_job(plan, ex, out=args.out, fresh=args.fresh, scheduler=args.scheduler,
               scheduler_file=args.scheduler_file, invocation=getattr(args, "invocation", None),
               check_only=check_only)
@@ -120,7 +120,7 @@ def map_axes(plan, x=None, y=None) -> tuple:
 
 def run_map(args, check_only: bool = False) -> None:
     check_metric(args.metric)
-    plan, ex = sweep_plan(args), execution(args, check_only)  # before the output directory is made
+    plan, ex = sweep_plan(args), execution(args)  # before the output directory is made
     map_job(plan, ex, out=args.out, metric=args.metric, x=args.x, y=args.y, fresh=args.fresh,
             scheduler=args.scheduler, scheduler_file=args.scheduler_file,
             invocation=getattr(args, "invocation", None), check_only=check_only)

@@ -57,7 +57,8 @@ def tuning_plan(args):
     from .. import _validate as validate
     from .._text import model_from_text, space_from_text
     from .._tuning.cost import parse_objective
-    from .._tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable, plan_tuning
+    from .._tuning.loop import plan_tuning
+    from .._tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable
     from ..plan import SimOptions
 
     kw = uncertainty_kwargs(args, "uniform:3:50")

@@ -38,7 +38,8 @@ from .metrics import METRIC_NAMES
 from .params import PlantParams
 from .plan import HARDWARE_AXES, SCENARIO_AXES, Execution, GainSet, SimOptions, Space, SweepPlan, _differs
 from .reference import Figure8
-from .rollout import Scenario, Slots, broadcast_tree, cast_tree, make_config
+from .requirements import parse_requirements
+from .rollout import Scenario, Slots, broadcast_tree, cast_tree, make_config, program_record
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +90,7 @@ def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
     for col, (field, idx) in names.items():
         if col not in rows:
             continue
-        v = jnp.asarray(rows[col].to_numpy(), dtype)
+        v = jnp.asarray(uncertainty.column(rows, col), dtype)
         cur = getattr(g, field)
         if col == "k_scale":
             new = cur * v[:, None, None]
@@ -129,11 +130,11 @@ def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed
     """``(params, scenario)`` for each row: its ``Mp_kg`` and ``disturbance_Nm``, and the
     columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``)."""
     n = len(rows)
-    params = cast_tree(PlantParams(Mp=rows["Mp_kg"].to_numpy()), dtype)
+    params = cast_tree(PlantParams(Mp=uncertainty.column(rows, "Mp_kg")), dtype)
     params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))
     scen = cast_tree(scenario, dtype)
     scen = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), scen)
-    scen = scen._replace(disturbance=jnp.asarray(rows["disturbance_Nm"].to_numpy(), dtype))
+    scen = scen._replace(disturbance=jnp.asarray(uncertainty.column(rows, "disturbance_Nm"), dtype))
     if axes:
         params, scen = uncertainty.apply_rows(axes, rows, params, scen, dtype, seed)
     return params, scen
@@ -151,7 +152,7 @@ def chunk_inputs(config, gains, rows: pd.DataFrame, *, dtype, scenario: Scenario
 
         K = scheduled_gains(config.plant, params).K.astype(dtype)
         if "k_scale" in rows:
-            K = K * jnp.asarray(rows["k_scale"].to_numpy(), dtype)[:, None, None]
+            K = K * jnp.asarray(uncertainty.column(rows, "k_scale"), dtype)[:, None, None]
         g = g._replace(K=K)
     g, params, scen = (pad_batch(t, n, size) for t in (g, params, scen))
     return g, params, scen, cast_tree(PlantParams() if model is None else model, dtype)
@@ -178,6 +179,11 @@ def run_chunk(controller, config, gains, rows: pd.DataFrame, *, chunk: int, dtyp
     for k in METRIC_NAMES:
         out[k] = np.asarray(getattr(m, k))[:n]
     out["fell"] = out["fell"].astype(bool)
+    if config.requirements:
+        rob = m.robustness
+        out["robustness"] = np.asarray(rob.value)[:n]
+        for r, v in zip(config.requirements, rob.each):
+            out[r.column] = np.asarray(v)[:n]
     if with_linear:
         out["max_real_eig_per_s"] = np.asarray(lin.max_real)[:n]
         out["stable_linear"] = np.asarray(lin.stable_linear)[:n].astype(bool)
@@ -271,7 +277,7 @@ def plan_axes(plan) -> dict[str, Axis]:
 
 def plan_sweep(controller: str | Controller, space: Space | None = None, *, gains="paper",
                model: PlantParams | None = None, samples: int = 1, seed: int = 0,
-               sim: SimOptions | None = None) -> SweepPlan:
+               sim: SimOptions | None = None, requirements=()) -> SweepPlan:
     """The plan of a sweep of ``controller`` (a :class:`~twsbr_jax.controllers.Controller`, or
     a built-in name) over ``space``.
 
@@ -281,7 +287,10 @@ def plan_sweep(controller: str | Controller, space: Space | None = None, *, gain
     controller's type (``tj.SMCGains(...)``). ``model``: the controllers' nominal plant (default
     Table 1). ``samples``: Monte-Carlo draws per grid point (when any axis is random or a sensor
     noisy). ``sim``: :class:`SimOptions`. Everything is checked here, before anything is
-    compiled (the ranges of the axes too)."""
+    compiled (the ranges of the axes too). ``requirements``: texts of
+    :mod:`twsbr_jax.requirements` (``"no-fall"``, ``"rms_tracking_error_m<=0.1"``,
+    ``"always[5,end] abs_theta_deg<=2"``): their robustness joins the rows (``robustness``, the
+    conjunction, and one ``rob_...`` column each)."""
     ctrl = resolve_controller(controller)
     space = Space() if space is None else space
     if not isinstance(space, Space):
@@ -292,9 +301,11 @@ def plan_sweep(controller: str | Controller, space: Space | None = None, *, gain
     sim = SimOptions() if sim is None else sim
     if not isinstance(sim, SimOptions):
         raise ValueError(f"sim must be a twsbr_jax.SimOptions, got {type(sim).__name__}")
+    reqs = parse_requirements(requirements, sim.T)
     plan = SweepPlan(controller=ctrl, space=space, gains=_gain_set(ctrl, gains), model=model,
                      samples=validate.count("samples", samples),
-                     seed=validate.integer("seed", seed, minimum=0), sim=sim)
+                     seed=validate.integer("seed", seed, minimum=0), sim=sim,
+                     requirements=tuple(r.text for r in reqs))
     prepare(plan, design=False)  # every check, nothing designed or compiled
     return plan
 
@@ -352,7 +363,9 @@ def prepare(plan, *, design: bool = True) -> Prepared:
         raise ValueError("the sweep has no samples")
     table.insert(2, "controller", name)
     table.insert(3, "gains", gains_name)
-    config = make_config(T, dt, plant=sim.plant, **uncertainty.program_settings(axes, table))
+    reqs = parse_requirements(getattr(plan, "requirements", ()), T)
+    config = make_config(T, dt, plant=sim.plant, requirements=reqs,
+                         **uncertainty.program_settings(axes, table))
     scenario = base_scen._replace(trajectory=path)
     fingerprint = {
         "version": __version__, "controller": name, "gains": gains_name,
@@ -363,6 +376,8 @@ def prepare(plan, *, design: bool = True) -> Prepared:
         "seed": plan.seed, "T": T, "dt": dt, "dtype": sim.dtype, "plant": sim.plant,
         "disturbance_start": dstart, "disturbance_duration": ddur,
     }
+    if reqs:
+        fingerprint["requirements"] = [r.text for r in reqs]
     if axes or p["model_given"] or path_text != "figure8":
         fingerprint["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
     return Prepared(ctrl, config, base, scenario, names_all, scheduled, axes, plan.seed, nominal,
@@ -405,7 +420,7 @@ def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool
     provenance = None
     if out is not None:
         provenance = _provenance.collect(
-            "sweep", dict(fingerprint, samples_total=len(table), program=prep.config._asdict(),
+            "sweep", dict(fingerprint, samples_total=len(table), program=program_record(prep.config),
                           scheduling=dict(chunk=chunk, slots=ex.slots.slots, block=ex.slots.block,
                                           devices=None if devs is None else len(devs),
                                           executor=None if ex.executor is None else type(ex.executor).__name__),

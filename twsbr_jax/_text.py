@@ -127,10 +127,11 @@ def model_from_text(model) -> PlantParams:
 
 
 def plan_from_text(controller, *, gains=None, samples="1", seed="0", T="150", dt="0.001",
-                   dtype="float64", plant="paper", model=None, **space) -> SweepPlan:
+                   dtype="float64", plant="paper", model=None, requirements=(), **space) -> SweepPlan:
     """A :class:`SweepPlan` from a sweep's texts as the flags give them (``space``: the keywords
     of :func:`space_from_text`)."""
     sim = SimOptions(T=T, dt=dt, dtype=dtype, plant=plant)
     return plan_sweep(controller, space_from_text(**space), gains=gains, model=model_from_text(model),
                       samples=validate.count("samples", samples),
-                      seed=validate.integer("seed", seed, minimum=0), sim=sim)
+                      seed=validate.integer("seed", seed, minimum=0), sim=sim,
+                      requirements=tuple(requirements or ()))

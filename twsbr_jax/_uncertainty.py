@@ -201,16 +201,23 @@ def _with_groups(scenario, groups: dict):
     return scenario._replace(hardware=scenario.hardware._replace(**groups))
 
 
+def column(rows, name: str):
+    """Column ``name`` of ``rows``: a ``pandas.DataFrame``'s as numpy, or an array of a mapping
+    of columns (the worst-case search's candidates, traced)."""
+    v = rows[name]
+    return v.to_numpy() if hasattr(v, "to_numpy") else v
+
+
 def apply_rows(axes, rows: pd.DataFrame, params: PlantParams, scenario, dtype, seed: int):
     """``(params, scenario)`` batched over ``rows`` with each axis's column in its place, and
     the sensor-noise key of each sample (from its ``sample`` index and ``seed``)."""
     groups = _groups(scenario)
     for spec, _ in axes:
-        v = jnp.asarray(rows[spec.column].to_numpy(), dtype)
+        v = jnp.asarray(column(rows, spec.column), dtype)
         params, scenario = _place(spec, v, params, scenario, groups)
     scenario = _with_groups(scenario, groups)
     if any(spec.target[0] == "noise" for spec, _ in axes):
-        keys = jnp.asarray(noise_keys(seed, rows["sample"].to_numpy()))
+        keys = jnp.asarray(noise_keys(seed, np.asarray(column(rows, "sample"))))
         scenario = scenario._replace(hardware=scenario.hardware._replace(noise_key=keys))
     return params, scenario
 

@@ -7,7 +7,7 @@ fall the sample is frozen and nothing more is added. Tracking error is taken bef
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
@@ -46,9 +46,11 @@ class Metrics(NamedTuple):
     final_tracking_error_m: jnp.ndarray  # at the last step alive (t_{n-1} for a survivor)
     alive_s: jnp.ndarray  # simulated time before the fall (T for a survivor)
     saturated_fraction: jnp.ndarray  # share of the alive steps with a wheel at its torque limit
+    robustness: Any = ()  # requirements.Robustness when the program has requirements, else ()
 
 
-METRIC_NAMES = Metrics._fields
+#: The metric columns (``robustness`` has its own, ``requirements.columns``).
+METRIC_NAMES = Metrics._fields[:-1]
 
 
 def init_acc(dtype) -> MetricAcc:

@@ -249,12 +249,13 @@ class SweepPlan:
     samples: int
     seed: int
     sim: SimOptions
+    requirements: tuple = ()  # requirement texts (twsbr_jax.requirements): robustness columns
 
     def to_dict(self) -> dict:
         from .gainsets import gains_to_dict
 
         name = builtin_name(self.controller)
-        return {
+        d = {
             "format": FORMAT,
             "controller": name if name is not None else self.controller.name,
             "builtin": name is not None,
@@ -263,6 +264,9 @@ class SweepPlan:
             "space": self.space.to_dict(), "model": _encode(self.model),
             "samples": self.samples, "seed": self.seed, "sim": dataclasses.asdict(self.sim),
         }
+        if self.requirements:  # only where given: a plan without records what it did before
+            d["requirements"] = list(self.requirements)
+        return d
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True, allow_nan=False)
@@ -284,7 +288,8 @@ class SweepPlan:
         values = None if g["values"] is None else gains_from_dict(controller, g["values"], source="plan")
         return cls(controller=controller, space=Space.from_dict(d["space"]),
                    gains=GainSet(g["name"], values), model=_decode(d["model"], PlantParams()),
-                   samples=int(d["samples"]), seed=int(d["seed"]), sim=SimOptions(**d["sim"]))
+                   samples=int(d["samples"]), seed=int(d["seed"]), sim=SimOptions(**d["sim"]),
+                   requirements=tuple(d.get("requirements", ())))
 
     @classmethod
     def from_json(cls, text: str, controller: Controller | None = None) -> SweepPlan:

@@ -40,6 +40,7 @@ from .metrics import MetricAcc, Metrics, finalize, init_acc, update_acc
 from .params import Coefficients, PlantParams, paper_coefficients
 from .plant import Inputs, RobotState, get_plant, wheel_torques
 from .reference import Figure8, reference, reference_and_rate, start_heading
+from .requirements import Signals, finalize_req, init_req, update_req
 
 
 class Scenario(NamedTuple):
@@ -76,6 +77,20 @@ class SimConfig(NamedTuple):
     motor_dynamics: bool = True  # run the motors' slew limit and lag (False: none is set)
     biased: tuple = ("theta", "theta_dot", "v", "s", "phi", "phi_dot", "X", "Y")  # channels
     # with a sensor bias (the others' are zero; by default all may have one)
+    requirements: tuple = ()  # requirements.Requirement: their robustness joins the metrics
+    temperature: float = 0.0  # >0: also the smooth robustness (soft minima at this temperature)
+
+
+def program_record(config: SimConfig) -> dict:
+    """``config`` as provenance records it (the requirement fields only where set, so outputs
+    without requirements record what they did before these fields existed)."""
+    d = config._asdict()
+    if not config.requirements:
+        d.pop("requirements")
+        d.pop("temperature")
+    else:
+        d["requirements"] = [r.text for r in config.requirements]
+    return d
 
 
 def make_config(T: float = 150.0, dt: float = 1e-3, **kw) -> SimConfig:
@@ -140,6 +155,7 @@ class LoopCarry(NamedTuple):
     c_theta: jax.Array  # last applied inputs [N m]
     c_phi: jax.Array
     motor: Any  # MotorState with the hardware model, else ()
+    req: Any = ()  # requirements.ReqAcc with requirements, else ()
 
 
 class Loop(NamedTuple):
@@ -162,6 +178,8 @@ class Loop(NamedTuple):
     quantised: tuple  # SimConfig.quantised
     motor_dynamics: bool  # SimConfig.motor_dynamics
     biased: tuple  # SimConfig.biased
+    requirements: tuple = ()  # SimConfig.requirements
+    temperature: float = 0.0
 
 
 def _where(cond, a, b):
@@ -222,7 +240,7 @@ def make_loop(controller: Controller, config: SimConfig, gains: Gains, params: P
                 plant_stepper(config.plant, dt), dt, k_start,
                 k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
                 config.max_delay, config.noisy, config.quantised, config.motor_dynamics,
-                config.biased)
+                config.biased, config.requirements, config.temperature)
 
 
 def initial_carry(loop: Loop) -> LoopCarry:
@@ -242,6 +260,7 @@ def initial_carry(loop: Loop) -> LoopCarry:
         s_d=z, phi_d=phi_d0, acc=init_acc(dtype), alive=jnp.asarray(True),
         fell_at=jnp.full((), jnp.nan, dtype), c_theta=z, c_phi=z,
         motor=motor_state(loop.max_delay, dtype) if loop.hardware else (),
+        req=init_req(loop.requirements, loop.temperature, dtype) if loop.requirements else (),
     )
 
 
@@ -263,7 +282,15 @@ def step(loop: Loop, c: LoopCarry) -> LoopCarry:
     ok = _all_bounded((new_state, new_cstate, ct, cp), scenario.divergence_bound)
     c_l, c_r = wheel_torques(inputs)
     acc = update_acc(c.acc, c.alive, c.k == 0, e, new_state.theta, ct, c_l, c_r)
-    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, (), dt, dtype, scenario)
+    req = _update_req(loop, c, ok, new_state, e, c_l, c_r, ct)
+    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, (), dt, dtype, scenario, req)
+
+
+def _update_req(loop: Loop, c: LoopCarry, ok, new_state, e, c_l, c_r, ct):
+    if not loop.requirements:
+        return ()
+    return update_req(c.req, loop.requirements, loop.temperature, c.alive, ok, c.k, loop.dt,
+                      loop.scenario.theta_fall, Signals(new_state.theta, new_state.v, e, c_l, c_r, ct))
 
 
 def _pulse(loop: Loop, k):
@@ -273,7 +300,7 @@ def _pulse(loop: Loop, k):
     return jnp.where(pulse, loop.scenario.disturbance, 0.0).astype(loop.dtype)
 
 
-def _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario):
+def _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario, req=()):
     """The next carry: everything moves if the sample is alive and the step stayed bounded."""
     fall = c.alive & ((~ok) | (jnp.abs(new_state.theta) > scenario.theta_fall))
     move = c.alive & ok
@@ -289,6 +316,7 @@ def _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dt
         c_theta=jnp.where(move, ct, c.c_theta),
         c_phi=jnp.where(move, cp, c.c_phi),
         motor=_where(move, motor, c.motor),
+        req=req,
     )
 
 
@@ -312,7 +340,8 @@ def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
     motor = MotorState(tau_l, tau_r, remember(c.motor, ct, cp))
     ok = _all_bounded((new_state, new_cstate, ct, cp, tau_l, tau_r), scenario.divergence_bound)
     acc = update_acc(c.acc, c.alive, c.k == 0, e, new_state.theta, ct, c_l, c_r, saturated)
-    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario)
+    req = _update_req(loop, c, ok, new_state, e, c_l, c_r, ct)
+    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario, req)
 
 
 def advance(loop: Loop, config: SimConfig, carry: LoopCarry, n: int) -> LoopCarry:
@@ -373,7 +402,15 @@ def rollout(controller: Controller, config: SimConfig, gains: Gains, params: Pla
         carry, traj = advance_recording(loop, config, carry)
     else:
         carry = advance(loop, config, carry, config.n_steps)
-    return finalize(carry.acc, ~carry.alive, carry.fell_at, config.dt), traj
+    return carry_metrics(loop, carry), traj
+
+
+def carry_metrics(loop: Loop, c: LoopCarry) -> Metrics:
+    """The metrics of a finished (or fallen) carry, with the requirements' robustness."""
+    m = finalize(c.acc, ~c.alive, c.fell_at, loop.dt)
+    if not loop.requirements:
+        return m
+    return m._replace(robustness=finalize_req(c.req, loop.requirements, loop.temperature, m))
 
 
 class Slots(NamedTuple):
@@ -425,12 +462,12 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
         body = lambda c, _: (_where(c.k < n, step(loop, c), c), None)
         return jax.lax.scan(body, c, None, length=block)[0]
 
-    def metrics(c):
-        return finalize(c.acc, ~c.alive, c.fell_at, config.dt)
+    def metrics(g, p, s, c):
+        return carry_metrics(make_loop(controller, plain, g, p, model, s), c)
 
     idx0 = jnp.arange(lanes, dtype=jnp.int32)
     carry0 = jax.vmap(start)(*inputs(idx0))
-    m0 = jax.vmap(metrics)(carry0)
+    m0 = jax.vmap(metrics)(*inputs(idx0), carry0)
     out0 = jax.tree_util.tree_map(lambda v: jnp.zeros((size,) + v.shape[1:], v.dtype), m0)
 
     def cond(st):
@@ -444,7 +481,7 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
         # multi-output fusion fails to compile the equivalent scatter inside this loop)
         hit = (idx[None, :] == jnp.arange(size, dtype=jnp.int32)[:, None]) & done[None, :]
         lane, written = jnp.argmax(hit, axis=1), jnp.any(hit, axis=1)
-        m = jax.vmap(metrics)(carry)
+        m = jax.vmap(metrics)(*inputs(idx), carry)
         out = jax.tree_util.tree_map(lambda o, v: jnp.where(written, v[lane], o), out, m)
         new_idx = jnp.where(done, nxt + jnp.cumsum(done) - 1, idx).astype(jnp.int32)
         fresh = jax.vmap(start)(*inputs(new_idx))

@@ -26,7 +26,7 @@ from .._store import output_lock
 from ..controllers import Controller, builtin_name, resolve_controller
 from ..params import PlantParams
 from ..plan import SimOptions, Space
-from ..rollout import cast_tree, make_config, rollout
+from ..rollout import cast_tree, make_config, program_record, rollout
 from .cost import CostWeights, aggregate, sample_cost
 from .parametrisation import Parametrisation, default_fields, make_parametrisation
 from .plan import DEFAULT_INITIAL, DEFAULT_SPACE, Adam, Evaluation, Gradient, Objective, Tunable, TunePlan
@@ -343,7 +343,7 @@ def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> Tune
         provenance = _provenance.collect("tune", dict(
             meta, controller=ctrl.name, initial=init_name, initial_gains=init_gains,
             tuned_gains=tuned, objective=list(obj), weights=weights._asdict(),
-            dtype=dtype_name(dtype), plant=plant, program=config._asdict(),
+            dtype=dtype_name(dtype), plant=plant, program=program_record(config),
             scenario=scenario._replace(trajectory=dict(type=type(scenario.trajectory).__name__,
                                                        **scenario.trajectory._asdict())),
             evaluate=evaluate, eval_samples=prep.eval_samples, eval_seed=prep.eval_seed, eval_T=prep.eval_T),

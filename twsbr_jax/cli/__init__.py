@@ -1,5 +1,5 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
-``info``, ``replay`` and ``run``.
+``info``, ``replay``, ``worst-case``, ``margin`` and ``run``.
 
 Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
 passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax._text``),
@@ -20,7 +20,7 @@ import logging
 import re
 import sys
 
-from . import bench, info, paper, replay, summary, sweep, tune
+from . import bench, info, paper, replay, summary, sweep, tune, worst
 from . import run as run_study
 from ._logging import cli_logging
 
@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
     parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (paper, sweep, summary, tune, bench, info, replay):
+    for module in (paper, sweep, summary, tune, bench, info, replay, worst):
         module.register(sub)
     run_study.register(sub)
     for name, p in sub.choices.items():  # every subcommand but run: its command line as a study

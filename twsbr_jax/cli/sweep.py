@@ -39,6 +39,10 @@ def _add_sweep_args(p) -> None:
     p.add_argument("--gain", action="append", default=[], metavar="NAME=AXIS",
                    help="sweep a gain too, e.g. c1=0.5:2:4, eta2=uniform:5:20, k_scale=0.5:1.5:11 "
                         f"(repeatable). Names: {choices.gain_axes()}")
+    p.add_argument("--require", action="append", default=[], metavar="REQUIREMENT",
+                   help="a requirement whose robustness joins the rows (repeatable): no-fall, "
+                        "METRIC<=VALUE, always[T0,T1] SIGNAL<=VALUE, settle[T1] SIGNAL<=VALUE "
+                        "(docs/model.md §13)")
     p.add_argument("--samples", default="1", help="Monte-Carlo draws (when an axis is random)")
     p.add_argument("--seed", default="0", help="random seed (default 0)")
     p.add_argument("--chunk", default="1024", help="samples per compiled chunk (default 1024)")
@@ -57,7 +61,8 @@ def sweep_plan(args):
         args.controller, disturbance=args.disturbance, gains=args.gains,
         gain_axes=pairs("--gain", args.gain), samples=args.samples, seed=args.seed, T=args.T,
         dt=args.dt, dtype=args.dtype, plant=args.plant, disturbance_start=args.disturbance_start,
-        disturbance_duration=args.disturbance_duration, **uncertainty_kwargs(args, "3"))
+        disturbance_duration=args.disturbance_duration, requirements=getattr(args, "require", ()),
+        **uncertainty_kwargs(args, "3"))
 
 
 def execution(args):

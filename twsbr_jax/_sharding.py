@@ -65,13 +65,32 @@ def batched_program(one, devices):
 def pool_program(controller, config, devices, slots: Slots):
     """``jit`` of :func:`~twsbr_jax.rollout.run_slots` over ``(gains, params, model, scenario)``
     (``model`` shared): each device runs its share of the pool on its own ``slots.slots`` lanes,
-    with early exit and refill (``shard_map`` when there is more than one device)."""
-    f = lambda g, p, m, s: run_slots(controller, config, g, p, m, s, slots)
-    if len(devices) > 1:
-        mesh = Mesh(np.asarray(devices), ("sample",))
-        f = jax.shard_map(f, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, SAMPLE),
-                          out_specs=SAMPLE, check_vma=False)
-    return jax.jit(f)
+    with early exit and refill. With several devices the pool is cut into equal contiguous
+    shares (its size a multiple of the devices) and each device runs the *one-device* program on
+    its share, dispatched asynchronously so the devices compute at once; not ``shard_map``,
+    whose SPMD-partitioned program XLA fuses otherwise than the one-device program, so that a
+    noisy SMC sample moved by ~1e-15 between one and two devices (a one-device Dask worker
+    against the two-device in-process run: README, "Scaling out")."""
+    one = jax.jit(lambda g, p, m, s: run_slots(controller, config, g, p, m, s, slots))
+    if len(devices) == 1:
+        return one
+    devices = list(devices)
+
+    def run(g, p, m, s):
+        n = jax.tree_util.tree_leaves(p)[0].shape[0]
+        k = len(devices)
+        if n % k:
+            raise ValueError(f"a pool of {n} samples does not split over {k} devices")
+        w = n // k
+        outs = []
+        for j, d in enumerate(devices):
+            part = jax.tree_util.tree_map(lambda x: x[j * w:(j + 1) * w], (g, p, s))
+            part, md = jax.device_put((part, m), d)
+            outs.append(one(part[0], part[1], md, part[2]))
+        outs = jax.device_get(outs)
+        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+
+    return run
 
 
 @functools.lru_cache(maxsize=64)

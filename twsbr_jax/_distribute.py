@@ -19,6 +19,13 @@ lost mid-task and its task rerun by the scheduler) gives the same rows, written 
 records the backend and versions it was computed with (:func:`chunk_meta`); the store refuses a
 sweep that mixes backends.
 
+**Who computed what** is told by the task itself, not guessed by the driver: each task returns,
+beside its rows, the record of the worker that ran it (:func:`worker_record`: its Dask address
+and name, and ``_provenance.devices_record`` of the devices it used: JAX platform, device kind
+and count, CPU model, host). The chunk's file header gains ``worker=ADDRESS``, and the sweep's
+provenance a ``workers`` list (``_provenance.workers_section``); neither changes the CSV's
+bytes (the headers are not part of the output).
+
 ``TWSBR_FAULT=worker_kill:<chunk>:<marker file>`` (a hook for the tests, inert unless set): the
 worker computing ``chunk`` kills itself with SIGKILL once its rows are computed, the first time
 only (it creates ``marker file``), so that the rerun of the task completes.
@@ -32,6 +39,7 @@ import hashlib
 import os
 import pickle
 import signal
+import sys
 from typing import Any, NamedTuple
 
 _PLANS: collections.OrderedDict = collections.OrderedDict()  # digest -> TaskPlan, per process
@@ -96,11 +104,35 @@ def _fault_once(point: str, i: int) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
+def _this_worker() -> tuple[str | None, str | None]:
+    """``(address, name)`` of the Dask worker running the current task, ``(None, None)``
+    elsewhere (a thread pool, in-process). Imports nothing: Dask is loaded on a worker."""
+    distributed = sys.modules.get("distributed")
+    if distributed is None:
+        return None, None
+    try:
+        w = distributed.get_worker()
+    except (ValueError, AttributeError):  # not inside a Dask task
+        return None, None
+    name = getattr(w, "name", None)
+    return str(w.address), None if name is None else str(name)
+
+
+def worker_record(devices) -> dict:
+    """The worker that computes a chunk, as it sees itself: its Dask ``address`` and ``name``
+    (None outside Dask) and ``_provenance.devices_record(devices)``."""
+    from ._provenance import devices_record
+
+    address, name = _this_worker()
+    return {"address": address, "name": name, **devices_record(devices)}
+
+
 def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = False):
     """Compute chunk ``i`` (its sample ``rows``) of the sweep ``payload`` on this process's
-    devices; returns ``(rows with every metric, chunk_meta)``, the rows as the store's CSV bytes
-    with ``as_csv`` (formatted here, not by the driver: formatting is the largest part of a
-    chunk's cost to the driver)."""
+    devices; returns ``(rows with every metric, chunk_meta, worker_record)``, the rows as the
+    store's CSV bytes with ``as_csv`` (formatted here, not by the driver: formatting is the
+    largest part of a chunk's cost to the driver). ``chunk_meta`` holds ``worker=ADDRESS`` (no
+    whitespace: it goes in the chunk file's header) when a Dask worker ran it."""
     from . import _validate as validate
     from ._sharding import local_devices
     from ._sweep import run_chunk
@@ -118,7 +150,33 @@ def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = F
         from ._store import to_csv_bytes
 
         df = to_csv_bytes(df)
-    return df, chunk_meta(devices)
+    who = worker_record(devices)
+    meta = chunk_meta(devices)
+    if who["address"] is not None:
+        meta["worker"] = "".join(who["address"].split())
+    return df, meta, who
+
+
+def run_sweep_tasks(executor, plan: TaskPlan, todo, rows_of, save, as_csv: bool,
+                    max_in_flight: int | None = None) -> list[dict]:
+    """Chunks ``todo`` of a sweep as :func:`sweep_chunk_task` tasks on ``executor`` (rows
+    ``rows_of(i)``), each result handed to ``save(i, rows, meta)`` as it arrives; returns the
+    ``workers`` of the provenance (``_provenance.workers_section``) for the chunks computed."""
+    from ._provenance import workers_section
+
+    digest, payload = pack(plan)
+    seen = []
+
+    def submit(ex, i):
+        return ex.submit(sweep_chunk_task, digest, payload, i, rows_of(i), as_csv)
+
+    def on_result(i, result):
+        rows, meta, who = result
+        save(i, rows, meta)
+        seen.append(who)
+
+    run_on_executor(executor, todo, submit, on_result, max_in_flight)
+    return workers_section(seen)
 
 
 def default_in_flight(executor) -> int:

@@ -149,6 +149,51 @@ def collect(kind: str, settings: dict, *, invocation: dict | None = None) -> dic
     return rec
 
 
+@functools.lru_cache(maxsize=1)
+def cpu_model() -> str | None:
+    """This machine's CPU model (``model name`` of ``/proc/cpuinfo``, else
+    ``platform.processor()``), or None."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() in ("model name", "Model", "cpu model") and value.strip():
+                    return " ".join(value.split())
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
+def devices_record(devices) -> dict:
+    """What ``devices`` are, as the process computing on them sees them (a cluster worker records
+    its own, in the task that computes a chunk): JAX platform, device kind and count, the
+    devices, the CPU model, the host name and the XLA options in force there."""
+    import jax
+    import jaxlib
+
+    devices = list(devices)
+    return {"platform": devices[0].platform if devices else None,
+            "device_kind": devices[0].device_kind if devices else None,
+            "device_count": len(devices), "devices": [str(d) for d in devices],
+            "cpu": cpu_model(), "hostname": platform.node(),
+            "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "x64": bool(jax.config.jax_enable_x64), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+
+def workers_section(records) -> list[dict]:
+    """The ``workers`` of a sweep's provenance from the records its tasks returned (one per chunk
+    computed in this run: ``{"address", "name", **devices_record}``): one entry per worker and
+    set of devices, with the number of chunks it computed, sorted by address and name (not by
+    completion order)."""
+    merged: dict = {}
+    for r in records:
+        key = json.dumps(r, sort_keys=True, default=str)
+        merged.setdefault(key, [r, 0])[1] += 1
+    out = [dict(r, chunks=n) for r, n in merged.values()]
+    return sorted(out, key=lambda w: (str(w.get("address")), str(w.get("name")),
+                                      json.dumps(w, sort_keys=True, default=str)))
+
+
 def dumps(rec: dict) -> str:
     return json.dumps(rec, indent=1, sort_keys=True, allow_nan=False) + "\n"
 

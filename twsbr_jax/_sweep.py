@@ -501,14 +501,11 @@ def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=Non
     else:
         from . import _distribute
 
-        digest, payload = _distribute.pack(plan)
-        as_csv = store is not None  # the worker formats the chunk file's body
-
-        def submit(ex, i):
-            return ex.submit(_distribute.sweep_chunk_task, digest, payload, i, rows_of(i), as_csv)
-
-        _distribute.run_on_executor(executor, todo, submit, lambda i, result: save(i, *result),
-                                    max_in_flight)
+        # the worker formats the chunk file's body; each task says which worker and devices ran it
+        workers = _distribute.run_sweep_tasks(executor, plan, todo, rows_of, save,
+                                              as_csv=store is not None, max_in_flight=max_in_flight)
+        if provenance is not None:
+            provenance["workers"] = workers
     bar.close()
     if store is not None:
         return store.finish(provenance)  # the rows exactly as written, whether resumed or not

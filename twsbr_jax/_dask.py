@@ -4,10 +4,10 @@
 executor for ``sweep(..., executor=...)`` and ``tune(..., executor=...)``:
 
 * ``local:N``: a ``LocalCluster`` of N worker processes on this machine, one thread each, bound
-  to 127.0.0.1, no dashboard; each worker gets ``cores // N`` JAX host devices (at least 1) and,
-  where N <= cores, its own slice of the cores, through its environment (``XLA_FLAGS``,
-  ``JAX_PLATFORMS=cpu``, ``JAX_ENABLE_X64``, ``TWSBR_PIN_CORES``) and the preload
-  :mod:`twsbr_jax.dask_worker`;
+  to 127.0.0.1, no dashboard; each worker gets ``cores // N`` JAX host devices (at least 1; or
+  ``TWSBR_WORKER_DEVICES`` of the driver's environment, when set) and, where its slice fits,
+  its own slice of the cores, through its environment (``XLA_FLAGS``, ``JAX_PLATFORMS=cpu``,
+  ``JAX_ENABLE_X64``, ``TWSBR_PIN_CORES``) and the preload :mod:`twsbr_jax.dask_worker`;
 * ``tcp://HOST:PORT`` (or ``tls://``, ``HOST:PORT``): a running scheduler; its workers are
   configured where they are started (README, "Scaling out");
 * a scheduler file (``dask scheduler --scheduler-file FILE``): the same, its address read there.
@@ -75,11 +75,16 @@ def worker_env(n_workers: int) -> dict:
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     devices = max(cores // n_workers, 1)
+    given = os.environ.get("TWSBR_WORKER_DEVICES")
+    if given is not None:  # e.g. one-device workers on a bigger machine (tests/test_cluster.py)
+        if not given.strip().isdigit() or int(given) < 1:
+            raise ValueError(f"TWSBR_WORKER_DEVICES must be a whole number >= 1, got {given!r}")
+        devices = int(given)
     flags = _DEVICE_FLAG.sub("", os.environ.get("XLA_FLAGS", "")).strip()
     return {"XLA_FLAGS": xla_flags_with_options(flags, devices=devices),
             "TWSBR_WORKER_DEVICES": str(devices), "JAX_PLATFORMS": "cpu",
             "JAX_ENABLE_X64": "1" if jax.config.jax_enable_x64 else "0",
-            "OMP_NUM_THREADS": "1", "TWSBR_PIN_CORES": "1" if cores >= n_workers else "0"}
+            "OMP_NUM_THREADS": "1", "TWSBR_PIN_CORES": "1" if cores >= n_workers * devices else "0"}
 
 
 @contextlib.contextmanager

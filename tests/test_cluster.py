@@ -12,10 +12,15 @@ import sys
 import pytest
 from helpers import SWEEP_ARGS, run_twsbr, text_sweep
 
-from twsbr_jax import _store
+from twsbr_jax import _provenance, _store
 from twsbr_jax._store import ChunkStore
 
 KW = dict(controller="lqr", mp="2:20:10", disturbance="0:0.5:2", T=0.3, chunk=4)
+# noisy, saturated, lagged SMC Monte-Carlo: with the sample axis under shard_map, 1 of these 16
+# rows differed at 1e-15 between one and two devices (issue 21's 511 of 512 rows at README size)
+NOISY_ARGS = ["--controller", "smc", "--mp", "uniform:1:60", "--sensor-noise", "theta=uniform:0:0.002",
+              "--motor-tau", "uniform:0:0.02", "--torque-limit", "uniform:0.5:3", "--samples", "16",
+              "--seed", "7", "--T", "1", "--chunk", "8"]
 
 
 
@@ -34,6 +39,25 @@ def test_thread_pool_executor_gives_the_same_rows(tmp_path):
         mem = text_sweep(**KW, executor=ex)
     assert df.equals(ref)
     assert _store.to_csv_bytes(mem) == _store.to_csv_bytes(ref)
+
+
+def test_provenance_lists_the_devices_each_task_ran_on(tmp_path):
+    """On an executor each task returns its worker's record (here a thread of this process: no
+    Dask address, both host devices), merged into the sidecar's ``workers``; the scheduling is
+    recorded; the CSV is the in-process one byte for byte."""
+    ref = tmp_path / "a.csv"
+    text_sweep(**KW, out=ref)
+    with cf.ThreadPoolExecutor(2) as ex:
+        text_sweep(**KW, out=tmp_path / "b.csv", executor=ex)
+    assert (tmp_path / "b.csv").read_bytes() == ref.read_bytes()
+    rec = _provenance.read(tmp_path / "b.csv")
+    assert "workers" not in _provenance.read(ref)
+    assert rec["settings"]["scheduling"]["executor"] == "ThreadPoolExecutor"
+    assert rec["settings"]["scheduling"]["devices"] is None  # each worker resolves its own
+    (w,) = rec["workers"]
+    assert (w["address"], w["name"], w["chunks"]) == (None, None, 5)
+    assert (w["platform"], w["device_kind"], w["device_count"], len(w["devices"])) == ("cpu", "cpu", 2, 2)
+    assert w["cpu"] == _provenance.cpu_model() and w["x64"] is True
 
 
 def test_chunk_header_records_backend_and_mixing_is_refused(tmp_path):
@@ -119,6 +143,31 @@ def test_local_cluster_gives_the_same_bytes(tmp_path, reference_csv):
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == reference_csv
     assert not (tmp_path / "c.csv.parts").exists() and _leftovers(tmp_path) == []
+
+
+@pytest.mark.cluster
+def test_one_device_workers_give_the_two_device_bytes_and_record_their_devices(tmp_path):
+    """Issue 21's check, small: workers with one host device each (``TWSBR_WORKER_DEVICES=1``)
+    write the bytes of the in-process run on two devices, and the sidecar lists each worker's
+    address, platform, device kind and count and CPU as the worker saw them."""
+    ref, out = tmp_path / "two.csv", tmp_path / "one.csv"
+    r = run_twsbr(["sweep", *NOISY_ARGS, "--devices", "2", "--out", str(ref)])
+    assert r.returncode == 0, r.stderr
+    r = run_twsbr(["sweep", *NOISY_ARGS, "--scheduler", "local:2", "--out", str(out)],
+                  {"TWSBR_WORKER_DEVICES": "1"})
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes() == ref.read_bytes()
+    assert _provenance.read(ref)["settings"]["scheduling"]["devices"] == 2
+    rec = _provenance.read(out)
+    assert rec["settings"]["scheduling"]["executor"] == "ClientExecutor"
+    workers = rec["workers"]
+    assert sum(w["chunks"] for w in workers) == 2 and 1 <= len(workers) <= 2
+    for w in workers:
+        assert w["address"].startswith("tcp://127.0.0.1:") and w["name"] in ("0", "1")
+        assert (w["platform"], w["device_kind"], w["device_count"]) == ("cpu", "cpu", 1)
+        assert len(w["devices"]) == 1 and "host_platform_device_count=1" in w["xla_flags"]
+        assert w["cpu"] == _provenance.cpu_model()
+    assert [w["address"] for w in workers] == sorted(w["address"] for w in workers)
 
 
 @pytest.mark.cluster

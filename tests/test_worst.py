@@ -1,0 +1,195 @@
+"""Worst cases and margins (twsbr_jax.worst): a violation hidden in a corner of the box is found
+and confirmed by the independent NumPy simulator, none is claimed where none exists, a margin
+over one axis equals the boundary the independent simulator gives by bisection, the margin in
+mass meets the eigenvalue boundary, and the command line's outputs replay."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hardware_reference import simulate_rows
+from helpers import run_twsbr
+
+import twsbr_jax as tj
+from twsbr_jax.axes import Grid, Uniform
+from twsbr_jax.params import PlantParams
+from twsbr_jax.worst import Search, box_of, margin, worst_case
+
+T = 2.0
+SIM = tj.SimOptions(T=T)
+BOX = tj.Space(plant=PlantParams(Mp=Uniform(3.0, 40.0)), scenario=tj.Scenario(theta0=Uniform(-0.1, 0.1)))
+
+
+@pytest.fixture(scope="module")
+def corner():
+    """The box's worst corner and a bound just below its tilt: the violating region is a sliver
+    next to that corner (its share of the box measured by 256 uniform draws)."""
+    corners = tj.sweep(tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Grid(3.0, 40.0, 2)),
+                                                     scenario=tj.Scenario(theta0=Grid(-0.1, 0.1, 2))), sim=SIM))
+    worst = corners["max_abs_theta_deg"].max()
+    bound = round(0.99 * worst, 3)
+    draws = tj.sweep(tj.plan_sweep("lqr", BOX, sim=SIM, samples=256, seed=7))
+    share = float(np.mean(draws["max_abs_theta_deg"] > bound))
+    return bound, share
+
+
+@pytest.mark.parametrize("method", ["cem", "gradient"])
+def test_a_violation_in_a_corner_is_found_and_confirmed_independently(corner, method):
+    bound, share = corner
+    assert share < 0.02  # random sampling rarely reaches it
+    req = f"max_abs_theta_deg<={bound}"
+    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM), [req], Search(method=method, budget=48, population=16))
+    assert r.violated and r.robustness < 0
+    assert r.simulations <= 49 and r.first_violation_at is not None
+    if method == "gradient":
+        assert r.backward > 0
+    # the counterexample violates in the independent simulator too (same bound, same point)
+    import pandas as pd
+
+    ref = simulate_rows(pd.DataFrame({"Mp_kg": [r.point["Mp_kg"]], "theta0_rad": [r.point["theta0_rad"]]}),
+                        "lqr", T=T, hardware=False)
+    assert ref["max_abs_theta_deg"][0] > bound
+    # and its robustness is the independent one's to round-off
+    assert r.robustness == pytest.approx((bound - ref["max_abs_theta_deg"][0]) / bound, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("method", ["random", "cem", "gradient"])
+def test_no_violation_is_claimed_where_none_exists(corner, method):
+    bound, _ = corner
+    req = f"max_abs_theta_deg<={round(1.2 * bound, 3)}"
+    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM), [req], Search(method=method, budget=32, population=16))
+    assert not r.violated and r.robustness > 0
+    assert "no violation found" in r.statement
+    if method == "random":
+        assert "below 0.0938 at 95 %" in r.statement  # 3 / 32
+
+
+def _reference_boundaries(bound, lo=0.0, hi=0.2, rounds=6, k=15):
+    """For each sign, the initial tilt at which the independent simulator's peak tilt reaches
+    ``bound``: ``k`` points per sign and round in one batch, the bracket cut ``k + 1`` times per
+    round (the peak grows with |theta0| past the start's own transient)."""
+    import pandas as pd
+
+    lo, hi = np.array([lo, lo]), np.array([hi, hi])
+    for _ in range(rounds):
+        x = lo[:, None] + (hi - lo)[:, None] * np.arange(1, k + 1) / (k + 1)
+        th0 = np.concatenate([x[0], -x[1]])
+        peak = simulate_rows(pd.DataFrame({"Mp_kg": 3.0, "theta0_rad": th0}), "lqr", T=T,
+                             hardware=False)["max_abs_theta_deg"].reshape(2, k)
+        for s in range(2):
+            above = np.nonzero(peak[s] > bound)[0]
+            j = above[0] if len(above) else k
+            lo[s], hi[s] = (x[s, j - 1] if j > 0 else lo[s]), (x[s, j] if j < k else hi[s])
+    return 0.5 * (lo + hi)
+
+
+def test_margin_over_one_axis_equals_the_independent_boundary():
+    """The box theta0 in [-0.02, 0.02] rad, a peak tilt of at most 6 deg: k* is the smaller
+    boundary |theta0| over 0.02, within 0.5 % of the independent simulator's bisection."""
+    bound = 6.0
+    plan = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM)
+    m = margin(plan, [f"max_abs_theta_deg<={bound}"], Search(method="cem", budget=4, population=4),
+               tol=1e-4)
+    want = min(_reference_boundaries(bound)) / 0.02
+    assert m.bounded and m.margin > 1
+    assert m.margin == pytest.approx(want, rel=5e-3)
+    assert m.per_axis == {"theta0_rad": m.margin}
+    assert abs(abs(m.point["theta0_rad"]) - 0.02 * m.margin) < 0.02 * m.margin * 1e-3
+
+
+def test_margin_in_mass_meets_the_eigenvalue_boundary():
+    """Table 2's LQR on the ideal loop: the continuous loop linearised at upright loses stability
+    at m_e (bisection of its largest real eigenvalue); no-fall over T = 20 s first fails above it,
+    where the divergence has had time to tip the body: exp(lambda T) must carry the start's
+    transient (about 14 deg near m_e) to 90 deg, lambda T = ln(90 / 14) = 1.9 (measured: 74 kg
+    falls at 19.8 s, 73 kg reaches 67 deg)."""
+    from twsbr_jax.linear import linear_stability
+    import jax.numpy as jnp
+
+    def max_real(mp):
+        p = tj.rollout.cast_tree(PlantParams(Mp=mp), jnp.float64)
+        m0 = tj.rollout.cast_tree(PlantParams(), jnp.float64)
+        g = tj.rollout.cast_tree(tj.LQR.default_gains(), jnp.float64)
+        return float(linear_stability(tj.LQR, g, p, m0, 1e-3, "paper").max_real)
+
+    lo, hi = 60.0, 80.0
+    assert max_real(lo) < 0 < max_real(hi)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if max_real(mid) < 0 else (lo, mid)
+    m_e = 0.5 * (lo + hi)
+    plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(60.0, 70.0))), sim=tj.SimOptions(T=20.0))
+    m = margin(plan, ["no-fall"], Search(method="cem", budget=4, population=4), tol=1e-2)
+    m_star = 65.0 + 5.0 * m.margin
+    assert m_e < m_star < 1.1 * m_e
+    lam = max_real(m.point["Mp_kg"])
+    assert 1.0 < lam * 20.0 < 4.0  # linearly unstable, diverging by e^1-e^4 over the horizon
+
+
+def test_box_of_a_plan():
+    from twsbr_jax.axes import LogUniform, Normal, Values
+
+    plan = tj.plan_sweep("smc", tj.Space(plant=PlantParams(Mp=LogUniform(1.0, 10.0), R=Normal(0.1, 0.01)),
+                                         hardware=tj.Hardware(delay_steps=Grid(0, 2, 3), torque_limit=5.0),
+                                         scenario=tj.Scenario(disturbance=Values(0.0, 0.5))), sim=SIM)
+    dims, fixed = box_of(plan)
+    kinds = {d.column: (d.kind, d.lo, d.hi, d.values) for d in dims}
+    assert kinds["Mp_kg"] == ("log", 1.0, 10.0, ())
+    assert kinds["R_m"][0] == "lin" and kinds["R_m"][1] == pytest.approx(0.07) and kinds["R_m"][2] == pytest.approx(0.13)
+    assert kinds["delay_steps"] == ("set", 0.0, 0.0, (0.0, 1.0, 2.0))
+    assert kinds["disturbance_Nm"] == ("set", 0.0, 0.0, (0.0, 0.5))
+    assert fixed["torque_limit_Nm"] == 5.0
+    # scaled by k: the log axis in log space about its centre, the set about its middle, clipped
+    d = {x.column: x for x in dims}
+    s = d["Mp_kg"].scaled(2.0)
+    assert (s.lo, s.hi) == pytest.approx((math.sqrt(10) / 10, math.sqrt(10) * 10))
+    assert d["delay_steps"].scaled(3.0).values == (0.0, 1.0, 4.0)
+    assert d["R_m"].scaled(10.0).lo > 0
+
+
+def test_command_line_worst_case_writes_a_replayable_worst_point(tmp_path, corner):
+    bound, _ = corner
+    out = tmp_path / "wc"
+    r = run_twsbr(["worst-case", "--controller", "lqr", "--mp", "uniform:3:40", "--theta0", "uniform:-0.1:0.1",
+                   "--T", str(T), "--require", f"max_abs_theta_deg<={bound}", "--method", "cem",
+                   "--budget", "32", "--population", "16", "--json", "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    rec = json.loads(r.stdout.strip().splitlines()[-1])
+    assert rec["violated"] is True and rec["robustness"] < 0
+    assert set(rec["point"]) == {"Mp_kg", "theta0_rad"} and rec["simulations"] == 32
+    assert rec["robustness"] == pytest.approx(rec["robustness_search"], rel=1e-12)
+    for f in ("worst_point.csv", "worst_point.csv.meta.json", "history.csv", "convergence.png", "worst_case.json"):
+        assert (out / f).exists(), f
+    import pandas as pd
+
+    hist = pd.read_csv(out / "history.csv")
+    assert set(hist["method"]) == {"cem", "random (baseline)"}
+    r = run_twsbr(["replay", str(out / "worst_point.csv"), "--sample", "0", "--out", str(tmp_path / "re")])
+    assert r.returncode == 0, r.stderr
+    assert "reproduced" in r.stdout
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--mp", "3"], "the box is empty"),
+    (["--mp", "uniform:5:1"], "needs LO < HI"),
+    (["--mp", "3:40:4", "--budget", "0"], "budget must be at least 1"),
+    (["--mp", "3:40:4", "--require", "nosuch<=1"], "unknown metric 'nosuch'"),
+    (["--mp", "3:40:4", "--require", "always[0,1] nosuch<=1"], "unknown signal 'nosuch'"),
+    (["--mp", "3:40:4", "--require", "always[0,9] abs_theta_deg<=1"], "outside the horizon"),
+    (["--mp", "3:40:4", "--method", "newton"], "method must be one of"),
+])
+def test_bad_input_is_one_line_before_compiling(args, message):
+    r = run_twsbr(["worst-case", "--controller", "lqr", "--T", "2", *args])
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("twsbr: error: ") and message in lines[0], r.stderr
+
+
+def test_margin_whose_nominal_point_violates():
+    r = run_twsbr(["margin", "--controller", "pid", "--mp", "3:10:2", "--T", "2", "--budget", "2",
+                   "--population", "2"])
+    assert r.returncode == 2
+    assert r.stderr.strip().startswith("twsbr: error: the nominal point") and "already violates" in r.stderr

@@ -106,8 +106,9 @@ def test_margin_in_mass_meets_the_eigenvalue_boundary():
     where the divergence has had time to tip the body: exp(lambda T) must carry the start's
     transient (about 14 deg near m_e) to 90 deg, lambda T = ln(90 / 14) = 1.9 (measured: 74 kg
     falls at 19.8 s, 73 kg reaches 67 deg)."""
-    from twsbr_jax.linear import linear_stability
     import jax.numpy as jnp
+
+    from twsbr_jax.linear import linear_stability
 
     def max_real(mp):
         p = tj.rollout.cast_tree(PlantParams(Mp=mp), jnp.float64)
@@ -138,7 +139,8 @@ def test_box_of_a_plan():
     dims, fixed = box_of(plan)
     kinds = {d.column: (d.kind, d.lo, d.hi, d.values) for d in dims}
     assert kinds["Mp_kg"] == ("log", 1.0, 10.0, ())
-    assert kinds["R_m"][0] == "lin" and kinds["R_m"][1] == pytest.approx(0.07) and kinds["R_m"][2] == pytest.approx(0.13)
+    assert kinds["R_m"][0] == "lin"
+    assert kinds["R_m"][1:3] == pytest.approx((0.07, 0.13))
     assert kinds["delay_steps"] == ("set", 0.0, 0.0, (0.0, 1.0, 2.0))
     assert kinds["disturbance_Nm"] == ("set", 0.0, 0.0, (0.0, 0.5))
     assert fixed["torque_limit_Nm"] == 5.0

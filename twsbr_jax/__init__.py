@@ -56,6 +56,9 @@ from .rollout import Trajectory as Trajectory
 from .rollout import make_config as make_config
 from .rollout import simulate as simulate
 from .rollout import simulate_batch as simulate_batch
+from .worst import Search as Search
+from .worst import margin as margin
+from .worst import worst_case as worst_case
 
 # Messages of the library are records of the logger "twsbr_jax" (and its children); how they
 # are shown is the application's business (the `twsbr` command line prints them).

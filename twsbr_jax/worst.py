@@ -682,6 +682,7 @@ def save(result: WorstCase, plan, requirements, out, *, baseline: WorstCase | No
     rec["robustness"] = float(row["robustness"].iloc[0])
     rec["violated"] = bool(rec["robustness"] < 0)
     rec["requirements"] = [str(r) for r in requirements]
+    rec["noise"] = {"seed": plan.seed, "sample": 0}  # the realisation every candidate ran with
     if baseline is not None:
         rec["baseline"] = {k: baseline.to_json()[k] for k in ("robustness", "simulations",
                                                                "first_violation_at", "wall_s")}

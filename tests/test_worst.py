@@ -195,3 +195,14 @@ def test_margin_whose_nominal_point_violates():
                    "--population", "2"])
     assert r.returncode == 2
     assert r.stderr.strip().startswith("twsbr: error: the nominal point") and "already violates" in r.stderr
+
+
+def test_gradient_search_on_a_noisy_plan_reports_the_spread():
+    """Sensor noise: every candidate runs sample 0's realisation (the gradient's program draws
+    the same keys), and the worst point's spread over realisations is reported."""
+    plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(3.0, 40.0)),
+                                         hardware=tj.Hardware(noise=tj.Channels(theta=Uniform(0.0005, 0.002)))),
+                         sim=tj.SimOptions(T=1.0))
+    r = worst_case(plan, ["max_abs_theta_deg<=3"], Search(method="gradient", budget=24, population=8, spread=4))
+    assert r.backward > 0 and r.spread["realisations"] == 4
+    assert r.spread["min"] <= r.robustness <= r.spread["max"]  # sample 0 is one of the four

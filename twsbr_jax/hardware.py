@@ -59,9 +59,10 @@ class Hardware(NamedTuple):
 def noise_keys(seed: int, samples) -> np.ndarray:
     """``K_i = fold_in(fold_in(PRNGKey(seed), NOISE_STREAM), i)`` for each sample index ``i``:
     ``(n, 2)`` uint32, the same whatever chunk or device computes the sample."""
-    base = jax.random.fold_in(jax.random.PRNGKey(seed), NOISE_STREAM)
-    idx = jnp.asarray(np.asarray(samples, np.uint32))
-    return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(idx), np.uint32)
+    with jax.ensure_compile_time_eval():  # concrete even while a caller traces (worst.py's gradient)
+        base = jax.random.fold_in(jax.random.PRNGKey(seed), NOISE_STREAM)
+        idx = jnp.asarray(np.asarray(samples, np.uint32))
+        return np.asarray(jax.vmap(lambda i: jax.random.fold_in(base, i))(idx), np.uint32)
 
 
 _U = np.uint32

@@ -432,27 +432,41 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
     carry0 = jax.vmap(start)(*inputs(idx0))
     m0 = jax.vmap(metrics)(carry0)
     out0 = jax.tree_util.tree_map(lambda v: jnp.zeros((size,) + v.shape[1:], v.dtype), m0)
+    rows = jnp.arange(size, dtype=jnp.int32)
+    # the lane each started sample went to (padded by ``lanes``: see the refill below); a row
+    # whose sample has not started points at a lane that holds another sample
+    lane_of0 = jnp.where(rows < lanes, rows, 0)
+    lane_of0 = jnp.concatenate([lane_of0, jnp.zeros((lanes,), jnp.int32)])
 
     def cond(st):
         return jnp.any(st[0] < size)
 
     def body(st):
-        idx, carry, nxt, out = st
+        idx, carry, nxt, out, lane_of = st
         carry = jax.vmap(run_block)(*inputs(idx), carry)
         done = (idx < size) & ((~carry.alive) | (carry.k >= n))
-        # each pool row written by the lane that finished it, if any (a one-hot select: XLA:CPU's
-        # multi-output fusion fails to compile the equivalent scatter inside this loop)
-        hit = (idx[None, :] == jnp.arange(size, dtype=jnp.int32)[:, None]) & done[None, :]
-        lane, written = jnp.argmax(hit, axis=1), jnp.any(hit, axis=1)
+        # each pool row written by the lane that finished it, if any: a gather through lane_of,
+        # O(pool) per block (a one-hot lane x pool select cost ~1 ms a block at 256 x 2048, 8% of
+        # the run; XLA:CPU's multi-output fusion fails to compile the equivalent scatter here)
+        lane = lane_of[:size]
+        written = done[lane] & (idx[lane] == rows)
         m = jax.vmap(metrics)(carry)
-        out = jax.tree_util.tree_map(lambda o, v: jnp.where(written, v[lane], o), out, m)
+        out = jax.tree_util.tree_map(
+            lambda o, v: jnp.where(written.reshape((-1,) + (1,) * (o.ndim - 1)), v[lane], o), out, m)
+        # the r-th done lane (in lane order) takes sample nxt + r
         new_idx = jnp.where(done, nxt + jnp.cumsum(done) - 1, idx).astype(jnp.int32)
+        order = jnp.argsort(~done, stable=True).astype(jnp.int32)  # done lanes first
+        # rows nxt + r for r >= sum(done) get lanes that are not theirs: they have not started
+        # and are rewritten when they do; rows below nxt are never touched (nxt only grows, and
+        # the clamp of an offset past ``size`` only writes the padding)
+        lane_of = jax.lax.dynamic_update_slice(lane_of, order, (jnp.minimum(nxt, size),))
         fresh = jax.vmap(start)(*inputs(new_idx))
         carry = jax.tree_util.tree_map(
             lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, carry)
-        return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out
+        return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out, lane_of
 
-    st = jax.lax.while_loop(cond, body, (idx0, carry0, jnp.asarray(lanes, jnp.int32), out0))
+    st = jax.lax.while_loop(cond, body, (idx0, carry0, jnp.asarray(lanes, jnp.int32), out0,
+                                         lane_of0))
     return st[3]
 
 

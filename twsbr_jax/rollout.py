@@ -441,10 +441,8 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
     def cond(st):
         return jnp.any(st[0] < size)
 
-    def body(st):
+    def refill(done, st):
         idx, carry, nxt, out, lane_of = st
-        carry = jax.vmap(run_block)(*inputs(idx), carry)
-        done = (idx < size) & ((~carry.alive) | (carry.k >= n))
         # each pool row written by the lane that finished it, if any: a gather through lane_of,
         # O(pool) per block (a one-hot lane x pool select cost ~1 ms a block at 256 x 2048, 8% of
         # the run; XLA:CPU's multi-output fusion fails to compile the equivalent scatter here)
@@ -464,6 +462,14 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
         carry = jax.tree_util.tree_map(
             lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, carry)
         return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out, lane_of
+
+    def body(st):
+        idx, carry, nxt, out, lane_of = st
+        carry = jax.vmap(run_block)(*inputs(idx), carry)
+        done = (idx < size) & ((~carry.alive) | (carry.k >= n))
+        st = (idx, carry, nxt, out, lane_of)
+        # most blocks of samples that do not fall finish none: skip the harvest and refill
+        return jax.lax.cond(jnp.any(done), functools.partial(refill, done), lambda st: st, st)
 
     st = jax.lax.while_loop(cond, body, (idx0, carry0, jnp.asarray(lanes, jnp.int32), out0,
                                          lane_of0))

@@ -1,0 +1,334 @@
+"""A falsification scoreboard (issue 22, item 4): requirement-and-box instances of this robot,
+each searched by every method of ``twsbr_jax.worst`` over several seeds, scored ARCH-COMP style.
+
+Each instance is a ``tj.plan_sweep`` plan (its axes are the box) and requirement texts, at
+``--T`` seconds (20 by default). Every (instance, method, seed) is one
+``worst_case(plan, reqs, Search(method, budget, population, seed, stop_at_violation=True))``: a
+falsification run that stops at the first violation. Per instance and method the script reports
+
+* the falsification rate: the share of seeds that found a violation within ``--budget``;
+* the median simulations to the first violation over the seeds that found one, counted two ways:
+  ``first_violation_at`` as the library reports it (a whole generation is one batched program, so
+  it counts at generation granularity) and ``sequential``: the index of the first violating
+  candidate in the search's own order (what a one-simulation-at-a-time tool would have spent);
+* simulations per second (forward simulations over the search's wall time, compile included
+  only in each method's first run of an instance: every method's program is compiled once per
+  instance; see ``_share_gradient_program``) and the gradient's backward passes;
+* the scoreboard's total wall time.
+
+``--probe N`` first runs a uniform sweep of ``N`` samples of each box (the plan itself, drawn
+uniformly) and reports the share that violates: how hard the instance is for random sampling.
+
+Where a violation was found in a ``corner`` instance of the LQR or SMC with Table 2 gains, one
+counterexample is replayed by the independent NumPy simulator ``tests/hardware_reference.py``
+(``simulate_rows``) and its fall / peak tilt reported beside the engine's.
+
+Writes ``results/bench_worst_case.json``. Run:
+``python benchmarks/worst_case_scoreboard.py [--seeds 20] [--budget 1500] [--T 20]
+[--instances a,b,...] [--probe 512] [--population 64]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TUNED = ROOT / "results" / "tune_smc" / "tuned_gains.json"
+METHODS = ("gradient", "cem", "random")
+# instances whose controller and gains the NumPy reference has (Table 2's LQR and SMC)
+# and a no-fall requirement (the reference computes the metrics, not the windowed signals)
+REFERENCE = ("lqr_env_corner", "smc_torque_delay", "smc_env_box")
+
+
+def instances(T: float) -> dict:
+    """name -> (plan, requirements, kind, why). ``kind``: ``easy``, ``corner`` or ``none``
+    (the expected verdict, from the ``--probe`` sweeps and the Monte-Carlo study)."""
+    import twsbr_jax as tj
+    from twsbr_jax.axes import Uniform, Values
+
+    sim = tj.SimOptions(T=T)
+    ts = min(5.0, T / 4)  # the settling time of the settle forms (5 s at the full T = 20 s)
+    noise = tj.Channels(theta=0.001, theta_dot=0.004, v=0.01, phi_dot=0.004, X=0.002, Y=0.002)
+    quantum = tj.Channels(s=0.0006, phi=0.004)
+    bias = tj.Channels(theta=Uniform(-0.0087, 0.0087))
+    env = tj.Hardware(torque_limit=5.0, delay_steps=1.0, noise=noise, bias=bias, quantum=quantum)
+
+    def plan(ctrl, gains, hw, mp, extra=None):
+        return tj.plan_sweep(ctrl, tj.Space(plant=tj.PlantParams(Mp=mp), hardware=hw, gains=extra or {}),
+                             gains=gains, sim=sim)
+
+    return {
+        "lqr_env_wide": (
+            plan("lqr", "paper", env, Uniform(3.0, 60.0)), ["no-fall"], "easy",
+            "Table 2 LQR, the README's hardware envelope with a tilt bias of either sign, "
+            "Mp in 3-60 kg: falls above ~27-37 kg, a large share of the box"),
+        "lqr_env_corner": (
+            plan("lqr", "paper", env, Uniform(3.0, 30.0)), ["no-fall"], "corner",
+            "the same, Mp in 3-30 kg: only the heavy end with a negative bias falls"),
+        "smc_torque_delay": (
+            plan("smc", "paper", tj.Hardware(torque_limit=Uniform(2.0, 6.0), delay_steps=Values(0, 1, 2, 4, 8)),
+                 Uniform(3.0, 100.0)), ["no-fall"], "corner",
+            "Table 2 SMC, no sensor noise, torque limit 2-6 N m, delay 0-8 periods, Mp 3-100 kg: "
+            "it needs ~0.04 N m per kg, so only heavy bodies on weak motors fall"),
+        "smc_tuned_env": (
+            plan("smc", str(TUNED), env, Uniform(3.0, 50.0)), ["no-fall"], "corner",
+            "the tuned SMC under the envelope, Mp 3-60 kg: falls only near the top of the mass range"),
+        "pid_noise_settle": (
+            plan("pid", "search",
+                 tj.Hardware(torque_limit=5.0, delay_steps=1.0,
+                             noise=tj.Channels(theta=Uniform(0.0, 0.004), theta_dot=Uniform(0.0, 0.016),
+                                               v=Uniform(0.0, 0.04))),
+                 Uniform(3.0, 15.0)), [f"settle[{ts:g}] abs_theta_deg<=2.1"], "corner",
+            "the PID search set with sensor noise of 0-4x the envelope's on tilt, tilt rate and "
+            "speed, Mp 3-15 kg: after 5 s the tilt stays within 2.1 deg (light bodies with noisy "
+            "tilt break it)"),
+        "lqr_settle": (
+            plan("lqr", "paper",
+                 tj.Hardware(torque_limit=5.0, delay_steps=1.0, noise=noise, bias=bias, quantum=quantum),
+                 Uniform(3.0, 25.0)), [f"settle[{ts:g}] abs_theta_deg<=1.73"], "corner",
+            "Table 2 LQR under the envelope, Mp 3-25 kg (none falls): after 5 s the tilt stays "
+            "within 1.73 deg (the figure-eight's own tilt is 1.5-1.76 deg)"),
+        "smc_env_box": (
+            plan("smc", "paper", env._replace(delay_steps=Values(0, 1, 2)), Uniform(0.5, 100.0)), ["no-fall"], "corner",
+            "Table 2 SMC under the envelope with a bias of either sign and delay 0-2 periods, Mp "
+            "0.5-100 kg: the Monte-Carlo study (bias +0.5 deg, delay 1) saw no fall; only the sharp "
+            "vertex 100 kg, -0.5 deg, 2 periods falls"),
+        "lqr_env_light_none": (
+            plan("lqr", "paper", tj.Hardware(
+                torque_limit=Uniform(4.0, 6.0), delay_steps=Values(0, 1, 2),
+                noise=tj.Channels(**{ch: Uniform(0.5 * getattr(noise, ch), 2.0 * getattr(noise, ch))
+                                     for ch in ("theta", "theta_dot", "v", "phi_dot", "X", "Y")}),
+                bias=bias, quantum=quantum), Uniform(3.0, 15.0)), ["no-fall"], "none",
+            "Table 2 LQR over experiments/hardware_worst.py's whole envelope box (bias of either "
+            "sign, each noise std 0.5-2x, delay 0-2, torque 4-6 N m: 9 axes), Mp 3-15 kg: its "
+            "worst-case first falling mass is ~22 kg, so nothing here should fall"),
+    }
+
+
+def _share_gradient_program():
+    """``Evaluator.gradient_program`` builds a new ``jax.jit`` per ``worst_case`` call, so every
+    seed recompiles the reverse-mode program (20-60 s here). The scoreboard memoises it per
+    (plan, box, starts, temperature, checkpoint, requirements): the program closes over nothing
+    else, so the numbers are the library's; only its compile is shared between seeds, as the
+    forward programs already are."""
+    from twsbr_jax import worst
+
+    cache = {}
+    original, init = worst.Evaluator.gradient_program, worst.Evaluator.__init__
+
+    def keep_plan(self, plan, *args, **kw):
+        init(self, plan, *args, **kw)
+        self._plan_json = plan.to_json()
+
+    def memo(self, n):
+        key = (self._plan_json, repr(self.dims), repr(self.fixed), n, self.search.temperature,
+               self.search.checkpoint, repr(self.reqs))
+        if key not in cache:
+            cache[key] = original(self, n)
+        return cache[key]
+
+    worst.Evaluator.__init__ = keep_plan
+    worst.Evaluator.gradient_program = memo
+    return cache
+
+
+def _eager_noise_keys():
+    """Work around a crash of the gradient method on any plan with sensor noise: its jitted
+    program calls ``hardware.noise_keys``, which ``np.asarray``s a value computed with JAX
+    (a tracer under ``jit``: ``TracerArrayConversionError``). The keys depend on the seed and
+    the sample indices only, so computing them eagerly (``jax.ensure_compile_time_eval``) gives
+    the same values."""
+    import jax
+
+    from twsbr_jax import _uncertainty, hardware
+
+    original = hardware.noise_keys
+
+    def eager(seed, samples):
+        with jax.ensure_compile_time_eval():
+            return original(seed, samples)
+
+    _uncertainty.noise_keys = eager
+
+
+def _sequential_first(history) -> int | None:
+    """The 1-based index of the first violating candidate in the search's order."""
+    import numpy as np
+
+    r = history["robustness"].to_numpy() if len(history) else np.zeros(0)
+    i = np.flatnonzero(r < 0)
+    return int(i[0]) + 1 if len(i) else None
+
+
+def probe(plan, reqs, n: int) -> dict:
+    import twsbr_jax as tj
+
+    t0 = time.perf_counter()
+    df = tj.sweep(dataclasses.replace(plan, samples=n, requirements=tuple(reqs)))
+    r = df["robustness"].to_numpy()
+    return {"samples": n, "violating_share": float((r < 0).mean()), "min_robustness": float(r.min()),
+            "wall_s": time.perf_counter() - t0}
+
+
+def verify(plan, reqs, point: dict, T: float) -> dict:
+    """Replay ``point`` with the engine (a one-row sweep) and the NumPy reference."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    import hardware_reference as ref
+
+    import twsbr_jax as tj
+    from twsbr_jax.worst import fixed_plan
+
+    row = tj.sweep(fixed_plan(plan, point, reqs))
+    ctrl = plan.controller.name
+    m = ref.simulate_rows(row, ctrl, T=T)
+    return _finite({"requirements": reqs,"point": point, "engine": {"robustness": float(row["robustness"].iloc[0]),
+                                       "fell": bool(row["fell"].iloc[0]),
+                                       "fell_at_s": float(row["fell_at_s"].iloc[0]),
+                                       "max_abs_theta_deg": float(row["max_abs_theta_deg"].iloc[0])},
+            "reference": {"fell": bool(m["fell"][0]), "fell_at_s": float(m["fell_at_s"][0]),
+                          "max_abs_theta_deg": float(m["max_abs_theta_deg"][0])}})
+
+
+def _finite(x):
+    """NaN (e.g. ``fell_at_s`` of a sample that did not fall) as JSON null."""
+    import math
+
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def summarise(runs: list) -> dict:
+    import numpy as np
+
+    hit = [r for r in runs if r["violated"]]
+    sims = sum(r["simulations"] for r in runs)
+    wall = sum(r["wall_s"] for r in runs)
+    return {
+        "seeds": len(runs),
+        "falsification_rate": len(hit) / len(runs),
+        "median_first_violation_at": float(np.median([r["first_violation_at"] for r in hit])) if hit else None,
+        "median_first_violation_sequential": float(np.median([r["sequential"] for r in hit])) if hit else None,
+        "simulations": sims, "wall_s": wall, "simulations_per_s": sims / wall if wall else None,
+        "backward_passes": sum(r["backward"] for r in runs),
+        "worst_robustness": min(r["robustness"] for r in runs),
+    }
+
+
+def table(rec: dict) -> str:
+    lines = ["| instance | expected | probe: violating share | method | falsification rate | median sims to 1st "
+             "violation (batched / sequential) | sims/s | backward passes | worst robustness |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, inst in rec["instances"].items():
+        share = inst.get("probe", {}).get("violating_share")
+        for m, s in inst["methods"].items():
+            med = ("–" if s["median_first_violation_at"] is None else
+                   f"{s['median_first_violation_at']:.0f} / {s['median_first_violation_sequential']:.0f}")
+            lines.append(f"| {name} | {inst['kind']} | {'' if share is None else f'{share:.3f}'} | {m} | "
+                         f"{s['falsification_rate']:.2f} ({round(s['falsification_rate'] * s['seeds'])}/{s['seeds']}) "
+                         f"| {med} | {s['simulations_per_s']:.1f} | {s['backward_passes']} | "
+                         f"{s['worst_robustness']:.4g} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--budget", type=int, default=1500)
+    ap.add_argument("--T", type=float, default=20.0)
+    ap.add_argument("--population", type=int, default=64)
+    ap.add_argument("--instances", default="all", help="comma-separated names, or all")
+    ap.add_argument("--methods", default=",".join(METHODS))
+    ap.add_argument("--probe", type=int, default=512, help="uniform samples per box (0: none)")
+    ap.add_argument("--out", default=str(ROOT / "results" / "bench_worst_case.json"))
+    ap.add_argument("--merge", action="store_true", help="keep the other instances of an existing --out")
+    a = ap.parse_args(argv)
+
+    import twsbr_jax as tj
+
+    tj.configure_cpu()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from twsbr_jax.worst import Search, worst_case
+
+    _share_gradient_program()
+    _eager_noise_keys()
+    allinst = instances(a.T)
+    names = list(allinst) if a.instances == "all" else a.instances.split(",")
+    methods = a.methods.split(",")
+    t_start = time.perf_counter()
+    rec = {"settings": {"seeds": a.seeds, "budget": a.budget, "T": a.T, "population": a.population,
+                        "methods": methods, "probe": a.probe, "stop_at_violation": True,
+                        "argv": ["python", *sys.argv]},
+           "machine": {"cpu": _cpu(), "cores": _cores(), "python": platform.python_version(),
+                       "jax": jax.__version__, "devices": len(jax.devices())},
+           "instances": {}}
+    if a.merge and pathlib.Path(a.out).exists():
+        old = json.loads(pathlib.Path(a.out).read_text())
+        rec["instances"] = {k: v for k, v in old["instances"].items() if k not in names}
+        rec["earlier_wall_s"] = old.get("wall_s", 0.0) + old.get("earlier_wall_s", 0.0)
+        rec["earlier_settings"] = old.get("settings")
+    for name in names:
+        plan, reqs, kind, why = allinst[name]
+        inst = {"kind": kind, "why": why, "requirements": reqs, "controller": plan.controller.name,
+                "methods": {}, "runs": {}}
+        if a.probe:
+            inst["probe"] = probe(plan, reqs, a.probe)
+            print(f"{name}: probe {inst['probe']}", flush=True)
+        for m in methods:
+            runs = []
+            for s in range(a.seeds):
+                t0 = time.perf_counter()
+                r = worst_case(plan, reqs, Search(method=m, budget=a.budget, population=a.population,
+                                                  seed=s, stop_at_violation=True))
+                runs.append({"seed": s, "violated": r.violated, "robustness": r.robustness,
+                             "simulations": r.simulations, "first_violation_at": r.first_violation_at,
+                             "sequential": _sequential_first(r.history), "backward": r.backward,
+                             "wall_s": time.perf_counter() - t0, "point": r.point})
+                print(f"{name} {m} seed {s}: {r.violated} {r.robustness:.4g} sims {r.simulations} "
+                      f"first {r.first_violation_at} wall {runs[-1]['wall_s']:.1f}s", flush=True)
+            inst["runs"][m] = runs
+            inst["methods"][m] = summarise(runs)
+        if kind == "corner" and name in REFERENCE:
+            found = [r for m in methods for r in inst["runs"][m] if r["violated"]]
+            if found:
+                best = min(found, key=lambda r: r["robustness"])
+                inst["reference_check"] = verify(plan, reqs, best["point"], a.T)
+                print(f"{name}: reference check {inst['reference_check']}", flush=True)
+        rec["instances"][name] = inst
+        rec["wall_s"] = time.perf_counter() - t_start
+        pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(a.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
+    rec["wall_s"] = time.perf_counter() - t_start
+    pathlib.Path(a.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
+    print(table(rec))
+    print(f"total wall time {rec['wall_s']:.0f} s")
+    return 0
+
+
+def _cpu() -> str:
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        return next(line.split(":", 1)[1].strip() for line in out.splitlines() if line.startswith("Model name"))
+    except Exception:  # pragma: no cover
+        return platform.processor()
+
+
+def _cores() -> int:
+    import os
+
+    return os.cpu_count() or 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -19,7 +19,10 @@ For each run of the study's ``RUNS``:
    (the envelope, bias +0.5 deg) and at its mirror (bias -0.5 deg), one simulation per mass;
 2. **the margin k\\* of the box at the nominal 3 kg** (``twsbr_jax.worst.margin``: every axis's
    range about its centre scaled by k), and the per-axis margins (only that axis scaled, the
-   others at their centres: bias 0, noise 1.25x, delay 1, torque 5 N m), each with its own
+   others at their centres: bias 0, noise 1.25x, delay 1, torque 5 N m). The joint box at ``k``
+   holds every one-axis box at ``k``, so ``k*`` is at most each per-axis margin:
+   ``margins.csv``'s ``k_star_at_most`` is that bound where the joint search stopped above it
+   (CEM, a local search, can miss a violation strictly inside the box). Each has its own
    smaller search budget (one axis: ``--axis-budget``), for ``--margin-axes`` (by default the
    bias, the tilt noise, the delay and the torque limit; ``lqr_paper``'s were run for all nine).
 
@@ -233,8 +236,12 @@ def tables(recs: list, out: pathlib.Path):
                      "check_T150": json.dumps(w.get("check_T150", {})),
                      "wall_s": r["wall_s"]})
         m = r["margin"]
+        # the joint box at k contains each one-axis box at k, so k* <= every per-axis margin: a
+        # joint search that found no violation beyond one of them missed it (a local search)
+        axis_min = min([p["margin"] for p in m["per_axis"].values() if p.get("bounded")], default=math.inf)
         mrows.append({"run": r["run"], "Mp_kg": m["Mp_kg"], "k_star": m["joint"]["margin"],
                       "bounded": m["joint"]["bounded"],
+                      "k_star_at_most": min(m["joint"]["margin"] if m["joint"]["bounded"] else math.inf, axis_min),
                       **{f"k_{c}": m["per_axis"][c]["margin"] for c in m["per_axis"]},
                       "worst_point_at_k_star": json.dumps(m["joint"].get("point")),
                       "simulations": m["joint"].get("simulations", 0)

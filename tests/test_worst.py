@@ -206,3 +206,12 @@ def test_gradient_search_on_a_noisy_plan_reports_the_spread():
     r = worst_case(plan, ["max_abs_theta_deg<=3"], Search(method="gradient", budget=24, population=8, spread=4))
     assert r.backward > 0 and r.spread["realisations"] == 4
     assert r.spread["min"] <= r.robustness <= r.spread["max"]  # sample 0 is one of the four
+
+
+def test_joint_margin_never_exceeds_a_per_axis_margin():
+    """The box scaled by k holds each one-axis box scaled by k: k* <= every per-axis k*."""
+    plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(3.0, 20.0)),
+                                         scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM)
+    m = margin(plan, ["max_abs_theta_deg<=6"], Search(method="cem", budget=8, population=8), tol=1e-2)
+    assert set(m.per_axis) == {"Mp_kg", "theta0_rad"}
+    assert m.bounded and m.margin <= min(m.per_axis.values()) * (1 + 1e-12)

@@ -250,9 +250,28 @@ class Evaluator:
                     median=float(np.median(r)), max=float(r.max()),
                     violated_share=float(np.mean(r < 0)))
 
+    def bounds(self):
+        """The continuous axes' ``(lo, hi)`` as the gradient program takes them (log axes'
+        logarithms)."""
+        lo = [math.log(d.lo) if d.kind == "log" else d.lo for d in self.dims if d.kind != "set"]
+        hi = [math.log(d.hi) if d.kind == "log" else d.hi for d in self.dims if d.kind != "set"]
+        return np.asarray(lo, float), np.asarray(hi, float)
+
     def gradient_program(self, n: int):
-        """``jit(value_and_grad)`` of the summed smooth robustness of ``n`` candidates in unit
-        coordinates; its aux the exact robustness (the scan, checkpointed)."""
+        """``f(U, sets, lo, hi) -> ((sum of smooth robustness, exact robustness), dU)`` for ``n``
+        candidates in unit coordinates: ``jit(value_and_grad)`` through the scan, checkpointed.
+        The continuous axes' bounds and the set axes' values are arguments, so one program
+        serves every scaled box of a margin and every seed (cached per plan and box shape)."""
+        import json
+
+        key = (self.prep.ctrl, json.dumps(self.prep.fingerprint, sort_keys=True, default=str),
+               tuple((d.column, d.kind) for d in self.dims), n,
+               self.config, self.search.temperature, self.search.checkpoint, tuple(self.devices))
+        if key not in _GRADIENT_PROGRAMS:
+            _GRADIENT_PROGRAMS[key] = self._gradient_program(n)
+        return _GRADIENT_PROGRAMS[key]
+
+    def _gradient_program(self, n: int):
         import jax
         import jax.numpy as jnp
 
@@ -264,7 +283,7 @@ class Evaluator:
         cfg = self.config._replace(temperature=s.temperature, checkpoint_every=s.checkpoint)
         base = self.rows(np.full((n, len(self.dims)), 0.5))
         const = {c: base[c].to_numpy() for c in base.columns if c not in ("seed", "controller", "gains")}
-        cont = [j for j, d in enumerate(self.dims) if d.kind != "set"]
+        cont = [(j, d.column, d.kind) for j, d in enumerate(self.dims) if d.kind != "set"]
 
         def one(g, pp, m, sc):
             return rollout(p.ctrl, cfg, g, pp, m, sc)[0].robustness
@@ -277,10 +296,11 @@ class Evaluator:
             sim = jax.shard_map(sim, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, SAMPLE),
                                 out_specs=SAMPLE, check_vma=False)
 
-        def total(U, sets):
+        def total(U, sets, lo, hi):
             cols = dict(const)
-            for j in cont:
-                cols[self.dims[j].column] = self.dims[j].to_values(U[:, j], jnp)
+            for i, (j, col, kind) in enumerate(cont):
+                x = lo[i] + U[:, j] * (hi[i] - lo[i])
+                cols[col] = jnp.exp(x) if kind == "log" else x
             for c, v in sets.items():
                 cols[c] = v
             g, pp, sc, m = chunk_inputs(cfg, p.gains, _Columns(n, cols), dtype=p.dtype,
@@ -290,6 +310,9 @@ class Evaluator:
             return jnp.sum(rob.soft), rob.value
 
         return jax.jit(jax.value_and_grad(total, has_aux=True))
+
+
+_GRADIENT_PROGRAMS: dict = {}
 
 
 class _Columns(dict):
@@ -345,12 +368,15 @@ class _Trace:
         self.generation = 0
 
     def add(self, U, values, kind: str):
-        for u, v in zip(U, values):
+        s = self.ev.search
+        per = s.realisations if s.quantile is not None else 1
+        start = self.ev.simulations - per * len(U)  # before this generation
+        for i, (u, v) in enumerate(zip(U, values)):
             v = float(v)
             if v < self.best[0] or self.best[1] is None:
                 self.best = (v, np.array(u))
-            if v < 0 and self.first is None:
-                self.first = self.ev.simulations
+            if v < 0 and self.first is None:  # counted in the generation's order, one at a time
+                self.first = start + per * (i + 1)
             self.rows.append(dict(method=self.method, stage=kind, generation=self.generation,
                                   simulations=self.ev.simulations, robustness=v,
                                   best=self.best[0], **self.ev.point(np.asarray(u))))
@@ -423,12 +449,13 @@ def _gradient(ev: Evaluator, tr: _Trace, rng):
                 for j, c in zip(set_dims, combos[i % len(combos)]):
                     starts[i, j] = (c + 0.5) / len(ev.dims[j].values)
     program = ev.gradient_program(n)
+    lo, hi = (jnp.asarray(b) for b in ev.bounds())
     opt = optax.adam(ev.search.lr)
     U = jnp.asarray(starts)
     state = opt.init(U)
     sets = {ev.dims[j].column: jnp.asarray(ev.dims[j].to_values(np.asarray(U[:, j]))) for j in set_dims}
     while not tr.done() and _room(ev, n) >= n:
-        (_, exact), grad = program(U, sets)
+        (_, exact), grad = program(U, sets, lo, hi)
         ev.simulations += n
         ev.backward += n
         tr.add(np.asarray(U), np.asarray(exact), "gradient")
@@ -520,8 +547,11 @@ def _centre_only(dims) -> list[Dim]:
     return out
 
 
-def _bisect(plan, reqs, search, dims, which, k_max, tol):
-    """k* over the axes ``which`` (the others at their centres): doubling from 1, then bisection."""
+def _bisect(plan, reqs, search, dims, which, k_max, tol, known=None) -> dict:
+    """k* over the axes ``which`` (the others at their centres): doubling from 1, then bisection.
+    ``known``: ``(k, point)``, a violation already found at scale ``k`` (a one-axis box's, which
+    the joint box holds): the search goes no higher. Returns ``k`` (the largest scale found to
+    meet), ``hi`` (the smallest found to violate, None if none), ``point``, ``sims``, ``steps``."""
     sims, steps = 0, []
     centre = _centre_only(dims)
 
@@ -535,29 +565,30 @@ def _bisect(plan, reqs, search, dims, which, k_max, tol):
         steps.append((float(k), r.robustness))
         return r
 
-    r1 = worst(1.0)
-    if r1.violated:
-        lo, hi, bad = 0.0, 1.0, r1
-    else:
-        lo, k, bad = 1.0, 2.0, None
-        while True:
-            k = min(k, k_max)
-            r = worst(k)
-            if r.violated:
-                hi, bad = k, r
-                break
-            lo = k
-            if k >= k_max:
-                return k_max, False, None, sims, steps
-            k *= 2.0
+    top = k_max if known is None else min(k_max, known[0])
+    lo, hi, point = 0.0, None, None
+    k = 1.0
+    while hi is None:
+        k = min(k, top)
+        if known is not None and k >= known[0]:
+            hi, point = known
+            break
+        r = worst(k)
+        if r.violated:
+            hi, point = k, r.point
+            break
+        lo = k
+        if k >= top:
+            return dict(k=k_max, hi=None, point=None, sims=sims, steps=steps)
+        k *= 2.0
     while (hi - lo) > tol * hi:
         mid = 0.5 * (lo + hi)
         r = worst(mid)
         if r.violated:
-            hi, bad = mid, r
+            hi, point = mid, r.point
         else:
             lo = mid
-    return lo, True, bad.point, sims, steps
+    return dict(k=lo, hi=hi, point=point, sims=sims, steps=steps)
 
 
 def margin(plan, requirements=("no-fall",), search: Search | None = None, *, k_max: float = 100.0,
@@ -567,7 +598,9 @@ def margin(plan, requirements=("no-fall",), search: Search | None = None, *, k_m
     the largest whose worst case found (:func:`worst_case` with ``search``, stopping at the first
     violation) meets ``requirements``, by doubling from ``k = 1`` up to ``k_max`` and bisection
     to ``tol`` relative. ``per_axis``: the same with only one axis scaled (the others at their
-    centres). A nominal point (every axis at its centre) that already violates is a
+    centres), computed first: the joint box at ``k`` holds each one-axis box at ``k``, so the
+    joint search starts below the smallest scale a one-axis search found violated (and k* never
+    exceeds a per-axis margin). A nominal point (every axis at its centre) that already violates is a
     ``ValueError`` after its run."""
     search = dataclasses.replace(Search() if search is None else search, stop_at_violation=True)
     k_max = validate.positive("k_max", k_max)
@@ -576,20 +609,24 @@ def margin(plan, requirements=("no-fall",), search: Search | None = None, *, k_m
     tol = validate.positive("tol", tol)
     reqs = parse_requirements(requirements or ("no-fall",), plan.sim.T)
     dims, _ = box_of(plan)
-    nominal = worst_case(plan, reqs, dataclasses.replace(search, method="random", budget=1,
-                                                         population=1), dims=_centre_only(dims))
+    nominal = worst_case(plan, reqs, dataclasses.replace(search, method="random", budget=1),
+                         dims=_centre_only(dims))
     if nominal.violated:
         raise ValueError(f"the nominal point {nominal.point} already violates the requirements "
                          f"(robustness {nominal.robustness:.4g}): there is no margin")
-    k, bounded, point, sims, steps = _bisect(plan, reqs, search, dims, set(range(len(dims))), k_max, tol)
-    sims += nominal.simulations
-    axes = {}
-    if per_axis and len(dims) > 1:
+    sims = nominal.simulations
+    axes, known = {}, None
+    if per_axis and len(dims) > 1:  # first: the joint box holds every one-axis box
         for i, d in enumerate(dims):
-            ki, _, _, s, _ = _bisect(plan, reqs, search, dims, {i}, k_max, tol)
-            axes[d.column] = ki
-            sims += s
-    elif per_axis:
+            r = _bisect(plan, reqs, search, dims, {i}, k_max, tol)
+            axes[d.column] = r["k"]
+            sims += r["sims"]
+            if r["hi"] is not None and (known is None or r["hi"] < known[0]):
+                known = (r["hi"], r["point"])
+    r = _bisect(plan, reqs, search, dims, set(range(len(dims))), k_max, tol, known)
+    sims += r["sims"]
+    k, bounded, point, steps = r["k"], r["hi"] is not None, r["point"], r["steps"]
+    if per_axis and len(dims) == 1:
         axes[dims[0].column] = k
     return Margin(k, bounded, point, axes, sims, steps)
 

@@ -67,7 +67,7 @@ def pool_program(controller, config, devices, slots: Slots):
     (``model`` shared): each device runs its share of the pool on its own ``slots.slots`` lanes,
     with early exit and refill. With several devices the pool is cut into equal contiguous
     shares (its size a multiple of the devices) and each device runs the *one-device* program on
-    its share, dispatched asynchronously so the devices compute at once; not ``shard_map``,
+    its share, each from its own thread so the devices compute at once; not ``shard_map``,
     whose SPMD-partitioned program XLA fuses otherwise than the one-device program, so that a
     noisy SMC sample moved by ~1e-15 between one and two devices (a one-device Dask worker
     against the two-device in-process run: README, "Scaling out")."""
@@ -76,18 +76,22 @@ def pool_program(controller, config, devices, slots: Slots):
         return one
     devices = list(devices)
 
+    def share(j, d, g, p, m, s, w):
+        part = jax.tree_util.tree_map(lambda x: np.asarray(x)[j * w:(j + 1) * w], (g, p, s))
+        part, md = jax.device_put((part, m), d)
+        return jax.device_get(one(part[0], part[1], md, part[2]))
+
     def run(g, p, m, s):
         n = jax.tree_util.tree_leaves(p)[0].shape[0]
         k = len(devices)
         if n % k:
             raise ValueError(f"a pool of {n} samples does not split over {k} devices")
-        w = n // k
-        outs = []
-        for j, d in enumerate(devices):
-            part = jax.tree_util.tree_map(lambda x: x[j * w:(j + 1) * w], (g, p, s))
-            part, md = jax.device_put((part, m), d)
-            outs.append(one(part[0], part[1], md, part[2]))
-        outs = jax.device_get(outs)
+        # one thread per device: XLA:CPU runs a call on the calling thread, so calls dispatched
+        # from one thread ran one device after the other (measured: 2.4x the time)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(k) as ex:
+            outs = list(ex.map(lambda jd: share(*jd, g, p, m, s, n // k), enumerate(devices)))
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
     return run

@@ -66,6 +66,7 @@ def main(argv=None) -> int:
     ex = tj.Execution(chunk=n)
     grad = ev.gradient_program(n)
     Uj = jnp.asarray(U)
+    lo, hi = (jnp.asarray(b) for b in ev.bounds())
     # the forward scan of the same candidates, the gradient's forward half without the tape
     p = ev.prep
     cfg = ev.config
@@ -80,7 +81,7 @@ def main(argv=None) -> int:
     jobs = {
         "generation": lambda: ev.evaluate(U),
         "sweep": lambda: tj.sweep(sweep_plan, execution=ex),
-        "gradient step": lambda: jax.block_until_ready(grad(Uj, {})),
+        "gradient step": lambda: jax.block_until_ready(grad(Uj, {}, lo, hi)),
         "forward scan": lambda: jax.block_until_ready(fwd(g_, pp_, m_, s_)),
     }
     for f in jobs.values():
@@ -102,7 +103,7 @@ def main(argv=None) -> int:
         for ce in (0, a.checkpoint):
             evT = Evaluator(plan_of(T), reqs, dims, fixed, Search(population=n, checkpoint=max(ce, 1)))
             prog = evT.gradient_program(n) if ce else _no_checkpoint(evT, n)
-            mem = prog.lower(Uj, {}).compile().memory_analysis()
+            mem = prog.lower(Uj, {}, lo, hi).compile().memory_analysis()
             memory.append(dict(T=T, checkpoint=ce, temp_bytes=int(mem.temp_size_in_bytes)))
             print(f"memory T={T:g} s checkpoint={ce}: {mem.temp_size_in_bytes / 2**20:.1f} MiB", flush=True)
 
@@ -123,7 +124,7 @@ def _no_checkpoint(ev, n):
     import dataclasses
 
     ev.search = dataclasses.replace(ev.search, checkpoint=10**9)
-    return ev.gradient_program(n)
+    return ev._gradient_program(n)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from . import _sharding as sharding
 from ._sharding import local_devices, pad_batch, shard_batch
 from .controllers import get_controller
 from .hardware import Channels, Hardware, noise_keys, program_settings
+from .metrics import METRIC_NAMES
 from .params import PlantParams
 from .rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
 
@@ -190,8 +191,8 @@ def bench_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0, 
         "sample_steps_per_s": samples * steps / run_s,
         "sample_steps_per_cpu_s": samples * steps / statistics.median(cpu),
         "xla_memory_bytes": _memory_analysis(prep.compiled),
-        "metrics_first_last": {name: [_item(v[0]), _item(v[samples - 1])]
-                               for name, v in metrics._asdict().items()},
+        "metrics_first_last": {name: [_item(getattr(metrics, name)[0]), _item(getattr(metrics, name)[samples - 1])]
+                               for name in METRIC_NAMES},
         "machine": machine_info(prep.devices),
     }
 

@@ -94,6 +94,9 @@ def pool_program(controller, config, devices, slots: Slots):
             outs = list(ex.map(lambda jd: share(*jd, g, p, m, s, n // k), enumerate(devices)))
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
+    # the compiled programs per device (jit keeps one per device the program ran on), as a
+    # jitted function's _cache_size counts them: a sweep over new values must not add one
+    run._cache_size = lambda: one._cache_size() // len(devices)
     return run
 
 

@@ -50,8 +50,8 @@ def main(argv=None) -> None:
     import distributed
 
     import twsbr_jax as tj
-    from twsbr_jax._dask import open_executor
-    from twsbr_jax.axes import Grid
+    from twsbr_jax.runtime.cluster import open_executor
+    from twsbr_jax.study.axes import Grid
 
     chunks = 16
     chunk = a.samples // chunks

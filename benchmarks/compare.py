@@ -1,7 +1,7 @@
 """The engine against the independent baselines, in one run on one machine (issue 5, part 2).
 
 Same closed loop for all: the paper's LQR loop (Table 2 gain), Table 1 plants with the body mass
-spread over 2-10 kg (``twsbr_jax._bench.bench_mp``), default scenario, T and dt as given. The
+spread over 2-10 kg (``twsbr_jax.sim.bench.bench_mp``), default scenario, T and dt as given. The
 baselines (``baselines.py``, written from docs/model.md without ``twsbr_jax``):
 
 * ``python``: one sample, plain Python floats (its throughput is per single core);
@@ -78,7 +78,7 @@ def check_metrics(name: str, base: dict, engine: dict, dtype: str, idx=slice(Non
 def _interleaved(baseline, engine_run, reps):
     """Alternate ``engine_run`` and ``baseline`` calls, so that both see the same load on the
     machine; returns per-call wall and CPU times of each and the baseline's last result."""
-    from twsbr_jax._bench import timed
+    from twsbr_jax.sim.bench import timed
 
     e_wall, e_cpu, b_wall, b_cpu, res = [], [], [], [], None
     for _ in range(reps):
@@ -144,13 +144,13 @@ def time_baselines(mp, T, dt, dtype: str, repeat: int, engine: dict, engine_run,
 
 
 def compare(res: dict, repeat: int = 5) -> dict:
-    """Add ``baselines`` and the throughput ratios to a ``twsbr_jax._bench.bench_engine`` result:
+    """Add ``baselines`` and the throughput ratios to a ``twsbr_jax.sim.bench.bench_engine`` result:
     ``engine_over`` from the medians of the separate runs, ``engine_over_interleaved`` (per
     baseline) from runs that alternate with the engine's."""
     import jax
     import jax.numpy as jnp
 
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     dtype = res["dtype"]
     mp = bench.bench_mp(res["samples"], jnp.dtype(dtype))
@@ -189,7 +189,7 @@ def controller_ratios(ctrls, samples, T, dt, dtype, repeat) -> dict:
     alternating ones the same."""
     import jax.numpy as jnp
 
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     preps = {c: bench.prepare_engine(c, samples, T, dt, jnp.dtype(dtype)) for c in ctrls}
     for p in preps.values():
@@ -220,7 +220,7 @@ def main(argv=None):
 
     twsbr_jax.configure_cpu()  # as the CLI does: a host device a core, the XLA:CPU options
     jax.config.update("jax_enable_x64", True)
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     doc = {"method": __doc__, "runs": []}
     for dtype in args.dtypes.split(","):

@@ -47,10 +47,10 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from twsbr_jax import rollout as R
-    from twsbr_jax._sharding import batched_program, local_devices, pool_program
-    from twsbr_jax.gainsets import named_gains
-    from twsbr_jax.params import PlantParams
+    from twsbr_jax.control.gainsets import named_gains
+    from twsbr_jax.model.params import PlantParams
+    from twsbr_jax.sim import rollout as R
+    from twsbr_jax.sim.sharding import batched_program, local_devices, pool_program
 
     devices = local_devices()
     cfg = R.make_config(a.T, 1e-3)

@@ -73,9 +73,9 @@ def main(argv=None) -> None:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from twsbr_jax import _bench as bench
-    from twsbr_jax import hardware
-    from twsbr_jax.hardware import Channels, Hardware
+    from twsbr_jax.model import hardware
+    from twsbr_jax.model.hardware import Channels, Hardware
+    from twsbr_jax.sim import bench
 
     variants = {"ideal": None, "torque_limit": Hardware(torque_limit=5.0),
                 "delay_1": Hardware(delay_steps=1.0),
@@ -136,7 +136,7 @@ def main(argv=None) -> None:
 def round_robin(preps: dict, rounds: int) -> dict:
     """Wall seconds of each warmed-up program in ``preps`` (``_bench.Prepared``), one run per
     program per round, in the dict's order and reversed every other round."""
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     times = {k: [] for k in preps}
     for r in range(rounds):
@@ -151,7 +151,7 @@ def stand_in_normals(key, k, channels=None):
     costs what the hardware model costs apart from drawing the noise."""
     import jax.numpy as jnp
 
-    from twsbr_jax.hardware import CHANNELS
+    from twsbr_jax.model.hardware import CHANNELS
 
     x = jnp.asarray(k).astype(jnp.float32) * 1e-7 + key[0].astype(jnp.float32) * 1e-9
     return {ch: x + 1e-3 * i for i, ch in enumerate(CHANNELS if channels is None else channels)}
@@ -166,7 +166,7 @@ def sizes(ns, args, path) -> None:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     rows = []
     for dtype in args.dtypes.split(","):
@@ -198,7 +198,7 @@ def memory(path) -> None:
     jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     rows = []
     for hardware in (False, True):

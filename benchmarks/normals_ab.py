@@ -32,7 +32,7 @@ def alternatives(H, jnp):
         return H._mix(jnp.stack([base + H._c(0x632BE5AB * (j + 1)) for j in js])) >> 8
 
     def sin_turn(m):  # sin(2 pi m 2^-24), quadrant from the integer
-        from twsbr_jax._fast.trig import _kernels
+        from twsbr_jax.core.trig import _kernels
 
         q = (m + U(1 << 21)) >> 22
         x = (m - (q << 22)).astype(jnp.int32).astype(jnp.float32) * np.float32(2 * math.pi * 2.0 ** -24)
@@ -95,8 +95,8 @@ def ab(args) -> None:
     import jax.numpy as jnp
     from hardware_cost import round_robin, stand_in_normals
 
-    from twsbr_jax import _bench as bench
-    from twsbr_jax import hardware as H
+    from twsbr_jax.model import hardware as H
+    from twsbr_jax.sim import bench
 
     alts = alternatives(H, jnp)
     draws = {"current": H.standard_normals, "stand_in": stand_in_normals, **alts}
@@ -134,7 +134,7 @@ def micro(args) -> None:
     twsbr_jax.configure_cpu()
     import jax.numpy as jnp
 
-    from twsbr_jax import hardware as H
+    from twsbr_jax.model import hardware as H
 
     n, T = 4096, 3000
     table = jnp.asarray([NormalDist().inv_cdf((i + 0.5) / 2 ** 16) for i in range(2 ** 16)], jnp.float32)

@@ -4,7 +4,7 @@ Every configuration runs in its own subprocess (``--one``), so that its peak res
 its own: ``peak_rss_mib`` is the child's ``ru_maxrss`` at exit (Python, JAX and XLA included),
 ``rss_increase_mib`` the growth of that high-water mark from just before compilation to the end
 (compiled program, its buffers and the runs), ``xla_temp_mib`` / ``xla_args_mib`` XLA's own
-buffer plan of the program (per device). Timing is ``twsbr_jax._bench.bench_engine``: compile
+buffer plan of the program (per device). Timing is ``twsbr_jax.sim.bench.bench_engine``: compile
 timed apart, one warm-up run, the median of ``--repeat`` runs, each ended by
 ``block_until_ready``. The horizon shrinks with N (``T = min(T_max, budget / N)`` in sample-
 steps) so that the whole sweep stays within a few minutes; throughput (sample-steps/s) is
@@ -42,7 +42,7 @@ def _one(cfg: dict) -> dict:
 
     twsbr_jax.configure_cpu()  # as the CLI does: a host device a core, the XLA:CPU options
     jax.config.update("jax_enable_x64", True)
-    from twsbr_jax import _bench as bench
+    from twsbr_jax.sim import bench
 
     devices = jax.local_devices()[:cfg["devices"]]
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

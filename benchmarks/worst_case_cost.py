@@ -1,6 +1,6 @@
 """What a worst-case search costs (issue 22), same process, compile apart, interleaved rounds:
 
-* one generation of ``--n`` candidates (``twsbr_jax.worst.Evaluator.evaluate``) against a sweep of
+* one generation of ``--n`` candidates (``twsbr_jax.analysis.worst.Evaluator.evaluate``) against a sweep of
   the same ``--n`` samples (``tj.sweep`` of a plan with ``--n`` Monte-Carlo draws of the box);
 * one step of the gradient method (``value_and_grad`` of the smooth robustness of ``--n``
   candidates, the scan rematerialised in blocks of ``--checkpoint`` steps) against the forward
@@ -40,11 +40,11 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from twsbr_jax import rollout as R
-    from twsbr_jax._sharding import batched_program
-    from twsbr_jax.axes import Uniform
-    from twsbr_jax.requirements import parse_requirements
-    from twsbr_jax.worst import Evaluator, Search, box_of
+    from twsbr_jax.analysis.worst import Evaluator, Search, box_of
+    from twsbr_jax.sim import rollout as R
+    from twsbr_jax.sim.requirements import parse_requirements
+    from twsbr_jax.sim.sharding import batched_program
+    from twsbr_jax.study.axes import Uniform
 
     def plan_of(T, samples=1):
         space = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 40.0)),
@@ -72,10 +72,9 @@ def main(argv=None) -> int:
     cfg = ev.config
     fwd = batched_program(lambda g, pp, m, s: R.rollout(p.ctrl, cfg, g, pp, m, s)[0].robustness.value,
                           ev.devices)
-    from twsbr_jax._sweep import chunk_inputs
+    from twsbr_jax.study.batch import chunk_inputs
 
-    inputs = chunk_inputs(cfg, p.gains, ev.rows(U), dtype=p.dtype, scenario=p.scenario, names=p.names,
-                          scheduled=p.scheduled, axes=p.axes, seed=p.seed, model=p.model, size=n)
+    inputs = chunk_inputs(p.job._replace(config=cfg), ev.rows(U), size=n)
     g_, pp_, s_, m_ = inputs
 
     jobs = {

@@ -1,5 +1,5 @@
 """A falsification scoreboard (issue 22, item 4): requirement-and-box instances of this robot,
-each searched by every method of ``twsbr_jax.worst`` over several seeds, scored ARCH-COMP style.
+each searched by every method of ``twsbr_jax.analysis.worst`` over several seeds, scored ARCH-COMP style.
 
 Each instance is a ``tj.plan_sweep`` plan (its axes are the box) and requirement texts, at
 ``--T`` seconds (20 by default). Every (instance, method, seed) is one
@@ -51,7 +51,7 @@ def instances(T: float) -> dict:
     """name -> (plan, requirements, kind, why). ``kind``: ``easy``, ``corner`` or ``none``
     (the expected verdict, from the ``--probe`` sweeps and the Monte-Carlo study)."""
     import twsbr_jax as tj
-    from twsbr_jax.axes import Uniform, Values
+    from twsbr_jax.study.axes import Uniform, Values
 
     sim = tj.SimOptions(T=T)
     ts = min(5.0, T / 4)  # the settling time of the settle forms (5 s at the full T = 20 s)
@@ -118,7 +118,7 @@ def _share_gradient_program():
     (plan, box, starts, temperature, checkpoint, requirements): the program closes over nothing
     else, so the numbers are the library's; only its compile is shared between seeds, as the
     forward programs already are."""
-    from twsbr_jax import worst
+    from twsbr_jax.analysis import worst
 
     cache = {}
     original, init = worst.Evaluator.gradient_program, worst.Evaluator.__init__
@@ -147,7 +147,8 @@ def _eager_noise_keys():
     the same values."""
     import jax
 
-    from twsbr_jax import _uncertainty, hardware
+    from twsbr_jax.model import hardware
+    from twsbr_jax.study import uncertainty as _uncertainty
 
     original = hardware.noise_keys
 
@@ -183,7 +184,7 @@ def verify(plan, reqs, point: dict, T: float) -> dict:
     import hardware_reference as ref
 
     import twsbr_jax as tj
-    from twsbr_jax.worst import fixed_plan
+    from twsbr_jax.analysis.worst import fixed_plan
 
     row = tj.sweep(fixed_plan(plan, point, reqs))
     ctrl = plan.controller.name
@@ -259,7 +260,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from twsbr_jax.worst import Search, worst_case
+    from twsbr_jax.analysis.worst import Search, worst_case
 
     _share_gradient_program()
     _eager_noise_keys()

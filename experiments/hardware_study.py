@@ -36,13 +36,13 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 import twsbr_jax as tj
-from twsbr_jax import _provenance
-from twsbr_jax.axes import Grid
-from twsbr_jax.cases import DEFAULT_RUNS, PAPER_CASES, run_cases
-from twsbr_jax.gainsets import load_gains
-from twsbr_jax.maps import fall_probability_map
-from twsbr_jax.plots import case_figure
-from twsbr_jax.rollout import Scenario
+from twsbr_jax.control.gainsets import load_gains
+from twsbr_jax.io import provenance as _provenance
+from twsbr_jax.sim.rollout import Scenario
+from twsbr_jax.study.axes import Grid
+from twsbr_jax.study.cases import DEFAULT_RUNS, PAPER_CASES, run_cases
+from twsbr_jax.study.maps import fall_probability_map
+from twsbr_jax.viz.plots import case_figure
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TUNED = ROOT / "results" / "tune_smc" / "tuned_gains.json"

@@ -3,7 +3,7 @@
 ``experiments/hardware_study.py`` gives Monte-Carlo verdicts under one hardware envelope
 (``ENVELOPE``: tilt bias +0.5 deg, its sensor noise, 1 ms delay, 5 N m per wheel), e.g. the first
 body mass that falls. Here the envelope is a box, searched for its worst case
-(``twsbr_jax.worst``):
+(``twsbr_jax.analysis.worst``):
 
 * tilt bias of either sign: ``bias_theta`` in [-0.0087, +0.0087] rad;
 * each sensor-noise std in [0.5x, 2x] of the envelope's, independently (6 axes: tilt, tilt rate,
@@ -17,7 +17,7 @@ For each run of the study's ``RUNS``:
    with a ``worst_case`` search of the box at each mass (CEM, ``--budget`` simulations, stopping
    at the first violation of no-fall); beside it the same bisection at the study's own point
    (the envelope, bias +0.5 deg) and at its mirror (bias -0.5 deg), one simulation per mass;
-2. **the margin k\\* of the box at the nominal 3 kg** (``twsbr_jax.worst.margin``: every axis's
+2. **the margin k\\* of the box at the nominal 3 kg** (``twsbr_jax.analysis.worst.margin``: every axis's
    range about its centre scaled by k), and the per-axis margins (only that axis scaled, the
    others at their centres: bias 0, noise 1.25x, delay 1, torque 5 N m). The joint box at ``k``
    holds every one-axis box at ``k``, so ``k*`` is at most each per-axis margin:
@@ -63,7 +63,7 @@ def box_hardware(centre_except: str | None = None, *, every_axis: bool = True):
     """The envelope as a box (``every_axis``), or with only the column ``centre_except`` a
     range and the other axes at their centres (a per-axis margin's plan)."""
     import twsbr_jax as tj
-    from twsbr_jax.axes import Uniform, Values
+    from twsbr_jax.study.axes import Uniform, Values
 
     def ax(column, lo, hi, centre):
         if every_axis or column == centre_except:
@@ -116,7 +116,7 @@ def bisect_mass(falls, lo: float, hi: float, tol: float, steps: list):
 def replay(ctrl, gains, mass, point: dict, T: float) -> dict:
     """The one-row sweep of ``point`` (at ``mass``) at horizon ``T``."""
     import twsbr_jax as tj
-    from twsbr_jax.worst import fixed_plan
+    from twsbr_jax.analysis.worst import fixed_plan
 
     plan = plan_at(ctrl, gains, mass, box_hardware(), T)
     row = tj.sweep(fixed_plan(plan, point, ["no-fall"]))
@@ -127,7 +127,7 @@ def replay(ctrl, gains, mass, point: dict, T: float) -> dict:
 
 def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     import twsbr_jax as tj
-    from twsbr_jax.worst import Search, margin, worst_case
+    from twsbr_jax.analysis.worst import Search, margin, worst_case
 
     path = out / f"{label}.json"
     if path.exists() and not a.fresh:

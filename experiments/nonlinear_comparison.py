@@ -1,6 +1,6 @@
 """LQR options and the SMC on the nonlinear (Lagrangian) plant, with the paper's plant for contrast.
 
-Controllers (``twsbr_jax/design.py``): LQR with Table 2's ``K`` (``paper``), with ``K`` designed
+Controllers (``twsbr_jax/control/design.py``): LQR with Table 2's ``K`` (``paper``), with ``K`` designed
 once on the nominal 3 kg model of the plant in use (``nominal``), and with ``K(Mp)`` designed on
 each sampled plant (``scheduled``, one vmapped Riccati solve); the SMC with Table 2's gains. The
 SMC's internal model is always eq. 7's coefficients at the nominal mass (``rollout.py`` builds it
@@ -38,14 +38,14 @@ import numpy as np
 import pandas as pd
 
 import twsbr_jax as tj
-from twsbr_jax._sharding import simulate_sharded
-from twsbr_jax.cases import PAPER_CASES, run_cases
-from twsbr_jax.design import bryson_weights, nominal_gains, option_gains
-from twsbr_jax.gainsets import save_gains
-from twsbr_jax.linear import linear_stability
-from twsbr_jax.metrics import METRIC_NAMES
-from twsbr_jax.params import PlantParams
-from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.control.design import bryson_weights, nominal_gains, option_gains
+from twsbr_jax.control.gainsets import save_gains
+from twsbr_jax.control.linear import linear_stability
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.sim.sharding import simulate_sharded
+from twsbr_jax.study.cases import PAPER_CASES, run_cases
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 DTYPE = jnp.float64

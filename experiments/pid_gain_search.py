@@ -1,6 +1,6 @@
 """Random search for a stabilising PID gain set on the linearised loop (docs/model.md §6).
 
-The paper's PID gains do not stabilise the structure of ``twsbr_jax/controllers/pid.py`` at
+The paper's PID gains do not stabilise the structure of ``twsbr_jax/control/pid.py`` at
 3 kg (README, "Model choices"). This search finds a set that does, in a documented way:
 
 * candidates: 20,000 gain sets drawn with ``jax.random`` (seed 0), magnitudes log-uniform, with
@@ -25,9 +25,9 @@ import jax
 import jax.numpy as jnp
 
 import twsbr_jax as tj
-from twsbr_jax.controllers.pid import PIDGains
-from twsbr_jax.linear import linear_stability
-from twsbr_jax.params import PlantParams
+from twsbr_jax.control.linear import linear_stability
+from twsbr_jax.control.pid import PIDGains
+from twsbr_jax.model.params import PlantParams
 
 OUT = pathlib.Path(__file__).resolve().parents[1] / "twsbr_jax" / "data" / "pid_search.json"
 N = 20_000
@@ -50,7 +50,7 @@ def draw(key, spec):
 def main():
     k1, k2, k3 = jax.random.split(jax.random.PRNGKey(0), 3)
     # The tilt loop is searched as a PD (Ki_2 = 0): with an integral in both the speed and the tilt
-    # loop the equilibrium is a line (see twsbr_jax/linear.py), so neither integral is unique.
+    # loop the equilibrium is a line (see twsbr_jax/control/linear.py), so neither integral is unique.
     ki = draw(k2, KI).at[:, 1].set(0.0)
     gains = PIDGains(kp=draw(k1, KP), ki=ki, kd=draw(k3, KD), n_filter=jnp.full(N, 100.0))
 

@@ -30,8 +30,8 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 import twsbr_jax as tj
-from twsbr_jax.axes import Grid, LogUniform, Uniform
-from twsbr_jax.maps import draw_map, mc_summary
+from twsbr_jax.study.axes import Grid, LogUniform, Uniform
+from twsbr_jax.study.maps import draw_map, mc_summary
 
 RUNS = (("lqr", "paper"), ("smc", "paper"), ("pid", "search"))
 COLORS = {"lqr": "tab:blue", "smc": "tab:red", "pid": "tab:green"}

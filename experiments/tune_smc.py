@@ -1,7 +1,7 @@
 """Tune the SMC's sliding-surface slopes ``c`` and switching gains ``eta`` over Mp in [3, 50] kg.
 
 * training: 64 plants with Mp drawn uniformly from [3, 50] kg (seed 0), the full 150 s figure
-  eight at 1 kHz, the per-sample cost of ``twsbr_jax/_tuning/cost.py`` averaged over the batch, Adam
+  eight at 1 kHz, the per-sample cost of ``twsbr_jax/tuning/cost.py`` averaged over the batch, Adam
   (lr 0.1 in log-gain units, gradient norm clipped at 1) for 60 steps from Table 2's gains
   (``sigma = +1`` kept);
 * held-out evaluation (by :func:`twsbr_jax.tune`): 64 fresh uniform draws (seed 1) and the
@@ -38,11 +38,11 @@ import numpy as np
 import pandas as pd
 
 import twsbr_jax as tj
-from twsbr_jax._sharding import simulate_sharded
-from twsbr_jax.axes import Uniform
-from twsbr_jax.metrics import METRIC_NAMES
-from twsbr_jax.params import PlantParams
-from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.sim.sharding import simulate_sharded
+from twsbr_jax.study.axes import Uniform
 
 OUT = pathlib.Path(__file__).resolve().parents[1] / "results" / "tune_smc"
 
@@ -53,7 +53,7 @@ SEED = 0
 STEPS = 60
 LR = 0.1
 T_TUNE = 150.0  # [s] the full horizon
-GRAD = "forward"  # jacfwd: 6 tangents; see twsbr_jax/_tuning/loop.py for the reverse-mode option
+GRAD = "forward"  # jacfwd: 6 tangents; see twsbr_jax/tuning/loop.py for the reverse-mode option
 # evaluation
 T_EVAL = 150.0  # [s]
 GRID = np.linspace(1.0, 100.0, 100)  # Mp 1:100:100 [kg]
@@ -105,8 +105,8 @@ def grid_figure(df: pd.DataFrame, path) -> None:
 
 def memory_report() -> dict:
     """XLA's temporary-buffer size of one compiled gradient of the training batch, per mode."""
-    from twsbr_jax import _tuning as tu
-    from twsbr_jax._sharding import local_devices, pad_batch, shard_batch
+    from twsbr_jax import tuning as tu
+    from twsbr_jax.sim.sharding import local_devices, pad_batch, shard_batch
 
     dtype = jnp.float64
     par = tu.make_parametrisation("smc", tj.SMC.default_gains(), ("c", "eta"))
@@ -138,7 +138,7 @@ def memory_report() -> dict:
 
 def after_study() -> int:
     """The acceptance check on the gains of ``twsbr run experiments/tune_smc.toml``."""
-    from twsbr_jax.gainsets import load_gains
+    from twsbr_jax.control.gainsets import load_gains
 
     _, tuned = load_gains(str(OUT / "tuned_gains.json"), "smc")
     df = mass_grid({"paper": tj.SMC.default_gains(), "tuned": tuned})

@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from twsbr_jax.params import Coefficients, PlantParams, paper_coefficients
+from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
 
 
 def eq5_matrices(k: Coefficients | None = None, p: PlantParams | None = None):
@@ -46,7 +46,7 @@ _RUN = ("out", "progress", "fresh", "invocation")
 def text_plan(controller, **text):
     """A sweep's plan from the command line's texts (``--mp 2:6:3`` is ``mp="2:6:3"``), through
     the CLI's own translation: the tests of the engine's behaviour read as its command lines."""
-    from twsbr_jax._text import plan_from_text
+    from twsbr_jax.study.text import plan_from_text
 
     return plan_from_text(controller, **text)
 

@@ -175,7 +175,7 @@ def test_bad_input_is_one_line_and_exit_2(argv, needle, files, capsys):
 
 
 def test_real_process_exit_code(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "twsbr_jax", "sweep", "--controller", "lqr",
+    r = subprocess.run([sys.executable, "-m", "twsbr_jax.cli", "sweep", "--controller", "lqr",
                         "--mp", "-1", "--out", str(tmp_path / "o.csv")], capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 2

@@ -12,8 +12,9 @@ import sys
 import pytest
 from helpers import SWEEP_ARGS, run_twsbr, text_sweep
 
-from twsbr_jax import _provenance, _store
-from twsbr_jax._store import ChunkStore
+from twsbr_jax.io import provenance as _provenance
+from twsbr_jax.io import store as _store
+from twsbr_jax.io.store import ChunkStore
 
 KW = dict(controller="lqr", mp="2:20:10", disturbance="0:0.5:2", T=0.3, chunk=4)
 # noisy, saturated, lagged SMC Monte-Carlo: with the sample axis under shard_map, 1 of these 16
@@ -130,7 +131,7 @@ def test_dask_not_installed(tmp_path):
 
 
 def test_importing_the_package_imports_no_dask():
-    code = ("import sys, twsbr_jax, twsbr_jax.cli, twsbr_jax.dask_worker, twsbr_jax._distribute; "
+    code = ("import sys, twsbr_jax, twsbr_jax.cli, twsbr_jax.runtime.dask_worker, twsbr_jax.study.chunks; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and r.stdout.strip() == "[]", r.stdout + r.stderr
@@ -203,7 +204,7 @@ def test_multistart_tune_resumes_finished_seeds(tmp_path):
     import pandas as pd
 
     import twsbr_jax as tj
-    from twsbr_jax.axes import Uniform
+    from twsbr_jax.study.axes import Uniform
 
     plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 10.0))),
                           optimizer=tj.Adam(lr=0.05), steps=1, evaluation=tj.Evaluation(samples=2, T=0.3),

@@ -15,20 +15,20 @@ from pathlib import Path
 
 import pytest
 
-from twsbr_jax import _config
-from twsbr_jax._sweep import gain_axis_names
-from twsbr_jax._tuning.parametrisation import TUNABLE
-from twsbr_jax._validate import DTYPES
 from twsbr_jax.cli import build_parser, main
 from twsbr_jax.cli._common import progress
 from twsbr_jax.cli._logging import cli_logging
-from twsbr_jax.controllers import CONTROLLERS
-from twsbr_jax.design import LQR_OPTIONS
-from twsbr_jax.hardware import CHANNELS
-from twsbr_jax.metrics import METRIC_NAMES
-from twsbr_jax.params import PlantParams
-from twsbr_jax.plant import PLANTS
-from twsbr_jax.reference import PATHS
+from twsbr_jax.control import CONTROLLERS
+from twsbr_jax.control.design import LQR_OPTIONS
+from twsbr_jax.core.validate import DTYPES
+from twsbr_jax.model.hardware import CHANNELS
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.model.plant import PLANTS
+from twsbr_jax.model.reference import PATHS
+from twsbr_jax.runtime import config as _config
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.study.sweep import gain_axis_names
+from twsbr_jax.tuning.parametrisation import TUNABLE
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -121,7 +121,7 @@ lg = logging.getLogger("twsbr_jax")
 assert [type(h).__name__ for h in lg.handlers] == ["NullHandler"], lg.handlers
 assert lg.level == logging.NOTSET and lg.propagate
 assert logging.getLogger().handlers == []
-logging.getLogger("twsbr_jax._store").warning("must not be printed")
+logging.getLogger("twsbr_jax.io.store").warning("must not be printed")
 print("ok")
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -130,7 +130,7 @@ print("ok")
 
 
 def test_cli_handler_levels_and_quiet(capsys):
-    lg = logging.getLogger("twsbr_jax._store")
+    lg = logging.getLogger("twsbr_jax.io.store")
     before = (list(logging.getLogger("twsbr_jax").handlers), logging.getLogger("twsbr_jax").level)
     capsys.readouterr()
     with cli_logging(quiet=False):

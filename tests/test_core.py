@@ -10,13 +10,13 @@ import pytest
 from helpers import eq5_matrices
 
 import twsbr_jax as tj
-from twsbr_jax.integrators import rk4
-from twsbr_jax.kinematic import KinematicGains, kinematic_law, kinematic_law_and_rate
-from twsbr_jax.linear import closed_loop_matrix
-from twsbr_jax.params import PlantParams, paper_coefficients
-from twsbr_jax.plant import Inputs, RobotState, paper_dynamics
-from twsbr_jax.reference import Figure8, reference, reference_and_rate
-from twsbr_jax.rollout import Scenario, broadcast_tree, cast_tree, make_config, simulate_batch
+from twsbr_jax.control.linear import closed_loop_matrix
+from twsbr_jax.core.integrators import rk4
+from twsbr_jax.model.kinematic import KinematicGains, kinematic_law, kinematic_law_and_rate
+from twsbr_jax.model.params import PlantParams, paper_coefficients
+from twsbr_jax.model.plant import Inputs, RobotState, paper_dynamics
+from twsbr_jax.model.reference import Figure8, reference, reference_and_rate
+from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config, simulate_batch
 
 F64 = jnp.float64
 

@@ -1,4 +1,4 @@
-"""The fast forms of ``twsbr_jax._fast`` against the readable model functions they replace:
+"""The fast forms of ``twsbr_jax.fast`` against the readable model functions they replace:
 vectorisable sin/cos, the reference with them, gain splitting, the written-out RK4 and LQR
 product; and the XLA:CPU options that ``configure_cpu`` sets."""
 
@@ -9,11 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twsbr_jax import _config
-from twsbr_jax._fast import loop as fast
-from twsbr_jax._fast.rk4 import paper_rk4
-from twsbr_jax._fast.trig import sincos
-from twsbr_jax.reference import Figure8, reference_and_rate
+from twsbr_jax.core.trig import sincos
+from twsbr_jax.fast import loop as fast
+from twsbr_jax.fast.rk4 import paper_rk4
+from twsbr_jax.model.reference import Figure8, reference_and_rate
+from twsbr_jax.runtime import config as _config
 
 # max error of sincos in units of the dtype's eps (absolute, |sin|, |cos| <= 1): round-off
 _ABS_EPS = {np.float64: 1.0, np.float32: 1.5}
@@ -128,10 +128,10 @@ def test_configure_cpu_refuses_once_jax_has_started(monkeypatch):
 
 
 def test_lqr_fast_output_equals_readable_output():
-    from twsbr_jax.controllers import lqr
-    from twsbr_jax.controllers.base import Observation
-    from twsbr_jax.params import PlantParams, paper_coefficients
-    from twsbr_jax.plant import RobotState
+    from twsbr_jax.control import lqr
+    from twsbr_jax.control.base import Observation
+    from twsbr_jax.model.params import PlantParams, paper_coefficients
+    from twsbr_jax.model.plant import RobotState
 
     rng = np.random.default_rng(5)
     n = 256
@@ -149,9 +149,9 @@ def test_lqr_fast_output_equals_readable_output():
 
 
 def test_paper_rk4_equals_generic_rk4():
-    from twsbr_jax.integrators import rk4
-    from twsbr_jax.params import PlantParams
-    from twsbr_jax.plant import Inputs, RobotState, paper_dynamics
+    from twsbr_jax.core.integrators import rk4
+    from twsbr_jax.model.params import PlantParams
+    from twsbr_jax.model.plant import Inputs, RobotState, paper_dynamics
 
     rng = np.random.default_rng(2)
     n = 64

@@ -1,4 +1,4 @@
-"""python-control interop (twsbr_jax.interop): the project's LQR design against ``control.lqr``,
+"""python-control interop (twsbr_jax.analysis.interop): the project's LQR design against ``control.lqr``,
 the closed loop's poles against the project's own eigenvalues (linear.py), and the digital
 loop's stability against the sweep's ``stable_digital`` column. python-control is part of the
 ``test`` extra (pyproject.toml), so these run wherever the suite does."""
@@ -14,15 +14,15 @@ import pytest
 from helpers import text_sweep
 
 import twsbr_jax as tj
-from twsbr_jax import interop
-from twsbr_jax.controllers.lqr import PAPER_K, LQRGains
-from twsbr_jax.design import bryson_weights, lqr_design
-from twsbr_jax.gainsets import named_gains
-from twsbr_jax.linear import NEUTRAL_TOL, closed_loop_matrix, digital_loop_matrix, linear_stability
-from twsbr_jax.nonlinear import linearise
-from twsbr_jax.params import PlantParams, as_params
-from twsbr_jax.plant import get_plant
-from twsbr_jax.riccati import solve_care
+from twsbr_jax.analysis import interop
+from twsbr_jax.control.design import bryson_weights, lqr_design
+from twsbr_jax.control.gainsets import named_gains
+from twsbr_jax.control.linear import NEUTRAL_TOL, closed_loop_matrix, digital_loop_matrix, linear_stability
+from twsbr_jax.control.lqr import PAPER_K, LQRGains
+from twsbr_jax.control.riccati import solve_care
+from twsbr_jax.model.nonlinear import linearise
+from twsbr_jax.model.params import PlantParams, as_params
+from twsbr_jax.model.plant import get_plant
 
 # Two backward-stable CARE solvers (python-control's, through SciPy or Slycot, and riccati.py's
 # sign iteration) differ by cond * eps; tests/test_design.py measured 4e-13 relative to max |K|
@@ -60,7 +60,7 @@ def _match(a, b):
 
 
 def test_importing_the_package_does_not_import_control():
-    code = ("import sys, twsbr_jax, twsbr_jax.interop; "
+    code = ("import sys, twsbr_jax, twsbr_jax.analysis.interop; "
             "print('control' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr

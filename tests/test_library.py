@@ -19,8 +19,8 @@ import pytest
 from helpers import text_sweep
 
 import twsbr_jax as tj
-from twsbr_jax.controllers.lqr import PAPER_K
-from twsbr_jax.rollout import broadcast_tree
+from twsbr_jax.control.lqr import PAPER_K
+from twsbr_jax.sim.rollout import broadcast_tree
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -36,7 +36,7 @@ import twsbr_jax as tj                     # beside another JAX program, already
 for m in pkgutil.walk_packages(tj.__path__, "twsbr_jax."):   # every module of the package
     if not m.name.endswith("__main__"):
         importlib.import_module(m.name)
-from twsbr_jax.maps import draw_map
+from twsbr_jax.study.maps import draw_map
 import pandas as pd
 after = dict(x64=jax.config.jax_enable_x64, flags=os.environ.get("XLA_FLAGS"),
              backend=matplotlib.get_backend(), dtype=str((jnp.ones(3) * 2).dtype))
@@ -128,7 +128,7 @@ def test_user_controller_gain_axes_and_tuning(tmp_path):
     assert sorted(set(df["k_th"])) == [-400.0, -350.0, -300.0]
     with pytest.raises(ValueError, match="k_x"):
         text_sweep(FEEDBACK, gain_axes={"k_x": "1"}, T=1.0)
-    from twsbr_jax.axes import Grid
+    from twsbr_jax.study.axes import Grid
 
     plan = tj.plan_tuning(FEEDBACK, tj.Space(plant=tj.PlantParams(Mp=Grid(3.0, 10.0, 2))),
                           gains=tj.Tunable(fields=("k_th", "k_om")), optimizer=tj.Adam(lr=0.05), steps=3,

@@ -10,7 +10,7 @@ import pytest
 from matplotlib.contour import ContourSet
 
 from twsbr_jax.cli import main
-from twsbr_jax.maps import axis_column, colour_scale, draw_map, mc_summary, pick_axes, wilson_interval
+from twsbr_jax.study.maps import axis_column, colour_scale, draw_map, mc_summary, pick_axes, wilson_interval
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -218,7 +218,7 @@ def test_summary_command_against_pandas(tmp_path, capsys):
     assert "fall_probability_wilson95_lo" in printed and len(s) == 3
     import hashlib
 
-    from twsbr_jax import _provenance
+    from twsbr_jax.io import provenance as _provenance
 
     rec = _provenance.read(out)  # the sidecar: which tables, as they were
     assert rec["kind"] == "summary" and rec["invocation"]["argv"][1] == "summary"
@@ -298,7 +298,7 @@ def test_mc_summary_default_columns_reproduce_the_committed_file():
 @pytest.fixture(scope="module")
 def case_trajs():
     import twsbr_jax as tj
-    from twsbr_jax.cases import run_cases
+    from twsbr_jax.study.cases import run_cases
 
     return run_cases(runs=(("lqr", "paper"),), sim=tj.SimOptions(T=0.2), record_every=20)
 
@@ -308,7 +308,7 @@ def _spans(ax):
 
 
 def test_case_figure_marks_the_disturbance_window(case_trajs):
-    from twsbr_jax.plots import case_figure
+    from twsbr_jax.viz.plots import case_figure
 
     _, trajs = case_trajs
     fig = case_figure(1, trajs, 0.1, window=(10.0, 11.0), baseline=0)
@@ -325,8 +325,8 @@ def test_case_figure_marks_the_disturbance_window(case_trajs):
 
 def test_paper_passes_the_window_for_the_pulse_case_only(case_trajs, tmp_path, monkeypatch,
                                                          capsys):
-    import twsbr_jax.cases as cases
-    import twsbr_jax.plots as plots
+    import twsbr_jax.cli.paper as paper
+    import twsbr_jax.viz.plots as plots
 
     seen = {}
     real = plots.case_figure
@@ -335,8 +335,8 @@ def test_paper_passes_the_window_for_the_pulse_case_only(case_trajs, tmp_path, m
         seen[i] = kw
         return real(i, trajs, a, title, **kw)
 
-    monkeypatch.setattr(cases, "run_cases", lambda *a, **k: case_trajs)
-    monkeypatch.setattr(plots, "case_figure", record)
+    monkeypatch.setattr(paper, "run_cases", lambda *a, **k: case_trajs)  # the names `twsbr paper` calls
+    monkeypatch.setattr(paper, "case_figure", record)
     assert main(["paper", "--T", "0.2", "--out", str(tmp_path)]) == 0
     capsys.readouterr()
     assert seen[1] == {"window": (10.0, 11.0), "baseline": 0}  # case 2: 0.5 N m from 10 s

@@ -5,16 +5,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from twsbr_jax.integrators import rk4
-from twsbr_jax.nonlinear import (
+from twsbr_jax.core.integrators import rk4
+from twsbr_jax.model.nonlinear import (
     energy,
     inertias,
     linearise,
     nonlinear_dynamics,
     small_angle_coefficients,
 )
-from twsbr_jax.params import PlantParams, as_params, paper_coefficients
-from twsbr_jax.plant import Inputs, RobotState, paper_dynamics
+from twsbr_jax.model.params import PlantParams, as_params, paper_coefficients
+from twsbr_jax.model.plant import Inputs, RobotState, paper_dynamics
 
 # Autodiff and hand-derived formulas compute the same float64 expressions in another order.
 _RTOL_EXACT = 1e-12
@@ -249,7 +249,7 @@ def test_model_document_table_and_zeros():
     Table 2 LQR leaves on this plant's linearisation."""
     import pathlib
 
-    from twsbr_jax.controllers.lqr import PAPER_K
+    from twsbr_jax.control.lqr import PAPER_K
 
     text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
     table = text[text.index("### 10.1"):text.index("## 11.")]

@@ -19,8 +19,8 @@ import time
 import pytest
 from helpers import text_sweep
 
-from twsbr_jax import _store
-from twsbr_jax._store import WriteError, guard_writes, output_lock
+from twsbr_jax.io import store as _store
+from twsbr_jax.io.store import WriteError, guard_writes, output_lock
 
 KW = dict(controller="lqr", mp="2:4:10", T=0.5, chunk=2)  # 10 samples, 5 chunks
 N_CHUNKS = 5
@@ -324,7 +324,7 @@ def _twsbr(out, fault=None, **popen):
     env.pop("TWSBR_FAULT", None)
     if fault:
         env["TWSBR_FAULT"] = fault
-    return [sys.executable, "-m", "twsbr_jax", *_CLI_ARGS, "--out", str(out)], dict(env=env, text=True,
+    return [sys.executable, "-m", "twsbr_jax.cli", *_CLI_ARGS, "--out", str(out)], dict(env=env, text=True,
                                                                                    **popen)
 
 

@@ -12,9 +12,9 @@ import pytest
 from helpers import run_twsbr
 
 import twsbr_jax as tj
-from twsbr_jax import axes
-from twsbr_jax.axes import Grid, LogUniform, Normal, Uniform, Values
-from twsbr_jax.kinematic import KinematicGains
+from twsbr_jax.model.kinematic import KinematicGains
+from twsbr_jax.study import axes
+from twsbr_jax.study.axes import Grid, LogUniform, Normal, Uniform, Values
 
 
 @pytest.mark.parametrize("make, needle", [
@@ -127,7 +127,7 @@ import twsbr_jax as tj
 tj.configure_cpu()
 import jax
 jax.config.update("jax_enable_x64", True)
-from twsbr_jax.axes import Grid, Uniform, Values
+from twsbr_jax.study.axes import Grid, Uniform, Values
 space = tj.Space(
     plant=tj.PlantParams(Mp=Grid(2.0, 8.0, 3), d=Uniform(0.42, 0.48)),
     scenario=tj.Scenario(disturbance=Values(0.0, 0.4), theta0=Grid(-0.05, 0.05, 2)),
@@ -169,14 +169,14 @@ def test_finished_output_is_never_overwritten_by_accident(tmp_path):
 
 
 def test_public_signatures_are_narrow():
-    """No public function of the package (its top level and its public modules) takes more than
-    12 parameters."""
+    """No public function of the package (its top level and every module but the command line's)
+    takes more than 12 parameters."""
     import importlib
     import pkgutil
 
     wide = {}
-    modules = [tj] + [importlib.import_module(f"twsbr_jax.{m.name}") for m in pkgutil.iter_modules(tj.__path__)
-                      if not m.name.startswith("_") and m.name not in ("cli", "dask_worker")]
+    modules = [tj] + [importlib.import_module(m.name) for m in pkgutil.walk_packages(tj.__path__, "twsbr_jax.")
+                      if not m.name.startswith("twsbr_jax.cli") and not m.name.endswith("dask_worker")]
     for mod in modules:
         for name, obj in vars(mod).items():
             if name.startswith("_") or not inspect.isfunction(obj) or not obj.__module__.startswith("twsbr_jax"):
@@ -205,6 +205,6 @@ def test_robustness_map_is_a_library_function_the_cli_calls(tmp_path):
     with pytest.raises(ValueError, match="unknown metric 'fell'"):
         tj.robustness_map(plan, "fell")
     mem = tj.robustness_map(plan, "rms_tracking_error_m")  # in memory: nothing written
-    from twsbr_jax._store import to_csv_bytes
+    from twsbr_jax.io.store import to_csv_bytes
 
     assert mem.files == () and to_csv_bytes(mem.table) == to_csv_bytes(r.table)

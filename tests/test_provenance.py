@@ -1,5 +1,5 @@
-"""Provenance of result files, ``twsbr info`` and ``twsbr replay`` (twsbr_jax._provenance,
-twsbr_jax._replay)."""
+"""Provenance of result files, ``twsbr info`` and ``twsbr replay`` (twsbr_jax.io.provenance,
+twsbr_jax.study.replay)."""
 
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ import pytest
 from helpers import text_sweep
 
 import twsbr_jax
-from twsbr_jax import _provenance
-from twsbr_jax._replay import replay
-from twsbr_jax._store import ChunkStore
 from twsbr_jax.cli import main
-from twsbr_jax.controllers import smc
-from twsbr_jax.metrics import METRIC_NAMES
+from twsbr_jax.control import smc
+from twsbr_jax.io import provenance as _provenance
+from twsbr_jax.io.store import ChunkStore
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.study.replay import replay
 
 INVOCATION = {"argv": ["twsbr", "sweep", "--controller", "lqr"], "note": "test"}
 
@@ -274,7 +274,7 @@ def test_replay_bad_inputs(lqr_sweep, tmp_path, capsys):
 
 
 def test_replay_refuses_a_users_controller(tmp_path, capsys):
-    from twsbr_jax.controllers import Controller
+    from twsbr_jax.control import Controller
 
     mine = Controller("mine", *smc()[1:])  # the built-in law, but a user's own object
     out = tmp_path / "u.csv"
@@ -285,8 +285,8 @@ def test_replay_refuses_a_users_controller(tmp_path, capsys):
 
 
 def test_trajectory_to_pandas():
-    from twsbr_jax.controllers import CONTROLLERS
-    from twsbr_jax.rollout import simulate
+    from twsbr_jax.control import CONTROLLERS
+    from twsbr_jax.sim.rollout import simulate
 
     m, tr = simulate(CONTROLLERS["lqr"], T=0.5, record_every=100)
     df = tr.to_pandas()
@@ -323,9 +323,9 @@ def test_paper_outputs_carry_provenance(tmp_path):
     import jax.numpy as jnp
     from PIL import Image
 
-    from twsbr_jax._store import guard_writes
     from twsbr_jax.cli.paper import _run
-    from twsbr_jax.rollout import Scenario
+    from twsbr_jax.io.store import guard_writes
+    from twsbr_jax.sim.rollout import Scenario
 
     setting = dict(scenario=Scenario(), plant_params=twsbr_jax.PlantParams(),
                    model=twsbr_jax.PlantParams(), seed=0)

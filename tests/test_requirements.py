@@ -1,4 +1,4 @@
-"""Requirements with a robustness value (twsbr_jax.requirements, docs/model.md §13): the values
+"""Requirements with a robustness value (twsbr_jax.sim.requirements, docs/model.md §13): the values
 accumulated inside the scan against the same quantities computed from a recorded trajectory, the
 smooth values against the exact ones, their gradient against central differences, falls, and the
 sweep's columns."""
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tj
-from twsbr_jax import rollout as R
-from twsbr_jax.axes import Grid
-from twsbr_jax.params import PlantParams
-from twsbr_jax.reference import reference
-from twsbr_jax.requirements import parse_requirement, parse_requirements
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.model.reference import reference
+from twsbr_jax.sim import rollout as R
+from twsbr_jax.sim.requirements import parse_requirement, parse_requirements
+from twsbr_jax.study.axes import Grid
 
 T, DT = 3.0, 1e-3
 REQS = ("no-fall", "max_abs_theta_deg<=3", "always[1,2.5] abs_theta_deg<=1.5",

@@ -7,8 +7,8 @@ import pytest
 import scipy.linalg
 from helpers import eq5_matrices
 
-from twsbr_jax.params import PlantParams, paper_coefficients
-from twsbr_jax.riccati import lqr_gain, solve_care
+from twsbr_jax.control.riccati import lqr_gain, solve_care
+from twsbr_jax.model.params import PlantParams, paper_coefficients
 
 # The reference is scipy's Schur solution polished by two Newton-Kleinman steps: the Schur method
 # alone is not accurate enough to judge by (at Mp = 500 kg its own CARE residual is 5e-11 and it is

@@ -10,9 +10,9 @@ import pytest
 from helpers import text_sweep
 
 import twsbr_jax as tj
-from twsbr_jax import rollout as R
-from twsbr_jax._store import to_csv_bytes
-from twsbr_jax.params import PlantParams
+from twsbr_jax.io.store import to_csv_bytes
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim import rollout as R
 
 
 def _pool(ctrl, mp, **scen):

@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 from helpers import SWEEP_ARGS, run_twsbr, text_sweep
 
-from twsbr_jax.axes import parse_axis
-from twsbr_jax.maps import cvar, mc_summary
+from twsbr_jax.study.axes import parse_axis
+from twsbr_jax.study.maps import cvar, mc_summary
 
 
 def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
@@ -36,21 +36,21 @@ def test_design_product_and_monte_carlo():
 
 
 def test_gain_sweep_changes_results_without_recompiling():
-    from twsbr_jax import _sweep as sweep_mod
+    from twsbr_jax.study import batch as batch_mod
 
-    sweep_mod._PROGRAMS.clear()  # a cache: what other tests compiled must not count here
+    batch_mod._PROGRAMS.clear()  # a cache: what other tests compiled must not count here
     a = text_sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8)
-    keys = set(sweep_mod._PROGRAMS)
+    keys = set(batch_mod._PROGRAMS)
     b = text_sweep("lqr", mp="5", gain_axes={"k_scale": "0.5:1.5:3"}, T=1.0, chunk=8)
-    assert set(sweep_mod._PROGRAMS) == keys and len(keys) == 2  # simulation + eigenvalues
+    assert set(batch_mod._PROGRAMS) == keys and len(keys) == 2  # simulation + eigenvalues
     # each program was traced and compiled once for both grids and gain sets
-    assert all(sweep_mod._PROGRAMS[k]._cache_size() == 1 for k in keys)
+    assert all(batch_mod._PROGRAMS[k]._cache_size() == 1 for k in keys)
     assert a.rms_tracking_error_m.nunique() == 4 and b.rms_tracking_error_m.nunique() == 3
 
 
 def test_uncertainty_axes_change_results_without_recompiling():
     # every new axis is traced: other values of the same axes reuse the same two programs
-    from twsbr_jax import _sweep as sweep_mod
+    from twsbr_jax.study import batch as batch_mod
 
     def run(**values):
         return text_sweep("smc", mp="3", T=0.7, chunk=8, seed=3, **values)
@@ -64,11 +64,11 @@ def test_uncertainty_axes_change_results_without_recompiling():
                   sensor_bias={"theta": "-0.02"}, sensor_quantum={"s": "0.002"}, theta0="-0.05",
                   heading0="0", offset_x="0", offset_y="0.1")
     a = run(**first)
-    keys = set(sweep_mod._PROGRAMS)
+    keys = set(batch_mod._PROGRAMS)
     b = run(**second, samples=2)
-    assert set(sweep_mod._PROGRAMS) == keys
+    assert set(batch_mod._PROGRAMS) == keys
     new = [k for k in keys if k[2].hardware and k[2].n_steps == 700]
-    assert len(new) == 2 and all(sweep_mod._PROGRAMS[k]._cache_size() == 1 for k in new)
+    assert len(new) == 2 and all(batch_mod._PROGRAMS[k]._cache_size() == 1 for k in new)
     assert len(a) == 4 and len(b) == 2 * 2 * 4 and b["rms_tracking_error_m"].nunique() == len(b)
 
 

@@ -1,4 +1,4 @@
-"""Tests of twsbr_jax/_tuning and ``twsbr tune``: short horizons and few samples (fast)."""
+"""Tests of twsbr_jax/tuning and ``twsbr tune``: short horizons and few samples (fast)."""
 
 import json
 
@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tj
-from twsbr_jax import _tuning as tu
 from twsbr_jax import cli
-from twsbr_jax._tuning import loop as tu_loop
-from twsbr_jax._tuning import parametrisation as tu_par
-from twsbr_jax._tuning import plan as tu_plan
-from twsbr_jax.axes import Grid, Uniform
-from twsbr_jax.gainsets import load_gains, named_gains
-from twsbr_jax.params import PlantParams
-from twsbr_jax.rollout import cast_tree, make_config
+from twsbr_jax import tuning as tu
+from twsbr_jax.control.gainsets import load_gains, named_gains
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.rollout import cast_tree, make_config
+from twsbr_jax.study.axes import Grid, Uniform
+from twsbr_jax.tuning import loop as tu_loop
+from twsbr_jax.tuning import parametrisation as tu_par
+from twsbr_jax.tuning import plan as tu_plan
 
 # Central differences in the log-gains with step H: truncation O(H^2 f''') ~ 1e-10 and round-off
 # ~ eps |f| / H ~ 1e-11 relative, far below this; what is left is the rare kink of a max or of

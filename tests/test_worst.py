@@ -1,4 +1,4 @@
-"""Worst cases and margins (twsbr_jax.worst): a violation hidden in a corner of the box is found
+"""Worst cases and margins (twsbr_jax.analysis.worst): a violation hidden in a corner of the box is found
 and confirmed by the independent NumPy simulator, none is claimed where none exists, a margin
 over one axis equals the boundary the independent simulator gives by bisection, the margin in
 mass meets the eigenvalue boundary, and the command line's outputs replay."""
@@ -14,9 +14,10 @@ from hardware_reference import simulate_rows
 from helpers import run_twsbr
 
 import twsbr_jax as tj
-from twsbr_jax.axes import Grid, Uniform
-from twsbr_jax.params import PlantParams
-from twsbr_jax.worst import Search, box_of, margin, worst_case
+from twsbr_jax.analysis.worst import Search, box_of, margin, worst_case
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.rollout import cast_tree
+from twsbr_jax.study.axes import Grid, Uniform
 
 T = 2.0
 SIM = tj.SimOptions(T=T)
@@ -108,12 +109,12 @@ def test_margin_in_mass_meets_the_eigenvalue_boundary():
     falls at 19.8 s, 73 kg reaches 67 deg)."""
     import jax.numpy as jnp
 
-    from twsbr_jax.linear import linear_stability
+    from twsbr_jax.control.linear import linear_stability
 
     def max_real(mp):
-        p = tj.rollout.cast_tree(PlantParams(Mp=mp), jnp.float64)
-        m0 = tj.rollout.cast_tree(PlantParams(), jnp.float64)
-        g = tj.rollout.cast_tree(tj.LQR.default_gains(), jnp.float64)
+        p = cast_tree(PlantParams(Mp=mp), jnp.float64)
+        m0 = cast_tree(PlantParams(), jnp.float64)
+        g = cast_tree(tj.LQR.default_gains(), jnp.float64)
         return float(linear_stability(tj.LQR, g, p, m0, 1e-3, "paper").max_real)
 
     lo, hi = 60.0, 80.0
@@ -131,7 +132,7 @@ def test_margin_in_mass_meets_the_eigenvalue_boundary():
 
 
 def test_box_of_a_plan():
-    from twsbr_jax.axes import LogUniform, Normal, Values
+    from twsbr_jax.study.axes import LogUniform, Normal, Values
 
     plan = tj.plan_sweep("smc", tj.Space(plant=PlantParams(Mp=LogUniform(1.0, 10.0), R=Normal(0.1, 0.01)),
                                          hardware=tj.Hardware(delay_steps=Grid(0, 2, 3), torque_limit=5.0),

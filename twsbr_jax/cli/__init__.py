@@ -2,8 +2,8 @@
 ``info``, ``replay``, ``worst-case``, ``margin`` and ``run``.
 
 Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
-passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax._text``),
-whose one validation layer (``twsbr_jax._validate``) checks them before anything is compiled.
+passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax.study.text``),
+whose one validation layer (``twsbr_jax.core.validate``) checks them before anything is compiled.
 Study files (``twsbr run``, :mod:`twsbr_jax.cli.study`) live here too: the library imports
 nothing of this package.
 Errors on bad input are one line ``twsbr: error: ...`` and exit status 2, before anything is
@@ -20,9 +20,14 @@ import logging
 import re
 import sys
 
-from . import bench, info, paper, replay, summary, sweep, tune, worst
-from . import run as run_study
-from ._logging import cli_logging
+from twsbr_jax.cli import bench, info, paper, replay, summary, sweep, tune, worst
+from twsbr_jax.cli import run as run_study
+from twsbr_jax.cli._logging import cli_logging
+from twsbr_jax.cli.study import print_study
+from twsbr_jax.core.version import __version__
+from twsbr_jax.io.store import WriteError
+from twsbr_jax.runtime.config import configure_cpu
+from twsbr_jax.study.chunks import ClusterError
 
 QUIET_HELP = ("no progress bars and no notes (warnings, errors and the results stay); "
               "before or after the subcommand")
@@ -76,8 +81,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .. import __version__
-
     parser = _Parser(prog="twsbr", description="Two-wheeled self-balancing robot: batched "
                      "simulation, robustness maps and tuning of PID / LQR / SMC.")
     parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
@@ -85,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in (paper, sweep, summary, tune, bench, info, replay, worst):
         module.register(sub)
-    run_study.register(sub)
+    run_study.register(sub, build_parser)
     for name, p in sub.choices.items():  # every subcommand but run: its command line as a study
         if name != "run":
             p.add_argument("--print-study", action="store_true",
@@ -99,7 +102,6 @@ def build_parser() -> argparse.ArgumentParser:
 def _configure_process() -> None:
     import jax
 
-    from .._config import configure_cpu
 
     try:
         configure_cpu()
@@ -118,8 +120,6 @@ def main(argv=None) -> int:
     except SystemExit as e:  # a usage error (exit 2, one line), --help or --version (exit 0)
         return e.code if isinstance(e.code, int) else 2
     if getattr(args, "print_study", False):
-        from .study import print_study
-
         sys.stdout.write(print_study(parser, args))
         return 0
     # what the outputs' provenance records (a study file sets its own before this)
@@ -130,9 +130,6 @@ def main(argv=None) -> int:
 
 
 def _main(args) -> int:
-    from .._distribute import ClusterError
-    from .._store import WriteError
-
     try:
         status = args.func(args)
     except ValueError as e:  # bad input, or an output another twsbr process is writing

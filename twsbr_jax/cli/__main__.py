@@ -1,3 +1,3 @@
-from . import main
+from twsbr_jax.cli import main
 
 raise SystemExit(main())

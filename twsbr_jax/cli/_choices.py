@@ -2,11 +2,23 @@
 own tables so that the help cannot drift from what the library accepts.
 
 The choices are listed in help texts rather than as argparse ``choices=``: the library checks
-the values (``twsbr_jax._validate`` and the modules it calls) and its error messages are the
+the values (``twsbr_jax.core.validate`` and the modules it calls) and its error messages are the
 command line's (one line ``twsbr: error: ...``, exit status 2).
 """
 
 from __future__ import annotations
+
+from twsbr_jax.control import CONTROLLERS
+from twsbr_jax.control.design import LQR_OPTIONS
+from twsbr_jax.control.gainsets import BUILTIN
+from twsbr_jax.core.validate import DTYPES
+from twsbr_jax.model.hardware import CHANNELS
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.model.plant import PLANTS
+from twsbr_jax.model.reference import PATHS
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.study.sweep import gain_axis_names
+from twsbr_jax.tuning.parametrisation import DEFAULT_FIELDS, TUNABLE
 
 
 def _join(names, last: str = "or") -> str:
@@ -16,29 +28,20 @@ def _join(names, last: str = "or") -> str:
 
 def controllers(names=None) -> str:
     """``lqr, smc, smc-sign or pid`` (the built-in controllers, or those of ``names``)."""
-    from ..controllers import CONTROLLERS
-
     return _join(CONTROLLERS if names is None else names)
 
 
 def dtypes() -> str:
-    from .._validate import DTYPES
-
     return _join(DTYPES)
 
 
 def plants() -> str:
-    from ..plant import PLANTS
-
     return _join(PLANTS)
 
 
 def gain_sets(lqr_designs: bool = True) -> str:
     """The named gain sets by controller: ``paper`` for every one, the built-in files, and the
     LQR designs (``nominal``, ``scheduled``: sweeps and maps, not ``tune --init``)."""
-    from ..design import LQR_OPTIONS
-    from ..gainsets import BUILTIN
-
     by = {c: sorted(sets) for c, sets in BUILTIN.items()}
     if lqr_designs:
         by.setdefault("lqr", []).extend(o for o in LQR_OPTIONS if o != "paper")
@@ -48,9 +51,6 @@ def gain_sets(lqr_designs: bool = True) -> str:
 
 def gain_axes() -> str:
     """The sweepable gain names per controller, vector fields as ``c1..c3``."""
-    from .._sweep import gain_axis_names
-    from ..controllers import CONTROLLERS
-
     parts = []
     for name in CONTROLLERS:
         if name == "smc-sign":  # the same gains as smc
@@ -66,40 +66,28 @@ def gain_axes() -> str:
 
 
 def metrics() -> str:
-    from ..metrics import METRIC_NAMES
-
     return ", ".join(m for m in METRIC_NAMES if m != "fell")
 
 
 def references() -> str:
-    from ..reference import PATHS
-
     return _join(PATHS)
 
 
 def reference_params() -> str:
     """``figure8: A, B, Omega; circle: radius, Omega; line: speed, heading``."""
-    from ..reference import PATHS
-
     return "; ".join(f"{name} {', '.join(cls._fields)}" for name, cls in PATHS.items())
 
 
 def channels() -> str:
-    from ..hardware import CHANNELS
-
     return ", ".join(CHANNELS)
 
 
 def params() -> str:
-    from ..params import PlantParams
-
     return ", ".join(PlantParams._fields)
 
 
 def tunable_fields() -> str:
     """Fields ``twsbr tune --fields`` takes per controller, the defaults first."""
-    from .._tuning.parametrisation import DEFAULT_FIELDS, TUNABLE
-
     out = []
     for c, fields in TUNABLE.items():
         if c == "smc-sign":

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import sys
 
-from . import _choices as choices
+from twsbr_jax.cli import _choices as choices
+from twsbr_jax.cli._logging import quiet
 
 
 def progress() -> bool:
     """Progress bars on stderr, only when it is a terminal (not in logs or pipes) and without
     ``--quiet``."""
-    from ._logging import quiet
-
     return sys.stderr.isatty() and not quiet()
 
 

@@ -5,7 +5,11 @@ from __future__ import annotations
 import json
 import sys
 
-from ._common import add_simulation_args
+from twsbr_jax.cli._common import add_simulation_args
+from twsbr_jax.core import validate
+from twsbr_jax.model.plant import check_plant
+from twsbr_jax.sim.bench import bench_engine, format_table, load_baselines_module
+from twsbr_jax.sim.sharding import local_devices
 
 BENCH_T = "10"  # default horizon of the benchmark [s] (the throughput targets are at T = 10 s)
 
@@ -30,13 +34,9 @@ def register(sub) -> None:
 
 
 def run(args) -> None:
-    from .. import _validate as validate
-    from .._bench import bench_engine, format_table, load_baselines_module
-    from .._sharding import local_devices
-
     T, dt = validate.horizon(args.T, args.dt)
     dtype = validate.dtype(args.dtype)
-    plant = validate.plant(args.plant)
+    plant = check_plant(args.plant)
     samples = validate.count("samples", args.samples)
     repeat = validate.count("repeat", args.repeat)
     if args.controller not in ("lqr", "smc", "pid"):

@@ -1,8 +1,10 @@
-"""``twsbr info FILE``: the provenance of a result file (``twsbr_jax._provenance``)."""
+"""``twsbr info FILE``: the provenance of a result file (``twsbr_jax.io.provenance``)."""
 
 from __future__ import annotations
 
 import json
+
+from twsbr_jax.io.provenance import format_text, read, stale
 
 
 def register(sub) -> None:
@@ -15,7 +17,6 @@ def register(sub) -> None:
 def run(args) -> None:
     import sys
 
-    from .._provenance import format_text, read, stale
 
     rec = read(args.file)  # ValueError (one line, exit 2) when there is none
     if stale(args.file, rec):

@@ -5,8 +5,18 @@ from __future__ import annotations
 import argparse
 import sys
 
-from ._common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
-from ._common import progress as _progress
+from twsbr_jax.cli._common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
+from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.control.gainsets import controller_of_file, load_gains
+from twsbr_jax.core import validate
+from twsbr_jax.io import provenance as _provenance
+from twsbr_jax.io.store import guard_writes, output_lock
+from twsbr_jax.model.plant import check_plant
+from twsbr_jax.sim.rollout import Scenario
+from twsbr_jax.study import uncertainty
+from twsbr_jax.study.cases import DEFAULT_RUNS, PAPER_CASES, run_cases
+from twsbr_jax.study.plan import SimOptions
+from twsbr_jax.viz.plots import case_figure
 
 
 def register(sub) -> None:
@@ -22,15 +32,8 @@ def register(sub) -> None:
 
 
 def run(args, check_only: bool = False) -> None:
-    from .. import _uncertainty as uncertainty
-    from .. import _validate as validate
-    from .._store import guard_writes, output_lock
-    from ..cases import DEFAULT_RUNS
-    from ..gainsets import controller_of_file, load_gains
-    from ..rollout import Scenario
-
     T, dt = validate.horizon(args.T, args.dt)
-    dtype, plant = validate.dtype(args.dtype), validate.plant(args.plant)
+    dtype, plant = validate.dtype(args.dtype), check_plant(args.plant)
     seed = validate.integer("seed", args.seed, minimum=0)
     kw = uncertainty_kwargs(args, "3")
     if kw.pop("mp") != "3":
@@ -53,17 +56,10 @@ def run(args, check_only: bool = False) -> None:
 
 
 def _run(out, runs, extra, T, dt, dtype, plant, guard_writes, setting, invocation=None) -> None:
-    from .. import _provenance
-    from .. import _validate as validate
-    from ..cases import PAPER_CASES, run_cases
-    from ..plots import case_figure
-    from ..rollout import Scenario
-
     record_every = max(1, int(round(0.05 / dt)))
     print(f"twsbr paper: {len(PAPER_CASES)} cases x {len(runs)} runs, T={T:g} s, dt={dt:g} s, "
           f"{validate.dtype_name(dtype)}, plant={plant}", file=sys.stderr)
     used = {}
-    from ..plan import SimOptions
 
     df, trajs = run_cases(runs, sim=SimOptions(T=T, dt=dt, dtype=dtype, plant=plant), record_every=record_every,
                           extra_gains=extra, progress=_progress(), gains_used=used, **setting)

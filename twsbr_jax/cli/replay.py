@@ -1,9 +1,11 @@
 """``twsbr replay FILE --sample I``: recompute one sample of a sweep from its provenance, check
-its metrics against the file's row, write its trajectory and figure (``twsbr_jax._replay``)."""
+its metrics against the file's row, write its trajectory and figure (``twsbr_jax.study.replay``)."""
 
 from __future__ import annotations
 
 import sys
+
+from twsbr_jax.study.replay import replay
 
 
 def register(sub) -> None:
@@ -18,8 +20,6 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from .._replay import replay
-
     r = replay(args.file, args.sample, out=args.out, fmt=args.format, decimate=args.decimate,
                invocation=getattr(args, "invocation", None))
     fell = f"fell at {r.row['fell_at_s']:.6g} s" if bool(r.row["fell"]) else "did not fall"

@@ -6,22 +6,23 @@ the job and the key (``STUDY.toml:12: [sweep.lqr] mp: ...``), exit status 2.
 
 from __future__ import annotations
 
+import functools
 import sys
 
+from twsbr_jax.cli import study as _study
 
-def register(sub) -> None:
+
+def register(sub, build_parser) -> None:
+    """``build_parser``: the whole command line's parser, whose subcommands a study's jobs are."""
     p = sub.add_parser("run", help="run a study file: jobs [KIND.NAME] of paper, sweep, map, "
                                    "tune, ... in file order (README, Study files)")
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("--check", action="store_true",
                    help="only check every job (build and validate it), run none")
-    p.set_defaults(func=run)
+    p.set_defaults(func=functools.partial(run, build_parser=build_parser))
 
 
-def run(args) -> None:
-    from . import build_parser
-    from . import study as _study
-
+def run(args, build_parser) -> None:
     study = _study.Study(args.study, build_parser())
     jobs = study.build()
     study.check()

@@ -17,7 +17,7 @@ relative to the working directory (as on the command line), not to the study fil
 
 No command line is made of a study. A ``sweep`` or ``map`` job is built as the library's objects
 from its values (a :class:`~twsbr_jax.SweepPlan` and an :class:`~twsbr_jax.Execution`, by the
-converters of ``twsbr_jax._text`` that the flags use too) and runs through the subcommand's own
+converters of ``twsbr_jax.study.text`` that the flags use too) and runs through the subcommand's own
 code with them (``cli/sweep.py``: :func:`~twsbr_jax.cli.sweep.sweep_job`,
 :func:`~twsbr_jax.cli.sweep.map_job`). The other kinds, which have no typed objects yet, get the
 subcommand's ``argparse.Namespace`` made from their values (each action's ``dest`` and
@@ -46,6 +46,20 @@ import pathlib
 import re
 import tomllib
 from typing import Any, NamedTuple
+
+from twsbr_jax.cli import sweep as cli_sweep
+from twsbr_jax.cli._common import pairs
+from twsbr_jax.control import resolve_controller
+from twsbr_jax.core import validate
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.runtime.cluster import parse_scheduler
+from twsbr_jax.sim.sharding import local_devices
+from twsbr_jax.study import sweep as _sweep
+from twsbr_jax.study import uncertainty
+from twsbr_jax.study.axes import check_positive
+from twsbr_jax.study.plan import Execution, GainSet, SimOptions, SweepPlan
+from twsbr_jax.study.sweep import _gain_set, plan_sweep
+from twsbr_jax.study.text import CONVERTERS, GROUPS, assemble_space, gain_axis, model_value
 
 #: Flags that are not study keys: they act on the command line itself.
 _NOT_KEYS = {"help", "print-study", "version"}
@@ -98,8 +112,6 @@ class Job(NamedTuple):
     def call(self, check_only: bool = False):
         """Run the job (``check_only``: its checks only, nothing compiled or written)."""
         if self.typed:
-            from . import sweep as cli_sweep
-
             fn = cli_sweep.sweep_job if self.kind == "sweep" else cli_sweep.map_job
             return fn(self.plan, self.execution, invocation=self.invocation, check_only=check_only,
                       **self.options)
@@ -569,18 +581,7 @@ def _action_value(v: _Values, name: str, key: Key):
 
 def _sweep_objects(kind: str, v: _Values):
     """``(plan, execution, options)`` of a ``sweep`` or ``map`` job from its values: each key
-    converted on its own by the converters the flags use (``twsbr_jax._text``)."""
-    from .. import _uncertainty as uncertainty
-    from .. import _validate as validate
-    from .._dask import parse_scheduler
-    from .._sharding import local_devices
-    from .._sweep import _gain_set
-    from .._text import CONVERTERS, GROUPS, assemble_space, gain_axis, model_value
-    from ..controllers import resolve_controller
-    from ..params import PlantParams
-    from ..plan import Execution, SimOptions
-    from . import sweep as cli_sweep
-
+    converted on its own by the converters the flags use (``twsbr_jax.study.text``)."""
     ctrl = v.one("controller", resolve_controller)
     path = v.one("reference", CONVERTERS["reference"])
     columns: dict = {}  # result column of a random axis -> (key, entry, spec or None)
@@ -601,7 +602,7 @@ def _sweep_objects(kind: str, v: _Values):
     def spec_axis(keyword, name=None):
         def fn(t):
             value = t if name is None else {name: t}
-            (spec, ax), = uncertainty.parse_axes(reference=path, **{keyword: value})
+            (spec, ax), = uncertainty.parse_axes({keyword: value}, reference=path)
             return spec, ax
         return fn
 
@@ -674,8 +675,6 @@ def _sweep_objects(kind: str, v: _Values):
 
 
 def _out_check(kind: str):
-    from .. import _validate as validate
-
     check = validate.writable_file if kind == "sweep" else validate.writable_dir
     return lambda t: (check(t, create=False), t)[1]
 
@@ -683,12 +682,6 @@ def _out_check(kind: str):
 def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: dict):
     """The checked plan. A drawn value out of its axis's range is that axis's key's: the draws
     are made again here, column by column; any other error of the plan is the job's."""
-    from .. import _sweep
-    from .. import _uncertainty as uncertainty
-    from .._sweep import plan_sweep
-    from ..axes import check_positive
-    from ..plan import GainSet, SweepPlan
-
     try:
         return plan_sweep(ctrl, space, gains=gains, model=model, samples=samples, seed=seed, sim=sim)
     except ValueError as e:
@@ -762,8 +755,6 @@ def _toml_value(v) -> str:
 def print_study(parser: argparse.ArgumentParser, args) -> str:
     """The study file equivalent to a parsed command line ``args``: only the keys given or
     differing from their defaults."""
-    from ._common import pairs
-
     kind = args.command
     keys = job_keys(subparsers(parser)[kind])
     body = []

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import sys
 
+from twsbr_jax.core import validate
+from twsbr_jax.io import provenance as _provenance
+from twsbr_jax.io.store import guard_writes, output_lock
+from twsbr_jax.study.maps import SUMMARY_METRICS, mc_summary, read_sweep_tables
+
 
 def register(sub) -> None:
     p = sub.add_parser("summary", help="fall probability (Wilson 95 %% interval) and survivor "
@@ -29,10 +34,6 @@ def _names(flag: str, text: str) -> list[str]:
 
 
 def run(args) -> None:
-    from .. import _validate as validate
-    from .._store import guard_writes, output_lock
-    from ..maps import SUMMARY_METRICS, mc_summary, read_sweep_tables
-
     by = _names("--by", args.by)
     metrics = SUMMARY_METRICS if args.metrics is None else tuple(_names("--metrics", args.metrics))
     out = None
@@ -47,7 +48,6 @@ def run(args) -> None:
         import hashlib
         import pathlib
 
-        from .. import _provenance
 
         inputs = [{"file": str(f), "sha256": hashlib.sha256(pathlib.Path(f).read_bytes()).hexdigest()}
                   for f in args.files]  # the tables summarised (each with its own provenance)

@@ -4,9 +4,23 @@ from __future__ import annotations
 
 import sys
 
-from . import _choices as choices
-from ._common import add_scheduler_args, add_simulation_args, add_uncertainty_args, pairs, uncertainty_kwargs
-from ._common import progress as _progress
+from twsbr_jax.cli import _choices as choices
+from twsbr_jax.cli._common import (
+    add_scheduler_args,
+    add_simulation_args,
+    add_uncertainty_args,
+    pairs,
+    uncertainty_kwargs,
+)
+from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.core import validate
+from twsbr_jax.runtime.cluster import open_executor, parse_scheduler
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.sim.sharding import local_devices
+from twsbr_jax.study.maps import pick_axes, robustness_map
+from twsbr_jax.study.plan import Execution
+from twsbr_jax.study.sweep import plan_axes, sweep
+from twsbr_jax.study.text import plan_from_text
 
 
 def register(sub) -> None:
@@ -55,8 +69,6 @@ def _add_sweep_args(p) -> None:
 
 def sweep_plan(args):
     """The sweep's :class:`~twsbr_jax.SweepPlan` from its flags (every value checked)."""
-    from .._text import plan_from_text
-
     return plan_from_text(
         args.controller, disturbance=args.disturbance, gains=args.gains,
         gain_axes=pairs("--gain", args.gain), samples=args.samples, seed=args.seed, T=args.T,
@@ -68,10 +80,6 @@ def sweep_plan(args):
 def execution(args):
     """The sweep's :class:`~twsbr_jax.Execution` (its executor set once the cluster is open);
     the local devices are checked here when the sweep runs in this process."""
-    from .._dask import parse_scheduler
-    from .._sharding import local_devices
-    from ..plan import Execution
-
     ex = Execution(chunk=args.chunk, devices=args.devices)
     if parse_scheduler(args.scheduler, args.scheduler_file) is None:
         local_devices(ex.devices)
@@ -91,9 +99,6 @@ def sweep_job(plan, ex, *, out, fresh=False, scheduler=None, scheduler_file=None
     ``[sweep.NAME]`` both run it with the objects."""
     import dataclasses
 
-    from .. import _validate as validate
-    from .._dask import open_executor
-    from .._sweep import sweep
 
     validate.writable_file(out, create=False)
     if check_only:
@@ -106,8 +111,6 @@ def sweep_job(plan, ex, *, out, fresh=False, scheduler=None, scheduler_file=None
 
 
 def check_metric(metric: str) -> str:
-    from ..metrics import METRIC_NAMES
-
     if metric not in METRIC_NAMES or metric in ("fell",):
         raise ValueError(f"unknown metric {metric!r}; choose from "
                          f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
@@ -115,10 +118,7 @@ def check_metric(metric: str) -> str:
 
 
 def map_axes(plan, x=None, y=None) -> tuple:
-    """The map's ``(x, y)`` columns of ``plan`` (:func:`twsbr_jax.maps.pick_axes`)."""
-    from .._sweep import plan_axes
-    from ..maps import pick_axes
-
+    """The map's ``(x, y)`` columns of ``plan`` (:func:`twsbr_jax.study.maps.pick_axes`)."""
     axes = plan_axes(plan)
     return pick_axes(list(axes), [c for c, a in axes.items() if not a.fixed], x, y)
 
@@ -136,9 +136,6 @@ def map_job(plan, ex, *, out, metric="rms_tracking_error_m", x=None, y=None, fre
     """``twsbr map`` once its plan and execution are built (the flags' path and a study's)."""
     import dataclasses
 
-    from .. import _validate as validate
-    from .._dask import open_executor
-    from ..maps import robustness_map
 
     check_metric(metric)
     x, y = map_axes(plan, x, y)

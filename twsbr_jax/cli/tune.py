@@ -9,9 +9,17 @@ from __future__ import annotations
 
 import sys
 
-from . import _choices as choices
-from ._common import add_scheduler_args, add_simulation_args, add_uncertainty_args, uncertainty_kwargs
-from ._common import progress as _progress
+from twsbr_jax.cli import _choices as choices
+from twsbr_jax.cli._common import add_scheduler_args, add_simulation_args, add_uncertainty_args, uncertainty_kwargs
+from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.core import validate
+from twsbr_jax.runtime.cluster import open_executor
+from twsbr_jax.study.plan import SimOptions
+from twsbr_jax.study.text import model_from_text, space_from_text
+from twsbr_jax.tuning import tune, tune_multistart
+from twsbr_jax.tuning.cost import parse_objective
+from twsbr_jax.tuning.loop import plan_tuning
+from twsbr_jax.tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable
 
 
 def register(sub) -> None:
@@ -54,13 +62,6 @@ def register(sub) -> None:
 
 def tuning_plan(args):
     """The tuning's :class:`~twsbr_jax.TunePlan` from its flags (every value checked)."""
-    from .. import _validate as validate
-    from .._text import model_from_text, space_from_text
-    from .._tuning.cost import parse_objective
-    from .._tuning.loop import plan_tuning
-    from .._tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable
-    from ..plan import SimOptions
-
     kw = uncertainty_kwargs(args, "uniform:3:50")
     model = model_from_text(kw.pop("model"))
     space = space_from_text(disturbance=args.disturbance, **kw)
@@ -75,10 +76,6 @@ def tuning_plan(args):
 
 
 def run(args, check_only: bool = False) -> None:
-    from .. import _validate as validate
-    from .._dask import open_executor
-    from .._tuning import tune, tune_multistart
-
     plan = tuning_plan(args)
     seeds = validate.count("seeds", args.seeds)
     validate.writable_dir(args.out, create=False)

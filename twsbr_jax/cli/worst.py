@@ -1,17 +1,19 @@
 """``twsbr worst-case`` and ``twsbr margin``: the worst case of requirements over a sweep's box,
-and the largest scale of the box that still meets them (``twsbr_jax.worst``)."""
+and the largest scale of the box that still meets them (``twsbr_jax.analysis.worst``)."""
 
 from __future__ import annotations
 
 import json
 import sys
 
-from ._common import progress as _progress
+from twsbr_jax.analysis.worst import Search, box_of, margin, save, worst_case
+from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.cli.sweep import _add_sweep_args, sweep_plan
+from twsbr_jax.core import validate
+from twsbr_jax.sim.requirements import parse_requirements
 
 
 def register(sub) -> None:
-    from .sweep import _add_sweep_args
-
     p = sub.add_parser("worst-case", help="search the box of a sweep's axes for its worst case")
     _add_sweep_args(p)
     _add_search_args(p)
@@ -49,8 +51,6 @@ def _add_search_args(p, budget: str = "1500") -> None:
 
 
 def _search(args, **kw):
-    from ..worst import Search
-
     return Search(method=args.method, budget=args.budget, population=args.population,
                   temperature=args.temperature, lr=args.lr, realisations=args.realisations,
                   quantile=args.quantile, spread=args.spread, seed=args.search_seed, **kw)
@@ -58,11 +58,6 @@ def _search(args, **kw):
 
 def _checked(args):
     """The plan, requirements and search, every value checked before anything is compiled."""
-    from .. import _validate as validate
-    from ..requirements import parse_requirements
-    from ..worst import box_of
-    from .sweep import sweep_plan
-
     plan = sweep_plan(args)
     reqs = args.require or ["no-fall"]
     parse_requirements(reqs, plan.sim.T)
@@ -76,8 +71,6 @@ def _checked(args):
 def run_worst_case(args, check_only: bool = False) -> None:
     import dataclasses
 
-    from .. import _validate as validate
-    from ..worst import save, worst_case
 
     plan, reqs, search = _checked(args)
     if args.out is not None:
@@ -116,8 +109,6 @@ def run_worst_case(args, check_only: bool = False) -> None:
 def run_margin(args, check_only: bool = False) -> None:
     import pathlib
 
-    from .. import _validate as validate
-    from ..worst import margin
 
     plan, reqs, search = _checked(args)
     k_max, tol = validate.positive("k-max", args.k_max), validate.positive("tol", args.tol)

@@ -1,0 +1,36 @@
+"""The three controllers of the paper, each a :class:`Controller` of pure functions."""
+
+from twsbr_jax.control.base import Controller as Controller
+from twsbr_jax.control.base import Observation as Observation
+from twsbr_jax.control.lqr import LQR as LQR
+from twsbr_jax.control.lqr import LQRGains as LQRGains
+from twsbr_jax.control.pid import PID as PID
+from twsbr_jax.control.pid import PIDGains as PIDGains
+from twsbr_jax.control.pid import PIDState as PIDState
+from twsbr_jax.control.smc import SMC as SMC
+from twsbr_jax.control.smc import SMCGains as SMCGains
+from twsbr_jax.control.smc import smc as smc
+
+#: The built-in controllers by name (``smc-sign``: the SMC with ``sign`` switching).
+CONTROLLERS = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID}
+
+
+def get_controller(name: str) -> Controller:
+    """A built-in controller by name (:data:`CONTROLLERS`)."""
+    try:
+        return CONTROLLERS[name]
+    except (KeyError, TypeError):
+        raise ValueError(f"unknown controller {name!r}; choose from {', '.join(CONTROLLERS)}") from None
+
+
+def builtin_name(controller: Controller) -> str | None:
+    """The name under which ``controller`` is built in, or None for a user's own (whatever its
+    ``name``: a user's controller called ``pid`` is not the built-in PID)."""
+    return next((k for k, v in CONTROLLERS.items() if v is controller), None)
+
+
+def resolve_controller(controller: str | Controller) -> Controller:
+    """A :class:`Controller` given itself or a built-in name."""
+    if isinstance(controller, Controller):
+        return controller
+    return get_controller(controller)

@@ -1,0 +1,76 @@
+"""What every controller is: pure functions over explicit pytrees (as optax's
+``GradientTransformation`` is a pair of them).
+
+A controller sees an :class:`Observation` (the measured state, the integrated references and the
+kinematic controller's outputs with their exact rates, docs/model.md §5) and its own internal
+model of the plant (nominal parameters). Its internal state evolves in continuous time by
+``rates``; the digital loop advances it by one forward-Euler step per period, so the same
+functions give both the 1 kHz controller and the continuous closed loop that is linearised for
+eigenvalues (``linear.py``).
+
+A user's controller is a :class:`Controller` too: its gains are any pytree of arrays (a
+NamedTuple, as for the built-in ones), and sweeps, maps, linear stability and tuning take it as
+they take the built-in ones.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple, Protocol
+
+from twsbr_jax.model.params import Coefficients
+from twsbr_jax.model.plant import RobotState, Scalar
+
+#: A controller's gains: a pytree of arrays (per robot; a batch adds a leading axis to every leaf).
+Gains = Any
+#: A controller's internal state: a pytree of arrays (``()`` for a static controller).
+ControllerState = Any
+
+
+class Observation(NamedTuple):
+    state: RobotState  # measured robot state (full state feedback)
+    s_d: Scalar  # integrated reference distance [m]
+    phi_d: Scalar  # integrated reference heading [rad]
+    v_d: Scalar  # kinematic controller's forward speed [m/s]
+    w_d: Scalar  # kinematic controller's yaw rate [rad/s]
+    v_d_dot: Scalar  # its exact time derivative [m/s^2]
+    w_d_dot: Scalar  # [rad/s^2]
+    model: Coefficients  # the controller's model of the plant (nominal Mp unless told otherwise)
+
+
+class InitFn(Protocol):
+    def __call__(self, gains: Gains, obs: Observation) -> ControllerState:
+        """The internal state at the start, from the first observation."""
+
+
+class OutputFn(Protocol):
+    def __call__(self, gains: Gains, cstate: ControllerState,
+                 obs: Observation) -> tuple[Scalar, Scalar]:
+        """``(C_theta, C_phi)`` [N m]: sum and difference of the wheel torques."""
+
+
+class RatesFn(Protocol):
+    def __call__(self, gains: Gains, cstate: ControllerState,
+                 obs: Observation) -> ControllerState:
+        """Time derivative of the internal state (same pytree structure as ``cstate``)."""
+
+
+class Controller(NamedTuple):
+    """Static description of a controller; the gains are a traced pytree passed to each call.
+
+    Used as a static argument of ``jit``: build it once (module level) and reuse it, since a new
+    ``Controller`` object compiles a new program.
+    """
+
+    name: str  # the ``controller`` column of result tables
+    init: InitFn
+    output: OutputFn
+    rates: RatesFn
+    default_gains: Callable[[], Gains]  # the gains when none are given (Table 2 for the paper's)
+
+
+def no_state(gains: Gains, obs: Observation) -> ControllerState:
+    return ()
+
+
+def no_rates(gains: Gains, cstate: ControllerState, obs: Observation) -> ControllerState:
+    return ()

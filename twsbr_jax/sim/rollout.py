@@ -1,0 +1,598 @@
+"""The digital closed loop (docs/model.md §5): one ``lax.scan`` per sample, vmapped over samples.
+
+At ``t_k = k dt``: (1) reference and kinematic controller (eq. 9) on the state at ``t_k``;
+(2) controller -> ``C_theta, C_phi``; (3) one RK4 step of the plant with the inputs and the
+disturbance (sampled at ``t_k``) held; (4) ``s_d += v_d dt``, ``phi_d += w_d dt``; the
+controller's internal state advances by forward Euler.
+
+A sample whose ``|theta|`` exceeds ``theta_fall`` or whose state goes non-finite (or beyond
+``divergence_bound``) is flagged and frozen: its carry stops changing, the others run on. The
+frozen carry always holds finite values (the bad step is discarded), so it cannot poison
+gradients or the rest of the batch.
+
+The pieces: :func:`step` advances one period, :func:`advance` runs ``n`` of them (one scan, or
+rematerialised blocks for reverse-mode gradients), :func:`rollout` records a decimated trajectory
+when asked and returns the metrics. :func:`run_slots` is the forward engine of sweeps: a pool of
+samples on a fixed number of lanes, a fallen sample's lane refilled with the next one, the loop
+ended once no sample is left (metrics equal to :func:`rollout`'s to round-off). The step runs
+the fast forms of ``twsbr_jax.fast`` (the paper plant's RK4 written out, the vectorisable
+sin/cos, the gains split into scalars), each equal to the readable model to round-off.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from twsbr_jax.control.base import Controller, Gains, Observation
+from twsbr_jax.core import validate
+from twsbr_jax.core.integrators import rk4
+from twsbr_jax.fast.loop import reference_and_rate as _fast_reference_and_rate
+from twsbr_jax.fast.loop import split_leaves
+from twsbr_jax.fast.rk4 import paper_rk4
+from twsbr_jax.model.hardware import (
+    CHANNEL_UNITS,
+    Hardware,
+    MotorState,
+    actuate,
+    delayed,
+    measure,
+    motor_state,
+    program_settings,
+    remember,
+)
+from twsbr_jax.model.kinematic import KinematicGains, kinematic_law_and_rate, tracking_error
+from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
+from twsbr_jax.model.plant import Inputs, RobotState, check_plant, get_plant, wheel_torques
+from twsbr_jax.model.reference import Figure8, reference, reference_and_rate, start_heading
+from twsbr_jax.sim.metrics import MetricAcc, Metrics, finalize, init_acc, update_acc
+from twsbr_jax.sim.requirements import Signals, finalize_req, init_req, update_req
+
+
+class Scenario(NamedTuple):
+    """Traced scenario values (docs/model.md §3, §7, §8); batchable like any pytree."""
+
+    trajectory: Any = Figure8()  # a path of reference.py: Figure8, Circle, Line or Waypoints
+    kinematic: KinematicGains = KinematicGains()
+    disturbance: float = 0.0  # pulse amplitude u_d [N m]
+    disturbance_start: float = 10.0  # [s]
+    disturbance_duration: float = 1.0  # [s]
+    theta_fall: float = math.pi / 2  # fall threshold on |theta| [rad]
+    divergence_bound: float = 1e6  # any state or torque beyond this counts as non-finite
+    theta0: float = 0.0  # initial tilt [rad] (docs/model.md §12.1)
+    heading0: float = 0.0  # initial heading error [rad]
+    offset_x: float = 0.0  # initial offset of the tracked point from the reference [m]
+    offset_y: float = 0.0  # [m]
+    hardware: Hardware = Hardware()  # sensors, delay, actuators: used when SimConfig.hardware
+
+
+class SimConfig(NamedTuple):
+    """Static choices: changing one compiles a new program."""
+
+    dt: float = 1e-3  # control period and RK4 step [s]
+    n_steps: int = 150_000  # round(T / dt)
+    record_every: int = 0  # record the state every this many steps (0: no trajectory)
+    plant: str = "paper"  # "paper" or "nonlinear" (plant.PLANTS)
+    unroll: int = 1  # lax.scan unroll factor (a performance knob, not a semantic one)
+    checkpoint_every: int = 0  # >0: rematerialise blocks of this many steps in reverse mode,
+    # so a gradient through n steps stores n / checkpoint_every carries instead of n
+    hardware: bool = False  # run the sensor, delay and actuator model (docs/model.md §12)
+    max_delay: int = 0  # the largest command delay the program holds [periods]
+    noisy: tuple = ()  # the measured channels with sensor noise (the others have none)
+    quantised: tuple = ()  # the measured channels with a quantum
+    motor_dynamics: bool = True  # run the motors' slew limit and lag (False: none is set)
+    biased: tuple = ("theta", "theta_dot", "v", "s", "phi", "phi_dot", "X", "Y")  # channels
+    # with a sensor bias (the others' are zero; by default all may have one)
+    requirements: tuple = ()  # requirements.Requirement: their robustness joins the metrics
+    temperature: float = 0.0  # >0: also the smooth robustness (soft minima at this temperature)
+
+
+def program_record(config: SimConfig) -> dict:
+    """``config`` as provenance records it (the requirement fields only where set, so outputs
+    without requirements record what they did before these fields existed)."""
+    d = config._asdict()
+    if not config.requirements:
+        d.pop("requirements")
+        d.pop("temperature")
+    else:
+        d["requirements"] = [r.text for r in config.requirements]
+    return d
+
+
+def make_config(T: float = 150.0, dt: float = 1e-3, **kw) -> SimConfig:
+    """A :class:`SimConfig` for horizon ``T`` [s] at period ``dt`` [s]."""
+    return SimConfig(dt=float(dt), n_steps=int(round(T / dt)), **kw)
+
+
+class Trajectory(NamedTuple):
+    """Decimated record, one entry per ``record_every`` steps, the start included. Leaves are
+    one sample's series ``(n_records,)`` or a batch's ``(n_samples, n_records)``."""
+
+    t: jax.Array  # [s]
+    state: RobotState  # the true state (SI units)
+    x_d: jax.Array  # reference point [m]
+    y_d: jax.Array
+    c_theta: jax.Array  # the torque commanded for the step that ended at t (0 at the start) [N m]
+    c_phi: jax.Array
+    alive: jax.Array
+    s_d: Any = ()  # the controllers' references of s [m] and phi [rad] at t
+    phi_d: Any = ()
+    measured: Any = ()  # with the hardware model: the measurement the controllers see at t
+    tau_l: Any = ()  # with the hardware model: the motor torques after delay, slew limit and lag,
+    tau_r: Any = ()  # before the per-wheel limit and the disturbance [N m]
+
+    def to_pandas(self):
+        """The record as a ``pandas.DataFrame``, one row per record (a batch: a ``sample``
+        column first), columns named with their SI unit: ``t_s``, the state (``X_m``, ...,
+        ``theta_rad``, ...), ``x_d_m, y_d_m, s_d_m, phi_d_rad``, ``c_theta_Nm, c_phi_Nm``,
+        ``alive``, and with the hardware model ``measured_*`` and ``tau_l_Nm, tau_r_Nm``."""
+        import numpy as np
+        import pandas as pd
+
+
+        cols = {"t_s": self.t}
+        cols.update({f"{k}_{CHANNEL_UNITS[k]}": v for k, v in self.state._asdict().items()})
+        cols.update(x_d_m=self.x_d, y_d_m=self.y_d, s_d_m=self.s_d, phi_d_rad=self.phi_d,
+                    c_theta_Nm=self.c_theta, c_phi_Nm=self.c_phi, alive=self.alive)
+        if isinstance(self.measured, RobotState):
+            cols.update({f"measured_{k}_{CHANNEL_UNITS[k]}": v
+                         for k, v in self.measured._asdict().items()})
+        cols.update(tau_l_Nm=self.tau_l, tau_r_Nm=self.tau_r)
+        cols = {k: np.asarray(v) for k, v in cols.items() if not (isinstance(v, tuple) and v == ())}
+        t = cols["t_s"]
+        if t.ndim == 1:
+            return pd.DataFrame(cols)
+        n, m = t.shape
+        out = {"sample": np.repeat(np.arange(n), m)}
+        out.update({k: v.reshape(-1) for k, v in cols.items()})
+        return pd.DataFrame(out)
+
+
+class LoopCarry(NamedTuple):
+    k: jax.Array  # step index
+    state: RobotState
+    cstate: Any  # controller's internal state
+    s_d: jax.Array  # [m]
+    phi_d: jax.Array  # [rad]
+    acc: MetricAcc
+    alive: jax.Array  # bool
+    fell_at: jax.Array  # [s], NaN until a fall
+    c_theta: jax.Array  # last applied inputs [N m]
+    c_phi: jax.Array
+    motor: Any  # MotorState with the hardware model, else ()
+    req: Any = ()  # requirements.ReqAcc with requirements, else ()
+
+
+class Loop(NamedTuple):
+    """What every step of one sample's loop reads (closed over by the scan, not carried)."""
+
+    controller: Controller
+    gain_parts: Any  # the gains split into scalars (``_fast.loop.split_leaves``) ...
+    join_gains: Callable[[Any], Gains]  # ... and rebuilt by this inside the step
+    params: PlantParams  # the true plant
+    model: Coefficients  # the controller's model of the plant
+    scenario: Scenario
+    plant_step: Callable[[RobotState, Inputs, PlantParams], RobotState]  # one RK4 period
+    dt: float
+    k_start: jax.Array  # first step of the disturbance pulse
+    k_stop: jax.Array  # first step after it
+    dtype: Any
+    hardware: bool  # SimConfig.hardware
+    max_delay: int
+    noisy: tuple  # SimConfig.noisy
+    quantised: tuple  # SimConfig.quantised
+    motor_dynamics: bool  # SimConfig.motor_dynamics
+    biased: tuple  # SimConfig.biased
+    requirements: tuple = ()  # SimConfig.requirements
+    temperature: float = 0.0
+
+
+def _where(cond, a, b):
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(cond, x, y), a, b)
+
+
+def _all_bounded(tree, bound):
+    """True when every leaf is finite and within ``bound`` in magnitude (a yaw loop that diverges
+    exponentially is as lost as a NaN, and its squares would overflow the metric sums)."""
+    ok = jnp.asarray(True)
+    for x in jax.tree_util.tree_leaves(tree):
+        ok = ok & jnp.all(jnp.abs(x) <= bound)  # False for NaN too
+    return ok
+
+
+def initial_state(scenario: Scenario, dtype) -> RobotState:
+    """docs/model.md §3: at rest, upright, heading along the reference, tracked point on it;
+    with the initial tilt, heading error and offset of §12.1 (all zero by default)."""
+    phi0 = start_heading(scenario.trajectory) + scenario.heading0
+    r0 = reference(scenario.trajectory, 0.0)
+    a = scenario.kinematic.a
+    z = jnp.zeros((), dtype)
+    return RobotState(
+        X=jnp.asarray((r0.x + scenario.offset_x) - a * jnp.cos(phi0), dtype),
+        Y=jnp.asarray((r0.y + scenario.offset_y) - a * jnp.sin(phi0), dtype),
+        s=z, v=z, theta=jnp.asarray(z + scenario.theta0, dtype), theta_dot=z,
+        phi=jnp.asarray(phi0, dtype),
+        phi_dot=z,
+    )
+
+
+def _reference_and_rate(traj, t):
+    # the figure-eight by its fast form (the hot path of every paper result), others as written
+    return (_fast_reference_and_rate if isinstance(traj, Figure8) else reference_and_rate)(traj, t)
+
+
+def _observe(scenario, model_k, t, state, s_d, phi_d):
+    r, r_rate = _reference_and_rate(scenario.trajectory, t)
+    (v_d, w_d), (v_d_dot, w_d_dot) = kinematic_law_and_rate(
+        scenario.kinematic, r, r_rate, state.X, state.Y, state.phi, state.v, state.phi_dot
+    )
+    obs = Observation(state, s_d, phi_d, v_d, w_d, v_d_dot, w_d_dot, model_k)
+    return obs, r
+
+
+def plant_stepper(plant: str, dt: float):
+    """One RK4 period of ``plant`` with the inputs held (the paper plant's written out)."""
+    return paper_rk4(dt) if plant == "paper" else rk4(get_plant(plant), dt)
+
+
+def make_loop(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+              model: PlantParams, scenario: Scenario) -> Loop:
+    dtype = jnp.result_type(params.Mp)
+    dt = config.dt
+    gain_parts, join_gains = split_leaves(gains)
+    k_start = jnp.round(scenario.disturbance_start / dt)
+    return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), scenario,
+                plant_stepper(config.plant, dt), dt, k_start,
+                k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
+                config.max_delay, config.noisy, config.quantised, config.motor_dynamics,
+                config.biased, config.requirements, config.temperature)
+
+
+def initial_carry(loop: Loop) -> LoopCarry:
+    """At rest at ``t = 0``, the controller's state from the first observation."""
+    dtype = loop.dtype
+    state0 = initial_state(loop.scenario, dtype)
+    z = jnp.zeros((), dtype)
+    k0 = jnp.zeros((), jnp.int32)
+    # the reference's start heading: equal to state0.phi unless there is a heading error
+    phi_d0 = jnp.asarray(start_heading(loop.scenario.trajectory), dtype)
+    seen = (measure(state0, loop.scenario.hardware, k0, loop.noisy, loop.quantised, loop.biased)
+            if loop.hardware else state0)
+    obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0)
+    return LoopCarry(
+        k=k0, state=state0,
+        cstate=loop.controller.init(loop.join_gains(loop.gain_parts), obs0),
+        s_d=z, phi_d=phi_d0, acc=init_acc(dtype), alive=jnp.asarray(True),
+        fell_at=jnp.full((), jnp.nan, dtype), c_theta=z, c_phi=z,
+        motor=motor_state(loop.max_delay, dtype) if loop.hardware else (),
+        req=init_req(loop.requirements, loop.temperature, dtype) if loop.requirements else (),
+    )
+
+
+def step(loop: Loop, c: LoopCarry) -> LoopCarry:
+    """One control period (module docstring); a fallen or diverged sample stays frozen."""
+    if loop.hardware:
+        return _hardware_step(loop, c)
+    dtype, dt, scenario = loop.dtype, loop.dt, loop.scenario
+    gains = loop.join_gains(loop.gain_parts)
+    t = c.k.astype(dtype) * dt
+    obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d)
+    e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
+    ct, cp = loop.controller.output(gains, c.cstate, obs)
+    u_d = _pulse(loop, c.k)
+    inputs = Inputs(ct, cp, u_d)
+    new_state = loop.plant_step(c.state, inputs, loop.params)
+    rates = loop.controller.rates(gains, c.cstate, obs)
+    new_cstate = jax.tree_util.tree_map(lambda x, xd: x + dt * xd, c.cstate, rates)
+    ok = _all_bounded((new_state, new_cstate, ct, cp), scenario.divergence_bound)
+    c_l, c_r = wheel_torques(inputs)
+    acc = update_acc(c.acc, c.alive, c.k == 0, e, new_state.theta, ct, c_l, c_r)
+    req = _update_req(loop, c, ok, new_state, e, c_l, c_r, ct)
+    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, (), dt, dtype, scenario, req)
+
+
+def _update_req(loop: Loop, c: LoopCarry, ok, new_state, e, c_l, c_r, ct):
+    if not loop.requirements:
+        return ()
+    return update_req(c.req, loop.requirements, loop.temperature, c.alive, ok, c.k, loop.dt,
+                      loop.scenario.theta_fall, Signals(new_state.theta, new_state.v, e, c_l, c_r, ct))
+
+
+def _pulse(loop: Loop, k):
+    """The disturbance ``u_d`` at period ``k``: the pulse amplitude inside its window, else 0."""
+    kf = k.astype(loop.dtype)
+    pulse = (kf >= loop.k_start) & (kf < loop.k_stop)
+    return jnp.where(pulse, loop.scenario.disturbance, 0.0).astype(loop.dtype)
+
+
+def _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario, req=()):
+    """The next carry: everything moves if the sample is alive and the step stayed bounded."""
+    fall = c.alive & ((~ok) | (jnp.abs(new_state.theta) > scenario.theta_fall))
+    move = c.alive & ok
+    return LoopCarry(
+        k=c.k + 1,
+        state=_where(move, new_state, c.state),
+        cstate=_where(move, new_cstate, c.cstate),
+        s_d=jnp.where(move, c.s_d + obs.v_d * dt, c.s_d),
+        phi_d=jnp.where(move, c.phi_d + obs.w_d * dt, c.phi_d),
+        acc=acc,
+        alive=c.alive & ~fall,
+        fell_at=jnp.where(fall, (c.k + 1).astype(dtype) * dt, c.fell_at),
+        c_theta=jnp.where(move, ct, c.c_theta),
+        c_phi=jnp.where(move, cp, c.c_phi),
+        motor=_where(move, motor, c.motor),
+        req=req,
+    )
+
+
+def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
+    """One period with sensors, delay and actuators (docs/model.md §12.2-12.4): the controllers
+    see the measurement, the plant the delayed, limited wheel torques; metrics the truth."""
+    dtype, dt, scenario, hw = loop.dtype, loop.dt, loop.scenario, loop.scenario.hardware
+    gains = loop.join_gains(loop.gain_parts)
+    t = c.k.astype(dtype) * dt
+    seen = measure(c.state, hw, c.k, loop.noisy, loop.quantised, loop.biased)
+    obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d)
+    e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
+    ct, cp = loop.controller.output(gains, c.cstate, obs)
+    u_d = _pulse(loop, c.k)
+    at, ap = delayed(hw, c.motor, ct, cp)
+    tau_l, tau_r, c_l, c_r, saturated = actuate(hw, c.motor, at, ap, u_d, dt, loop.motor_dynamics)
+    inputs = Inputs(c_l + c_r, c_l - c_r, jnp.zeros((), dtype))
+    new_state = loop.plant_step(c.state, inputs, loop.params)
+    rates = loop.controller.rates(gains, c.cstate, obs)
+    new_cstate = jax.tree_util.tree_map(lambda x, xd: x + dt * xd, c.cstate, rates)
+    motor = MotorState(tau_l, tau_r, remember(c.motor, ct, cp))
+    ok = _all_bounded((new_state, new_cstate, ct, cp, tau_l, tau_r), scenario.divergence_bound)
+    acc = update_acc(c.acc, c.alive, c.k == 0, e, new_state.theta, ct, c_l, c_r, saturated)
+    req = _update_req(loop, c, ok, new_state, e, c_l, c_r, ct)
+    return _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario, req)
+
+
+def advance(loop: Loop, config: SimConfig, carry: LoopCarry, n: int) -> LoopCarry:
+    """``n`` periods: one scan, or with ``config.checkpoint_every`` a scan of rematerialised
+    blocks (reverse mode then stores a carry per block instead of per step)."""
+    body = lambda c, _: (step(loop, c), None)
+
+    def plain(c, m):
+        if m == 0:
+            return c
+        return jax.lax.scan(body, c, None, length=m, unroll=min(config.unroll, m))[0]
+
+    ce = config.checkpoint_every
+    if ce <= 0 or n <= ce:
+        return plain(carry, n)
+    block = jax.checkpoint(lambda c, _: (plain(c, ce), None))
+    carry, _ = jax.lax.scan(block, carry, None, length=n // ce)
+    return plain(carry, n - (n // ce) * ce)
+
+
+def snapshot(loop: Loop, c: LoopCarry) -> Trajectory:
+    t = c.k.astype(loop.dtype) * loop.dt
+    r = reference(loop.scenario.trajectory, t)
+    hw = {}
+    if loop.hardware:
+        hw = dict(measured=measure(c.state, loop.scenario.hardware, c.k, loop.noisy, loop.quantised),
+                  tau_l=c.motor.tau_l, tau_r=c.motor.tau_r)
+    return Trajectory(t=t, state=c.state, x_d=r.x, y_d=r.y, c_theta=c.c_theta, c_phi=c.c_phi,
+                      alive=c.alive, s_d=c.s_d, phi_d=c.phi_d, **hw)
+
+
+def advance_recording(loop: Loop, config: SimConfig, carry: LoopCarry):
+    """The whole horizon with a snapshot every ``config.record_every`` periods, the start
+    included: ``(final carry, Trajectory)``."""
+    every = config.record_every
+    n_blocks = config.n_steps // every
+
+    def block(c, _):
+        c = advance(loop, config, c, every)
+        return c, snapshot(loop, c)
+
+    first = snapshot(loop, carry)
+    carry, recs = jax.lax.scan(block, carry, None, length=n_blocks)
+    traj = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a[None], b]), first, recs)
+    return advance(loop, config, carry, config.n_steps - n_blocks * every), traj
+
+
+def rollout(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+            model: PlantParams, scenario: Scenario) -> tuple[Metrics, Trajectory | None]:
+    """One sample: returns ``(Metrics, Trajectory | None)``. Un-jitted; see :func:`simulate`.
+
+    ``gains``, ``params`` and ``scenario`` have scalar leaves (``(2, 6)`` for an LQR ``K``);
+    ``model`` is the plant the controller was designed on (its internal model)."""
+    loop = make_loop(controller, config, gains, params, model, scenario)
+    carry = initial_carry(loop)
+    traj = None
+    if config.record_every > 0:
+        carry, traj = advance_recording(loop, config, carry)
+    else:
+        carry = advance(loop, config, carry, config.n_steps)
+    return carry_metrics(loop, carry), traj
+
+
+def carry_metrics(loop: Loop, c: LoopCarry) -> Metrics:
+    """The metrics of a finished (or fallen) carry, with the requirements' robustness."""
+    m = finalize(c.acc, ~c.alive, c.fell_at, loop.dt)
+    if not loop.requirements:
+        return m
+    return m._replace(robustness=finalize_req(c.req, loop.requirements, loop.temperature, m))
+
+
+class Slots(NamedTuple):
+    """How a forward batch is scheduled (``run_slots``): ``slots`` lanes per device, each taking
+    the next pending sample when its own one is done; ``block`` steps between two looks at which
+    lanes are done. Neither changes a sample's result (tests/test_slots.py)."""
+
+    slots: int = 256  # measured: 64 lanes cost 2-3x per sample-step of 256, 512 no gain (README)
+    block: int = 500
+
+
+def _block_length(n_steps: int, target: int) -> tuple[int, bool]:
+    """A block length near ``target`` that divides ``n_steps`` (every sample then ends on a block
+    boundary), or ``target`` itself with a guarded step when no divisor is close."""
+    target = max(1, min(target, n_steps))
+    for b in range(target, max(target // 2, 1) - 1, -1):
+        if n_steps % b == 0:
+            return b, False
+    return target, True
+
+
+def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+              model: PlantParams, scenario: Scenario, slots: Slots = Slots()) -> Metrics:
+    """The metrics of a pool of samples (a leading sample axis on ``gains``, ``params`` and
+    ``scenario``; ``model`` shared) on ``slots.slots`` lanes: a ``lax.while_loop`` over blocks of
+    ``slots.block`` steps; after each block a lane whose sample fell, diverged or reached the
+    horizon writes that sample's metrics and starts the next pending sample from its own start
+    (each lane has its own step counter); the loop ends when no sample is left. A sample's
+    arithmetic is that of :func:`rollout`, on a batch of ``slots.slots`` lanes whatever the pool's
+    size: its result does not depend on which lane, pool, device or worker computed it, nor on
+    when its neighbours fell. Forward only (``while_loop`` has no reverse mode)."""
+    n = config.n_steps
+    size = jax.tree_util.tree_leaves(params)[0].shape[0]
+    # a pool smaller than the lanes runs on fewer (a multiple of 16, the widths whose bits were
+    # checked equal: tests/test_slots.py), not on copies of its last sample
+    lanes = min(slots.slots, -(-size // 16) * 16)
+    block, guarded = _block_length(n, slots.block)
+    plain = config._replace(checkpoint_every=0, record_every=0)
+
+    def inputs(idx):
+        j = jnp.minimum(idx, size - 1)
+        return jax.tree_util.tree_map(lambda x: x[j], (gains, params, scenario))
+
+    def start(g, p, s):
+        return initial_carry(make_loop(controller, plain, g, p, model, s))
+
+    def run_block(g, p, s, c):
+        loop = make_loop(controller, plain, g, p, model, s)
+        if not guarded:
+            return advance(loop, plain, c, block)
+        body = lambda c, _: (_where(c.k < n, step(loop, c), c), None)
+        return jax.lax.scan(body, c, None, length=block)[0]
+
+    def metrics(g, p, s, c):
+        return carry_metrics(make_loop(controller, plain, g, p, model, s), c)
+
+    idx0 = jnp.arange(lanes, dtype=jnp.int32)
+    carry0 = jax.vmap(start)(*inputs(idx0))
+    m0 = jax.vmap(metrics)(*inputs(idx0), carry0)
+    out0 = jax.tree_util.tree_map(lambda v: jnp.zeros((size,) + v.shape[1:], v.dtype), m0)
+    rows = jnp.arange(size, dtype=jnp.int32)
+    # the lane each started sample went to (padded by ``lanes``: see the refill below); a row
+    # whose sample has not started points at a lane that holds another sample
+    lane_of0 = jnp.where(rows < lanes, rows, 0)
+    lane_of0 = jnp.concatenate([lane_of0, jnp.zeros((lanes,), jnp.int32)])
+
+    def cond(st):
+        return jnp.any(st[0] < size)
+
+    def refill(done, st):
+        idx, carry, nxt, out, lane_of = st
+        # each pool row written by the lane that finished it, if any: a gather through lane_of,
+        # O(pool) per block (a one-hot lane x pool select cost ~1 ms a block at 256 x 2048, 8% of
+        # the run; XLA:CPU's multi-output fusion fails to compile the equivalent scatter here)
+        lane = lane_of[:size]
+        written = done[lane] & (idx[lane] == rows)
+        m = jax.vmap(metrics)(*inputs(idx), carry)
+        out = jax.tree_util.tree_map(
+            lambda o, v: jnp.where(written.reshape((-1,) + (1,) * (o.ndim - 1)), v[lane], o), out, m)
+        # the r-th done lane (in lane order) takes sample nxt + r
+        new_idx = jnp.where(done, nxt + jnp.cumsum(done) - 1, idx).astype(jnp.int32)
+        order = jnp.argsort(~done, stable=True).astype(jnp.int32)  # done lanes first
+        # rows nxt + r for r >= sum(done) get lanes that are not theirs: they have not started
+        # and are rewritten when they do; rows below nxt are never touched (nxt only grows, and
+        # the clamp of an offset past ``size`` only writes the padding)
+        lane_of = jax.lax.dynamic_update_slice(lane_of, order, (jnp.minimum(nxt, size),))
+        fresh = jax.vmap(start)(*inputs(new_idx))
+        carry = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, carry)
+        return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out, lane_of
+
+    def body(st):
+        idx, carry, nxt, out, lane_of = st
+        carry = jax.vmap(run_block)(*inputs(idx), carry)
+        done = (idx < size) & ((~carry.alive) | (carry.k >= n))
+        st = (idx, carry, nxt, out, lane_of)
+        # most blocks of samples that do not fall finish none: skip the harvest and refill
+        return jax.lax.cond(jnp.any(done), functools.partial(refill, done), lambda st: st, st)
+
+    st = jax.lax.while_loop(cond, body, (idx0, carry0, jnp.asarray(lanes, jnp.int32), out0,
+                                         lane_of0))
+    return st[3]
+
+
+@functools.partial(jax.jit, static_argnames=("controller", "config"))
+def simulate_batch(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+                   model: PlantParams, scenario: Scenario):
+    """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
+    every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
+
+    ``scenario.hardware`` is read only when ``config.hardware`` is on (delays only up to
+    ``config.max_delay``, noise, quanta and biases only on ``config.noisy``, ``config.quantised``
+    and ``config.biased``, slew limits and lags only with ``config.motor_dynamics``):
+    set them with ``hardware.program_settings(scenario.hardware)``, as :func:`simulate` and the
+    sweeps do."""
+    f = functools.partial(rollout, controller, config)
+    return jax.vmap(f, in_axes=(0, 0, None, 0))(gains, params, model, scenario)
+
+
+def _as(x, dtype):
+    """``x`` as an array of ``dtype``; unsigned integers (PRNG keys) keep their type."""
+    x = jnp.asarray(x)
+    return x if jnp.issubdtype(x.dtype, jnp.unsignedinteger) else x.astype(dtype)
+
+
+def cast_tree(tree, dtype):
+    """Every leaf of ``tree`` as an array of ``dtype`` (the trees passed here hold real numbers,
+    and PRNG keys, which stay unsigned integers: gains, parameters, scenarios)."""
+    return jax.tree_util.tree_map(lambda x: _as(x, dtype), tree)
+
+
+def broadcast_tree(tree, n: int, dtype, template=None):
+    """Every leaf of ``tree`` as an array of ``dtype`` with a leading sample axis of ``n``.
+
+    Without ``template`` every leaf is taken as one sample's and broadcast. With ``template``
+    (the same pytree for one sample, e.g. ``controller.default_gains()``), a leaf whose shape is
+    ``(n,) + `` its template leaf's shape is taken as already batched and kept; one of the
+    template's shape is broadcast; any other shape is a ``ValueError``. (A shape alone cannot
+    tell: the SMC's ``c`` of shape ``(3,)`` and a batch of 3 scalars look the same.)"""
+    if template is None:
+        return jax.tree_util.tree_map(
+            lambda x: jnp.broadcast_to(_as(x, dtype), (n,) + jnp.shape(x)), tree)
+
+    def b(x, t):
+        x, shape = _as(x, dtype), jnp.shape(t)
+        if x.shape == (n,) + shape:
+            return x
+        if x.shape == shape:
+            return jnp.broadcast_to(x, (n,) + shape)
+        raise ValueError(f"a leaf of shape {x.shape} fits neither one sample {shape} nor a "
+                         f"batch of {n} {(n,) + shape}")
+
+    return jax.tree_util.tree_map(b, tree, template)
+
+
+def simulate(controller: Controller, gains: Gains = None, params: PlantParams | None = None, *,
+             scenario: Scenario | None = None, model: PlantParams | None = None,
+             T: float = 150.0, dt: float = 1e-3, record_every: int = 0, plant: str = "paper",
+             dtype=jnp.float64) -> tuple[Metrics, Trajectory | None]:
+    """One sample, the single-robot entry point: returns ``(Metrics, Trajectory | None)`` with
+    scalar leaves. ``gains`` default to the controller's (Table 2), ``params`` and ``model`` to
+    Table 1. float64 needs JAX's 64-bit mode (``jax.config.update("jax_enable_x64", True)``)."""
+    dtype = validate.dtype(dtype)
+    T, dt = validate.horizon(T, dt)
+    plant = check_plant(plant)
+    gains = controller.default_gains() if gains is None else gains
+    params = PlantParams() if params is None else params
+    model = PlantParams() if model is None else model
+    scenario = Scenario() if scenario is None else scenario
+    record_every = validate.integer("record_every", record_every, minimum=0)
+    config = make_config(T, dt, record_every=record_every, plant=plant,
+                         **program_settings(scenario.hardware))
+    one = lambda tree: broadcast_tree(tree, 1, dtype)
+    m, tr = simulate_batch(controller, config, one(gains), one(params), cast_tree(model, dtype),
+                           one(scenario))
+    return jax.tree_util.tree_map(lambda x: x[0], (m, tr))

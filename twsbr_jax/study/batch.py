@@ -1,0 +1,145 @@
+"""One chunk of a sweep as one batched program: its rows made into pytrees (:func:`chunk_inputs`),
+the compiled programs (one per controller, configuration, devices and slots: a new grid or gain set
+of the same chunk size reuses them), and the rows back with every metric (:func:`run_chunk`).
+What every chunk of a sweep shares is a :class:`ChunkJob`."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+
+from twsbr_jax.control import Controller
+from twsbr_jax.control.design import scheduled_gains
+from twsbr_jax.control.linear import linear_stability
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree
+from twsbr_jax.sim.sharding import batched_program, pad_batch, pool_program
+from twsbr_jax.study import uncertainty
+
+
+class ChunkJob(NamedTuple):
+    """What every chunk of one sweep shares: the controller and the program's configuration, the
+    base gains and the swept gain columns (``names``), the scenario, the uncertainty axes and
+    their seed, and the controllers' nominal plant ``model``. ``scheduled`` (LQR only): ``K``
+    designed per sample on its true plant (``twsbr_jax.control.design``), times ``k_scale`` where
+    that is swept."""
+
+    ctrl: Controller
+    config: Any
+    gains: Any
+    dtype: Any
+    scenario: Scenario
+    names: dict
+    scheduled: bool = False
+    axes: Any = ()
+    seed: int = 0
+    model: PlantParams | None = None
+
+
+def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
+    """``base`` (one sample's gains) for each of the ``n`` rows, with the swept gain columns."""
+    g = broadcast_tree(base, n, dtype)
+    for col, (field, idx) in names.items():
+        if col not in rows:
+            continue
+        v = jnp.asarray(uncertainty.column(rows, col), dtype)
+        cur = getattr(g, field)
+        if col == "k_scale":
+            new = cur * v[:, None, None]
+        elif idx is None:
+            new = v
+        else:
+            new = cur.at[:, idx].set(v)
+        g = g._replace(**{field: new})
+    return g
+
+
+def _lin_one(controller, config):
+    def one(gains, params, model, scenario):
+        return linear_stability(controller, gains, params, model, config.dt, config.plant)
+
+    return one
+
+
+_PROGRAMS: dict = {}
+
+
+def _compiled(kind, controller, config, devices, slots: Slots = Slots()):
+    """One compiled program per (kind, controller, config, devices, slots): a new grid or gain
+    set of the same chunk size reuses it. The simulation is the slot program (``run_slots``:
+    early exit of fallen samples, lanes refilled); the eigenvalue program runs on one device:
+    LAPACK's eigenvalue kernel was seen to stall when two host devices called it at once."""
+    key = (kind, controller, config, tuple(devices), slots if kind == "sim" else None)
+    if key not in _PROGRAMS:
+        if kind == "sim":
+            _PROGRAMS[key] = pool_program(controller, config, list(devices), slots)
+        else:
+            _PROGRAMS[key] = batched_program(_lin_one(controller, config), list(devices))
+    return _PROGRAMS[key]
+
+
+def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed: int = 0):
+    """``(params, scenario)`` for each row: its ``Mp_kg`` and ``disturbance_Nm``, and the
+    columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``)."""
+    n = len(rows)
+    params = cast_tree(PlantParams(Mp=uncertainty.column(rows, "Mp_kg")), dtype)
+    params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))
+    scen = cast_tree(scenario, dtype)
+    scen = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), scen)
+    scen = scen._replace(disturbance=jnp.asarray(uncertainty.column(rows, "disturbance_Nm"), dtype))
+    if axes:
+        params, scen = uncertainty.apply_rows(axes, rows, params, scen, dtype, seed)
+    return params, scen
+
+
+def chunk_inputs(job: ChunkJob, rows: pd.DataFrame, *, size: int):
+    """``(gains, params, scenario, model)`` of a chunk's rows, padded to ``size`` samples, as the
+    sweep's programs take them (:func:`run_chunk`, and ``twsbr replay``'s recording run)."""
+    config, gains, dtype, scenario, names = job.config, job.gains, job.dtype, job.scenario, job.names
+    scheduled, axes, seed, model = job.scheduled, job.axes, job.seed, job.model
+    n = len(rows)
+    params, scen = batch_from_rows(rows, scenario, dtype, axes, seed)
+    g = _apply_gains(gains, names, rows, n, dtype)
+    if scheduled:
+        K = scheduled_gains(config.plant, params).K.astype(dtype)
+        if "k_scale" in rows:
+            K = K * jnp.asarray(uncertainty.column(rows, "k_scale"), dtype)[:, None, None]
+        g = g._replace(K=K)
+    g, params, scen = (pad_batch(t, n, size) for t in (g, params, scen))
+    return g, params, scen, cast_tree(PlantParams() if model is None else model, dtype)
+
+
+def run_chunk(job: ChunkJob, rows: pd.DataFrame, *, chunk: int, devices, with_linear: bool = True,
+              slots: Slots = Slots()) -> pd.DataFrame:
+    """Simulate one chunk of the table (padded to ``chunk`` samples over ``devices``); returns
+    its rows with every metric column."""
+    controller, config = job.ctrl, job.config
+    n = len(rows)
+    # at least two samples per device: XLA compiles a batch of one as a scalar program whose
+    # floating-point contractions differ, and a sample's bits would then depend on the chunking
+    size = max(-(-chunk // len(devices)), 2) * len(devices)
+    g, params, scen, model = chunk_inputs(job, rows, size=size)
+    m = _compiled("sim", controller, config, devices, slots)(g, params, model, scen)
+    lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None
+    m, lin = jax.device_get((m, lin))
+    out = rows.reset_index(drop=True).copy()
+    for k in METRIC_NAMES:
+        out[k] = np.asarray(getattr(m, k))[:n]
+    out["fell"] = out["fell"].astype(bool)
+    if config.requirements:
+        rob = m.robustness
+        out["robustness"] = np.asarray(rob.value)[:n]
+        for r, v in zip(config.requirements, rob.each):
+            out[r.column] = np.asarray(v)[:n]
+    if with_linear:
+        out["max_real_eig_per_s"] = np.asarray(lin.max_real)[:n]
+        out["stable_linear"] = np.asarray(lin.stable_linear)[:n].astype(bool)
+        out["spectral_radius"] = np.asarray(lin.spectral_radius)[:n]
+        out["stable_digital"] = np.asarray(lin.stable_digital)[:n].astype(bool)
+        out["dt_too_coarse"] = out["stable_linear"] & ~out["stable_digital"]
+    return out

@@ -1,0 +1,421 @@
+"""Batch robustness sweeps: thousands of mass, disturbance and gain samples in one program.
+
+A sweep is a *sample table* (one row per sample, built on the host from the axes) run in chunks of
+``chunk`` samples. Every chunk has the same shape (the last one is padded with copies of its
+last sample, dropped afterwards), so one controller and dtype compile exactly one program; gains
+and parameters are traced. Each chunk's samples are sharded over the local devices.
+
+Beside the simulation, every sample gets the eigenvalues of its closed loop linearised at
+upright (``twsbr_jax.control.linear``), computed per chunk in the same call: ``stable_linear`` (continuous
+loop), ``stable_digital`` (the 1-period map at ``dt``), and ``dt_too_coarse`` where the first
+holds and the second does not -- a fall there is the sample rate's fault, not the controller's.
+
+Output is resumable (``twsbr_jax.io.store``): chunks are written atomically with checksums next to
+the output file and joined at the end.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import pathlib
+from typing import Any, NamedTuple
+
+import jax
+import numpy as np
+import pandas as pd
+
+from twsbr_jax.control import CONTROLLERS, Controller, resolve_controller
+from twsbr_jax.control.design import nominal_gains
+from twsbr_jax.control.gainsets import load_gains, named_gains
+from twsbr_jax.core import validate
+from twsbr_jax.core.version import __version__
+from twsbr_jax.io import provenance as _provenance
+from twsbr_jax.io.store import ChunkStore
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.model.reference import Figure8
+from twsbr_jax.sim.requirements import parse_requirements
+from twsbr_jax.sim.rollout import Scenario, make_config, program_record
+from twsbr_jax.sim.sharding import local_devices
+from twsbr_jax.study import chunks as _distribute
+from twsbr_jax.study import uncertainty
+from twsbr_jax.study.axes import Axis, check_positive, draw, is_axis, parse_axis
+from twsbr_jax.study.batch import ChunkJob, run_chunk
+from twsbr_jax.study.chunks import chunk_meta
+from twsbr_jax.study.plan import (
+    HARDWARE_AXES,
+    SCENARIO_AXES,
+    Execution,
+    GainSet,
+    SimOptions,
+    Space,
+    SweepPlan,
+    _differs,
+)
+
+log = logging.getLogger(__name__)
+
+
+def gain_axis_names(ctrl: Controller) -> dict[str, tuple[str, int | None]]:
+    """Sweepable gain names -> (gains field, index): a scalar field by its name, entry ``i`` of a
+    vector field as ``NAME{i+1}`` (``c1``, ``eta2``). LQR: ``k_scale``, a factor on ``K``."""
+    if ctrl is CONTROLLERS["lqr"]:
+        return {"k_scale": ("K", None)}
+    base = ctrl.default_gains()
+    names: dict[str, tuple[str, int | None]] = {}
+    for f in base._fields:
+        shape = np.shape(getattr(base, f))
+        if shape == ():
+            names[f] = (f, None)
+        elif len(shape) == 1:
+            for i in range(shape[0]):
+                names[f"{f}{i + 1}"] = (f, i)
+    return names
+
+
+def sample_table(axes: dict[str, Axis], samples: int, seed: int,
+                 replicate: bool = False) -> pd.DataFrame:
+    """One row per sample, a column per axis (``{column: axis}``, in the columns' order): the
+    product of the deterministic axes (the last varying fastest), each point repeated
+    ``samples`` times when any axis is random or ``replicate`` (sensor noise: each sample its own
+    realisation). A random axis's value is drawn per sample from ``seed``, its column and the
+    sample index (:func:`twsbr_jax.study.axes.draw`)."""
+    cols = list(axes)
+    grid_cols = [c for c in cols if not axes[c].random]
+    rand_cols = [c for c in cols if axes[c].random]
+    n_mc = samples if rand_cols or replicate else 1
+    mesh = np.meshgrid(*[axes[c].points() for c in grid_cols], indexing="ij")
+    n = (mesh[0].size if mesh else 1) * n_mc
+    index = np.arange(n)
+    data = {c: np.repeat(m.ravel(), n_mc) for c, m in zip(grid_cols, mesh)}
+    for c in rand_cols:
+        data[c] = draw(axes[c], seed, c, index)
+    df = pd.DataFrame({c: data[c] for c in cols})
+    df.insert(0, "seed", seed)
+    df.insert(0, "sample", index)
+    return df
+
+
+class Prepared(NamedTuple):
+    """A :class:`~twsbr_jax.study.plan.SweepPlan` made ready to run: its sample table, its program's
+    configuration, its gains and scenario (``twsbr replay`` reruns samples from it)."""
+
+    ctrl: Controller
+    config: Any
+    gains: Any  # the base gains (None for scheduled LQR before design)
+    scenario: Scenario
+    names: dict
+    scheduled: bool
+    axes: list
+    seed: int
+    model: PlantParams
+    table: pd.DataFrame
+    dtype: Any
+    fingerprint: dict
+    path: Any  # the reference path
+
+    @property
+    def job(self) -> ChunkJob:
+        """What each chunk of this sweep shares (:func:`twsbr_jax.study.batch.run_chunk`)."""
+        return ChunkJob(self.ctrl, self.config, self.gains, self.dtype, self.scenario, self.names,
+                        self.scheduled, self.axes, self.seed, self.model)
+
+
+def _lower(space) -> dict:
+    """The sweep's axes from a :class:`~twsbr_jax.study.plan.Space`: ``mp``, ``disturbance``, the gain
+    axes and the uncertainty keywords of ``_uncertainty.parse`` (axis objects where a leaf is
+    given: an axis, or a number other than its default), and the fixed leaves without a column."""
+    plant, scen, hw = space.plant, space.scenario, space.hardware_
+    default_plant, default_scen, default_hw = PlantParams(), Scenario(), type(hw)()
+    params = {f: getattr(plant, f) for f in PlantParams._fields
+              if f != "Mp" and _differs(getattr(plant, f), getattr(default_plant, f))}
+    given = {f: getattr(scen, f) for f in SCENARIO_AXES[1:]
+             if _differs(getattr(scen, f), getattr(default_scen, f))}
+    given.update({f: getattr(hw, f) for f in HARDWARE_AXES
+                  if _differs(getattr(hw, f), getattr(default_hw, f))})
+    for group, field in (("sensor_noise", "noise"), ("sensor_bias", "bias"), ("sensor_quantum", "quantum")):
+        channels = getattr(hw, field)
+        given[group] = {ch: v for ch, v in channels._asdict().items() if _differs(v, 0.0)}
+    traj = scen.trajectory
+    ref_params = {}
+    if "t" not in traj._fields:
+        default_traj = type(traj)()
+        ref_params = {f: getattr(traj, f) for f in traj._fields
+                      if _differs(getattr(traj, f), getattr(default_traj, f))}
+        traj = default_traj
+    base = scen._replace(trajectory=traj, disturbance=0.0, theta0=0.0, heading0=0.0, offset_x=0.0,
+                         offset_y=0.0, hardware=default_hw)
+    # the default path is the reference not given (its fingerprint text "figure8", as before)
+    default_path = type(traj) is Figure8 and traj == Figure8() and not ref_params
+    return dict(mp=plant.Mp, disturbance=scen.disturbance, gain_axes=dict(space.gains), params=params,
+                reference=None if default_path else traj, reference_params=ref_params, base=base, **given)
+
+
+def _parsed(plan) -> dict:
+    """The axes of ``plan``, parsed and range-checked: ``mp``, ``disturbance``, ``gains`` (name
+    -> axis), ``axes`` (the uncertainty axes, ``(spec, axis)``), ``columns`` (every result column
+    of an axis -> its axis), the reference ``path`` and its fingerprint ``path_text``, the
+    controllers' ``nominal`` plant, the ``base`` scenario (the fixed leaves without a column)."""
+    low = _lower(plan.space)
+    base = low.pop("base")
+    validate.non_negative("disturbance start", base.disturbance_start)
+    validate.non_negative("disturbance duration", base.disturbance_duration)
+    validate.positive("theta_fall", base.theta_fall)
+    validate.positive("divergence_bound", base.divergence_bound)
+    mp_ax = parse_axis("mp", low.pop("mp"), positive=True)
+    d_ax = parse_axis("disturbance", low.pop("disturbance"))
+    names_all = gain_axis_names(plan.controller)
+    gain_axes = low.pop("gain_axes")
+    unknown = sorted(set(gain_axes) - set(names_all))
+    if unknown:
+        raise ValueError(f"unknown gain axis {', '.join(unknown)} for {plan.controller.name}; "
+                         f"choose from {', '.join(names_all)}")
+    g_axes = {k: parse_axis(k, v) for k, v in gain_axes.items()}
+    model = {f: v for f, v in plan.model._asdict().items() if v != getattr(PlantParams(), f)}
+    path, path_text, axes, nominal = uncertainty.parse(model=model, **low)
+    columns = {"Mp_kg": mp_ax, "disturbance_Nm": d_ax, **g_axes, **{spec.column: ax for spec, ax in axes}}
+    return dict(mp=mp_ax, disturbance=d_ax, gains=g_axes, names=names_all, axes=axes, columns=columns, path=path,
+                path_text=path_text, nominal=nominal, model_given=bool(model), base=base)
+
+
+def plan_axes(plan) -> dict[str, Axis]:
+    """Every result column of an axis of ``plan`` -> its axis (a fixed value is ``Values(x)``),
+    in the table's order, without building the table."""
+    return _parsed(plan)["columns"]
+
+
+def plan_sweep(controller: str | Controller, space: Space | None = None, *, gains="paper",
+               model: PlantParams | None = None, samples: int = 1, seed: int = 0,
+               sim: SimOptions | None = None, requirements=()) -> SweepPlan:
+    """The plan of a sweep of ``controller`` (a :class:`~twsbr_jax.control.Controller`, or
+    a built-in name) over ``space``.
+
+    ``gains``: a gain-set name (``"paper"``; ``"search"`` for PID; for LQR ``"nominal"``,
+    designed by Riccati on the nominal ``model``, or ``"scheduled"``, designed per sample on its
+    true plant), a gains file (``pathlib.Path`` or a ``.json`` name), or a gains pytree of the
+    controller's type (``tj.SMCGains(...)``). ``model``: the controllers' nominal plant (default
+    Table 1). ``samples``: Monte-Carlo draws per grid point (when any axis is random or a sensor
+    noisy). ``sim``: :class:`SimOptions`. Everything is checked here, before anything is
+    compiled (the ranges of the axes too). ``requirements``: texts of
+    :mod:`twsbr_jax.sim.requirements` (``"no-fall"``, ``"rms_tracking_error_m<=0.1"``,
+    ``"always[5,end] abs_theta_deg<=2"``): their robustness joins the rows (``robustness``, the
+    conjunction, and one ``rob_...`` column each)."""
+    ctrl = resolve_controller(controller)
+    space = Space() if space is None else space
+    if not isinstance(space, Space):
+        raise ValueError(f"space must be a twsbr_jax.Space, got {type(space).__name__}")
+    model = PlantParams() if model is None else model
+    if not isinstance(model, PlantParams) or any(is_axis(v) for v in model):
+        raise ValueError("model must be a PlantParams of numbers (the controllers' nominal plant)")
+    sim = SimOptions() if sim is None else sim
+    if not isinstance(sim, SimOptions):
+        raise ValueError(f"sim must be a twsbr_jax.SimOptions, got {type(sim).__name__}")
+    reqs = parse_requirements(requirements, sim.T)
+    plan = SweepPlan(controller=ctrl, space=space, gains=_gain_set(ctrl, gains), model=model,
+                     samples=validate.count("samples", samples),
+                     seed=validate.integer("seed", seed, minimum=0), sim=sim,
+                     requirements=tuple(r.text for r in reqs))
+    prepare(plan, design=False)  # every check, nothing designed or compiled
+    return plan
+
+
+def _gain_set(ctrl: Controller, gains) -> GainSet:
+    if isinstance(gains, GainSet):
+        return gains
+    if gains is None or gains == "paper":
+        return GainSet("paper")
+    if ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled"):
+        return GainSet(str(gains))
+    if isinstance(gains, (str, pathlib.Path)):
+        g = str(gains)
+        if g.endswith(".json") or pathlib.Path(g).exists():
+            return GainSet(*load_gains(g, ctrl))
+        named_gains(ctrl, g)  # an unknown set is an error here
+        return GainSet(g)
+    base = ctrl.default_gains()
+    if type(gains) is not type(base):
+        raise ValueError(f"gains for {ctrl.name} must be a gain-set name, a gains file or a "
+                         f"{type(base).__name__}, got {type(gains).__name__}")
+    return GainSet("custom", gains)
+
+
+def prepare(plan, *, design: bool = True) -> Prepared:
+    """The sample table and settings of ``plan``; ``design=False``: checks only (no gains
+    designed by Riccati)."""
+    ctrl = plan.controller
+    name = ctrl.name
+    sim = plan.sim
+    T, dt = sim.T, sim.dt
+    dt_ = validate.dtype(sim.dtype)
+    p = _parsed(plan)
+    base_scen, mp_ax, d_ax, g_axes, axes = p["base"], p["mp"], p["disturbance"], p["gains"], p["axes"]
+    dstart, ddur, names_all = base_scen.disturbance_start, base_scen.disturbance_duration, p["names"]
+    gains_name = plan.gains.name
+    scheduled = ctrl is CONTROLLERS["lqr"] and plan.gains.values is None and gains_name in ("nominal", "scheduled")
+    if scheduled:
+        base = None
+        scheduled = gains_name == "scheduled"
+    else:
+        base = plan.gains.values if plan.gains.values is not None else named_gains(ctrl, gains_name)
+    path, path_text, nominal = p["path"], p["path_text"], p["nominal"]
+    if gains_name in ("nominal", "scheduled") and base is None and design:  # on the nominal model
+
+        base = nominal_gains(sim.plant, nominal=nominal)
+    table = sample_table(p["columns"], plan.samples, plan.seed,
+                         replicate=uncertainty.needs_noise_replicates(axes))
+    check_positive("mp", table["Mp_kg"].to_numpy(), mp_ax.text())
+    uncertainty.check_drawn(axes, table)
+    if len(table) == 0:
+        raise ValueError("the sweep has no samples")
+    table.insert(2, "controller", name)
+    table.insert(3, "gains", gains_name)
+    reqs = parse_requirements(getattr(plan, "requirements", ()), T)
+    config = make_config(T, dt, plant=sim.plant, requirements=reqs,
+                         **uncertainty.program_settings(axes, table))
+    scenario = base_scen._replace(trajectory=path)
+    fingerprint = {
+        "version": __version__, "controller": name, "gains": gains_name,
+        "gains_values": None if base is None else
+        jax.tree_util.tree_map(lambda x: np.asarray(x).tolist(), base._asdict()),
+        "mp": mp_ax.text(), "disturbance": d_ax.text(),
+        "gain_axes": {k: a.text() for k, a in g_axes.items()}, "samples": plan.samples,
+        "seed": plan.seed, "T": T, "dt": dt, "dtype": sim.dtype, "plant": sim.plant,
+        "disturbance_start": dstart, "disturbance_duration": ddur,
+    }
+    if reqs:
+        fingerprint["requirements"] = [r.text for r in reqs]
+    if axes or p["model_given"] or path_text != "figure8":
+        fingerprint["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
+    return Prepared(ctrl, config, base, scenario, names_all, scheduled, axes, plan.seed, nominal,
+                    table, dt_, fingerprint, path)
+
+
+def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool = False,
+          invocation: dict | None = None) -> pd.DataFrame:
+    """Run the sweep ``plan`` (:func:`twsbr_jax.plan_sweep`) and return one row per sample
+    (columns: ``sample, seed, controller, gains, Mp_kg, disturbance_Nm``, the swept gains, the
+    other axes given, every metric, the linear-stability columns).
+
+    ``out`` (``.csv`` or ``.parquet``): the rows are also written, resumably: a run interrupted
+    and started again with the same plan continues from its last complete chunk. A finished
+    output of the same plan and environment is read back, not recomputed; one of another plan is
+    refused unless ``fresh`` (which also discards unfinished work). The output carries its
+    provenance (a CSV's ``OUT.meta.json``, a Parquet's schema metadata): the plan, the
+    environment and ``invocation`` (e.g. ``{"argv": [...]}``) verbatim.
+
+    ``execution``: :class:`~twsbr_jax.study.plan.Execution` (chunk size, devices, an executor). The
+    rows are the same bytes in-process or on an executor.
+    """
+    if not isinstance(plan, SweepPlan):
+        raise ValueError(f"sweep takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")
+    ex = Execution() if execution is None else execution
+    if not isinstance(ex, Execution):
+        raise ValueError(f"execution must be a twsbr_jax.Execution, got {type(ex).__name__}")
+    if out is not None:
+        out = validate.writable_file(out)
+        if out.suffix not in (".csv", ".parquet"):
+            raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
+    devs = local_devices(ex.devices) if ex.executor is None else None  # a worker resolves its own
+    prep = prepare(plan)
+    table, chunk, name = prep.table, ex.chunk, prep.ctrl.name
+    fingerprint = dict(prep.fingerprint, chunk=chunk, plan=plan.to_dict())
+    n_chunks = -(-len(table) // chunk)
+    provenance = None
+    if out is not None:
+        provenance = _provenance.collect(
+            "sweep", dict(fingerprint, samples_total=len(table), program=program_record(prep.config),
+                          scheduling=dict(chunk=chunk, slots=ex.slots.slots, block=ex.slots.block,
+                                          devices=None if devs is None else len(devs),
+                                          executor=None if ex.executor is None else type(ex.executor).__name__),
+                          reference_path=dict(type=type(prep.path).__name__, **prep.path._asdict()),
+                          model=prep.model, chunks=n_chunks),
+            invocation=invocation)
+        done = _finished(out, provenance, fresh)
+        if done is not None:
+            return done
+    # the store takes the output's lock first (one writer per output) and holds it to the end
+    store = (ChunkStore(out, fingerprint, n_chunks, fresh=fresh,
+                        environment=_provenance.environment) if out is not None else None)
+    kw = dict(chunk=chunk, slots=ex.slots)
+    try:
+        if ex.executor is not None:
+            task = _distribute.TaskPlan(prep.job._replace(dtype=None), plan.sim.dtype, ex.devices, kw)
+            return _run_chunks(table, store, n_chunks, chunk, name, progress, None, provenance=provenance,
+                               executor=ex.executor, plan=task, max_in_flight=ex.max_in_flight)
+
+        return _run_chunks(table, store, n_chunks, chunk, name, progress,
+                           lambda rows: run_chunk(prep.job, rows, devices=devs, **kw),
+                           meta=chunk_meta(devs), provenance=provenance)
+    finally:
+        if store is not None:
+            store.close()
+
+
+def _finished(out: pathlib.Path, provenance: dict, fresh: bool) -> pd.DataFrame | None:
+    """A finished output of ``out``: its rows when its provenance records this plan and
+    environment (nothing is rewritten); a ``ValueError`` when it records another plan (unless
+    ``fresh``); None when there is none (or ``fresh``)."""
+    if fresh or not out.exists():
+        return None
+    try:
+        old = _provenance.read(out)
+    except ValueError:
+        old = None
+    if old is None or old.get("kind") != "sweep":
+        raise ValueError(f"{str(out)!r} exists and is not a twsbr sweep output; pass --fresh to "
+                         "replace it")
+    if _provenance.stale(out, old):
+        raise ValueError(f"{str(out)!r} changed after its provenance was written; pass --fresh to "
+                         "replace it")
+    same_plan = old.get("settings", {}).get("plan") == json.loads(json.dumps(provenance["settings"]["plan"]))
+    if not same_plan:
+        raise ValueError(f"{str(out)!r} holds a finished sweep of another plan; pass --fresh to "
+                         "replace it, or write to another file")
+    if old.get("environment") != provenance["environment"]:
+        diff = _provenance.environment_diff(old.get("environment") or {}, provenance["environment"])
+        raise ValueError(f"{str(out)!r} holds the same plan computed in another environment "
+                         f"({'; '.join(diff)}); pass --fresh to recompute it")
+    log.info("%s is complete (the same plan and environment): nothing to do", out)
+    return pd.read_parquet(out) if out.suffix == ".parquet" else pd.read_csv(out)
+
+
+def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=None, *,
+                provenance=None, executor=None, plan=None, max_in_flight=None) -> pd.DataFrame:
+    """Each chunk not already in ``store``, computed and saved as it completes, with progress:
+    here with ``compute(rows)``, or as tasks on ``executor`` (``_distribute``; ``plan`` what
+    they share). A chunk's rows are kept only without a store (which reads them back)."""
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=len(table), unit="sample", desc=f"sweep {name}", disable=not progress,
+               smoothing=0.3)
+    rows_of = lambda i: table.iloc[i * chunk:(i + 1) * chunk]
+    todo = [i for i in range(n_chunks) if store is None or not store.complete(i)]
+    bar.update(len(table) - sum(len(rows_of(i)) for i in todo))
+    frames = {}
+    n_done = n_chunks - len(todo)
+
+    def save(i, done, meta):
+        nonlocal n_done
+        if store is not None:
+            store.save(i, done, meta)
+        else:
+            frames[i] = done
+        n_done += 1
+        bar.update(len(rows_of(i)))
+        bar.set_postfix(chunk=f"{n_done}/{n_chunks}")
+
+    if executor is None:
+        if store is not None:
+            store.check_backend(meta)  # before anything is computed on a resume
+        for i in todo:
+            save(i, compute(rows_of(i)), meta)
+    else:
+        # the worker formats the chunk file's body; each task says which worker and devices ran it
+        workers = _distribute.run_sweep_tasks(executor, plan, todo, rows_of, save,
+                                              as_csv=store is not None, max_in_flight=max_in_flight)
+        if provenance is not None:
+            provenance["workers"] = workers
+    bar.close()
+    if store is not None:
+        return store.finish(provenance)  # the rows exactly as written, whether resumed or not
+    return pd.concat([frames[i] for i in range(n_chunks)], ignore_index=True)

@@ -1,0 +1,164 @@
+"""The typed options of a tuning and its plan (:func:`plan_tuning`).
+
+::
+
+    import optax
+    import twsbr_jax as tj
+    from twsbr_jax.study.axes import Uniform
+
+    space = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 50.0)))
+    plan = tj.plan_tuning(tj.SMC, space, gains=tj.Tunable(fields=("c", "eta")),
+                          optimizer=tj.Adam(lr=0.1), steps=50, objective=tj.Objective("cvar", 0.2),
+                          evaluation=tj.Evaluation(samples=64), sim=tj.SimOptions(T=20.0),
+                          samples=32, seed=0)
+    result = tj.tune(plan, out="tuned/")                      # a TuneResult
+    best = tj.tune_multistart(plan, seeds=4)                  # K tunings, the best on held-out plants
+
+``optimizer`` is :class:`Adam` (the default: clipped Adam, recorded with its settings in the
+outputs) or any ``optax.GradientTransformation`` (recorded as such). The training plants are the
+space's samples (its axes as a sweep's, drawn by the tuning's own sampling, ``samples.py``); a
+tuning's space has no gain axes: the gains are what it tunes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from twsbr_jax.control import Controller
+from twsbr_jax.core import validate
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.study.axes import Uniform
+from twsbr_jax.study.plan import SimOptions, Space
+from twsbr_jax.tuning.cost import CostWeights
+
+GRAD_MODES = ("forward", "reverse")
+SCHEDULES = ("constant", "cosine")
+#: Starting gains when none are given: Table 2's, except the PID's, which do not stabilise
+#: the loop (README), so the ``search`` set.
+DEFAULT_INITIAL = {"pid": "search"}
+#: The training distribution when no space is given: Mp ~ U(3, 50) kg.
+DEFAULT_SPACE = Space(plant=PlantParams(Mp=Uniform(3.0, 50.0)))
+
+
+@dataclasses.dataclass(frozen=True)
+class Tunable:
+    """Which gains are tuned and from where: ``initial`` a gain-set name, a gains file or a gains
+    pytree of the controller's type (default Table 2's, the ``search`` set for the PID);
+    ``fields`` the gain fields tuned (default ``c, eta`` for the SMC, ``kp, ki, kd`` for the PID,
+    every field for a user's controller)."""
+
+    initial: Any = None
+    fields: tuple[str, ...] | None = None
+
+    def __post_init__(self):
+        f = self.fields
+        if isinstance(f, str):
+            f = [x.strip() for x in f.split(",")]
+        if f is not None:
+            object.__setattr__(self, "fields", tuple(x for x in f if x))
+
+
+@dataclasses.dataclass(frozen=True)
+class Adam:
+    """``optax.chain(clip_by_global_norm(clip), adam(lr))``, the rate held (``"constant"``) or
+    decayed by a cosine to ``lr / 100`` over the steps (``"cosine"``)."""
+
+    lr: float = 0.1
+    schedule: str = "constant"
+    clip: float = 1.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "lr", validate.positive("lr", self.lr))
+        object.__setattr__(self, "clip", validate.positive("clip", self.clip))
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
+
+    def transform(self, steps: int):
+        import optax
+
+        rate = self.lr if self.schedule == "constant" else optax.cosine_decay_schedule(self.lr, steps, alpha=0.01)
+        return optax.chain(optax.clip_by_global_norm(self.clip), optax.adam(rate))
+
+
+@dataclasses.dataclass(frozen=True)
+class Objective:
+    """The batch loss: the ``"mean"`` of the per-sample costs, or their ``"cvar"`` at ``alpha``
+    (the mean of the worst ``alpha`` share); ``weights`` of the per-sample cost (``cost.py``)."""
+
+    statistic: str = "mean"
+    alpha: float = 1.0
+    weights: CostWeights = CostWeights()
+
+    def __post_init__(self):
+        if self.statistic == "mean":
+            object.__setattr__(self, "alpha", 1.0)
+        elif self.statistic == "cvar":
+            a = float(self.alpha)
+            if not (math.isfinite(a) and 0.0 < a <= 1.0):
+                raise ValueError(f"objective: cvar's alpha must be a number in (0, 1], got {self.alpha!r}")
+            object.__setattr__(self, "alpha", a)
+        else:
+            raise ValueError(f"objective must be 'mean' or 'cvar', got {self.statistic!r}")
+        if not isinstance(self.weights, CostWeights):
+            raise ValueError("objective: weights must be a CostWeights")
+
+    @property
+    def pair(self) -> tuple[str, float]:
+        return self.statistic, self.alpha
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """The held-out evaluation: ``samples`` fresh plants (default: the tuning's), drawn from
+    ``seed`` (default: the training seed + 1, or + K for K tunings), at horizon ``T`` (default the
+    tuning's); and the paper's five cases."""
+
+    samples: int | None = None
+    seed: int | None = None
+    T: float | None = None
+
+    def __post_init__(self):
+        if self.samples is not None:
+            object.__setattr__(self, "samples", validate.count("eval_samples", self.samples))
+        if self.seed is not None:
+            object.__setattr__(self, "seed", validate.integer("eval_seed", self.seed, minimum=0))
+        if self.T is not None:
+            object.__setattr__(self, "T", validate.positive("eval_T", self.T))
+
+
+@dataclasses.dataclass(frozen=True)
+class Gradient:
+    """``mode``: forward (``jacfwd``: fastest for a few gains) or reverse (``value_and_grad``,
+    the carries rematerialised in blocks of ``checkpoint_every`` steps; default ~sqrt(n))."""
+
+    mode: str = "forward"
+    checkpoint_every: int | None = None
+
+    def __post_init__(self):
+        if self.mode not in GRAD_MODES:
+            raise ValueError(f"grad must be forward or reverse, got {self.mode!r}")
+        if self.checkpoint_every is not None:
+            object.__setattr__(self, "checkpoint_every",
+                               validate.integer("checkpoint_every", self.checkpoint_every, minimum=0))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TunePlan:
+    """Everything a tuning computes, checked (:func:`plan_tuning`)."""
+
+    controller: Controller
+    space: Space
+    initial_name: str
+    initial: Any  # the starting gains
+    fields: tuple
+    model: PlantParams
+    optimizer: Any  # Adam or an optax.GradientTransformation
+    steps: int
+    objective: Objective
+    evaluation: Evaluation | None
+    sim: SimOptions
+    gradient: Gradient
+    samples: int
+    seed: int

@@ -13,7 +13,8 @@ falsification run that stops at the first violation. Per instance and method the
   candidate in the search's own order (what a one-simulation-at-a-time tool would have spent);
 * simulations per second (forward simulations over the search's wall time, compile included
   only in each method's first run of an instance: every method's program is compiled once per
-  instance; see ``_share_gradient_program``) and the gradient's backward passes;
+  instance, the gradient's reverse-mode program included, which ``twsbr_jax.worst`` caches
+  between seeds) and the gradient's backward passes;
 * the scoreboard's total wall time.
 
 ``--probe N`` first runs a uniform sweep of ``N`` samples of each box (the plan itself, drawn
@@ -110,52 +111,6 @@ def instances(T: float) -> dict:
             "sign, each noise std 0.5-2x, delay 0-2, torque 4-6 N m: 9 axes), Mp 3-15 kg: its "
             "worst-case first falling mass is ~22 kg, so nothing here should fall"),
     }
-
-
-def _share_gradient_program():
-    """``Evaluator.gradient_program`` builds a new ``jax.jit`` per ``worst_case`` call, so every
-    seed recompiles the reverse-mode program (20-60 s here). The scoreboard memoises it per
-    (plan, box, starts, temperature, checkpoint, requirements): the program closes over nothing
-    else, so the numbers are the library's; only its compile is shared between seeds, as the
-    forward programs already are."""
-    from twsbr_jax import worst
-
-    cache = {}
-    original, init = worst.Evaluator.gradient_program, worst.Evaluator.__init__
-
-    def keep_plan(self, plan, *args, **kw):
-        init(self, plan, *args, **kw)
-        self._plan_json = plan.to_json()
-
-    def memo(self, n):
-        key = (self._plan_json, repr(self.dims), repr(self.fixed), n, self.search.temperature,
-               self.search.checkpoint, repr(self.reqs))
-        if key not in cache:
-            cache[key] = original(self, n)
-        return cache[key]
-
-    worst.Evaluator.__init__ = keep_plan
-    worst.Evaluator.gradient_program = memo
-    return cache
-
-
-def _eager_noise_keys():
-    """Work around a crash of the gradient method on any plan with sensor noise: its jitted
-    program calls ``hardware.noise_keys``, which ``np.asarray``s a value computed with JAX
-    (a tracer under ``jit``: ``TracerArrayConversionError``). The keys depend on the seed and
-    the sample indices only, so computing them eagerly (``jax.ensure_compile_time_eval``) gives
-    the same values."""
-    import jax
-
-    from twsbr_jax import _uncertainty, hardware
-
-    original = hardware.noise_keys
-
-    def eager(seed, samples):
-        with jax.ensure_compile_time_eval():
-            return original(seed, samples)
-
-    _uncertainty.noise_keys = eager
 
 
 def _sequential_first(history) -> int | None:
@@ -261,8 +216,6 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     from twsbr_jax.worst import Search, worst_case
 
-    _share_gradient_program()
-    _eager_noise_keys()
     allinst = instances(a.T)
     names = list(allinst) if a.instances == "all" else a.instances.split(",")
     methods = a.methods.split(",")

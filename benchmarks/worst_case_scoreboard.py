@@ -8,14 +8,20 @@ falsification run that stops at the first violation. Per instance and method the
 
 * the falsification rate: the share of seeds that found a violation within ``--budget``;
 * the median simulations to the first violation over the seeds that found one, counted two ways:
-  ``first_violation_at`` as the library reports it (a whole generation is one batched program, so
-  it counts at generation granularity) and ``sequential``: the index of the first violating
-  candidate in the search's own order (what a one-simulation-at-a-time tool would have spent);
+  ``first_violation_at`` as the library reports it and ``sequential``: the index of the first
+  violating candidate in the search's own order (what a one-simulation-at-a-time tool would have
+  spent). The library used to count a whole generation (one batched program); since it counts
+  within the generation, one candidate at a time, the two agree when each candidate is one
+  simulation (``realisations`` 1);
 * simulations per second (forward simulations over the search's wall time, compile included
   only in each method's first run of an instance: every method's program is compiled once per
   instance, the gradient's reverse-mode program included, which ``twsbr_jax.worst`` caches
   between seeds) and the gradient's backward passes;
 * the scoreboard's total wall time.
+
+Each instance's entry records its own ``settings`` (seeds, budget, T, population, methods, probe),
+its ``wall_s`` and when it finished, so with ``--merge`` a reader can tell instances of different
+runs apart.
 
 ``--probe N`` first runs a uniform sweep of ``N`` samples of each box (the plan itself, drawn
 uniformly) and reports the share that violates: how hard the instance is for random sampling.
@@ -205,7 +211,8 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--probe", type=int, default=512, help="uniform samples per box (0: none)")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench_worst_case.json"))
-    ap.add_argument("--merge", action="store_true", help="keep the other instances of an existing --out")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the instances of an existing --out; each named one is replaced when it finishes")
     a = ap.parse_args(argv)
 
     import twsbr_jax as tj
@@ -220,21 +227,31 @@ def main(argv=None) -> int:
     names = list(allinst) if a.instances == "all" else a.instances.split(",")
     methods = a.methods.split(",")
     t_start = time.perf_counter()
-    rec = {"settings": {"seeds": a.seeds, "budget": a.budget, "T": a.T, "population": a.population,
-                        "methods": methods, "probe": a.probe, "stop_at_violation": True,
-                        "argv": ["python", *sys.argv]},
+    settings = {"seeds": a.seeds, "budget": a.budget, "T": a.T, "population": a.population,
+                "methods": methods, "probe": a.probe, "stop_at_violation": True}
+    rec = {"settings": {**settings, "argv": ["python", *sys.argv]},
            "machine": {"cpu": _cpu(), "cores": _cores(), "python": platform.python_version(),
                        "jax": jax.__version__, "devices": len(jax.devices())},
            "instances": {}}
     if a.merge and pathlib.Path(a.out).exists():
         old = json.loads(pathlib.Path(a.out).read_text())
-        rec["instances"] = {k: v for k, v in old["instances"].items() if k not in names}
+        # every old instance stays until its new run finishes: a run stopped part way keeps the
+        # old entries of the instances it had not finished. Entries from before per-instance
+        # settings get the settings of the file they came from, with the seeds their runs have.
+        for k, v in old["instances"].items():
+            if "settings" not in v:
+                v["settings"] = {**(old.get("settings") or {}),
+                                 "seeds": max(len(r) for r in v["runs"].values()),
+                                 "recorded": "at merge, from the earlier file's global settings"}
+                v["settings"].pop("argv", None)
+        rec["instances"] = old["instances"]
         rec["earlier_wall_s"] = old.get("wall_s", 0.0) + old.get("earlier_wall_s", 0.0)
         rec["earlier_settings"] = old.get("settings")
     for name in names:
         plan, reqs, kind, why = allinst[name]
+        t_inst = time.perf_counter()
         inst = {"kind": kind, "why": why, "requirements": reqs, "controller": plan.controller.name,
-                "methods": {}, "runs": {}}
+                "settings": {**settings, "argv": ["python", *sys.argv]}, "methods": {}, "runs": {}}
         if a.probe:
             inst["probe"] = probe(plan, reqs, a.probe)
             print(f"{name}: probe {inst['probe']}", flush=True)
@@ -258,15 +275,25 @@ def main(argv=None) -> int:
                 best = min(found, key=lambda r: r["robustness"])
                 inst["reference_check"] = verify(plan, reqs, best["point"], a.T)
                 print(f"{name}: reference check {inst['reference_check']}", flush=True)
+        inst["wall_s"] = time.perf_counter() - t_inst
+        inst["finished_utc"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         rec["instances"][name] = inst
         rec["wall_s"] = time.perf_counter() - t_start
-        pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        pathlib.Path(a.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
+        _write(a.out, rec)
     rec["wall_s"] = time.perf_counter() - t_start
-    pathlib.Path(a.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
+    _write(a.out, rec)
     print(table(rec))
     print(f"total wall time {rec['wall_s']:.0f} s")
     return 0
+
+
+def _write(out: str, rec: dict) -> None:
+    """Write ``rec`` to ``out`` atomically (a run stopped mid-write leaves the previous file)."""
+    path = pathlib.Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
+    tmp.replace(path)
 
 
 def _cpu() -> str:

@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# Set up (if needed), lint (ruff, configured in pyproject.toml) and run the test suite.
+# Set up (if needed), lint (ruff, configured in pyproject.toml), build the documentation site
+# (mkdocs.yml; --strict: a broken link or reference fails) and run the test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
+NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --quiet  # (the variable: no Material end-of-life banner)
 # two test processes (files kept together, so a module's fixtures are made once): most of the
 # suite's time is compiling and starting subprocesses, which one process leaves a core idle for
 .venv/bin/python -m pytest -q -n 2 --dist loadfile tests "$@"

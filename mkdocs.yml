@@ -20,6 +20,7 @@ theme:
   name: material
   features:
     - navigation.sections
+    - navigation.indexes
     - navigation.top
     - navigation.footer
     - toc.follow
@@ -69,7 +70,27 @@ plugins:
 
 nav:
   - Home: index.md
-  - The model document: model.md
+  - Using it:
+      - Command line: cli.md
+      - Study files: study-files.md
+      - Python API: python-api.md
+      - Provenance and replay: provenance.md
+      - Your own controller: own-controller.md
+      - Real hardware: hardware.md
+      - Scaling out (Dask): scaling-out.md
+  - Analyses:
+      - Tuning: tuning.md
+      - Worst cases and margins: worst-cases.md
+      - Robustness maps: robustness.md
+  - Results:
+      - Reproduction of the paper: reproduction.md
+      - LQR designs and the nonlinear plant: nonlinear.md
+      - Performance: performance.md
+  - The model:
+      - The model document: model.md
+      - Model choices: model-choices.md
+      - Reliability: reliability.md
+      - Architecture: architecture.md
   - API reference:
       - reference/index.md
       - Simulation: reference/simulation.md

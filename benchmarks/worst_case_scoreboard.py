@@ -15,7 +15,7 @@ falsification run that stops at the first violation. Per instance and method the
   simulation (``realisations`` 1);
 * simulations per second (forward simulations over the search's wall time, compile included
   only in each method's first run of an instance: every method's program is compiled once per
-  instance, the gradient's reverse-mode program included, which ``twsbr_jax.worst`` caches
+  instance, the gradient's reverse-mode program included, which ``twsbr_jax.analysis.worst`` caches
   between seeds) and the gradient's backward passes;
 * the scoreboard's total wall time.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pathlib
 import sys
 
 from twsbr_jax.cli import _choices as choices
@@ -17,9 +18,10 @@ from twsbr_jax.core import validate
 from twsbr_jax.runtime.cluster import open_executor, parse_scheduler
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.sharding import local_devices
+from twsbr_jax.study.estimate import check_fits, describe
 from twsbr_jax.study.maps import pick_axes, robustness_map
 from twsbr_jax.study.plan import Execution
-from twsbr_jax.study.sweep import plan_axes, sweep
+from twsbr_jax.study.sweep import estimate_sweep, plan_axes, sweep
 from twsbr_jax.study.text import plan_from_text
 
 
@@ -27,6 +29,7 @@ def register(sub) -> None:
     p = sub.add_parser("sweep", help="batch sweep over body mass, disturbance and gains")
     _add_sweep_args(p)
     p.add_argument("--out", required=True, help="FILE.csv or FILE.parquet (resumable)")
+    _add_dry_run(p)
     p.set_defaults(func=run_sweep)
     p = sub.add_parser("map", help="heatmap of a metric with the fall boundary, and a summary")
     _add_sweep_args(p)
@@ -38,7 +41,25 @@ def register(sub) -> None:
     p.add_argument("--y", default=None, metavar="AXISNAME",
                    help="column on its y axis (default: the next swept axis; none: a line plot)")
     p.add_argument("--out", required=True, help="output directory")
+    _add_dry_run(p)
     p.set_defaults(func=run_map)
+
+
+def _add_dry_run(p) -> None:
+    p.add_argument("--dry-run", action="store_true",
+                   help="print the number of samples, the driver's memory, the output's size on disk and the "
+                        "wall time (calibrated on one chunk here), and exit")
+
+
+def dry_run(plan, ex, out) -> None:
+    """``--dry-run``: the estimate of the sweep (:func:`twsbr_jax.study.sweep.estimate_sweep`) on
+    stdout, calibrated on one chunk; a plan that cannot finish here says so, exit status 0."""
+    est = estimate_sweep(plan, out=out, execution=ex, calibrate=True)
+    print(describe(est))
+    try:
+        check_fits(est)
+    except ValueError as e:
+        print(f"would be refused: {e}")
 
 
 def _add_sweep_args(p) -> None:
@@ -88,6 +109,8 @@ def execution(args):
 
 def run_sweep(args, check_only: bool = False) -> None:
     plan, ex = sweep_plan(args), execution(args)
+    if getattr(args, "dry_run", False) and not check_only:
+        return dry_run(plan, ex, args.out)
     sweep_job(plan, ex, out=args.out, fresh=args.fresh, scheduler=args.scheduler,
               scheduler_file=args.scheduler_file, invocation=getattr(args, "invocation", None),
               check_only=check_only)
@@ -126,6 +149,8 @@ def map_axes(plan, x=None, y=None) -> tuple:
 def run_map(args, check_only: bool = False) -> None:
     check_metric(args.metric)
     plan, ex = sweep_plan(args), execution(args)  # before the output directory is made
+    if getattr(args, "dry_run", False) and not check_only:
+        return dry_run(plan, ex, pathlib.Path(args.out) / "sweep.csv")
     map_job(plan, ex, out=args.out, metric=args.metric, x=args.x, y=args.y, fresh=args.fresh,
             scheduler=args.scheduler, scheduler_file=args.scheduler_file,
             invocation=getattr(args, "invocation", None), check_only=check_only)

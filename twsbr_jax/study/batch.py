@@ -21,6 +21,9 @@ from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree
 from twsbr_jax.sim.sharding import batched_program, pad_batch, pool_program
 from twsbr_jax.study import uncertainty
 
+#: the linear-stability columns of a sweep's rows (:func:`run_chunk` with ``with_linear``)
+LINEAR_COLUMNS = ("max_real_eig_per_s", "stable_linear", "spectral_radius", "stable_digital", "dt_too_coarse")
+
 
 class ChunkJob(NamedTuple):
     """What every chunk of one sweep shares: the controller and the program's configuration, the

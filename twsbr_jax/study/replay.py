@@ -39,7 +39,7 @@ from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.rollout import simulate_batch
 from twsbr_jax.sim.sharding import local_devices
-from twsbr_jax.study.batch import chunk_inputs, run_chunk
+from twsbr_jax.study.batch import LINEAR_COLUMNS, chunk_inputs, run_chunk
 from twsbr_jax.study.plan import SweepPlan
 from twsbr_jax.study.sweep import prepare
 from twsbr_jax.viz.plots import case_figure
@@ -49,8 +49,6 @@ log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/_logging.py
 
 RTOL = {"float64": 1e-12, "float32": 1e-5}
 RTOL_RECORDING = 1e-6
-LINEAR_COLUMNS = ("max_real_eig_per_s", "stable_linear", "spectral_radius", "stable_digital",
-                  "dt_too_coarse")
 
 
 class ReplayResult(NamedTuple):

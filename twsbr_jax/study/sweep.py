@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import pathlib
 from typing import Any, NamedTuple
 
@@ -31,17 +32,20 @@ from twsbr_jax.control.gainsets import load_gains, named_gains
 from twsbr_jax.core import validate
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io import provenance as _provenance
-from twsbr_jax.io.store import ChunkStore
+from twsbr_jax.io.store import ChunkStore, to_csv_bytes
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import Figure8
+from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.requirements import parse_requirements
 from twsbr_jax.sim.rollout import Scenario, make_config, program_record
 from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study import chunks as _distribute
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.axes import Axis, check_positive, draw, is_axis, parse_axis
-from twsbr_jax.study.batch import ChunkJob, run_chunk
+from twsbr_jax.study.batch import LINEAR_COLUMNS, ChunkJob, run_chunk
 from twsbr_jax.study.chunks import chunk_meta
+from twsbr_jax.study.estimate import Estimate, check_fits, size_estimate
+from twsbr_jax.study.estimate import calibrate as calibrate_chunk
 from twsbr_jax.study.plan import (
     HARDWARE_AXES,
     SCENARIO_AXES,
@@ -54,6 +58,9 @@ from twsbr_jax.study.plan import (
 )
 
 log = logging.getLogger(__name__)
+
+#: the rows plan_sweep checks of a larger plan (sweep() and estimate_sweep() check the rest)
+CHECKED_ROWS = 10**6
 
 
 def gain_axis_names(ctrl: Controller) -> dict[str, tuple[str, int | None]]:
@@ -73,24 +80,36 @@ def gain_axis_names(ctrl: Controller) -> dict[str, tuple[str, int | None]]:
     return names
 
 
+def _layout(axes: dict[str, Axis], samples: int, replicate: bool):
+    """``(grid columns, their sizes, random columns, repeats per grid point)`` of a table."""
+    grid_cols = [c for c in axes if not axes[c].random]
+    rand_cols = [c for c in axes if axes[c].random]
+    n_mc = samples if rand_cols or replicate else 1
+    return grid_cols, [len(axes[c].points()) for c in grid_cols], rand_cols, n_mc
+
+
+def sample_count(axes: dict[str, Axis], samples: int, replicate: bool = False) -> int:
+    """The number of rows of :func:`sample_table`, without building it (exact, any size)."""
+    _, shape, _, n_mc = _layout(axes, samples, replicate)
+    return math.prod(shape) * n_mc
+
+
 def sample_table(axes: dict[str, Axis], samples: int, seed: int,
-                 replicate: bool = False) -> pd.DataFrame:
+                 replicate: bool = False, start: int = 0, stop: int | None = None) -> pd.DataFrame:
     """One row per sample, a column per axis (``{column: axis}``, in the columns' order): the
     product of the deterministic axes (the last varying fastest), each point repeated
     ``samples`` times when any axis is random or ``replicate`` (sensor noise: each sample its own
     realisation). A random axis's value is drawn per sample from ``seed``, its column and the
-    sample index (:func:`twsbr_jax.study.axes.draw`)."""
-    cols = list(axes)
-    grid_cols = [c for c in cols if not axes[c].random]
-    rand_cols = [c for c in cols if axes[c].random]
-    n_mc = samples if rand_cols or replicate else 1
-    mesh = np.meshgrid(*[axes[c].points() for c in grid_cols], indexing="ij")
-    n = (mesh[0].size if mesh else 1) * n_mc
-    index = np.arange(n)
-    data = {c: np.repeat(m.ravel(), n_mc) for c, m in zip(grid_cols, mesh)}
+    sample index (:func:`twsbr_jax.study.axes.draw`). ``start, stop``: only those rows (each
+    row is a function of its index alone, so a part of the table is the same rows as the whole's)."""
+    grid_cols, shape, rand_cols, n_mc = _layout(axes, samples, replicate)
+    n = math.prod(shape) * n_mc
+    index = np.arange(start, n if stop is None else min(stop, n))
+    points = np.unravel_index(index // n_mc, shape) if shape else ()
+    data = {c: axes[c].points()[i] for c, i in zip(grid_cols, points)}
     for c in rand_cols:
         data[c] = draw(axes[c], seed, c, index)
-    df = pd.DataFrame({c: data[c] for c in cols})
+    df = pd.DataFrame({c: data[c] for c in axes})
     df.insert(0, "seed", seed)
     df.insert(0, "sample", index)
     return df
@@ -215,7 +234,10 @@ def plan_sweep(controller: str | Controller, space: Space | None = None, *, gain
                      samples=validate.count("samples", samples),
                      seed=validate.integer("seed", seed, minimum=0), sim=sim,
                      requirements=tuple(r.text for r in reqs))
-    prepare(plan, design=False)  # every check, nothing designed or compiled
+    # every check, nothing designed or compiled; of a plan too large to tabulate here, the checks of
+    # its first rows (sweep() checks every row before it computes anything, once it fits)
+    n = estimate_sweep(plan).samples
+    prepare(plan, design=False, rows=None if n <= CHECKED_ROWS else CHECKED_ROWS)
     return plan
 
 
@@ -239,9 +261,9 @@ def _gain_set(ctrl: Controller, gains) -> GainSet:
     return GainSet("custom", gains)
 
 
-def prepare(plan, *, design: bool = True) -> Prepared:
+def prepare(plan, *, design: bool = True, rows: int | None = None) -> Prepared:
     """The sample table and settings of ``plan``; ``design=False``: checks only (no gains
-    designed by Riccati)."""
+    designed by Riccati); ``rows``: only the table's first ``rows`` rows (a calibration)."""
     ctrl = plan.controller
     name = ctrl.name
     sim = plan.sim
@@ -262,7 +284,7 @@ def prepare(plan, *, design: bool = True) -> Prepared:
 
         base = nominal_gains(sim.plant, nominal=nominal)
     table = sample_table(p["columns"], plan.samples, plan.seed,
-                         replicate=uncertainty.needs_noise_replicates(axes))
+                         replicate=uncertainty.needs_noise_replicates(axes), stop=rows)
     check_positive("mp", table["Mp_kg"].to_numpy(), mp_ax.text())
     uncertainty.check_drawn(axes, table)
     if len(table) == 0:
@@ -288,6 +310,29 @@ def prepare(plan, *, design: bool = True) -> Prepared:
         fingerprint["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
     return Prepared(ctrl, config, base, scenario, names_all, scheduled, axes, plan.seed, nominal,
                     table, dt_, fingerprint, path)
+
+
+def estimate_sweep(plan, *, out=None, execution=None, calibrate: bool = False) -> Estimate:
+    """What the sweep ``plan`` needs (:class:`~twsbr_jax.study.estimate.Estimate`): its exact
+    number of samples, the driver's memory and the output's size on disk (for ``out``), computed
+    without building its table; with ``calibrate``, its wall time here too, from one chunk of the
+    plan's own program (``execution``'s chunk size and devices) run after compiling it."""
+    p = _parsed(plan)
+    n = sample_count(p["columns"], plan.samples, uncertainty.needs_noise_replicates(p["axes"]))
+    reqs = len(getattr(plan, "requirements", ()))
+    columns = 4 + len(p["columns"]) + len(METRIC_NAMES) + len(LINEAR_COLUMNS) + (1 + reqs if reqs else 0)
+    steps = round(plan.sim.T / plan.sim.dt)
+    est = size_estimate(n, columns, steps, out)
+    if not calibrate:
+        return est
+    ex = Execution() if execution is None else execution
+    devs = local_devices(ex.devices)
+    k = min(n, ex.chunk)
+    prep = prepare(plan, rows=k)
+    cal = calibrate_chunk(lambda rows: run_chunk(prep.job, rows, chunk=k, devices=devs, slots=ex.slots),
+                          prep.table, to_csv_bytes)
+    est = size_estimate(n, columns, steps, out, csv_bytes_per_cell=cal["csv_bytes_per_cell"])
+    return est._replace(wall_s=cal["wall_s"] * -(-n // k), calibration=cal)
 
 
 def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool = False,
@@ -316,6 +361,7 @@ def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool
         if out.suffix not in (".csv", ".parquet"):
             raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
     devs = local_devices(ex.devices) if ex.executor is None else None  # a worker resolves its own
+    check_fits(estimate_sweep(plan, out=out))  # before the table is built: a plan that cannot finish
     prep = prepare(plan)
     table, chunk, name = prep.table, ex.chunk, prep.ctrl.name
     fingerprint = dict(prep.fingerprint, chunk=chunk, plan=plan.to_dict())

@@ -15,13 +15,15 @@ they take the built-in ones.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple, Protocol
+from typing import Any, Callable, Generic, NamedTuple, Protocol, TypeVar
 
 from twsbr_jax.model.params import Coefficients
 from twsbr_jax.model.plant import RobotState, Scalar
 
-#: A controller's gains: a pytree of arrays (per robot; a batch adds a leading axis to every leaf).
-Gains = Any
+#: A controller's gains: a pytree of arrays (per robot; a batch adds a leading axis to every
+#: leaf), the type parameter of :class:`Controller` (``LQR`` is a ``Controller[LQRGains]``).
+Gains = TypeVar("Gains")
+_Gains_contra = TypeVar("_Gains_contra", contravariant=True)
 #: A controller's internal state: a pytree of arrays (``()`` for a static controller).
 ControllerState = Any
 
@@ -37,24 +39,24 @@ class Observation(NamedTuple):
     model: Coefficients  # the controller's model of the plant (nominal Mp unless told otherwise)
 
 
-class InitFn(Protocol):
-    def __call__(self, gains: Gains, obs: Observation) -> ControllerState:
+class InitFn(Protocol[_Gains_contra]):
+    def __call__(self, gains: _Gains_contra, obs: Observation) -> ControllerState:
         """The internal state at the start, from the first observation."""
 
 
-class OutputFn(Protocol):
-    def __call__(self, gains: Gains, cstate: ControllerState,
+class OutputFn(Protocol[_Gains_contra]):
+    def __call__(self, gains: _Gains_contra, cstate: ControllerState,
                  obs: Observation) -> tuple[Scalar, Scalar]:
         """``(C_theta, C_phi)`` [N m]: sum and difference of the wheel torques."""
 
 
-class RatesFn(Protocol):
-    def __call__(self, gains: Gains, cstate: ControllerState,
+class RatesFn(Protocol[_Gains_contra]):
+    def __call__(self, gains: _Gains_contra, cstate: ControllerState,
                  obs: Observation) -> ControllerState:
         """Time derivative of the internal state (same pytree structure as ``cstate``)."""
 
 
-class Controller(NamedTuple):
+class Controller(NamedTuple, Generic[Gains]):
     """Static description of a controller; the gains are a traced pytree passed to each call.
 
     Used as a static argument of ``jit``: build it once (module level) and reuse it, since a new
@@ -62,15 +64,15 @@ class Controller(NamedTuple):
     """
 
     name: str  # the ``controller`` column of result tables
-    init: InitFn
-    output: OutputFn
-    rates: RatesFn
+    init: InitFn[Gains]
+    output: OutputFn[Gains]
+    rates: RatesFn[Gains]
     default_gains: Callable[[], Gains]  # the gains when none are given (Table 2 for the paper's)
 
 
-def no_state(gains: Gains, obs: Observation) -> ControllerState:
+def no_state(gains: object, obs: Observation) -> ControllerState:
     return ()
 
 
-def no_rates(gains: Gains, cstate: ControllerState, obs: Observation) -> ControllerState:
+def no_rates(gains: object, cstate: ControllerState, obs: Observation) -> ControllerState:
     return ()

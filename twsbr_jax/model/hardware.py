@@ -11,13 +11,14 @@ static ``SimConfig.hardware`` is on (``rollout.py``).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Generic, NamedTuple, cast
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from twsbr_jax.core.trig import _kernels
+from twsbr_jax.core.types import ArrayLeaf, LeafT
 from twsbr_jax.model.plant import RobotState
 
 #: The measured channels, in the order of the noise vector (docs/model.md §12.2), with the unit
@@ -30,30 +31,31 @@ CHANNELS = tuple(CHANNEL_UNITS)
 NOISE_STREAM = 24158
 
 
-class Channels(NamedTuple):
+class Channels(NamedTuple, Generic[LeafT]):
     """One value per measured channel (a standard deviation, a bias or a quantum), in its SI unit."""
 
-    theta: float = 0.0  # [rad]
-    theta_dot: float = 0.0  # [rad/s]
-    v: float = 0.0  # [m/s]
-    s: float = 0.0  # [m]
-    phi: float = 0.0  # [rad]
-    phi_dot: float = 0.0  # [rad/s]
-    X: float = 0.0  # [m]
-    Y: float = 0.0  # [m]
+    theta: float | LeafT = 0.0  # [rad]
+    theta_dot: float | LeafT = 0.0  # [rad/s]
+    v: float | LeafT = 0.0  # [m/s]
+    s: float | LeafT = 0.0  # [m]
+    phi: float | LeafT = 0.0  # [rad]
+    phi_dot: float | LeafT = 0.0  # [rad/s]
+    X: float | LeafT = 0.0  # [m]
+    Y: float | LeafT = 0.0  # [m]
 
 
-class Hardware(NamedTuple):
-    """Sensors, delay and actuators of one robot; the defaults are the paper's ideal hardware."""
+class Hardware(NamedTuple, Generic[LeafT]):
+    """Sensors, delay and actuators of one robot; the defaults are the paper's ideal hardware.
+    Each value is a float or a ``LeafT``, as in ``PlantParams``."""
 
-    torque_limit: float = math.inf  # per-wheel limit C_max on |C_l|, |C_r| [N m]
-    slew_limit: float = math.inf  # on the rate of each motor torque [N m/s]
-    motor_tau: float = 0.0  # time constant of each motor's first-order lag [s] (0: none)
-    delay_steps: float = 0.0  # command delay D [periods], an integer (traced as a float)
-    noise: Channels = Channels()  # standard deviation of the white noise per channel
-    bias: Channels = Channels()  # constant offset per channel
-    quantum: Channels = Channels()  # rounding step per channel (0: none)
-    noise_key: np.ndarray = np.zeros(2, np.uint32)  # the sample's key K_i (raw uint32 PRNG key)
+    torque_limit: float | LeafT = math.inf  # per-wheel limit C_max on |C_l|, |C_r| [N m]
+    slew_limit: float | LeafT = math.inf  # on the rate of each motor torque [N m/s]
+    motor_tau: float | LeafT = 0.0  # time constant of each motor's first-order lag [s] (0: none)
+    delay_steps: float | LeafT = 0.0  # command delay D [periods], an integer (traced as a float)
+    noise: Channels[LeafT] = Channels()  # standard deviation of the white noise per channel
+    bias: Channels[LeafT] = Channels()  # constant offset per channel
+    quantum: Channels[LeafT] = Channels()  # rounding step per channel (0: none)
+    noise_key: ArrayLeaf = np.zeros(2, np.uint32)  # the sample's key K_i (raw uint32 PRNG key)
 
 
 def noise_keys(seed: int, samples) -> np.ndarray:
@@ -191,7 +193,7 @@ def delayed(hw: Hardware, m: MotorState, c_theta, c_phi):
     cap = len(m.past)
     if cap == 0:
         return c_theta, c_phi
-    d = hw.delay_steps.astype(jnp.int32)
+    d = cast(jax.Array, hw.delay_steps).astype(jnp.int32)  # a traced leaf in the program
     if cap <= 8:  # a chain of selects vectorises under vmap; a per-sample gather does not
         old_t, old_p = c_theta, c_phi
         for j, (pt, pp) in enumerate(m.past):

@@ -13,17 +13,18 @@ import jax
 import jax.numpy as jnp
 
 from twsbr_jax.core.trig import sincos
+from twsbr_jax.core.types import Value
 from twsbr_jax.model.reference import RefPoint
 
 
 class KinematicGains(NamedTuple):
     """Table 2 defaults."""
 
-    kx: float = 4.0  # [1/s]
-    ky: float = 4.0  # [1/s]
-    lx: float = 0.025  # saturation of the x correction [m/s]
-    ly: float = 0.025  # saturation of the y correction [m/s]
-    a: float = 0.45  # offset of the tracked point ahead of the axle [m]
+    kx: Value = 4.0  # [1/s]
+    ky: Value = 4.0  # [1/s]
+    lx: Value = 0.025  # saturation of the x correction [m/s]
+    ly: Value = 0.025  # saturation of the y correction [m/s]
+    a: Value = 0.45  # offset of the tracked point ahead of the axle [m]
 
 
 def tracked_point(X, Y, phi, a):

@@ -52,6 +52,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from twsbr_jax.core.types import Value
 from twsbr_jax.model.params import Coefficients, PlantParams
 from twsbr_jax.model.state import Inputs, RobotState
 
@@ -59,11 +60,11 @@ from twsbr_jax.model.state import Inputs, RobotState
 class Inertias(NamedTuple):
     """Mass properties of the model (module docstring). Units in comments."""
 
-    I_a: jnp.ndarray  # one wheel about the axle [kg m^2]
-    I_d: jnp.ndarray  # one wheel about a diameter [kg m^2]
-    I_1: jnp.ndarray  # body about its fore-aft axis through the centre of mass [kg m^2]
-    I_2: jnp.ndarray  # body about its pitch axis through the centre of mass [kg m^2]
-    I_3: jnp.ndarray  # body about its long (axle-to-centre-of-mass) axis [kg m^2]
+    I_a: Value  # one wheel about the axle [kg m^2]
+    I_d: Value  # one wheel about a diameter [kg m^2]
+    I_1: Value  # body about its fore-aft axis through the centre of mass [kg m^2]
+    I_2: Value  # body about its pitch axis through the centre of mass [kg m^2]
+    I_3: Value  # body about its long (axle-to-centre-of-mass) axis [kg m^2]
 
 
 def inertias(p: PlantParams) -> Inertias:
@@ -80,11 +81,11 @@ def inertias(p: PlantParams) -> Inertias:
 
 
 class _Lumped(NamedTuple):
-    m_v: jnp.ndarray  # forward mass [kg]
-    b: jnp.ndarray  # Mp d [kg m]
-    I_th: jnp.ndarray  # pitch inertia about the axle [kg m^2]
-    K: jnp.ndarray  # tilt dependence of the yaw inertia, J = J_0 + K sin^2 [kg m^2]
-    J_0: jnp.ndarray  # yaw inertia upright [kg m^2]
+    m_v: Value  # forward mass [kg]
+    b: Value  # Mp d [kg m]
+    I_th: Value  # pitch inertia about the axle [kg m^2]
+    K: Value  # tilt dependence of the yaw inertia, J = J_0 + K sin^2 [kg m^2]
+    J_0: Value  # yaw inertia upright [kg m^2]
 
 
 def _lumped(p: PlantParams) -> _Lumped:

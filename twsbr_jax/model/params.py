@@ -6,30 +6,34 @@ parameter can be traced and vmapped (docs/model.md §1-2).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Generic, NamedTuple
 
 import jax.numpy as jnp
 
+from twsbr_jax.core.types import LeafT, Value
 
-class PlantParams(NamedTuple):
-    """Table 1. Units in comments; defaults are the paper's."""
 
-    R: float = 0.1  # wheel radius [m] (Table 1 says "diameter"; the formulas use a radius, docs/model.md §1)
-    L: float = 0.3  # distance between the wheels [m]
-    d: float = 0.45  # axle to body centre of mass [m]
-    g: float = 9.8  # gravity [m/s^2]
-    Mp: float = 3.0  # body (pendulum) mass [kg] -- the swept parameter
-    Mw: float = 0.5  # wheel mass [kg] (M_r in eq. 7)
+class PlantParams(NamedTuple, Generic[LeafT]):
+    """Table 1. Units in comments; defaults are the paper's. Each leaf is a float or a
+    ``LeafT``: an array (``PlantParams``, the default), or in a sweep's space also an axis
+    (``PlantParams[Leaf]``, ``twsbr_jax.core.types``)."""
+
+    R: float | LeafT = 0.1  # wheel radius [m] (Table 1 says "diameter"; the formulas use a radius, docs/model.md §1)
+    L: float | LeafT = 0.3  # distance between the wheels [m]
+    d: float | LeafT = 0.45  # axle to body centre of mass [m]
+    g: float | LeafT = 9.8  # gravity [m/s^2]
+    Mp: float | LeafT = 3.0  # body (pendulum) mass [kg] -- the swept parameter
+    Mw: float | LeafT = 0.5  # wheel mass [kg] (M_r in eq. 7)
 
 
 class Coefficients(NamedTuple):
     """Entries of A and B in eq. 5: v' = A23 th + B2 u, th'' = A43 th + B4 u, phi'' = B6 C_phi."""
 
-    A23: jnp.ndarray  # [m/s^2 per rad]
-    A43: jnp.ndarray  # [1/s^2]
-    B2: jnp.ndarray  # [m/s^2 per N m]
-    B4: jnp.ndarray  # [rad/s^2 per N m]
-    B6: jnp.ndarray  # [rad/s^2 per N m]
+    A23: Value  # [m/s^2 per rad]
+    A43: Value  # [1/s^2]
+    B2: Value  # [m/s^2 per N m]
+    B4: Value  # [rad/s^2 per N m]
+    B6: Value  # [rad/s^2 per N m]
 
 
 def paper_coefficients(p: PlantParams) -> Coefficients:

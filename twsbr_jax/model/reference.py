@@ -18,35 +18,42 @@ from __future__ import annotations
 
 import math
 import pathlib
-from typing import NamedTuple
+from typing import Generic, NamedTuple, Union
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-class Figure8(NamedTuple):
-    A: float = 2.0  # x amplitude [m]
-    B: float = 1.0  # y amplitude [m]
-    Omega: float = 2.0 * 3.141592653589793 / 75.0  # [rad/s]: two loops in 150 s
+from twsbr_jax.core.types import ArrayLeaf, LeafT
 
 
-class Circle(NamedTuple):
-    radius: float = 1.0  # [m]
-    Omega: float = 2.0 * math.pi / 75.0  # [rad/s]: two laps in 150 s
+class Figure8(NamedTuple, Generic[LeafT]):
+    A: float | LeafT = 2.0  # x amplitude [m]
+    B: float | LeafT = 1.0  # y amplitude [m]
+    Omega: float | LeafT = 2.0 * 3.141592653589793 / 75.0  # [rad/s]: two loops in 150 s
 
 
-class Line(NamedTuple):
-    speed: float = 0.1  # [m/s]
-    heading: float = 0.0  # [rad], from +x
+class Circle(NamedTuple, Generic[LeafT]):
+    radius: float | LeafT = 1.0  # [m]
+    Omega: float | LeafT = 2.0 * math.pi / 75.0  # [rad/s]: two laps in 150 s
+
+
+class Line(NamedTuple, Generic[LeafT]):
+    speed: float | LeafT = 0.1  # [m/s]
+    heading: float | LeafT = 0.0  # [rad], from +x
 
 
 class Waypoints(NamedTuple):
     """A natural cubic spline: on ``[t_i, t_i+1]``, ``x = sum_j cx[i, j] (t - t_i)^j``."""
 
-    t: jax.Array  # (M,) knot times [s], increasing
-    cx: jax.Array  # (M - 1, 4) polynomial coefficients of x [m, m/s, m/s^2, m/s^3]
-    cy: jax.Array  # (M - 1, 4) of y
+    t: ArrayLeaf  # (M,) knot times [s], increasing
+    cx: ArrayLeaf  # (M - 1, 4) polynomial coefficients of x [m, m/s, m/s^2, m/s^3]
+    cy: ArrayLeaf  # (M - 1, 4) of y
+
+
+#: A reference path: a built-in one (its leaves floats or ``LeafT``, as in ``PlantParams``) or
+#: a user's waypoints.
+Path = Union[Figure8[LeafT], Circle[LeafT], Line[LeafT], Waypoints]
 
 
 class RefPoint(NamedTuple):

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
-import jax
-
+from twsbr_jax.core.types import Scalar as Scalar  # a scalar for one robot, (N,) for a batch of N
 from twsbr_jax.model.params import PlantParams
-
-#: A scalar for one robot, ``(N,)`` for a batch of ``N``.
-Scalar = jax.Array
 
 
 class RobotState(NamedTuple):

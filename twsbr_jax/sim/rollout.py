@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, Generic, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from twsbr_jax.control.base import Controller, Gains, Observation
 from twsbr_jax.core import validate
 from twsbr_jax.core.integrators import rk4
+from twsbr_jax.core.types import LeafT
 from twsbr_jax.fast.loop import reference_and_rate as _fast_reference_and_rate
 from twsbr_jax.fast.loop import split_leaves
 from twsbr_jax.fast.rk4 import paper_rk4
@@ -48,26 +49,27 @@ from twsbr_jax.model.hardware import (
 from twsbr_jax.model.kinematic import KinematicGains, kinematic_law_and_rate, tracking_error
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
 from twsbr_jax.model.plant import Inputs, RobotState, check_plant, get_plant, wheel_torques
-from twsbr_jax.model.reference import Figure8, reference, reference_and_rate, start_heading
+from twsbr_jax.model.reference import Figure8, Path, reference, reference_and_rate, start_heading
 from twsbr_jax.sim.metrics import MetricAcc, Metrics, finalize, init_acc, update_acc
 from twsbr_jax.sim.requirements import Signals, finalize_req, init_req, update_req
 
 
-class Scenario(NamedTuple):
-    """Traced scenario values (docs/model.md §3, §7, §8); batchable like any pytree."""
+class Scenario(NamedTuple, Generic[LeafT]):
+    """Traced scenario values (docs/model.md §3, §7, §8); batchable like any pytree. Each value
+    is a float or a ``LeafT``, as in ``PlantParams``."""
 
-    trajectory: Any = Figure8()  # a path of reference.py: Figure8, Circle, Line or Waypoints
+    trajectory: Path[LeafT] = Figure8()  # a path of reference.py: Figure8, Circle, Line or Waypoints
     kinematic: KinematicGains = KinematicGains()
-    disturbance: float = 0.0  # pulse amplitude u_d [N m]
-    disturbance_start: float = 10.0  # [s]
-    disturbance_duration: float = 1.0  # [s]
-    theta_fall: float = math.pi / 2  # fall threshold on |theta| [rad]
-    divergence_bound: float = 1e6  # any state or torque beyond this counts as non-finite
-    theta0: float = 0.0  # initial tilt [rad] (docs/model.md §12.1)
-    heading0: float = 0.0  # initial heading error [rad]
-    offset_x: float = 0.0  # initial offset of the tracked point from the reference [m]
-    offset_y: float = 0.0  # [m]
-    hardware: Hardware = Hardware()  # sensors, delay, actuators: used when SimConfig.hardware
+    disturbance: float | LeafT = 0.0  # pulse amplitude u_d [N m]
+    disturbance_start: float | LeafT = 10.0  # [s]
+    disturbance_duration: float | LeafT = 1.0  # [s]
+    theta_fall: float | LeafT = math.pi / 2  # fall threshold on |theta| [rad]
+    divergence_bound: float | LeafT = 1e6  # any state or torque beyond this counts as non-finite
+    theta0: float | LeafT = 0.0  # initial tilt [rad] (docs/model.md §12.1)
+    heading0: float | LeafT = 0.0  # initial heading error [rad]
+    offset_x: float | LeafT = 0.0  # initial offset of the tracked point from the reference [m]
+    offset_y: float | LeafT = 0.0  # [m]
+    hardware: Hardware[LeafT] = Hardware()  # sensors, delay, actuators: used when SimConfig.hardware
 
 
 class SimConfig(NamedTuple):
@@ -172,7 +174,7 @@ class Loop(NamedTuple):
 
     controller: Controller
     gain_parts: Any  # the gains split into scalars (``_fast.loop.split_leaves``) ...
-    join_gains: Callable[[Any], Gains]  # ... and rebuilt by this inside the step
+    join_gains: Callable[[Any], Any]  # ... and rebuilt by this inside the step (the gains)
     params: PlantParams  # the true plant
     model: Coefficients  # the controller's model of the plant
     scenario: Scenario
@@ -239,7 +241,7 @@ def plant_stepper(plant: str, dt: float):
     return paper_rk4(dt) if plant == "paper" else rk4(get_plant(plant), dt)
 
 
-def make_loop(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+def make_loop(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
               model: PlantParams, scenario: Scenario) -> Loop:
     dtype = jnp.result_type(params.Mp)
     dt = config.dt
@@ -398,7 +400,7 @@ def advance_recording(loop: Loop, config: SimConfig, carry: LoopCarry):
     return advance(loop, config, carry, config.n_steps - n_blocks * every), traj
 
 
-def rollout(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+def rollout(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
             model: PlantParams, scenario: Scenario) -> tuple[Metrics, Trajectory | None]:
     """One sample: returns ``(Metrics, Trajectory | None)``. Un-jitted; see :func:`simulate`.
 
@@ -441,7 +443,7 @@ def _block_length(n_steps: int, target: int) -> tuple[int, bool]:
     return target, True
 
 
-def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
               model: PlantParams, scenario: Scenario, slots: Slots = Slots()) -> Metrics:
     """The metrics of a pool of samples (a leading sample axis on ``gains``, ``params`` and
     ``scenario``; ``model`` shared) on ``slots.slots`` lanes: a ``lax.while_loop`` over blocks of
@@ -459,7 +461,7 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
     block, guarded = _block_length(n, slots.block)
     plain = config._replace(checkpoint_every=0, record_every=0)
 
-    def inputs(idx):
+    def inputs(idx) -> tuple[Any, Any, Any]:  # (gains, params, scenario) of the samples idx
         j = jnp.minimum(idx, size - 1)
         return jax.tree_util.tree_map(lambda x: x[j], (gains, params, scenario))
 
@@ -525,7 +527,7 @@ def run_slots(controller: Controller, config: SimConfig, gains: Gains, params: P
 
 
 @functools.partial(jax.jit, static_argnames=("controller", "config"))
-def simulate_batch(controller: Controller, config: SimConfig, gains: Gains, params: PlantParams,
+def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
                    model: PlantParams, scenario: Scenario):
     """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
     every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
@@ -575,7 +577,7 @@ def broadcast_tree(tree, n: int, dtype, template=None):
     return jax.tree_util.tree_map(b, tree, template)
 
 
-def simulate(controller: Controller, gains: Gains = None, params: PlantParams | None = None, *,
+def simulate(controller: Controller[Gains], gains: Gains | None = None, params: PlantParams | None = None, *,
              scenario: Scenario | None = None, model: PlantParams | None = None,
              T: float = 150.0, dt: float = 1e-3, record_every: int = 0, plant: str = "paper",
              dtype=jnp.float64) -> tuple[Metrics, Trajectory | None]:

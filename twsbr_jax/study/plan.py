@@ -50,6 +50,7 @@ import numpy as np
 from twsbr_jax.control import Controller, builtin_name, resolve_controller
 from twsbr_jax.control.gainsets import gains_from_dict, gains_to_dict
 from twsbr_jax.core import validate
+from twsbr_jax.core.types import Leaf
 from twsbr_jax.model import reference
 from twsbr_jax.model.hardware import CHANNELS, Channels, Hardware
 from twsbr_jax.model.kinematic import KinematicGains
@@ -110,9 +111,9 @@ class Space:
     Checked when built; the gain names are checked against the controller by :func:`plan_sweep`.
     """
 
-    plant: PlantParams = PlantParams()
-    scenario: Scenario = Scenario()
-    hardware: Hardware | None = None
+    plant: PlantParams[Leaf] = PlantParams()
+    scenario: Scenario[Leaf] = Scenario()
+    hardware: Hardware[Leaf] | None = None
     gains: Mapping[str, AxisLike] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
@@ -151,7 +152,7 @@ class Space:
             _check_leaf(f"gains[{name!r}]", value, sweepable=True)
 
     @property
-    def hardware_(self) -> Hardware:
+    def hardware_(self) -> Hardware[Leaf]:
         """The scenario's hardware, wherever it was given."""
         return self.hardware if self.hardware is not None else self.scenario.hardware
 

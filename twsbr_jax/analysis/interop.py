@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import re
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -108,7 +109,8 @@ def _gains(ctrl: Controller, gains, params: PlantParams, model: PlantParams, pla
         else:
             gains = named_gains(ctrl, gains)
     want = jax.tree_util.tree_structure(ctrl.default_gains())
-    if jax.tree_util.tree_structure(gains) != want:
+    structure: Any = jax.tree_util.tree_structure(gains)  # jaxlib ships no types for PyTreeDef
+    if structure != want:
         raise ValueError(f"gains for {ctrl.name} must be a {type(ctrl.default_gains()).__name__}, "
                          f"got {type(gains).__name__}")
     for got, ref in zip(jax.tree_util.tree_leaves(gains), jax.tree_util.tree_leaves(ctrl.default_gains())):

@@ -148,7 +148,7 @@ def box_of(plan) -> tuple[list[Dim], dict]:
     dims, fixed = [], {}
     for col, ax in p["columns"].items():
         lower, strict, integer = domain.get(col, (-math.inf, False, False))
-        kw = dict(lower=lower, strict=strict, integer=integer)
+        kw: dict[str, Any] = dict(lower=lower, strict=strict, integer=integer)
         if ax.fixed:
             fixed[col] = float(ax.points()[0])
         elif isinstance(ax, Values) or (integer and isinstance(ax, Grid)):
@@ -196,7 +196,7 @@ class Evaluator:
 
     def rows(self, U: np.ndarray, sample: int | np.ndarray = 0) -> pd.DataFrame:
         n = len(U)
-        data = {}
+        data: dict[str, Any] = {}
         for c in self.columns:
             if c == "sample":
                 data[c] = np.broadcast_to(np.asarray(sample), (n,))
@@ -355,8 +355,8 @@ class _Trace:
     def __init__(self, ev: Evaluator, method: str):
         self.ev, self.method = ev, method
         self.rows: list[dict] = []
-        self.best = (math.inf, None)
-        self.first = None
+        self.best: tuple[float, np.ndarray | None] = (math.inf, None)  # value and point
+        self.first: int | None = None  # simulations up to the first violation
         self.generation = 0
 
     def add(self, U, values, kind: str):
@@ -487,10 +487,12 @@ def worst_case(plan, requirements=("no-fall",), search: Search | None = None, *,
         bar.update(min(ev.simulations, search.budget) - before)
         bar.set_postfix(best=f"{tr.best[0]:.4g}")
 
-    tr.add = add_and_tick
+    tr.add = add_and_tick  # type: ignore[method-assign]  # this run's progress bar ticks on each add
     {"random": _random, "cem": _cem, "gradient": _gradient}[method](ev, tr, rng)
     bar.close()
     best_u = tr.best[1]
+    if best_u is None:  # every method evaluates some points first
+        raise RuntimeError("the worst-case search evaluated no point")
     value = float(ev.evaluate(best_u[None, :])[0]) if method == "gradient" else tr.best[0]
     has_noise = any(spec.target[0] == "noise" for spec, _ in ev.prep.axes)
     spread = ev.spread(best_u) if has_noise else None

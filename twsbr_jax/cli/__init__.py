@@ -60,7 +60,8 @@ class _Parser(argparse.ArgumentParser):
         takes = {o for a in self._actions if a.option_strings and a.nargs is None
                  for o in a.option_strings}
         options = set(self._option_string_actions)
-        out, i = [], 0
+        out: list[str] = []
+        i = 0
         while i < len(argv):
             tok = argv[i]
             if tok == "--":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import cast
 
 from twsbr_jax.cli._common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
 from twsbr_jax.cli._common import progress as _progress
@@ -59,7 +60,7 @@ def _run(out, runs, extra, T, dt, dtype, plant, guard_writes, setting, invocatio
     record_every = max(1, int(round(0.05 / dt)))
     print(f"twsbr paper: {len(PAPER_CASES)} cases x {len(runs)} runs, T={T:g} s, dt={dt:g} s, "
           f"{validate.dtype_name(dtype)}, plant={plant}", file=sys.stderr)
-    used = {}
+    used: dict = {}  # filled by run_cases
 
     df, trajs = run_cases(runs, sim=SimOptions(T=T, dt=dt, dtype=dtype, plant=plant), record_every=record_every,
                           extra_gains=extra, progress=_progress(), gains_used=used, **setting)
@@ -73,7 +74,7 @@ def _run(out, runs, extra, T, dt, dtype, plant, guard_writes, setting, invocatio
         plant_params=setting["plant_params"], model=setting["model"]), invocation=invocation)
     suffix = "" if plant == "paper" else f"_{plant}"
     csv = out / f"paper_cases{suffix}.csv"
-    a = Scenario().kinematic.a
+    a = cast(float, Scenario().kinematic.a)  # the default, a float
     with guard_writes(out):
         _provenance.write_csv(df, csv, rec, "%.10g")
         sc = setting["scenario"]

@@ -45,7 +45,7 @@ import json
 import pathlib
 import re
 import tomllib
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 from twsbr_jax.cli import sweep as cli_sweep
 from twsbr_jax.cli._common import pairs
@@ -235,7 +235,7 @@ def _entries(value) -> list[tuple[str, Any]]:
     """A NAME=VALUE key's entries: a table, or an array of ``"NAME=VALUE"`` strings."""
     if isinstance(value, dict):
         return list(value.items())
-    out = []
+    out: list[tuple[str, Any]] = []
     for it in value if isinstance(value, list) else [value]:
         it = _scalar(it)
         if "=" not in it:
@@ -375,7 +375,7 @@ class Study:
             raise self.error(("defaults",), None, None, "[defaults] must be a table")
         kind_defaults = {k: defaults.pop(k) for k in list(defaults)
                          if k in self.subs and isinstance(defaults[k], dict)}
-        used = set()
+        used: set[tuple[str, str]] = set()
         jobs = []
         for kind, table in data.items():
             if kind not in self.subs:
@@ -549,7 +549,7 @@ def _required(a: argparse.Action) -> bool:
 def _shown(a: argparse.Action) -> str:
     if a.option_strings:
         return [o for o in a.option_strings if o.startswith("--")][0]
-    return a.metavar or a.dest
+    return cast(str, a.metavar or a.dest)  # no action of these parsers has a tuple metavar
 
 
 def _action_value(v: _Values, name: str, key: Key):

@@ -75,6 +75,12 @@ def count(name: str, value) -> int:
     return integer(name, value, minimum=1)
 
 
+def x64_enabled() -> bool:
+    """Whether JAX's 64-bit mode is on (``jax.config.update("jax_enable_x64", True)``)."""
+    # jax's Config sets its options as attributes at run time, which its types do not declare
+    return bool(jax.config.jax_enable_x64)  # type: ignore[attr-defined]
+
+
 def dtype(name):
     """``jnp.float32`` or ``jnp.float64`` from a name or a dtype. float64 needs JAX's 64-bit mode:
     without it JAX would silently compute in float32, so that is an error here."""
@@ -85,7 +91,7 @@ def dtype(name):
             dt = DTYPES[str(name)]
         except KeyError:
             raise ValueError(f"dtype must be float32 or float64, got {name!r}") from None
-    if dt == jnp.float64 and not jax.config.jax_enable_x64:
+    if dt == jnp.float64 and not x64_enabled():
         raise ValueError("dtype float64 needs JAX's 64-bit mode: call "
                          "jax.config.update('jax_enable_x64', True) before computing anything "
                          "(the twsbr command line does), or pass dtype='float32'")

@@ -85,10 +85,12 @@ def environment() -> dict:
     import jax
     import jaxlib
 
+    from twsbr_jax.core import validate
+
 
     return {
         "twsbr_jax": __version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-        "backend": jax.default_backend(), "x64": bool(jax.config.jax_enable_x64),
+        "backend": jax.default_backend(), "x64": validate.x64_enabled(),
         "xla_flags": _xla_flags_compared(os.environ.get("XLA_FLAGS", "")),
         "twsbr_xla_cpu_tuning": os.environ.get("TWSBR_XLA_CPU_TUNING", "1"),
     }
@@ -171,13 +173,15 @@ def devices_record(devices) -> dict:
     import jax
     import jaxlib
 
+    from twsbr_jax.core import validate
+
     devices = list(devices)
     return {"platform": devices[0].platform if devices else None,
             "device_kind": devices[0].device_kind if devices else None,
             "device_count": len(devices), "devices": [str(d) for d in devices],
             "cpu": cpu_model(), "hostname": platform.node(),
             "jax": jax.__version__, "jaxlib": jaxlib.__version__,
-            "x64": bool(jax.config.jax_enable_x64), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+            "x64": validate.x64_enabled(), "xla_flags": os.environ.get("XLA_FLAGS", "")}
 
 
 def workers_section(records) -> list[dict]:

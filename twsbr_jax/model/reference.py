@@ -64,7 +64,8 @@ class RefPoint(NamedTuple):
 
 
 #: The built-in paths by name (``--reference``); a ``.csv`` file gives :class:`Waypoints`.
-PATHS = {"figure8": Figure8, "circle": Circle, "line": Line}
+PATHS: dict[str, type[Figure8] | type[Circle] | type[Line]] = {"figure8": Figure8, "circle": Circle,
+                                                            "line": Line}
 
 
 def _spline_eval(t_knots, c, t):

@@ -71,7 +71,7 @@ def parse_scheduler(scheduler: str | None = None, scheduler_file=None):
 
 def worker_env(n_workers: int) -> dict:
     """The environment of each of ``n_workers`` local CPU workers (see the module docstring)."""
-    import jax
+    from twsbr_jax.core import validate
 
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
@@ -84,7 +84,7 @@ def worker_env(n_workers: int) -> dict:
     flags = _DEVICE_FLAG.sub("", os.environ.get("XLA_FLAGS", "")).strip()
     return {"XLA_FLAGS": xla_flags_with_options(flags, devices=devices),
             "TWSBR_WORKER_DEVICES": str(devices), "JAX_PLATFORMS": "cpu",
-            "JAX_ENABLE_X64": "1" if jax.config.jax_enable_x64 else "0",
+            "JAX_ENABLE_X64": "1" if validate.x64_enabled() else "0",
             "OMP_NUM_THREADS": "1", "TWSBR_PIN_CORES": "1" if cores >= n_workers * devices else "0"}
 
 

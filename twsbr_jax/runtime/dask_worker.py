@@ -21,6 +21,7 @@ This module imports neither Dask nor, at import, JAX.
 from __future__ import annotations
 
 import os
+from typing import Any, cast
 
 from twsbr_jax.runtime.config import configure_cpu
 
@@ -34,10 +35,10 @@ def configure_worker() -> None:
     jax.config.update("jax_enable_x64", x64)
     platforms = os.environ.get("JAX_PLATFORMS", "")
     if platforms in ("", "cpu"):
-        n = os.environ.get("TWSBR_WORKER_DEVICES")
+        n: str | int | None = os.environ.get("TWSBR_WORKER_DEVICES")
         if n is None:
             n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        configure_cpu(int(n))
+        configure_cpu(int(cast("str | int", n)))  # os.cpu_count() is None only where it cannot tell
 
 
 def pin_cores(index: int, count: int) -> list[int]:
@@ -54,7 +55,7 @@ def pin_cores(index: int, count: int) -> list[int]:
 
 
 def dask_setup(worker=None) -> None:  # the hook Dask calls for --preload
-    name = getattr(worker, "name", None)
+    name: Any = getattr(worker, "name", None)  # a worker's name: a number or a string
     if (os.environ.get("TWSBR_PIN_CORES") == "1" and hasattr(os, "sched_setaffinity")
             and str(name).isdigit()):
         pin_cores(int(name), int(os.environ.get("TWSBR_WORKER_DEVICES", "1")))

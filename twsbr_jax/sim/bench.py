@@ -252,6 +252,8 @@ def load_baselines_module(name: str = "compare"):
     if not path.is_file():
         raise ValueError(f"{path} not found: --baselines needs a source checkout of twsbr_jax")
     spec = importlib.util.spec_from_file_location(f"twsbr_benchmarks_{name}", path)
+    if spec is None or spec.loader is None:  # not for a .py file
+        raise ValueError(f"{path} cannot be loaded as a module")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

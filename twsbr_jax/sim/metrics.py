@@ -15,7 +15,7 @@ import jax.numpy as jnp
 class MetricAcc(NamedTuple):
     """Running sums in the scan carry."""
 
-    count: jnp.ndarray  # steps accumulated []
+    steps: jnp.ndarray  # steps accumulated [] (not `count`, which would shadow tuple.count)
     sum_e: jnp.ndarray  # sum of the tracking error [m]
     sum_e2: jnp.ndarray  # sum of its square [m^2]
     last_e: jnp.ndarray  # latest tracking error [m]
@@ -69,7 +69,7 @@ def update_acc(acc: MetricAcc, alive, first, e, theta_after, c_theta, c_l, c_r,
 
     ct, cl, cr, th = fin(c_theta), fin(c_l), fin(c_r), fin(jnp.abs(theta_after))
     new = MetricAcc(
-        count=acc.count + 1.0,
+        steps=acc.steps + 1.0,
         sum_e=acc.sum_e + e,
         sum_e2=acc.sum_e2 + e * e,
         last_e=e,
@@ -86,8 +86,8 @@ def update_acc(acc: MetricAcc, alive, first, e, theta_after, c_theta, c_l, c_r,
 
 
 def finalize(acc: MetricAcc, fell, fell_at, dt) -> Metrics:
-    n = jnp.maximum(acc.count, 1.0)
-    alive_s = acc.count * dt
+    n = jnp.maximum(acc.steps, 1.0)
+    alive_s = acc.steps * dt
     return Metrics(
         rms_tracking_error_m=jnp.sqrt(acc.sum_e2 / n),
         max_abs_theta_deg=jnp.degrees(acc.max_theta),

@@ -93,9 +93,9 @@ def _number(what: str, text: str) -> float:
     return x
 
 
-def parse_requirement(text: str, T: float | None = None) -> Requirement:
-    """A :class:`Requirement` from its text (module docstring); ``T``: the horizon [s] that the
-    windows must lie in. Raises ``ValueError`` with one line saying what is wrong."""
+def parse_requirement(text: str | Requirement, T: float | None = None) -> Requirement:
+    """A :class:`Requirement` from its text (module docstring), or one checked again; ``T``: the
+    horizon [s] that the windows must lie in. Raises ``ValueError`` with one line saying what is wrong."""
     if isinstance(text, Requirement):
         req = text
     else:

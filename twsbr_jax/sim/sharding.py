@@ -95,8 +95,9 @@ def pool_program(controller, config, devices, slots: Slots):
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
     # the compiled programs per device (jit keeps one per device the program ran on), as a
-    # jitted function's _cache_size counts them: a sweep over new values must not add one
-    run._cache_size = lambda: one._cache_size() // len(devices)
+    # jitted function's _cache_size counts them: a sweep over new values must not add one (an
+    # attribute set on a function, from jit's private counter: neither is in their types)
+    run._cache_size = lambda: one._cache_size() // len(devices)  # type: ignore[attr-defined]
     return run
 
 

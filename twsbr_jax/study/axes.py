@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import zlib
-from typing import Any, ClassVar, Union
+from typing import Any, ClassVar, Union, cast
 
 import numpy as np
 
@@ -68,7 +68,8 @@ class _Axis:
         return float(p.min()), float(p.max())
 
     def to_json(self) -> dict:
-        return {"axis": self.kind, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)}}
+        fields = dataclasses.fields(cast(Any, self))  # each axis (a subclass) is a dataclass
+        return {"axis": self.kind, **{f.name: getattr(self, f.name) for f in fields}}
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -247,9 +248,9 @@ def draw(axis: Axis, seed: int, column: str, index) -> np.ndarray:
     """The values of a random ``axis`` for the samples ``index`` (integers), float64: each a
     function of ``seed``, the axis's result ``column`` and the sample's index only. Needs JAX's
     64-bit mode (the command line sets it)."""
-    import jax
+    from twsbr_jax.core import validate
 
-    if not jax.config.jax_enable_x64:
+    if not validate.x64_enabled():
         raise ValueError("drawing Monte-Carlo axes needs JAX's 64-bit mode: "
                            "jax.config.update('jax_enable_x64', True) before computing anything")
     if not _DRAW:
@@ -258,7 +259,8 @@ def draw(axis: Axis, seed: int, column: str, index) -> np.ndarray:
     if isinstance(axis, Normal):
         kind, a, b = 2, axis.mean, axis.std
     else:
-        kind, a, b = (0 if isinstance(axis, Uniform) else 1), axis.lo, axis.hi
+        r = cast(_Range, axis)  # a random axis: Uniform or LogUniform
+        kind, a, b = (0 if isinstance(r, Uniform) else 1), r.lo, r.hi
     return np.asarray(_DRAW[0](_column_key(seed, column), index, kind, a, b), np.float64)
 
 

@@ -160,7 +160,7 @@ def axis_column(name: str, columns) -> str:
     aliases.update({k: s.column for k, s in _SCALARS.items()})
     key = str(name).strip().lower().replace("-", "_")
     col = aliases.get(key) or next((c for c in columns if c.lower() == key), None)
-    if col in columns:
+    if col is not None and col in columns:
         return col
     raise ValueError(f"unknown map axis {name!r}; choose from {', '.join(columns)} "
                      "(or mp, disturbance)")
@@ -276,7 +276,7 @@ def _mark_cases(ax, x: str, y: str | None, cases, xr, yr) -> None:
 
 
 def _stability_contours(ax, df: pd.DataFrame, x: str, y: str, index, columns) -> None:
-    drawn = {}
+    drawn: dict[str, np.ndarray] = {}
     for col, colour, ls, label in _STABILITY:
         if col not in df:
             continue

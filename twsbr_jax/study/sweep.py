@@ -382,7 +382,7 @@ def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool
     # the store takes the output's lock first (one writer per output) and holds it to the end
     store = (ChunkStore(out, fingerprint, n_chunks, fresh=fresh,
                         environment=_provenance.environment) if out is not None else None)
-    kw = dict(chunk=chunk, slots=ex.slots)
+    kw: dict[str, Any] = dict(chunk=chunk, slots=ex.slots)
     try:
         if ex.executor is not None:
             task = _distribute.TaskPlan(prep.job._replace(dtype=None), plan.sim.dtype, ex.devices, kw)

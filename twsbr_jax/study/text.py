@@ -14,6 +14,8 @@ error is that key's (``twsbr_jax.cli.study``).
 
 from __future__ import annotations
 
+from typing import Any
+
 from twsbr_jax.control import resolve_controller
 from twsbr_jax.core import validate
 from twsbr_jax.model.hardware import Channels, Hardware
@@ -84,7 +86,7 @@ def assemble_space(*, mp, disturbance, disturbance_start=10.0, disturbance_durat
         raise TypeError(f"unknown keyword(s) {', '.join(unknown)}")
     path = uncertainty.resolve_reference(reference)[0]
     given = {"sensor_noise": sensor_noise, "sensor_bias": sensor_bias, "sensor_quantum": sensor_quantum}
-    groups = {field: Channels(**dict(given[group] or {})) for group, field in GROUPS}
+    groups: dict[str, Any] = {field: Channels(**dict(given[group] or {})) for group, field in GROUPS}
     hardware = Hardware(**{k: scalars[k] for k in _HARDWARE_FLAGS if scalars.get(k) is not None},
                         **groups)
     scenario = Scenario(

@@ -10,7 +10,7 @@ hardware model. The values are checked here, on the host, before anything is com
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -178,7 +178,8 @@ def program_settings(axes, table: pd.DataFrame, base=None) -> dict:
     limits and lags are kept too (in a program with the hardware model)."""
     hardware = any(spec.hardware for spec, _ in axes)
     delay = max((int(table[spec.column].max()) for spec, _ in axes if spec.integer), default=0)
-    kept = _fixed_settings(base) if base is not None else dict(biased=(), motor_dynamics=False)
+    kept: dict[str, Any] = (_fixed_settings(base) if base is not None
+                            else dict(biased=(), motor_dynamics=False))
     return dict(hardware=hardware, max_delay=delay_capacity(delay),
                 noisy=tuple(ch for ch in CHANNELS if any(s.target == ("noise", ch) for s, _ in axes)),
                 quantised=tuple(ch for ch in CHANNELS

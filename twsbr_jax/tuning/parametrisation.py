@@ -18,10 +18,11 @@ SMC_FIELDS = ("c", "eta", "k_v", "k_w", "eps")
 PID_FIELDS = ("kp", "ki", "kd")
 LQR_FIELDS = ("K",)
 #: Fields that may be tuned, per built-in controller (others: every field of the gains).
-TUNABLE = {"smc": SMC_FIELDS, "smc-sign": SMC_FIELDS, "pid": PID_FIELDS, "lqr": LQR_FIELDS}
+TUNABLE: dict[str | None, tuple[str, ...]] = {"smc": SMC_FIELDS, "smc-sign": SMC_FIELDS,
+                                              "pid": PID_FIELDS, "lqr": LQR_FIELDS}
 #: Fields tuned when none are named.
-DEFAULT_FIELDS = {"smc": ("c", "eta"), "smc-sign": ("c", "eta"), "pid": PID_FIELDS,
-                  "lqr": LQR_FIELDS}
+DEFAULT_FIELDS: dict[str | None, tuple[str, ...]] = {"smc": ("c", "eta"), "smc-sign": ("c", "eta"),
+                                                     "pid": PID_FIELDS, "lqr": LQR_FIELDS}
 
 
 class Parametrisation(NamedTuple):

@@ -42,12 +42,12 @@ import pandas as pd
 
 from twsbr_jax.core import validate
 from twsbr_jax.model.hardware import delay_capacity
-from twsbr_jax.sim.requirements import parse_requirements
+from twsbr_jax.sim.requirements import Requirements, parse_requirements
 from twsbr_jax.sim.rollout import rollout
 from twsbr_jax.sim.sharding import SAMPLE, SHARED, local_devices
 from twsbr_jax.study.axes import Grid, LogUniform, Normal, Uniform, Values
 from twsbr_jax.study.batch import chunk_inputs, run_chunk
-from twsbr_jax.study.plan import Space
+from twsbr_jax.study.plan import Space, SweepPlan
 from twsbr_jax.study.sweep import _parsed, prepare, sweep
 
 METHODS = ("auto", "gradient", "cem", "random")
@@ -69,7 +69,7 @@ class Search:
     stop_at_violation: bool = False
     checkpoint: int = 500  # steps per rematerialised block of the gradient
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
         object.__setattr__(self, "budget", validate.count("budget", self.budget))
@@ -456,8 +456,8 @@ def _gradient(ev: Evaluator, tr: _Trace, rng):
         U = jnp.clip(U + upd, 0.0, 1.0 - 1e-12)
 
 
-def worst_case(plan, requirements=("no-fall",), search: Search | None = None, *, dims=None,
-               progress: bool = False) -> WorstCase:
+def worst_case(plan: SweepPlan, requirements: Requirements = ("no-fall",), search: Search | None = None,
+               *, dims: list[Dim] | None = None, progress: bool = False) -> WorstCase:
     """The worst case of ``requirements`` (texts of :mod:`twsbr_jax.sim.requirements`; their
     conjunction, no-fall always included) over the box of ``plan``'s axes (``dims``: a box of
     :class:`Dim` instead, e.g. a scaled one), searched as ``search`` says. Everything is checked
@@ -585,8 +585,8 @@ def _bisect(plan, reqs, search, dims, which, k_max, tol, known=None) -> dict:
     return dict(k=lo, hi=hi, point=point, sims=sims, steps=steps)
 
 
-def margin(plan, requirements=("no-fall",), search: Search | None = None, *, k_max: float = 100.0,
-           tol: float = 1e-3, per_axis: bool = True) -> Margin:
+def margin(plan: SweepPlan, requirements: Requirements = ("no-fall",), search: Search | None = None, *,
+           k_max: float = 100.0, tol: float = 1e-3, per_axis: bool = True) -> Margin:
     """The robustness margin of ``plan``'s box: each axis's range about its centre scaled by
     ``k`` (log axes in log space, a normal axis's std; clipped to the physical domain), ``k*``
     the largest whose worst case found (:func:`worst_case` with ``search``, stopping at the first

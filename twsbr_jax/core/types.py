@@ -19,13 +19,26 @@ The axes live in ``study``, above the model; the layers below know them by the
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Protocol, TypeVar, Union
+import os
+from concurrent.futures import Future
+from typing import TYPE_CHECKING, Any, Callable, Protocol, TypeVar, Union
 
 import jax
 import numpy as np
 
-__all__ = ["Value", "ArrayLeaf", "SweepAxis", "Leaf", "LeafT", "Scalar", "BoolScalar", "Series",
-           "BoolSeries"]
+__all__ = ["Value", "ArrayLeaf", "SweepAxis", "Leaf", "LeafT", "Scalar", "BoolScalar", "Batch",
+           "Series", "BoolSeries", "StrPath", "Executor"]
+
+#: A file or directory name.
+StrPath = Union[str, os.PathLike[str]]
+
+
+class Executor(Protocol):
+    """What runs a task elsewhere: ``submit(fn, *args) -> Future`` (a Dask
+    ``client.get_executor()``, a ``concurrent.futures`` pool)."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
+        ...
 
 #: A number the model computes with: a Python float or a JAX array (a scalar for one robot,
 #: ``(N,)`` for a batch of ``N``).
@@ -64,6 +77,8 @@ if TYPE_CHECKING:
     Scalar = Float[Array, "*n"]
     #: A bool per robot.
     BoolScalar = Bool[Array, "*n"]
+    #: A float per sample of a batch of ``n``: the leaves of a batch's pytrees.
+    Batch = Float[Array, "n"]
     #: A recorded series: ``(n_records,)`` for one robot, ``(N, n_records)`` for a batch.
     Series = Float[Array, "*n records"]
     #: A recorded bool series.
@@ -72,4 +87,4 @@ else:
     # A type variable's default (PEP 696) needs Python 3.13's typing or typing_extensions: it
     # matters to the type checker only, which reads the branch above.
     LeafT = TypeVar("LeafT", covariant=True)
-    Scalar = BoolScalar = Series = BoolSeries = jax.Array
+    Scalar = BoolScalar = Batch = Series = BoolSeries = jax.Array

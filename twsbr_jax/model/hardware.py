@@ -241,7 +241,7 @@ def delay_capacity(max_steps: int) -> int:
     return 0 if max_steps <= 0 else max(4, 1 << (int(max_steps) - 1).bit_length())
 
 
-def program_settings(hw: Hardware) -> dict:
+def program_settings(hw: Hardware[ArrayLeaf]) -> dict:
     """The ``SimConfig`` fields (``hardware, max_delay, noisy, quantised, motor_dynamics,
     biased``) for concrete (possibly batched) values ``hw``: the hardware model is needed as
     soon as any value differs from the ideal default; only channels with some noise, quantum or

@@ -7,9 +7,14 @@ fall the sample is frozen and nothing more is added. Tracking error is taken bef
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import jax.numpy as jnp
+
+from twsbr_jax.core.types import BoolScalar, Scalar
+
+if TYPE_CHECKING:
+    from twsbr_jax.sim.requirements import Robustness
 
 
 class MetricAcc(NamedTuple):
@@ -30,27 +35,28 @@ class MetricAcc(NamedTuple):
 
 
 class Metrics(NamedTuple):
-    """Final per-sample metrics; the names are the CSV columns."""
+    """Final per-sample metrics; the names are the CSV columns. Leaves: scalars for one sample
+    (``simulate``), ``(n,)`` for a batch (``simulate_batch``)."""
 
-    rms_tracking_error_m: jnp.ndarray
-    max_abs_theta_deg: jnp.ndarray
-    fell: jnp.ndarray  # bool
-    fell_at_s: jnp.ndarray  # NaN when the sample did not fall
-    iae_m_s: jnp.ndarray  # sum |e| dt
-    ise_m2_s: jnp.ndarray  # sum e^2 dt
-    rms_torque_Nm: jnp.ndarray  # RMS of the wheel torques C_l, C_r (eq. 6)
-    peak_torque_Nm: jnp.ndarray  # peak |C_l|, |C_r|
-    rms_c_theta_Nm: jnp.ndarray
-    peak_c_theta_Nm: jnp.ndarray
-    chattering_Nm_per_s: jnp.ndarray  # total variation of C_theta per second alive
-    final_tracking_error_m: jnp.ndarray  # at the last step alive (t_{n-1} for a survivor)
-    alive_s: jnp.ndarray  # simulated time before the fall (T for a survivor)
-    saturated_fraction: jnp.ndarray  # share of the alive steps with a wheel at its torque limit
-    robustness: Any = ()  # requirements.Robustness when the program has requirements, else ()
+    rms_tracking_error_m: Scalar
+    max_abs_theta_deg: Scalar
+    fell: BoolScalar
+    fell_at_s: Scalar  # NaN when the sample did not fall
+    iae_m_s: Scalar  # sum |e| dt
+    ise_m2_s: Scalar  # sum e^2 dt
+    rms_torque_Nm: Scalar  # RMS of the wheel torques C_l, C_r (eq. 6)
+    peak_torque_Nm: Scalar  # peak |C_l|, |C_r|
+    rms_c_theta_Nm: Scalar
+    peak_c_theta_Nm: Scalar
+    chattering_Nm_per_s: Scalar  # total variation of C_theta per second alive
+    final_tracking_error_m: Scalar  # at the last step alive (t_{n-1} for a survivor)
+    alive_s: Scalar  # simulated time before the fall (T for a survivor)
+    saturated_fraction: Scalar  # share of the alive steps with a wheel at its torque limit
+    robustness: Robustness | tuple[()] = ()  # with the program's requirements, else ()
 
 
 #: The metric columns (``robustness`` has its own, ``requirements.columns``).
-METRIC_NAMES = Metrics._fields[:-1]
+METRIC_NAMES: tuple[str, ...] = Metrics._fields[:-1]
 
 
 def init_acc(dtype) -> MetricAcc:

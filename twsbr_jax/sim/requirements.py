@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import math
 import re
-from typing import NamedTuple
+from collections.abc import Iterable
+from typing import NamedTuple, Union
 
 import jax.numpy as jnp
 
@@ -75,6 +76,9 @@ class Requirement(NamedTuple):
         t = re.sub(r"-(?=[0-9.])", " minus ", t)
         return "rob_" + re.sub(r"_+", "_", re.sub(r"[^0-9A-Za-z.]+", "_", t)).strip("_")
 
+
+#: What the entry points take as requirements: one text or :class:`Requirement`, or several.
+Requirements = Union[str, Requirement, Iterable[Union[str, Requirement]]]
 
 NO_FALL = Requirement("no-fall", "nofall", "", "<=", 0.0)
 
@@ -141,7 +145,7 @@ def parse_requirement(text: str | Requirement, T: float | None = None) -> Requir
     return req
 
 
-def parse_requirements(texts, T: float | None = None) -> tuple[Requirement, ...]:
+def parse_requirements(texts: Requirements, T: float | None = None) -> tuple[Requirement, ...]:
     """Each text parsed (:func:`parse_requirement`), duplicates dropped, the order kept."""
     out: list[Requirement] = []
     for t in ([texts] if isinstance(texts, (str, Requirement)) else list(texts)):

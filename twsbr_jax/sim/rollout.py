@@ -23,15 +23,19 @@ from __future__ import annotations
 
 import functools
 import math
-from typing import Any, Callable, Generic, NamedTuple
+from typing import TYPE_CHECKING, Any, Callable, Generic, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import DTypeLike
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 from twsbr_jax.control.base import Controller, Gains, Observation
 from twsbr_jax.core import validate
 from twsbr_jax.core.integrators import rk4
-from twsbr_jax.core.types import LeafT
+from twsbr_jax.core.types import ArrayLeaf, Batch, BoolSeries, LeafT, Series
 from twsbr_jax.fast.loop import reference_and_rate as _fast_reference_and_rate
 from twsbr_jax.fast.loop import split_leaves
 from twsbr_jax.fast.rk4 import paper_rk4
@@ -105,7 +109,7 @@ def program_record(config: SimConfig) -> dict:
     return d
 
 
-def make_config(T: float = 150.0, dt: float = 1e-3, **kw) -> SimConfig:
+def make_config(T: float = 150.0, dt: float = 1e-3, **kw: Any) -> SimConfig:
     """A :class:`SimConfig` for horizon ``T`` [s] at period ``dt`` [s]."""
     return SimConfig(dt=float(dt), n_steps=int(round(T / dt)), **kw)
 
@@ -114,20 +118,20 @@ class Trajectory(NamedTuple):
     """Decimated record, one entry per ``record_every`` steps, the start included. Leaves are
     one sample's series ``(n_records,)`` or a batch's ``(n_samples, n_records)``."""
 
-    t: jax.Array  # [s]
+    t: Series  # [s]
     state: RobotState  # the true state (SI units)
-    x_d: jax.Array  # reference point [m]
-    y_d: jax.Array
-    c_theta: jax.Array  # the torque commanded for the step that ended at t (0 at the start) [N m]
-    c_phi: jax.Array
-    alive: jax.Array
-    s_d: Any = ()  # the controllers' references of s [m] and phi [rad] at t
-    phi_d: Any = ()
-    measured: Any = ()  # with the hardware model: the measurement the controllers see at t
-    tau_l: Any = ()  # with the hardware model: the motor torques after delay, slew limit and lag,
-    tau_r: Any = ()  # before the per-wheel limit and the disturbance [N m]
+    x_d: Series  # reference point [m]
+    y_d: Series
+    c_theta: Series  # the torque commanded for the step that ended at t (0 at the start) [N m]
+    c_phi: Series
+    alive: BoolSeries
+    s_d: Series | tuple[()] = ()  # the controllers' references of s [m] and phi [rad] at t
+    phi_d: Series | tuple[()] = ()
+    measured: RobotState | tuple[()] = ()  # with the hardware model: the measurement the controllers see at t
+    tau_l: Series | tuple[()] = ()  # with the hardware model: the motor torques after delay, slew limit and lag,
+    tau_r: Series | tuple[()] = ()  # before the per-wheel limit and the disturbance [N m]
 
-    def to_pandas(self):
+    def to_pandas(self) -> pd.DataFrame:
         """The record as a ``pandas.DataFrame``, one row per record (a batch: a ``sample``
         column first), columns named with their SI unit: ``t_s``, the state (``X_m``, ...,
         ``theta_rad``, ...), ``x_d_m, y_d_m, s_d_m, phi_d_rad``, ``c_theta_Nm, c_phi_Nm``,
@@ -136,7 +140,7 @@ class Trajectory(NamedTuple):
         import pandas as pd
 
 
-        cols = {"t_s": self.t}
+        cols: dict[str, Any] = {"t_s": self.t}
         cols.update({f"{k}_{CHANNEL_UNITS[k]}": v for k, v in self.state._asdict().items()})
         cols.update(x_d_m=self.x_d, y_d_m=self.y_d, s_d_m=self.s_d, phi_d_rad=self.phi_d,
                     c_theta_Nm=self.c_theta, c_phi_Nm=self.c_phi, alive=self.alive)
@@ -149,7 +153,7 @@ class Trajectory(NamedTuple):
         if t.ndim == 1:
             return pd.DataFrame(cols)
         n, m = t.shape
-        out = {"sample": np.repeat(np.arange(n), m)}
+        out: dict[str, np.ndarray] = {"sample": np.repeat(np.arange(n), m)}
         out.update({k: v.reshape(-1) for k, v in cols.items()})
         return pd.DataFrame(out)
 
@@ -527,8 +531,9 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
 
 
 @functools.partial(jax.jit, static_argnames=("controller", "config"))
-def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
-                   model: PlantParams, scenario: Scenario):
+def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gains,
+                   params: PlantParams[Batch], model: PlantParams,
+                   scenario: Scenario[Batch]) -> tuple[Metrics, Trajectory | None]:
     """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
     every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
 
@@ -577,10 +582,11 @@ def broadcast_tree(tree, n: int, dtype, template=None):
     return jax.tree_util.tree_map(b, tree, template)
 
 
-def simulate(controller: Controller[Gains], gains: Gains | None = None, params: PlantParams | None = None, *,
-             scenario: Scenario | None = None, model: PlantParams | None = None,
+def simulate(controller: Controller[Gains], gains: Gains | None = None,
+             params: PlantParams[ArrayLeaf] | None = None, *, scenario: Scenario[ArrayLeaf] | None = None,
+             model: PlantParams[ArrayLeaf] | None = None,
              T: float = 150.0, dt: float = 1e-3, record_every: int = 0, plant: str = "paper",
-             dtype=jnp.float64) -> tuple[Metrics, Trajectory | None]:
+             dtype: DTypeLike = jnp.float64) -> tuple[Metrics, Trajectory | None]:
     """One sample, the single-robot entry point: returns ``(Metrics, Trajectory | None)`` with
     scalar leaves. ``gains`` default to the controller's (Table 2), ``params`` and ``model`` to
     Table 1. float64 needs JAX's 64-bit mode (``jax.config.update("jax_enable_x64", True)``)."""

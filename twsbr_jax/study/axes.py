@@ -108,7 +108,7 @@ class Grid(_Axis):
     n: int
     kind: ClassVar[str] = "grid"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         lo, hi = _number("Grid: lo", self.lo), _number("Grid: hi", self.hi)
         if isinstance(self.n, bool) or not isinstance(self.n, (int, np.integer)) or self.n < 1:
             raise ValueError(f"Grid: n must be a whole number >= 1, got {self.n!r}")
@@ -134,7 +134,7 @@ class _Range(_Axis):
     random: ClassVar[bool] = True
     positive: ClassVar[bool] = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         name = type(self).__name__
         lo, hi = _number(f"{name}: lo", self.lo), _number(f"{name}: hi", self.hi)
         if not (lo < hi and (lo > 0 or not self.positive)):
@@ -174,7 +174,7 @@ class Normal(_Axis):
     random: ClassVar[bool] = True
     kind: ClassVar[str] = "normal"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         mean, std = _number("Normal: mean", self.mean), _number("Normal: std", self.std)
         if std < 0:
             raise ValueError(f"Normal({mean:g}, {std:g}) needs std >= 0")

@@ -10,10 +10,12 @@ from matplotlib.colors import LogNorm, Normalize
 from matplotlib.figure import Figure
 
 from twsbr_jax.core import validate
+from twsbr_jax.core.types import StrPath
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.study.cases import PAPER_CASES
+from twsbr_jax.study.plan import Execution, SweepPlan
 from twsbr_jax.study.sweep import plan_axes, sweep
 from twsbr_jax.study.uncertainty import _SCALARS, PARAM_COLUMNS
 
@@ -450,9 +452,9 @@ class MapResult(NamedTuple):
     files: tuple
 
 
-def robustness_map(plan, metric: str = "rms_tracking_error_m", *, x: str | None = None,
-                   y: str | None = None, out=None, execution=None, progress: bool = False,
-                   fresh: bool = False, invocation: dict | None = None) -> MapResult:
+def robustness_map(plan: SweepPlan, metric: str = "rms_tracking_error_m", *, x: str | None = None,
+                   y: str | None = None, out: StrPath | None = None, execution: Execution | None = None,
+                   progress: bool = False, fresh: bool = False, invocation: dict | None = None) -> MapResult:
     """The map of ``metric`` over the sweep ``plan`` (:func:`twsbr_jax.plan_sweep`) with its fall
     boundary, and its Monte-Carlo summary. ``x``, ``y``: the columns on the map's axes (default:
     the first two swept axes; ``y`` none: a line plot). With ``out`` (a directory) it writes

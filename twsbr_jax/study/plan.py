@@ -43,14 +43,14 @@ import dataclasses
 import json
 import math
 from collections.abc import Mapping
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 
 from twsbr_jax.control import Controller, builtin_name, resolve_controller
 from twsbr_jax.control.gainsets import gains_from_dict, gains_to_dict
 from twsbr_jax.core import validate
-from twsbr_jax.core.types import Leaf
+from twsbr_jax.core.types import Executor, Leaf
 from twsbr_jax.model import reference
 from twsbr_jax.model.hardware import CHANNELS, Channels, Hardware
 from twsbr_jax.model.kinematic import KinematicGains
@@ -116,7 +116,7 @@ class Space:
     hardware: Hardware[Leaf] | None = None
     gains: Mapping[str, AxisLike] = dataclasses.field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if not isinstance(self.plant, PlantParams):
             raise ValueError(f"Space: plant must be a PlantParams, got {type(self.plant).__name__}")
         if not isinstance(self.scenario, Scenario):
@@ -132,7 +132,8 @@ class Space:
         object.__setattr__(self, "gains", dict(self.gains))
         _check_tree("plant", self.plant, lambda f: True)
         scen = self.scenario
-        _check_tree("scenario", scen._replace(trajectory=0.0, kinematic=0.0, hardware=0.0),
+        # the leaves alone: each subtree replaced by a number (checked on its own below)
+        _check_tree("scenario", cast(Any, scen)._replace(trajectory=0.0, kinematic=0.0, hardware=0.0),
                     lambda f: f in SCENARIO_AXES)
         _check_tree("scenario.kinematic", scen.kinematic, lambda f: False)
         traj = scen.trajectory
@@ -141,7 +142,7 @@ class Space:
         if "t" not in traj._fields:  # a waypoint path's arrays are not leaves to sweep
             _check_tree("scenario.trajectory", traj, lambda f: True)
         hw = self.hardware_
-        _check_tree("hardware", hw._replace(noise=0.0, bias=0.0, quantum=0.0, noise_key=0.0),
+        _check_tree("hardware", cast(Any, hw)._replace(noise=0.0, bias=0.0, quantum=0.0, noise_key=0.0),
                     lambda f: f in HARDWARE_AXES)
         for group in ("noise", "bias", "quantum"):
             _check_tree(f"hardware.{group}", getattr(hw, group), lambda f: True)
@@ -193,7 +194,7 @@ class SimOptions:
     dtype: str = "float64"
     plant: str = "paper"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         T, dt = validate.horizon(self.T, self.dt)
         dtype = self.dtype if isinstance(self.dtype, str) else validate.dtype_name(validate.dtype(self.dtype))
         if dtype not in ("float32", "float64"):
@@ -217,11 +218,11 @@ class Execution:
 
     chunk: int = 1024
     devices: int | None = None
-    executor: Any = None
+    executor: Executor | None = None
     max_in_flight: int | None = None
     slots: Slots = Slots()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "chunk", validate.count("chunk", self.chunk))
         if not isinstance(self.slots, Slots):
             raise ValueError(f"slots must be a twsbr_jax.Slots, got {type(self.slots).__name__}")
@@ -253,7 +254,7 @@ class SweepPlan:
     samples: int
     seed: int
     sim: SimOptions
-    requirements: tuple = ()  # requirement texts (twsbr_jax.sim.requirements): robustness columns
+    requirements: tuple[str, ...] = ()  # requirement texts (twsbr_jax.sim.requirements): robustness columns
 
     def to_dict(self) -> dict:
         name = builtin_name(self.controller)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import pathlib
 from typing import Any, NamedTuple
 
@@ -27,16 +28,18 @@ import numpy as np
 import pandas as pd
 
 from twsbr_jax.control import CONTROLLERS, Controller, resolve_controller
+from twsbr_jax.control.base import Gains
 from twsbr_jax.control.design import nominal_gains
 from twsbr_jax.control.gainsets import load_gains, named_gains
 from twsbr_jax.core import validate
+from twsbr_jax.core.types import StrPath
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import ChunkStore, to_csv_bytes
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import Figure8
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.requirements import parse_requirements
+from twsbr_jax.sim.requirements import Requirements, parse_requirements
 from twsbr_jax.sim.rollout import Scenario, make_config, program_record
 from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study import chunks as _distribute
@@ -203,9 +206,10 @@ def plan_axes(plan) -> dict[str, Axis]:
     return _parsed(plan)["columns"]
 
 
-def plan_sweep(controller: str | Controller, space: Space | None = None, *, gains="paper",
-               model: PlantParams | None = None, samples: int = 1, seed: int = 0,
-               sim: SimOptions | None = None, requirements=()) -> SweepPlan:
+def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, *,
+               gains: str | os.PathLike[str] | Gains = "paper", model: PlantParams | None = None,
+               samples: int = 1, seed: int = 0, sim: SimOptions | None = None,
+               requirements: Requirements = ()) -> SweepPlan:
     """The plan of a sweep of ``controller`` (a :class:`~twsbr_jax.control.Controller`, or
     a built-in name) over ``space``.
 
@@ -335,8 +339,8 @@ def estimate_sweep(plan, *, out=None, execution=None, calibrate: bool = False) -
     return est._replace(wall_s=cal["wall_s"] * -(-n // k), calibration=cal)
 
 
-def sweep(plan, *, out=None, execution=None, progress: bool = False, fresh: bool = False,
-          invocation: dict | None = None) -> pd.DataFrame:
+def sweep(plan: SweepPlan, *, out: StrPath | None = None, execution: Execution | None = None,
+          progress: bool = False, fresh: bool = False, invocation: dict | None = None) -> pd.DataFrame:
     """Run the sweep ``plan`` (:func:`twsbr_jax.plan_sweep`) and return one row per sample
     (columns: ``sample, seed, controller, gains, Mp_kg, disturbance_Nm``, the swept gains, the
     other axes given, every metric, the linear-stability columns).

@@ -13,15 +13,20 @@ import contextlib
 import math
 import pathlib
 import time
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+if TYPE_CHECKING:
+    import optax
+    import pandas as pd
+
 from twsbr_jax.control import Controller, builtin_name, resolve_controller
 from twsbr_jax.control.gainsets import load_gains, named_gains
 from twsbr_jax.core import validate
+from twsbr_jax.core.types import StrPath
 from twsbr_jax.core.validate import dtype_name
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import output_lock
@@ -113,9 +118,9 @@ class TuneResult(NamedTuple):
     initial: Any  # the starting gains
     initial_name: str
     best_step: int
-    history: Any  # pandas DataFrame, one row per evaluated step
-    evaluation: Any  # pandas DataFrame of the held-out evaluation (None if skipped)
-    summary: Any  # pandas DataFrame: per (split, gains) aggregates
+    history: pd.DataFrame  # one row per evaluated step
+    evaluation: pd.DataFrame | None  # the held-out evaluation (None if skipped)
+    summary: pd.DataFrame  # per (split, gains) aggregates
     meta: dict  # the settings, for the gains file
     seconds: float  # wall time of the optimisation loop [s]
     provenance: dict | None = None  # of the written files (twsbr_jax.io.provenance), with out
@@ -172,7 +177,8 @@ def prepare_tuning(plan, *, seeds: int = 1) -> Prepared:
 
 
 def plan_tuning(controller: str | Controller, space: Space | None = None, *, gains: Tunable | None = None,
-                model: PlantParams | None = None, optimizer=None, steps: int = 50,
+                model: PlantParams | None = None, optimizer: Adam | optax.GradientTransformation | None = None,
+                steps: int = 50,
                 objective: Objective | None = None, evaluation: Evaluation | None = Evaluation(),
                 sim: SimOptions | None = None, gradient: Gradient | None = None, samples: int = 32,
                 seed: int = 0) -> TunePlan:
@@ -220,7 +226,8 @@ def _initial(ctrl: Controller, initial):
     return "initial", initial
 
 
-def tune(plan, *, out=None, progress: bool = False, invocation: dict | None = None) -> TuneResult:
+def tune(plan: TunePlan, *, out: StrPath | None = None, progress: bool = False,
+         invocation: dict | None = None) -> TuneResult:
     """Run the tuning ``plan`` (:func:`twsbr_jax.plan_tuning`): the optimiser on the batch loss
     (``_tuning/cost.py``) with exact gradients through the closed loop, then the held-out
     evaluation. ``out``: a directory to receive ``tuned_gains.json``, ``tuning.csv``,

@@ -25,6 +25,7 @@ import pickle
 import numpy as np
 
 from twsbr_jax.core import validate
+from twsbr_jax.core.types import Executor, StrPath
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.study.chunks import run_on_executor
@@ -129,7 +130,8 @@ def tune_seeds(plan, seeds: int, eval_seed: int, executor, out_dir, progress: bo
     return best
 
 
-def tune_multistart(plan, *, seeds: int, executor=None, out=None, progress: bool = False,
+def tune_multistart(plan: TunePlan, *, seeds: int, executor: Executor | None = None,
+                    out: StrPath | None = None, progress: bool = False,
                     invocation: dict | None = None) -> TuneResult:
     """``seeds`` independent tunings of ``plan`` (training seeds ``seed .. seed+K-1``) scored on
     one held-out set (its seed ``seed + K`` unless the plan's evaluation sets one), one task each on

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from twsbr_jax.control import Controller
 from twsbr_jax.core import validate
@@ -32,6 +32,9 @@ from twsbr_jax.model.params import PlantParams
 from twsbr_jax.study.axes import Uniform
 from twsbr_jax.study.plan import SimOptions, Space
 from twsbr_jax.tuning.cost import CostWeights
+
+if TYPE_CHECKING:
+    import optax
 
 GRAD_MODES = ("forward", "reverse")
 SCHEDULES = ("constant", "cosine")
@@ -52,7 +55,7 @@ class Tunable:
     initial: Any = None
     fields: tuple[str, ...] | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         f = self.fields
         if isinstance(f, str):
             f = [x.strip() for x in f.split(",")]
@@ -69,13 +72,13 @@ class Adam:
     schedule: str = "constant"
     clip: float = 1.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         object.__setattr__(self, "lr", validate.positive("lr", self.lr))
         object.__setattr__(self, "clip", validate.positive("clip", self.clip))
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {', '.join(SCHEDULES)}, got {self.schedule!r}")
 
-    def transform(self, steps: int):
+    def transform(self, steps: int) -> optax.GradientTransformation:
         import optax
 
         rate = self.lr if self.schedule == "constant" else optax.cosine_decay_schedule(self.lr, steps, alpha=0.01)
@@ -91,7 +94,7 @@ class Objective:
     alpha: float = 1.0
     weights: CostWeights = CostWeights()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.statistic == "mean":
             object.__setattr__(self, "alpha", 1.0)
         elif self.statistic == "cvar":
@@ -119,7 +122,7 @@ class Evaluation:
     seed: int | None = None
     T: float | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.samples is not None:
             object.__setattr__(self, "samples", validate.count("eval_samples", self.samples))
         if self.seed is not None:
@@ -136,7 +139,7 @@ class Gradient:
     mode: str = "forward"
     checkpoint_every: int | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.mode not in GRAD_MODES:
             raise ValueError(f"grad must be forward or reverse, got {self.mode!r}")
         if self.checkpoint_every is not None:
@@ -152,9 +155,9 @@ class TunePlan:
     space: Space
     initial_name: str
     initial: Any  # the starting gains
-    fields: tuple
+    fields: tuple[str, ...]
     model: PlantParams
-    optimizer: Any  # Adam or an optax.GradientTransformation
+    optimizer: Adam | optax.GradientTransformation
     steps: int
     objective: Objective
     evaluation: Evaluation | None

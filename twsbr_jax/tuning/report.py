@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pathlib
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -72,8 +73,8 @@ def evaluate_gains(ctrl, gain_sets: dict, mp, disturbance, n: int, seed: int, *,
     df, _ = run_cases(runs, PAPER_CASES, sim=SimOptions(T=T, dt=dt, dtype=dtype, plant=plant), record_every=0,
                       scenario=scenario, extra_gains={(ctrl.name, k): v for k, v in gain_sets.items()})
     cases = df.drop(columns=["controller"]).assign(split="paper_case")
-    cases["cost"] = np.asarray(sample_cost(
-        Metrics(*(jnp.asarray(cases[k].to_numpy()) for k in METRIC_NAMES)), T, weights))
+    columns: list[Any] = [jnp.asarray(cases[k].to_numpy()) for k in METRIC_NAMES]  # no robustness
+    cases["cost"] = np.asarray(sample_cost(Metrics(*columns), T, weights))
     ev = pd.concat([pd.DataFrame(rows), cases], ignore_index=True)
     ev["fell"] = ev["fell"].astype(bool)
     ev = ev[["split", "case", "gains", "Mp_kg", "disturbance_Nm",

@@ -1,5 +1,7 @@
 """The three controllers of the paper, each a :class:`Controller` of pure functions."""
 
+from typing import Any
+
 from twsbr_jax.control.base import Controller as Controller
 from twsbr_jax.control.base import Observation as Observation
 from twsbr_jax.control.lqr import LQR as LQR
@@ -12,7 +14,7 @@ from twsbr_jax.control.smc import SMCGains as SMCGains
 from twsbr_jax.control.smc import smc as smc
 
 #: The built-in controllers by name (``smc-sign``: the SMC with ``sign`` switching).
-CONTROLLERS = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID}
+CONTROLLERS: dict[str, Controller[Any]] = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID}
 
 
 def get_controller(name: str) -> Controller:

@@ -68,7 +68,7 @@ def _make_output(switching: str):
 
 
 @functools.lru_cache(maxsize=None)
-def smc(switching: str = "tanh") -> Controller:
+def smc(switching: str = "tanh") -> Controller[SMCGains]:
     """The SMC with ``switching`` in ``{"tanh", "sign"}``; cached so that it is one static object."""
     if switching not in ("tanh", "sign"):
         raise ValueError(f"switching must be 'tanh' or 'sign', got {switching!r}")

@@ -29,6 +29,12 @@ import numpy as np
 __all__ = ["Value", "ArrayLeaf", "SweepAxis", "Leaf", "LeafT", "Scalar", "BoolScalar", "Batch",
            "Series", "BoolSeries", "StrPath", "Executor"]
 
+#: A number the model computes with: a Python float or a JAX array (a scalar for one robot,
+#: ``(N,)`` for a batch of ``N``).
+Value = Union[float, jax.Array]
+#: What a caller may put at an array leaf of the entry points' pytrees: a JAX or a NumPy array
+#: (the entry points make every leaf a JAX array).
+ArrayLeaf = Union[jax.Array, np.ndarray]
 #: A file or directory name.
 StrPath = Union[str, os.PathLike[str]]
 
@@ -39,13 +45,6 @@ class Executor(Protocol):
 
     def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future[Any]:
         ...
-
-#: A number the model computes with: a Python float or a JAX array (a scalar for one robot,
-#: ``(N,)`` for a batch of ``N``).
-Value = Union[float, jax.Array]
-#: What a caller may put at an array leaf of the entry points' pytrees: a JAX or a NumPy array
-#: (the entry points make every leaf a JAX array).
-ArrayLeaf = Union[jax.Array, np.ndarray]
 
 
 class SweepAxis(Protocol):

@@ -82,7 +82,7 @@ def _loop_map(controller: Controller, gains, params: PlantParams, model: PlantPa
         if w is not None:
             ct, cp = ct + w[0], cp + w[1]
         u = Inputs(ct, cp, jnp.zeros((), dtype))
-        nx = dyn(robot(x6), u, params) if dt is None else plant_step(robot(x6), u, params)
+        nx = dyn(robot(x6), u, params) if plant_step is None else plant_step(robot(x6), u, params)
         dc = ravel_pytree(controller.rates(gains, cs, o))[0].reshape(nc)
         return jnp.concatenate([jnp.stack([nx.s, nx.v, nx.theta, nx.theta_dot, nx.phi, nx.phi_dot]),
                                 dc if dt is None else c + dt * dc])

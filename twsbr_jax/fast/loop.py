@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
@@ -31,6 +33,7 @@ def split_leaves(tree):
     under vmap an entry ``K[i, j]`` of a per-sample ``(2, 6)`` gain is then one contiguous
     ``(N,)`` array instead of a stride-12 gather from the ``(N, 2, 6)`` batch in every step (XLA
     folds the rebuilt stacks and the controller's indexing back into those arrays)."""
+    treedef: Any  # jaxlib ships no types for PyTreeDef
     leaves, treedef = jax.tree_util.tree_flatten(tree)
 
     def split(x):

@@ -99,7 +99,7 @@ def _log32(u):
     e = jnp.where(small, e - 1.0, e)
     x = jnp.where(small, m + m, m) - 1.0
     z = x * x
-    p = np.float32(_LOG32[0])
+    p: np.float32 | jax.Array = np.float32(_LOG32[0])  # an array after the first step
     for c in _LOG32[1:]:
         p = p * x + np.float32(c)
     y = x * z * p + np.float32(-2.12194440e-4) * e - 0.5 * z

@@ -91,7 +91,7 @@ def pool_program(controller, config, devices, slots: Slots):
         from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(k) as ex:
-            outs = list(ex.map(lambda jd: share(*jd, g, p, m, s, n // k), enumerate(devices)))
+            outs = list(ex.map(lambda jd: share(jd[0], jd[1], g, p, m, s, n // k), enumerate(devices)))
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
     # the compiled programs per device (jit keeps one per device the program ran on), as a

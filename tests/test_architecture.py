@@ -1,4 +1,5 @@
-"""The package's shape, read from its source with ``ast`` (imports inside functions included):
+"""The package's shape, read from its source with ``ast`` (imports inside functions included,
+imports under ``if TYPE_CHECKING:`` left out: they are never executed):
 no import cycle between files, no library module importing the command line, no import of the
 package's own modules inside a function. The layers themselves are import-linter's contract
 (``[tool.importlinter]`` in pyproject.toml), checked by ``lint-imports`` in scripts/test.sh."""
@@ -24,8 +25,12 @@ def _modules() -> dict[str, pathlib.Path]:
 def _imports(mod: str, path: pathlib.Path, known: set[str]):
     """``(target module, inside a function)`` of each import of the package's own modules."""
     is_pkg = path.name == "__init__.py"
-    for node in ast.walk(ast.parse(path.read_text())):
-        if not isinstance(node, (ast.Import, ast.ImportFrom)):
+    tree = ast.parse(path.read_text())
+    typing_only = {id(n) for block in ast.walk(tree)
+                   if isinstance(block, ast.If) and "TYPE_CHECKING" in ast.unparse(block.test)
+                   for n in ast.walk(block)}  # annotations' imports: never executed
+    for node in ast.walk(tree):
+        if not isinstance(node, (ast.Import, ast.ImportFrom)) or id(node) in typing_only:
             continue
         if isinstance(node, ast.Import):
             names = [a.name for a in node.names]

@@ -31,6 +31,7 @@ import subprocess
 
 import numpy as np
 
+from twsbr_jax.core import validate
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.runtime.config import XLA_CPU_BACKEND_OPTIONS, XLA_CPU_FLAGS
@@ -85,7 +86,6 @@ def environment() -> dict:
     import jax
     import jaxlib
 
-    from twsbr_jax.core import validate
 
 
     return {
@@ -173,7 +173,6 @@ def devices_record(devices) -> dict:
     import jax
     import jaxlib
 
-    from twsbr_jax.core import validate
 
     devices = list(devices)
     return {"platform": devices[0].platform if devices else None,

@@ -24,6 +24,7 @@ import os
 import pathlib
 import re
 
+from twsbr_jax.core import validate
 from twsbr_jax.runtime.config import xla_flags_with_options
 
 #: seconds to wait for a scheduler to answer before giving up
@@ -71,8 +72,6 @@ def parse_scheduler(scheduler: str | None = None, scheduler_file=None):
 
 def worker_env(n_workers: int) -> dict:
     """The environment of each of ``n_workers`` local CPU workers (see the module docstring)."""
-    from twsbr_jax.core import validate
-
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     devices = max(cores // n_workers, 1)

@@ -26,6 +26,8 @@ from typing import Any, ClassVar, Union, cast
 
 import numpy as np
 
+from twsbr_jax.core import validate
+
 __all__ = ["Values", "Grid", "Uniform", "LogUniform", "Normal", "AxisLike", "is_axis", "as_axis",
            "parse_axis", "axis_from_json"]
 
@@ -248,20 +250,29 @@ def draw(axis: Axis, seed: int, column: str, index) -> np.ndarray:
     """The values of a random ``axis`` for the samples ``index`` (integers), float64: each a
     function of ``seed``, the axis's result ``column`` and the sample's index only. Needs JAX's
     64-bit mode (the command line sets it)."""
-    from twsbr_jax.core import validate
-
     if not validate.x64_enabled():
         raise ValueError("drawing Monte-Carlo axes needs JAX's 64-bit mode: "
                            "jax.config.update('jax_enable_x64', True) before computing anything")
     if not _DRAW:
         _DRAW.append(_draw_program())
-    index = np.asarray(index, np.uint32)
+    index = np.asarray(index, np.int64)
+    if index.size and (index.min() < 0 or index.max() >= 2**32):
+        raise ValueError(f"sample indices must lie in [0, 2**32), got {index.min()}..{index.max()}")
     if isinstance(axis, Normal):
         kind, a, b = 2, axis.mean, axis.std
     else:
         r = cast(_Range, axis)  # a random axis: Uniform or LogUniform
         kind, a, b = (0 if isinstance(r, Uniform) else 1), r.lo, r.hi
-    return np.asarray(_DRAW[0](_column_key(seed, column), index, kind, a, b), np.float64)
+    # every index is drawn at lane (i mod _BLOCK) of its own block of _BLOCK indices: XLA:CPU's
+    # vectorised normal (erfinv) rounds by the lane an element sits in, so a value must not
+    # depend on where its index sits in the array asked for (a part of a table is the whole's rows)
+    blocks, where = np.unique(index // _BLOCK, return_inverse=True)
+    lanes = (blocks[:, None] * _BLOCK + np.arange(_BLOCK)).astype(np.uint32)
+    values = np.asarray(_DRAW[0](_column_key(seed, column), lanes.ravel(), kind, a, b), np.float64)
+    return values.reshape(len(blocks), _BLOCK)[where.reshape(index.shape), index % _BLOCK]
+
+
+_BLOCK = 1024
 
 
 # -- the text grammar (the command line and study files only) ---------------------------------

@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import os
+import pathlib
 import subprocess
 import sys
 
 import numpy as np
 
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
+
+TESTS = pathlib.Path(__file__).resolve().parent  # this folder: helpers, hardware_reference
+ROOT = TESTS.parent  # the repository
+FAULTS = TESTS / "faults"  # the fault plugin (twsbr_test_faults) and its sitecustomize
+if str(FAULTS) not in sys.path:
+    sys.path.append(str(FAULTS))
+import twsbr_test_faults  # noqa: E402
 
 
 def eq5_matrices(k: Coefficients | None = None, p: PlantParams | None = None):
@@ -28,15 +36,54 @@ SWEEP_ARGS = ["--controller", "lqr", "--mp", "2:20:10", "--disturbance", "0:0.5:
               "--chunk", "4"]
 
 
-def run_twsbr(args, env_extra=None, pre="", timeout=600):
-    """``twsbr ARGS`` in a fresh process (no fault point unless ``env_extra`` sets one); ``pre``:
-    Python run before the CLI starts (e.g. to hide a module)."""
+def subprocess_env(env_extra=None, fault=None) -> dict:
+    """The environment of a test's subprocess: this one's, with no fault unless ``fault`` names
+    one (``twsbr_test_faults``), which is then installed in it and in every Python process it
+    starts (its Dask workers), and ``env_extra``."""
     env = dict(os.environ)
-    env.pop("TWSBR_FAULT", None)
+    env.pop(twsbr_test_faults.ENV, None)
+    if fault:
+        env[twsbr_test_faults.ENV] = fault
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(FAULTS), env.get("PYTHONPATH")]))
     env.update(env_extra or {})
-    code = f"import sys; {pre}from twsbr_jax.cli import main; sys.exit(main(sys.argv[1:]))"
-    return subprocess.run([sys.executable, "-c", code, *args], env=env, capture_output=True,
-                          text=True, timeout=timeout)
+    return env
+
+
+def run_python(code, args=(), env_extra=None, fault=None, timeout=600):
+    """``python -c CODE ARGS`` in a fresh process (environment: :func:`subprocess_env`), to the end."""
+    return subprocess.run([sys.executable, "-c", code, *map(str, args)],
+                          env=subprocess_env(env_extra, fault), capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def start_python(code, args=(), env_extra=None, fault=None, **popen) -> subprocess.Popen:
+    """``python -c CODE ARGS`` started (a ``Popen`` in text mode, ``popen`` its pipes)."""
+    return subprocess.Popen([sys.executable, "-c", code, *map(str, args)],
+                            env=subprocess_env(env_extra, fault), text=True, **popen)
+
+
+def _cli(pre: str) -> str:
+    return f"import sys; {pre}from twsbr_jax.cli import main; sys.exit(main(sys.argv[1:]))"
+
+
+def run_twsbr(args, env_extra=None, pre="", timeout=600, fault=None):
+    """``twsbr ARGS`` in a fresh process (no fault point unless ``fault`` names one, see
+    :func:`subprocess_env`); ``pre``: Python run before the CLI starts (e.g. to hide a module)."""
+    return run_python(_cli(pre), args, env_extra, fault, timeout)
+
+
+def start_twsbr(args, env_extra=None, pre="", fault=None, **popen) -> subprocess.Popen:
+    """``twsbr ARGS`` started, as :func:`run_twsbr` runs it."""
+    return start_python(_cli(pre), args, env_extra, fault, **popen)
+
+
+#: ``with fault_injected(SPEC):`` the fault SPEC (``twsbr_test_faults``) in this process
+fault_injected = twsbr_test_faults.installed
+
+
+def leftovers(root: pathlib.Path) -> list[str]:
+    """Temporary and lock files anywhere under ``root`` (a finished or failed write leaves none)."""
+    return sorted(p.name for p in root.rglob("*") if p.name.endswith((".tmp", ".lock")))
 
 
 _EXECUTION = ("chunk", "devices", "executor", "max_in_flight", "slots")

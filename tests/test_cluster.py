@@ -10,7 +10,7 @@ import subprocess
 import sys
 
 import pytest
-from helpers import SWEEP_ARGS, run_twsbr, text_sweep
+from helpers import SWEEP_ARGS, leftovers, run_twsbr, text_sweep
 
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io import store as _store
@@ -23,11 +23,6 @@ NOISY_ARGS = ["--controller", "smc", "--mp", "uniform:1:60", "--sensor-noise", "
               "--motor-tau", "uniform:0:0.02", "--torque-limit", "uniform:0.5:3", "--samples", "16",
               "--seed", "7", "--T", "1", "--chunk", "8"]
 
-
-
-
-def _leftovers(root):
-    return sorted(p.name for p in root.rglob("*") if p.name.endswith((".tmp", ".lock")))
 
 
 def test_thread_pool_executor_gives_the_same_rows(tmp_path):
@@ -63,7 +58,7 @@ def test_provenance_lists_the_devices_each_task_ran_on(tmp_path):
 
 def test_chunk_header_records_backend_and_mixing_is_refused(tmp_path):
     out = tmp_path / "s.csv"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], {"TWSBR_FAULT": "after_save:1"})
+    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:1")
     assert r.returncode == -9
     part = tmp_path / "s.csv.parts" / "part-000000.csv"
     head, _, body = part.read_bytes().partition(b"\n")
@@ -143,7 +138,7 @@ def test_local_cluster_gives_the_same_bytes(tmp_path, reference_csv):
     r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)])
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == reference_csv
-    assert not (tmp_path / "c.csv.parts").exists() and _leftovers(tmp_path) == []
+    assert not (tmp_path / "c.csv.parts").exists() and leftovers(tmp_path) == []
 
 
 @pytest.mark.cluster
@@ -175,24 +170,24 @@ def test_one_device_workers_give_the_two_device_bytes_and_record_their_devices(t
 def test_worker_killed_mid_chunk_loses_nothing(tmp_path, reference_csv):
     out, marker = tmp_path / "k.csv", tmp_path / "killed-once"
     r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)],
-               {"TWSBR_FAULT": f"worker_kill:2:{marker}"})
+               fault=f"worker_kill:2:{marker}")
     assert r.returncode == 0, r.stderr
     assert marker.exists()  # a worker did die computing chunk 2; its task was run again
     assert out.read_bytes() == reference_csv
-    assert not (tmp_path / "k.csv.parts").exists() and _leftovers(tmp_path) == []
+    assert not (tmp_path / "k.csv.parts").exists() and leftovers(tmp_path) == []
 
 
 @pytest.mark.cluster
 def test_killed_driver_resumes_on_the_cluster(tmp_path, reference_csv):
     out = tmp_path / "d.csv"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)], {"TWSBR_FAULT": "after_save:1"})
+    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)], fault="after_save:1")
     assert r.returncode == -9  # the driver, SIGKILLed after saving its second chunk
     assert not out.exists()
     r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)])
     assert r.returncode == 0, r.stderr
     assert "resuming" in r.stderr
     assert out.read_bytes() == reference_csv
-    assert _leftovers(tmp_path) == []
+    assert leftovers(tmp_path) == []
 
 
 def test_multistart_tune_resumes_finished_seeds(tmp_path):

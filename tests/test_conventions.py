@@ -14,6 +14,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from helpers import fault_injected
 
 from twsbr_jax.cli import build_parser, main
 from twsbr_jax.cli._common import progress
@@ -162,14 +163,13 @@ _SWEEP = ["sweep", "--controller", "lqr", "--mp", "2:4:4", "--T", "0.01", "--chu
 
 
 @pytest.mark.parametrize("quiet", [[], ["--quiet"]], ids=["notes", "quiet"])
-def test_quiet_suppresses_the_librarys_notes(quiet, tmp_path, monkeypatch, capsys):
-    """A sweep that failed on its second chunk (the fault hook's full disk) resumes: the
+def test_quiet_suppresses_the_librarys_notes(quiet, tmp_path, capsys):
+    """A sweep that failed on its second chunk (the fault plugin's full disk) resumes: the
     library's note "resuming ..." is printed as `twsbr: ...`, or not under --quiet; the result
     line stays either way."""
     out = tmp_path / "s.csv"
-    monkeypatch.setenv("TWSBR_FAULT", "enospc:1")
-    assert main([*_SWEEP, "--out", str(out)]) == 1
-    monkeypatch.delenv("TWSBR_FAULT")
+    with fault_injected("enospc:1"):
+        assert main([*_SWEEP, "--out", str(out)]) == 1
     capsys.readouterr()
     assert main([*quiet, *_SWEEP, "--out", str(out)]) == 0
     err = capsys.readouterr().err

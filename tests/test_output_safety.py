@@ -1,8 +1,8 @@
 """Output safety: one writer per output (a second run is refused, and changes nothing), write
 failures reported as ``WriteError`` with the chunks kept for a resume, no stale lock after a
 kill. Full disks and read-only file systems are real tmpfs mounts where the machine allows it;
-the fault hook (``TWSBR_FAULT=enospc:<chunk>``) and a directory removed under the sweep always
-run."""
+the fault plugin's full disk (``enospc:<chunk>``, tests/faults) and a directory removed under the
+sweep always run."""
 
 import errno
 import hashlib
@@ -12,12 +12,11 @@ import pathlib
 import re
 import shutil
 import subprocess
-import sys
 import threading
 import time
 
 import pytest
-from helpers import text_sweep
+from helpers import TESTS, fault_injected, leftovers, run_python, run_twsbr, start_python, start_twsbr, text_sweep
 
 from twsbr_jax.io import store as _store
 from twsbr_jax.io.store import WriteError, guard_writes, output_lock
@@ -29,7 +28,7 @@ N_CHUNKS = 5
 # and waits for a line on stdin before sweeping (so its start-up cost is paid beforehand).
 SCRIPT = f"""
 import logging, sys, jax
-sys.path.insert(0, {str(pathlib.Path(__file__).parent)!r})
+sys.path.insert(0, {str(TESTS)!r})
 from helpers import text_sweep
 logging.basicConfig(level=logging.INFO, format="twsbr: %(message)s")  # the library's notes
 jax.config.update("jax_enable_x64", True)
@@ -44,17 +43,8 @@ except ValueError as e:
 """
 
 
-def _python(out, *flags, fault=None, **popen):
-    env = dict(os.environ)
-    env.pop("TWSBR_FAULT", None)
-    if fault:
-        env["TWSBR_FAULT"] = fault
-    return [sys.executable, "-c", SCRIPT, str(out), *flags], dict(env=env, text=True, **popen)
-
-
 def _run(out, *flags, fault=None):
-    args, kw = _python(out, *flags, fault=fault)
-    return subprocess.run(args, capture_output=True, timeout=300, **kw)
+    return run_python(SCRIPT, [out, *flags], fault=fault, timeout=300)
 
 
 def _snapshot(root: pathlib.Path) -> dict:
@@ -69,20 +59,11 @@ def _refusal(out, pid) -> str:
             "wait for it or choose another --out")
 
 
-def _leftovers(root: pathlib.Path) -> list[str]:
-    return sorted(p.name for p in root.rglob("*") if p.name.endswith((".tmp", ".lock")))
-
-
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory) -> bytes:
     out = tmp_path_factory.mktemp("ref") / "ref.csv"
     text_sweep(**KW, out=out)
     return out.read_bytes()
-
-
-@pytest.fixture(autouse=True)
-def _no_fault(monkeypatch):
-    monkeypatch.delenv("TWSBR_FAULT", raising=False)
 
 
 # ---- one writer per output ---------------------------------------------------------------
@@ -92,14 +73,12 @@ def test_second_process_is_refused_and_changes_nothing(tmp_path, reference):
     started up, is told to go and refuses at once; the first then finishes to a single run's
     bytes."""
     out = tmp_path / "a.csv"
-    args, kw = _python(out, "--ready", stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                       stderr=subprocess.PIPE)
-    second = subprocess.Popen(args, **kw)
+    second = start_python(SCRIPT, [out, "--ready"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE)
     try:
         assert second.stdout.readline().strip() == "ready"
         release = tmp_path.with_name(tmp_path.name + "-release")  # held until the second refused
-        args, kw = _python(out, fault=f"hold_after_lock:300:{release}", stderr=subprocess.PIPE)
-        first = subprocess.Popen(args, **kw)
+        first = start_python(SCRIPT, [out], fault=f"hold_after_lock:300:{release}", stderr=subprocess.PIPE)
         lock = tmp_path / "a.csv.lock"
         deadline = time.monotonic() + 120
         while not (lock.exists() and lock.read_text().strip() == str(first.pid)):
@@ -164,14 +143,14 @@ def test_lock_within_one_process(tmp_path):
         t.join()
         assert errors == [f"{res} is being written by another twsbr process (pid {os.getpid()}); "
                           "wait for it or choose another --out"]
-    assert _leftovers(tmp_path) == []
+    assert leftovers(tmp_path) == []
 
 
 def test_sweep_inside_a_lock_on_its_directory(tmp_path, reference):
     out = tmp_path / "res" / "a.csv"
     with output_lock(tmp_path / "res"):
         text_sweep(**KW, out=out)
-    assert out.read_bytes() == reference and _leftovers(tmp_path) == []
+    assert out.read_bytes() == reference and leftovers(tmp_path) == []
 
 
 def test_killed_run_leaves_no_stale_lock(tmp_path, reference):
@@ -182,7 +161,7 @@ def test_killed_run_leaves_no_stale_lock(tmp_path, reference):
     r = _run(out)
     assert r.returncode == 0, r.stderr
     assert "resuming" in r.stderr and "being written" not in r.stderr
-    assert out.read_bytes() == reference and _leftovers(tmp_path) == []
+    assert out.read_bytes() == reference and leftovers(tmp_path) == []
 
 
 # ---- write failures ----------------------------------------------------------------------
@@ -211,10 +190,9 @@ def test_write_error_type():
             raise PermissionError(errno.EACCES, os.strerror(errno.EACCES), "t.json")
 
 
-def test_enospc_fault_keeps_chunks_and_resumes(tmp_path, reference, monkeypatch, caplog):
+def test_enospc_fault_keeps_chunks_and_resumes(tmp_path, reference, caplog):
     out = tmp_path / "a.csv"
-    monkeypatch.setenv("TWSBR_FAULT", "enospc:2")
-    with pytest.raises(WriteError) as e:
+    with fault_injected("enospc:2"), pytest.raises(WriteError) as e:
         text_sweep(**KW, out=out)
     assert str(e.value) == _message(out, "No space left on device", 2)
     parts = tmp_path / "a.csv.parts"
@@ -222,8 +200,7 @@ def test_enospc_fault_keeps_chunks_and_resumes(tmp_path, reference, monkeypatch,
     for name in ("part-000000.csv", "part-000001.csv"):  # whole: their checksums hold
         head, body = (parts / name).read_bytes().split(b"\n", 1)
         assert head.decode().split()[1] == f"sha256={hashlib.sha256(body).hexdigest()}"
-    assert not out.exists() and _leftovers(tmp_path) == []  # no .tmp, and the lock is released
-    monkeypatch.delenv("TWSBR_FAULT")
+    assert not out.exists() and leftovers(tmp_path) == []  # no .tmp, and the lock is released
     _resume(out, reference, caplog, 2)
 
 
@@ -240,7 +217,7 @@ def test_directory_removed_under_the_sweep(tmp_path, reference, monkeypatch, cap
     with pytest.raises(WriteError) as e:
         text_sweep(**KW, out=out)
     assert str(e.value) == _message(out, "No such file or directory", 0)
-    assert _leftovers(tmp_path) == []
+    assert leftovers(tmp_path) == []
     monkeypatch.undo()
     _resume(out, reference, caplog, 0)
 
@@ -283,7 +260,7 @@ def test_real_full_disk(tmpfs, reference, caplog, size):
     kept = int(m.group(1))
     parts = tmpfs / "a.csv.parts"
     assert kept == len([p for p in parts.iterdir() if p.name.startswith("part-")]) >= 1
-    assert not out.exists() and _leftovers(tmpfs) == []
+    assert not out.exists() and leftovers(tmpfs) == []
     assert _mount("-o", "remount,size=16m", str(tmpfs)).returncode == 0
     _resume(out, reference, caplog, kept)
 
@@ -311,21 +288,12 @@ def test_real_read_only_file_system(tmpfs, reference, monkeypatch, caplog):
     assert [p.name for p in tmpfs.rglob("*.tmp")] == []
     monkeypatch.undo()
     _resume(out, reference, caplog, 2)
-    assert _leftovers(tmpfs) == []
+    assert leftovers(tmpfs) == []
 
 
 # ---- the command line: exit statuses and one line ------------------------------------------
 
 _CLI_ARGS = ["sweep", "--controller", "lqr", "--mp", "2:4:10", "--T", "0.5", "--chunk", "2"]
-
-
-def _twsbr(out, fault=None, **popen):
-    env = dict(os.environ)
-    env.pop("TWSBR_FAULT", None)
-    if fault:
-        env["TWSBR_FAULT"] = fault
-    return [sys.executable, "-m", "twsbr_jax.cli", *_CLI_ARGS, "--out", str(out)], dict(env=env, text=True,
-                                                                                   **popen)
 
 
 def _error_lines(stderr: str) -> list[str]:
@@ -335,15 +303,13 @@ def _error_lines(stderr: str) -> list[str]:
 
 def test_cli_full_disk_is_one_line_exit_1_then_resumes(tmp_path, reference):
     out = tmp_path / "a.csv"
-    args, kw = _twsbr(out, fault="enospc:3")
-    r = subprocess.run(args, capture_output=True, timeout=300, **kw)
+    r = run_twsbr([*_CLI_ARGS, "--out", str(out)], fault="enospc:3", timeout=300)
     assert r.returncode == 1
     assert _error_lines(r.stderr) == [
         f"twsbr: error: cannot write {out}: No space left on device; 3 of 5 chunks are kept, "
         "rerun the same command to resume"]
-    assert _leftovers(tmp_path) == []
-    args, kw = _twsbr(out)
-    r = subprocess.run(args, capture_output=True, timeout=300, **kw)
+    assert leftovers(tmp_path) == []
+    r = run_twsbr([*_CLI_ARGS, "--out", str(out)], timeout=300)
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == reference
 
@@ -351,16 +317,15 @@ def test_cli_full_disk_is_one_line_exit_1_then_resumes(tmp_path, reference):
 def test_cli_second_run_on_one_output_refuses_exit_2(tmp_path, reference):
     out = tmp_path / "a.csv"
     release = tmp_path / "release"  # the first run holds its lock until the second is refused
-    args, kw = _twsbr(out, fault=f"hold_after_lock:300:{release}", stderr=subprocess.PIPE)
-    first = subprocess.Popen(args, **kw)
+    first = start_twsbr([*_CLI_ARGS, "--out", str(out)], fault=f"hold_after_lock:300:{release}",
+                        stderr=subprocess.PIPE)
     try:
         lock = out.with_name("a.csv.lock")
         deadline = time.monotonic() + 120
         while not (lock.exists() and lock.read_text().strip()) and time.monotonic() < deadline:
             time.sleep(0.05)
         before = _snapshot(tmp_path)
-        args, kw = _twsbr(out)
-        second = subprocess.run(args, capture_output=True, timeout=300, **kw)
+        second = run_twsbr([*_CLI_ARGS, "--out", str(out)], timeout=300)
         assert second.returncode == 2
         assert _error_lines(second.stderr) == [_refusal(out, first.pid)]
         assert _snapshot(tmp_path) == before

@@ -112,7 +112,7 @@ def test_rerun_is_byte_identical(tmp_path, reference_csv):
 @pytest.mark.parametrize("fault", ["mid_write:2", "before_rename:1", "after_save:3"])
 def test_killed_sweep_resumes_to_the_same_rows(tmp_path, reference_csv, fault):
     out = tmp_path / "s.csv"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], {"TWSBR_FAULT": fault})
+    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault=fault)
     assert r.returncode == -9  # SIGKILL
     assert not out.exists()
     parts = sorted(p.name for p in (tmp_path / "s.csv.parts").iterdir())
@@ -125,7 +125,7 @@ def test_killed_sweep_resumes_to_the_same_rows(tmp_path, reference_csv, fault):
 
 def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
     out = tmp_path / "s.csv"
-    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], {"TWSBR_FAULT": "after_save:2"}).returncode == -9
+    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:2").returncode == -9
     part0 = tmp_path / "s.csv.parts" / "part-000000.csv"
     data = part0.read_bytes()
     part0.write_bytes(data[: len(data) - 40])  # truncated
@@ -141,7 +141,7 @@ def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
 
 def test_resume_with_other_arguments_is_refused(tmp_path):
     out = tmp_path / "s.csv"
-    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], {"TWSBR_FAULT": "after_save:0"}).returncode == -9
+    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:0").returncode == -9
     r = run_twsbr(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out)])
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error:") and "--fresh" in r.stderr
     r = run_twsbr(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out), "--fresh"])

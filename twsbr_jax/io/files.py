@@ -4,35 +4,22 @@
 from __future__ import annotations
 
 import contextlib
-import errno
 import os
 import pathlib
-import signal
 
 
-def kill_at(point: str, i: int) -> None:
-    spec = os.environ.get("TWSBR_FAULT")
-    if spec and spec == f"{point}:{i}":
-        os.kill(os.getpid(), signal.SIGKILL)
+def write_synced(path: pathlib.Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` and flush it to disk (:func:`atomic_write`'s temporary file)."""
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
 
 
-def atomic_write(path: pathlib.Path, data: bytes, fault_chunk: int | None = None) -> None:
+def atomic_write(path: pathlib.Path, data: bytes) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    fault = os.environ.get("TWSBR_FAULT") if fault_chunk is not None else None
     try:
-        with open(tmp, "wb") as f:
-            if fault in (f"mid_write:{fault_chunk}", f"enospc:{fault_chunk}"):
-                f.write(data[: len(data) // 2])
-                f.flush()
-                os.fsync(f.fileno())
-                if fault.startswith("enospc"):
-                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(tmp))
-                os.kill(os.getpid(), signal.SIGKILL)
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        if fault_chunk is not None:
-            kill_at("before_rename", fault_chunk)
+        write_synced(tmp, data)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

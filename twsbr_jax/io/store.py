@@ -30,14 +30,6 @@ Write failures: an ``OSError`` while writing the manifest, a chunk, the final fi
 becomes :class:`WriteError` (a ``RuntimeError``, so the CLI reports it in one line instead of a
 traceback), the temporary file is removed and the chunks already on disk are kept for a rerun.
 :func:`guard_writes` does the same conversion for other outputs (``tune`` files, figures).
-
-``TWSBR_FAULT=<point>:<arg>``, a hook for the fault tests, inert unless set: ``mid_write:<chunk>``,
-``before_rename:<chunk>`` and ``after_save:<chunk>`` kill the process with SIGKILL at that point;
-``enospc:<chunk>`` makes the write of that chunk fail with ``ENOSPC`` after half of its temporary
-file is written (a full disk); ``hold_after_lock:<seconds>[:<file>]`` sleeps just after a lock
-is taken (until ``<file>`` exists, if given);
-``worker_kill:<chunk>:<marker>`` kills the cluster worker computing that chunk, once
-(``twsbr_jax.study.chunks``).
 """
 
 from __future__ import annotations
@@ -58,7 +50,7 @@ import weakref
 import pandas as pd
 
 from twsbr_jax.io import provenance as _provenance
-from twsbr_jax.io.files import atomic_write, kill_at
+from twsbr_jax.io.files import atomic_write
 from twsbr_jax.io.provenance import check_environment
 
 FLOAT_FORMAT = "%.17g"
@@ -145,13 +137,6 @@ class output_lock:
                     raise
             _HELD[self.file] = [fd, me, 1]
             self._held = True
-        spec = os.environ.get("TWSBR_FAULT", "")
-        if spec.startswith("hold_after_lock:"):
-            _, seconds, *release = spec.split(":", 2)
-            release = release[0] if release else ""
-            end = time.monotonic() + float(seconds)
-            while time.monotonic() < end and not (release and os.path.exists(release)):
-                time.sleep(0.02)
 
     def _lock_fd(self) -> int:
         """Open and flock the lock file; refuse if it is held, retry if it was replaced."""
@@ -297,8 +282,7 @@ class ChunkStore:
         if meta.get("backend"):
             self._seen_backends()[meta["backend"]] = i
         with self._guard():
-            atomic_write(self._path(i), head + body, fault_chunk=i)
-        kill_at("after_save", i)
+            atomic_write(self._path(i), head + body)
 
     def _body(self, i: int) -> bytes | None:
         p = self._path(i)

@@ -25,10 +25,6 @@ and name, and ``_provenance.devices_record`` of the devices it used: JAX platfor
 and count, CPU model, host). The chunk's file header gains ``worker=ADDRESS``, and the sweep's
 provenance a ``workers`` list (``_provenance.workers_section``); neither changes the CSV's
 bytes (the headers are not part of the output).
-
-``TWSBR_FAULT=worker_kill:<chunk>:<marker file>`` (a hook for the tests, inert unless set): the
-worker computing ``chunk`` kills itself with SIGKILL once its rows are computed, the first time
-only (it creates ``marker file``), so that the rerun of the task completes.
 """
 
 from __future__ import annotations
@@ -36,9 +32,7 @@ from __future__ import annotations
 import collections
 import concurrent.futures as cf
 import hashlib
-import os
 import pickle
-import signal
 import sys
 from typing import NamedTuple
 
@@ -97,17 +91,6 @@ def chunk_meta(devices) -> dict:
     return {"backend": devices[0].platform, "jax": jax.__version__, "twsbr": __version__}
 
 
-def _fault_once(point: str, i: int) -> None:
-    spec = os.environ.get("TWSBR_FAULT", "")
-    head = f"{point}:{i}:"
-    if spec.startswith(head):
-        try:
-            os.close(os.open(spec[len(head):], os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-        except FileExistsError:
-            return
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
 def _this_worker() -> tuple[str | None, str | None]:
     """``(address, name)`` of the Dask worker running the current task, ``(None, None)``
     elsewhere (a thread pool, in-process). Imports nothing: Dask is loaded on a worker."""
@@ -143,7 +126,6 @@ def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = F
         raise ValueError(f"on a worker: {e} (start workers with --preload twsbr_jax.runtime.dask_worker, "
                          "README: Scaling out)") from None
     df = run_chunk(plan.job._replace(dtype=dtype), rows, devices=devices, **plan.kw)
-    _fault_once("worker_kill", i)
     if as_csv:
         df = to_csv_bytes(df)
     who = worker_record(devices)

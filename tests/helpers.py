@@ -18,6 +18,18 @@ if str(FAULTS) not in sys.path:
     sys.path.append(str(FAULTS))
 import twsbr_test_faults  # noqa: E402
 
+BASELINES = ROOT / "benchmarks" / "baselines.py"  # the independent LQR baselines (not a package)
+
+
+def load_baselines(name: str = "twsbr_baselines"):
+    """``benchmarks/baselines.py`` as a module (imported from its file, under ``name``)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, BASELINES)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
 
 def eq5_matrices(k: Coefficients | None = None, p: PlantParams | None = None):
     """``(A, B)`` of eq. 5 built by hand from its coefficients (``k``, or eq. 7's at ``p``):

@@ -4,19 +4,15 @@ The baselines do not use ``twsbr_jax``; these tests only check them against each
 and against sanity facts of the model document (docs/model.md).
 """
 
-import importlib.util
 import math
-import pathlib
 import subprocess
 import sys
 
 import numpy as np
 import pytest
+from helpers import BASELINES, load_baselines
 
-_PATH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "baselines.py"
-_spec = importlib.util.spec_from_file_location("twsbr_baselines", _PATH)
-bl = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bl)
+bl = load_baselines()
 
 FLOAT_METRICS = ("rms_tracking_error_m", "max_abs_theta_deg", "iae_m_s", "ise_m2_s")
 # a pulse inside the short horizon, so the disturbance path is exercised
@@ -161,7 +157,7 @@ def test_nominal_sanity_against_spec():
 def test_imports_without_numba():
     code = (
         "import sys, importlib.util; sys.modules['numba'] = None\n"
-        f"spec = importlib.util.spec_from_file_location('b', {str(_PATH)!r})\n"
+        f"spec = importlib.util.spec_from_file_location('b', {str(BASELINES)!r})\n"
         "b = importlib.util.module_from_spec(spec); spec.loader.exec_module(b)\n"
         "assert not b.numba_available()\n"
         "r = b.numpy_batch([3.0], T=0.05)\n"

@@ -11,10 +11,9 @@ import re
 import subprocess
 import sys
 import tomllib
-from pathlib import Path
 
 import pytest
-from helpers import fault_injected
+from helpers import ROOT, fault_injected
 
 from twsbr_jax.cli import build_parser, main
 from twsbr_jax.cli._common import progress
@@ -30,8 +29,6 @@ from twsbr_jax.runtime import config as _config
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.study.sweep import gain_axis_names
 from twsbr_jax.tuning.parametrisation import TUNABLE
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _help(capsys, monkeypatch, *argv) -> str:

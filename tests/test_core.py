@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import eq5_matrices
+from helpers import eq5_matrices, load_baselines
 
 import twsbr_jax as tj
 from twsbr_jax.control.linear import closed_loop_matrix
@@ -194,13 +194,7 @@ def test_fall_is_flagged_and_frozen_without_poisoning_the_batch():
 
 def test_engine_matches_independent_baseline():
     """The LQR loop against benchmarks/baselines.py, written separately from the model document (docs/model.md)."""
-    import importlib.util
-    import pathlib
-
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "baselines.py"
-    spec = importlib.util.spec_from_file_location("baselines", path)
-    bl = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bl)
+    bl = load_baselines("baselines")
     mps = np.array([3.0, 6.0, 70.0])
     ref = bl.numpy_batch(mps, 8.0, 1e-3, disturbance=0.5, disturbance_start=2.0)
     n = len(mps)

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import pathlib
 import subprocess
 import sys
 from typing import NamedTuple
@@ -16,13 +15,11 @@ import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import text_sweep
+from helpers import ROOT, text_sweep
 
 import twsbr_jax as tj
 from twsbr_jax.control.lqr import PAPER_K
 from twsbr_jax.sim.rollout import broadcast_tree
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 _FRESH = r"""
 import json, os, sys

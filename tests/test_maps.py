@@ -7,12 +7,11 @@ import pathlib
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import ROOT
 from matplotlib.contour import ContourSet
 
 from twsbr_jax.cli import main
 from twsbr_jax.study.maps import axis_column, colour_scale, draw_map, mc_summary, pick_axes, wilson_interval
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _legend_texts(fig):

@@ -247,11 +247,11 @@ def test_model_document_table_and_zeros():
     """The numbers docs/model.md §10.1 states for this model against eq. 7, recomputed: the
     coefficient table (to its printed digits), the zeros of C_theta -> s and the eigenvalue the
     Table 2 LQR leaves on this plant's linearisation."""
-    import pathlib
+    from helpers import ROOT
 
     from twsbr_jax.control.lqr import PAPER_K
 
-    text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "model.md").read_text()
+    text = (ROOT / "docs" / "model.md").read_text()
     table = text[text.index("### 10.1"):text.index("## 11.")]
     ours, paper = np.array(small_angle_coefficients(_P)), np.array(paper_coefficients(_P))
     for i, name in enumerate(("A23", "A43", "B2", "B4", "B6")):

@@ -1,5 +1,5 @@
 """An independent NumPy float64 reference of the closed loop with the hardware and uncertainty
-model (docs/model.md §5, §8, §12), used by ``tests/test_hardware.py`` to check the engine.
+model (docs/model.md §5, §8, §12), used by ``tests/model/test_hardware.py`` to check the engine.
 
 Written from ``docs/model.md`` alone, without importing ``twsbr_jax``. The one thing taken from
 JAX is the sample's noise key, because §12.2 defines it by ``jax.random``:

@@ -69,7 +69,7 @@ def lqr_design(plant: str, params: PlantParams, Q=None, R=None) -> LQRGains:
     ``Q`` (6, 6) and ``R`` (2, 2) default to ``bryson_weights()``. Scalar ``params`` give one
     gain; vmap over batched ``params`` (or use :func:`scheduled_gains`). Un-jitted: jit it with
     ``plant`` static. No check that the loop is stable (the CARE needs ``(A, B)`` stabilisable;
-    both plants are at every mass tested, 1 to 200 kg, ``tests/test_design.py``).
+    both plants are at every mass tested, 1 to 200 kg, ``tests/control/test_design.py``).
     """
     dtype = jnp.result_type(*jax.tree_util.tree_leaves(params), 0.0)
     Q, R = _weights(Q, R, dtype)

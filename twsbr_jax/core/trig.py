@@ -5,7 +5,7 @@ at a time; these were most of the time of a step. The same functions written as 
 reduction and the fdlibm / Cephes minimax polynomials are plain multiply-adds that XLA fuses and
 vectorises with the rest of the step.
 
-Accuracy (``tests/test_fastpath.py`` checks it for ``|x|`` up to 1e5 rad): within 1 eps
+Accuracy (``tests/fast/test_fastpath.py`` checks it for ``|x|`` up to 1e5 rad): within 1 eps
 (absolute) of the exact values in float64 and 1.5 eps in float32, i.e. round-off. The reduction
 is exact by construction for ``|x| < 1.6e6`` (float64) and ``|x| < 1.2e4`` (float32); beyond,
 its error stays of the order of the rounding of ``x`` itself.

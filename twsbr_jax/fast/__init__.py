@@ -3,7 +3,7 @@
 The model reads as the paper's equations in ``plant.py``, ``reference.py``, ``kinematic.py`` and
 ``controllers/``; the closed loop (``rollout.py``) runs these faster forms of some of them
 instead. Each computes the same quantities as its readable counterpart, to round-off, and each
-has an equality test in ``tests/test_fastpath.py``. What each one gained, and how it was
+has an equality test in ``tests/fast/test_fastpath.py``. What each one gained, and how it was
 measured, is in ``benchmarks/README.md``.
 
 =================================  ================================================  ==========

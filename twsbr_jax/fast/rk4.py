@@ -1,6 +1,6 @@
 """The paper plant's RK4 step in closed form (what it gained: benchmarks/README.md, row 6).
 
-Equal to ``integrators.rk4(plant.paper_dynamics, dt)`` to round-off (``tests/test_fastpath.py``).
+Equal to ``integrators.rk4(plant.paper_dynamics, dt)`` to round-off (``tests/fast/test_fastpath.py``).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ Model. Two wheels roll without slipping and without sliding sideways (eqs. 2-3);
 rigid pendulum of mass ``Mp`` pitching about the axle, its centre of mass at ``d`` from the axle
 midpoint. Generalized speeds ``(v, theta', phi')``: forward speed of the axle midpoint, pitch rate,
 yaw rate. Equations by Kane's method, equivalently Lagrange-d'Alembert with the nonholonomic
-constraints (``tests/test_nonlinear.py`` checks them against that, built by autodiff from each
+constraints (``tests/model/test_nonlinear.py`` checks them against that, built by autodiff from each
 body's kinetic energy in world coordinates):
 
     m_v v' - b cos(th) th''   = -U/R - b sin(th) (th'^2 + phi'^2)

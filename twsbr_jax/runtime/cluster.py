@@ -76,7 +76,7 @@ def worker_env(n_workers: int) -> dict:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     devices = max(cores // n_workers, 1)
     given = os.environ.get("TWSBR_WORKER_DEVICES")
-    if given is not None:  # e.g. one-device workers on a bigger machine (tests/test_cluster.py)
+    if given is not None:  # e.g. one-device workers on a bigger machine (tests/runtime/test_cluster.py)
         if not given.strip().isdigit() or int(given) < 1:
             raise ValueError(f"TWSBR_WORKER_DEVICES must be a whole number >= 1, got {given!r}")
         devices = int(given)

@@ -15,7 +15,7 @@ harmless: it sets nothing through ``jax.config`` and adds to ``XLA_FLAGS`` only 
 client reads -- ``--xla_force_host_platform_device_count`` (the host platform's devices),
 ``--xla_cpu_*`` flags, and ``xla_cpu_*`` keys of ``xla_backend_extra_options``, which XLA's
 other backends neither consume nor hand to LLVM (keys starting with ``xla_`` are kept from it,
-``xla/service/llvm_ir/llvm_command_line_options.h``). ``tests/test_conventions.py`` checks
+``xla/service/llvm_ir/llvm_command_line_options.h``). ``tests/cli/test_conventions.py`` checks
 that every setting is one of these. ``JAX_PLATFORMS=cpu`` forces the CPU on such a machine.
 """
 

@@ -431,7 +431,7 @@ def carry_metrics(loop: Loop, c: LoopCarry) -> Metrics:
 class Slots(NamedTuple):
     """How a forward batch is scheduled (``run_slots``): ``slots`` lanes per device, each taking
     the next pending sample when its own one is done; ``block`` steps between two looks at which
-    lanes are done. Neither changes a sample's result (tests/test_slots.py)."""
+    lanes are done. Neither changes a sample's result (tests/sim/test_slots.py)."""
 
     slots: int = 256  # measured: 64 lanes cost 2-3x per sample-step of 256, 512 no gain (README)
     block: int = 500
@@ -460,7 +460,7 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
     n = config.n_steps
     size = jax.tree_util.tree_leaves(params)[0].shape[0]
     # a pool smaller than the lanes runs on fewer (a multiple of 16, the widths whose bits were
-    # checked equal: tests/test_slots.py), not on copies of its last sample
+    # checked equal: tests/sim/test_slots.py), not on copies of its last sample
     lanes = min(slots.slots, -(-size // 16) * 16)
     block, guarded = _block_length(n, slots.block)
     plain = config._replace(checkpoint_every=0, record_every=0)

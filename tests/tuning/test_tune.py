@@ -107,7 +107,7 @@ def test_few_steps_reduce_loss_and_outputs_round_trip(tmp_path):
     assert r.history["nonfinite_grads"].sum() == 0
     for f in ("tuned_gains.json", "tuning.csv", "tuning.png", "tuning_eval.csv"):
         assert (tmp_path / f).is_file()
-    for f in ("tuning.csv", "tuning_eval.csv"):  # their provenance (tests/test_provenance.py)
+    for f in ("tuning.csv", "tuning_eval.csv"):  # their provenance (tests/io/test_provenance.py)
         rec = json.loads((tmp_path / f"{f}.meta.json").read_text())
         assert rec["kind"] == "tune" and rec["settings"]["tuned_gains"]["c"] == np.asarray(r.gains.c).tolist()
         assert rec["settings"]["initial_gains"]["eta"] == np.asarray(r.initial.eta).tolist()

@@ -25,7 +25,7 @@ from twsbr_jax.model.params import PlantParams, as_params
 from twsbr_jax.model.plant import get_plant
 
 # Two backward-stable CARE solvers (python-control's, through SciPy or Slycot, and riccati.py's
-# sign iteration) differ by cond * eps; tests/test_design.py measured 4e-13 relative to max |K|
+# sign iteration) differ by cond * eps; tests/control/test_design.py measured 4e-13 relative to max |K|
 # against SciPy on these weights and plants, so 1e-9 leaves three orders of margin.
 _RTOL_CARE = 1e-9
 # The same Jacobian, eigenvalues taken by NumPy (python-control) and by jnp.linalg.eigvals: they

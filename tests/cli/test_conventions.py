@@ -213,7 +213,7 @@ def test_packaging_metadata():
     assert "twsbr_jax developers" in (ROOT / "LICENSE").read_text()
     extras = meta["optional-dependencies"]
     assert any(d.startswith("control") for d in extras["control"])
-    assert any(d.startswith("control") for d in extras["test"])  # CI runs tests/test_interop.py
+    assert any(d.startswith("control") for d in extras["test"])  # CI runs tests/analysis/test_interop.py
     assert any(d.startswith("jax[cuda12]") for d in extras["gpu"])
     assert "Typing :: Typed" in meta["classifiers"] and meta["urls"]["Source"]
     assert (ROOT / "twsbr_jax" / "py.typed").exists()

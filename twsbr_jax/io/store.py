@@ -307,9 +307,9 @@ class ChunkStore:
             return None
         return body
 
-    def _seen_backends(self) -> dict:
+    def _seen_backends(self) -> dict[str, int]:
         if not hasattr(self, "_backends"):
-            self._backends = {}  # backend -> a chunk computed with it
+            self._backends: dict[str, int] = {}  # backend -> a chunk computed with it
         return self._backends
 
     def check_backend(self, meta: dict) -> None:
@@ -332,8 +332,9 @@ class ChunkStore:
         ``provenance`` (``twsbr_jax.io.provenance``): a Parquet's schema metadata, a CSV's sidecar
         ``OUT.meta.json`` (written after ``OUT``; the CSV's bytes are the same with or without)."""
         try:
-            bodies = [self._body(i) for i in range(self.n_chunks)]
-            if any(b is None for b in bodies):
+            read = [self._body(i) for i in range(self.n_chunks)]
+            bodies = [b for b in read if b is not None]
+            if len(bodies) != len(read):
                 raise ValueError("a chunk went missing while the sweep ran; run it again")
             data = bodies[0] + b"".join(b[b.find(b"\n") + 1:] for b in bodies[1:])  # one header
             with self._guard():

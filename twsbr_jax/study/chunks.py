@@ -191,7 +191,7 @@ def run_on_executor(executor, todo, submit, on_result, max_in_flight: int | None
             if not running:
                 return
             done, _ = cf.wait(list(running), return_when=cf.FIRST_COMPLETED)
-            for f in sorted(done, key=running.get):
+            for f in sorted(done, key=running.__getitem__):  # every finished future is running
                 i = running.pop(f)
                 try:
                     result = f.result()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import ast
 import pathlib
 
-PKG = pathlib.Path(__file__).resolve().parents[1] / "twsbr_jax"
+PKG = pathlib.Path(__file__).resolve().parents[2] / "twsbr_jax"
 
 
 def _modules() -> dict[str, pathlib.Path]:
@@ -116,3 +116,9 @@ def test_no_import_of_the_package_inside_a_function():
     """Imports inside functions are for optional dependencies only (Dask, python-control, ...)."""
     _, local = _graph()
     assert local == []
+
+
+def test_the_library_reads_no_fault_hook():
+    """Fault injection lives in tests/ (a plugin the tests load into their subprocesses)."""
+    hits = [str(p.relative_to(PKG.parent)) for p in PKG.rglob("*.py") if "TWSBR_FAULT" in p.read_text()]
+    assert hits == []

@@ -220,3 +220,75 @@ def test_negative_values_are_joined_only_to_flags_that_take_one():
     assert join(["--theta0", "--", "-1:1:3"]) == ["--theta0", "--", "-1:1:3"]  # not a value
     assert join(["--", "--theta0", "-1:1:3"]) == ["--", "--theta0", "-1:1:3"]  # not an option
     assert join(["--theta", "-1:1:3"]) == ["--theta=-1:1:3"]  # a unique prefix of --theta0
+
+
+# --- Waypoint paths of any length (issue 24, item 6) -------------------------------------------
+# The natural spline solved in O(M) (the Thomas algorithm), evaluated in O(log M) (binary search),
+# and bad waypoints rejected at the boundary. A self-contained block: its imports are local.
+
+
+def _dense_natural_spline(t, y):
+    """The former solve, an M x M dense matrix: the reference for small M."""
+    import numpy as np
+
+    m, h = len(t), np.diff(t)
+    A, rhs = np.zeros((m, m)), np.zeros(m)
+    A[0, 0] = A[-1, -1] = 1.0
+    for i in range(1, m - 1):
+        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]
+        rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
+    M = np.linalg.solve(A, rhs)
+    b = (y[1:] - y[:-1]) / h - h * (2.0 * M[:-1] + M[1:]) / 6.0
+    return np.stack([y[:-1], b, 0.5 * M[:-1], (M[1:] - M[:-1]) / (6.0 * h)], axis=1)
+
+
+@pytest.mark.parametrize("m", [3, 4, 7, 60])
+def test_waypoint_spline_matches_the_dense_solve_and_scipy(m):
+    """The coefficients agree with the dense solve to round-off and with SciPy's natural cubic
+    spline (SciPy: a reference of the tests only); the path between the knots, its velocity and
+    acceleration too. Steps below and above 1 s (where the dense solve pivoted)."""
+    import jax.numpy as jnp
+    import numpy as np
+    from scipy.interpolate import CubicSpline
+
+    from twsbr_jax.model.reference import reference_and_rate, waypoints
+
+    rng = np.random.default_rng(m)
+    t = np.cumsum(rng.uniform(0.05, 3.0, m)) - 1.0
+    xy = rng.normal(size=(2, m))
+    w = waypoints(t, *xy)
+    for c, v in zip((w.cx, w.cy), xy):
+        scale = np.max(np.abs(c), axis=0)
+        assert np.all(np.abs(c - _dense_natural_spline(t, v)) <= 1e-14 * scale)
+        ref = CubicSpline(t, v, bc_type="natural")
+        assert np.all(np.abs(c - ref.c[::-1].T) <= 1e-12 * scale)
+    ts = rng.uniform(t[0], t[-1], 20)
+    for tt in ts:
+        r, rr = reference_and_rate(w, jnp.asarray(tt))
+        for got, (i, nu) in zip((r.x, r.y, r.xdot, r.ydot, rr.xdot, rr.ydot),
+                                [(0, 0), (1, 0), (0, 1), (1, 1), (0, 2), (1, 2)]):
+            want = CubicSpline(t, xy[i], bc_type="natural")(tt, nu)
+            assert abs(float(got) - want) <= 1e-12 * (1.0 + abs(want)), (tt, i, nu)
+
+
+def test_waypoint_path_of_a_million_knots():
+    """A 10^6-knot path (1,000 s at 1 kHz; the dense solve would have needed 8 M^2 bytes, 7 TiB)
+    is built in O(M) and followed: a short run on it is the run on its first 1,000 knots (the far
+    end does not reach back: the spline's influence decays by about 0.27 a knot)."""
+    import numpy as np
+
+    import twsbr_jax as tj
+    from twsbr_jax.model.reference import Figure8, waypoints
+
+    f8, m = Figure8(), 10**6
+    t = np.arange(m) * 1e-3
+    x, y = f8.A * np.sin(f8.Omega * t), f8.B * np.sin(2.0 * f8.Omega * t)
+    long, short = waypoints(t, x, y), waypoints(t[:1000], x[:1000], y[:1000])
+    assert long.cx.shape == long.cy.shape == (m - 1, 4)
+    for a, b in ((long.cx, short.cx), (long.cy, short.cy)):
+        assert np.all(np.abs(a[:900] - b[:900]) <= 1e-15 * np.max(np.abs(b), axis=0))
+    runs = [tj.simulate(tj.LQR, scenario=tj.Scenario(trajectory=w), T=0.05)[0] for w in (long, short)]
+    assert not bool(runs[0].fell)
+    for f in runs[0]._fields:
+        np.testing.assert_allclose(np.asarray(getattr(runs[0], f)), np.asarray(getattr(runs[1], f)),
+                                   rtol=1e-12, atol=1e-15, err_msg=f)

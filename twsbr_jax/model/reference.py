@@ -69,8 +69,13 @@ PATHS: dict[str, type[Figure8] | type[Circle] | type[Line]] = {"figure8": Figure
 
 
 def _spline_eval(t_knots, c, t):
+    """The spline at ``t``: the knot interval by binary search (``jnp.searchsorted``'s
+    ``"scan"``: ``ceil(log2(M + 1))`` halvings, each one compare and one gather, 20 at
+    ``M = 10^6``), then Horner's rule on that interval's four coefficients: ``O(log M)`` per call,
+    one call per coordinate per evaluation of :func:`reference`, whatever the path's length."""
     tc = jnp.clip(t, t_knots[0], t_knots[-1])  # held at the ends (zero velocity outside)
-    i = jnp.clip(jnp.searchsorted(t_knots, tc, side="right") - 1, 0, t_knots.shape[0] - 2)
+    i = jnp.searchsorted(t_knots, tc, side="right", method="scan")
+    i = jnp.clip(i - 1, 0, t_knots.shape[0] - 2)
     h = tc - t_knots[i]
     ci = c[i]
     return ci[0] + h * (ci[1] + h * (ci[2] + h * ci[3]))
@@ -114,21 +119,41 @@ def start_heading(traj):
 # --- a path from the user ----------------------------------------------------------------------
 
 
-def _natural_spline(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+def _natural_splines(t: np.ndarray, *ys: np.ndarray) -> list[np.ndarray]:
     """Coefficients ``(M - 1, 4)`` of the natural cubic spline through ``(t, y)`` (second
-    derivative zero at both ends): the tridiagonal system for the knot curvatures, solved
-    densely (M is small)."""
+    derivative zero at both ends), one array for each ``y`` of ``ys``, in ``O(M)`` time and memory.
+
+    The second derivatives ``K`` at the knots solve the tridiagonal system
+    ``h[i-1] K[i-1] + 2 (h[i-1] + h[i]) K[i] + h[i] K[i+1] = 6 (s[i] - s[i-1])`` (``h``: the steps of
+    ``t``, ``s``: the chords' slopes) at the interior knots, ``K`` zero at the ends. It is strictly
+    diagonally dominant, so Gaussian elimination without pivoting (the Thomas algorithm) is stable;
+    the elimination depends on ``t`` only and is shared by every ``y``. The recurrences are
+    sequential: loops over Python floats (IEEE double, rounded as NumPy's elementwise operations),
+    about 2 s for x and y of 10^6 knots."""
     m = len(t)
     h = np.diff(t)
-    A = np.zeros((m, m))
-    rhs = np.zeros(m)
-    A[0, 0] = A[-1, -1] = 1.0
-    for i in range(1, m - 1):
-        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2.0 * (h[i - 1] + h[i]), h[i]
-        rhs[i] = 6.0 * ((y[i + 1] - y[i]) / h[i] - (y[i] - y[i - 1]) / h[i - 1])
-    M = np.linalg.solve(A, rhs)  # second derivatives at the knots
-    b = (y[1:] - y[:-1]) / h - h * (2.0 * M[:-1] + M[1:]) / 6.0
-    return np.stack([y[:-1], b, 0.5 * M[:-1], (M[1:] - M[:-1]) / (6.0 * h)], axis=1)
+    sub, sup = h[:-1].tolist(), h[1:].tolist()  # row i's h[i-1] and h[i], i = 1 .. m-2
+    d = (2.0 * (h[:-1] + h[1:])).tolist()  # the diagonal, made the pivots by the elimination
+    n = m - 2
+    f = [0.0] * n  # the elimination's factors
+    for i in range(1, n):
+        f[i] = sub[i] / d[i - 1]
+        d[i] = d[i] - f[i] * sup[i - 1]
+    out = []
+    for y in ys:
+        s = (y[1:] - y[:-1]) / h
+        r = (6.0 * (s[1:] - s[:-1])).tolist()
+        for i in range(1, n):
+            r[i] = r[i] - f[i] * r[i - 1]
+        curv = [0.0] * m
+        k = 0.0
+        for i in range(n - 1, -1, -1):
+            k = (r[i] - sup[i] * k) / d[i]
+            curv[i + 1] = k
+        K = np.asarray(curv)  # second derivatives at the knots
+        b = (y[1:] - y[:-1]) / h - h * (2.0 * K[:-1] + K[1:]) / 6.0
+        out.append(np.stack([y[:-1], b, 0.5 * K[:-1], (K[1:] - K[:-1]) / (6.0 * h)], axis=1))
+    return out
 
 
 def waypoints(t, x, y) -> Waypoints:
@@ -145,7 +170,8 @@ def waypoints(t, x, y) -> Waypoints:
         i = int(np.argmin(np.diff(t) > 0)) + 1
         raise ValueError(f"waypoints: t must increase strictly; row {i + 1} has t = {t[i]:g} after "
                          f"{t[i - 1]:g}")
-    return Waypoints(t=t, cx=_natural_spline(t, x), cy=_natural_spline(t, y))
+    cx, cy = _natural_splines(t, x, y)
+    return Waypoints(t=t, cx=cx, cy=cy)
 
 
 def read_waypoints(path) -> Waypoints:

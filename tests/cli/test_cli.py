@@ -292,3 +292,40 @@ def test_waypoint_path_of_a_million_knots():
     for f in runs[0]._fields:
         np.testing.assert_allclose(np.asarray(getattr(runs[0], f)), np.asarray(getattr(runs[1], f)),
                                    rtol=1e-12, atol=1e-15, err_msg=f)
+
+
+BAD_WAYPOINTS = [  # (the rows of a waypoint file after "t,x,y", what its one error line says)
+    ("0,0,0\n1,1e300,0\n2,2,0", "x must be finite and within [-100000, 100000] m; row 2 has x = 1e+300"),
+    ("0,0,0\n1,0,-2e5\n2,2,0",
+     "y must be finite and within [-100000, 100000] m; row 2 has y = -200000.0"),
+    ("0,0,0\n1,1,0\n2,nan,0", "x must be finite and within [-100000, 100000] m; row 3 has x = nan"),
+    ("0,0,0\n1,1,\n2,2,0", "y must be finite and within [-100000, 100000] m; row 2 has y = nan"),
+    ("0,0,0\n1,1,0\ninf,2,0", "t must be finite and within [-1e+09, 1e+09] s; row 3 has t = inf"),
+    ("0,0,0\n1,1,0\n1e12,2,0", "t must be finite and within [-1e+09, 1e+09] s; row 3 has t = 1000000000000.0"),
+    ("0,0,0\n1e-12,1,0\n1,2,0",
+     "consecutive t must be at least 1e-09 s apart; row 2 has t = 1e-12 after 0.0"),
+]
+
+
+@pytest.mark.parametrize("rows,needle", BAD_WAYPOINTS,
+                         ids=[n.split(";")[0] for _, n in BAD_WAYPOINTS])
+def test_bad_waypoints_are_one_line_and_exit_2(rows, needle, tmp_path, capsys):
+    """Absurd coordinates and times are bad input (1e300 m was accepted, and every sample then
+    "fell" at the first step with every metric 0): one line naming the file, column and row; the
+    library's ``waypoints`` says the same."""
+    import re
+
+    import pandas as pd
+
+    from twsbr_jax.model.reference import waypoints
+
+    path = tmp_path / "wp.csv"
+    path.write_text("t,x,y\n" + rows + "\n")
+    assert main(["sweep", "--controller", "lqr", "--reference", str(path), "--out",
+                 str(tmp_path / "o.csv")]) == 2
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert lines == [f"twsbr: error: waypoint file {str(path)!r}: {needle}"]
+    assert not (tmp_path / "o.csv").exists()
+    df = pd.read_csv(path)
+    with pytest.raises(ValueError, match=f"^waypoints: {re.escape(needle)}$"):
+        waypoints(df["t"], df["x"], df["y"])

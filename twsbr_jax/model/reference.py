@@ -119,6 +119,20 @@ def start_heading(traj):
 # --- a path from the user ----------------------------------------------------------------------
 
 
+#: The largest waypoint coordinate, |x| and |y| [m]: a tenth of ``Scenario.divergence_bound``'s
+#: default (1e6, beyond which a state counts as diverged), so that a robot following the path, its
+#: tracking error and the spline's overshoot between knots stay well inside it; and float32 still
+#: resolves 8 mm there. 100 km from the origin is more than a robot drives; shift the origin of
+#: coordinates from a map (UTM, ...) to near the path.
+MAX_COORDINATE_M = 1e5
+#: The largest waypoint time, |t| [s] (31 years): a horizon reaches it only with a step over 1 s
+#: (``T / dt <= 10^9`` steps).
+MAX_TIME_S = 1e9
+#: The least spacing of consecutive waypoint times [s] (a 1 GHz path): with the coordinate bound
+#: it keeps every coefficient far from overflowing, in float32 too (below 1e33).
+MIN_STEP_S = 1e-9
+
+
 def _natural_splines(t: np.ndarray, *ys: np.ndarray) -> list[np.ndarray]:
     """Coefficients ``(M - 1, 4)`` of the natural cubic spline through ``(t, y)`` (second
     derivative zero at both ends), one array for each ``y`` of ``ys``, in ``O(M)`` time and memory.
@@ -157,19 +171,30 @@ def _natural_splines(t: np.ndarray, *ys: np.ndarray) -> list[np.ndarray]:
 
 
 def waypoints(t, x, y) -> Waypoints:
-    """The natural cubic spline through the points ``(t_i, x_i, y_i)`` (at least 3, ``t``
-    strictly increasing, every value finite)."""
+    """The natural cubic spline through the points ``(t_i, x_i, y_i)``: at least 3, every value
+    finite, ``|t| <=`` :data:`MAX_TIME_S`, ``|x|, |y| <=`` :data:`MAX_COORDINATE_M`, ``t``
+    increasing by at least :data:`MIN_STEP_S`; any number of points (``O(M)`` to build, ``O(log
+    M)`` to evaluate). A ``ValueError`` names the first row (counted from 1) that breaks a rule."""
     t, x, y = (np.asarray(v, dtype=np.float64) for v in (t, x, y))
     if not (t.ndim == x.ndim == y.ndim == 1 and len(t) == len(x) == len(y)):
         raise ValueError("waypoints: t, x and y must be three columns of the same length")
     if len(t) < 3:
         raise ValueError(f"waypoints: need at least 3 points, got {len(t)}")
-    if not np.all(np.isfinite(np.concatenate([t, x, y]))):
-        raise ValueError("waypoints: every t, x, y must be a finite number")
+    for name, v, bound, unit in (("t", t, MAX_TIME_S, "s"), ("x", x, MAX_COORDINATE_M, "m"),
+                                 ("y", y, MAX_COORDINATE_M, "m")):
+        ok = np.abs(v) <= bound  # False for NaN too
+        if not np.all(ok):
+            i = int(np.argmin(ok))
+            raise ValueError(f"waypoints: {name} must be finite and within [-{bound:g}, {bound:g}] "
+                             f"{unit}; row {i + 1} has {name} = {float(v[i])!r}")
     if not np.all(np.diff(t) > 0):
         i = int(np.argmin(np.diff(t) > 0)) + 1
         raise ValueError(f"waypoints: t must increase strictly; row {i + 1} has t = {t[i]:g} after "
                          f"{t[i - 1]:g}")
+    if not np.all(np.diff(t) >= MIN_STEP_S):
+        i = int(np.argmin(np.diff(t) >= MIN_STEP_S)) + 1
+        raise ValueError(f"waypoints: consecutive t must be at least {MIN_STEP_S:g} s apart; row "
+                         f"{i + 1} has t = {float(t[i])!r} after {float(t[i - 1])!r}")
     cx, cy = _natural_splines(t, x, y)
     return Waypoints(t=t, cx=cx, cy=cy)
 

@@ -329,3 +329,27 @@ def test_bad_waypoints_are_one_line_and_exit_2(rows, needle, tmp_path, capsys):
     df = pd.read_csv(path)
     with pytest.raises(ValueError, match=f"^waypoints: {re.escape(needle)}$"):
         waypoints(df["t"], df["x"], df["y"])
+
+
+def test_waypoint_velocity_at_the_ends_is_the_paths():
+    """At ``t_0`` (where a path usually starts: the first step) and ``t_last`` the velocity is the
+    spline's one-sided derivative, not half of it (``jnp.clip``'s derivative at a bound), and the
+    acceleration zero (a natural spline); outside, the end point is held at rest."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    from twsbr_jax.model.reference import reference_and_rate, waypoints
+
+    t = np.array([0.0, 1.0, 2.5, 3.0])
+    w = waypoints(t, [0.0, 0.3, 0.2, 0.5], [0.0, 0.1, 0.4, 0.4])
+    h = t[-1] - t[-2]
+    first = [c[0, 1] for c in (w.cx, w.cy)]
+    last = [c[-1, 1] + 2.0 * c[-1, 2] * h + 3.0 * c[-1, 3] * h**2 for c in (w.cx, w.cy)]
+    for tt, want in ((t[0], first), (t[-1], last)):
+        r, rr = reference_and_rate(w, jnp.asarray(tt))
+        assert [float(r.xdot), float(r.ydot)] == pytest.approx(want, rel=1e-14), tt
+        assert abs(float(rr.xdot)) < 1e-14 and abs(float(rr.ydot)) < 1e-14
+    for tt, end in ((t[0] - 0.5, (0.0, 0.0)), (t[-1] + 0.5, (0.5, 0.4))):
+        r, rr = reference_and_rate(w, jnp.asarray(tt))
+        assert float(r.xdot) == float(r.ydot) == float(rr.xdot) == float(rr.ydot) == 0.0
+        assert (float(r.x), float(r.y)) == pytest.approx(end, abs=1e-15)

@@ -73,7 +73,10 @@ def _spline_eval(t_knots, c, t):
     ``"scan"``: ``ceil(log2(M + 1))`` halvings, each one compare and one gather, 20 at
     ``M = 10^6``), then Horner's rule on that interval's four coefficients: ``O(log M)`` per call,
     one call per coordinate per evaluation of :func:`reference`, whatever the path's length."""
-    tc = jnp.clip(t, t_knots[0], t_knots[-1])  # held at the ends (zero velocity outside)
+    # held at the ends (zero velocity outside); inside [t_0, t_last], ends included, the spline and
+    # its one-sided derivatives (jnp.clip's derivative is 1/2 where t is at a bound: the velocity
+    # at t = t_0, where a path usually starts, was half the path's)
+    tc = jnp.where(t < t_knots[0], t_knots[0], jnp.where(t > t_knots[-1], t_knots[-1], t))
     i = jnp.searchsorted(t_knots, tc, side="right", method="scan")
     i = jnp.clip(i - 1, 0, t_knots.shape[0] - 2)
     h = tc - t_knots[i]

@@ -54,8 +54,8 @@ def test_a_billion_samples_are_counted_without_a_table():
                         samples=10**6, sim=tj.SimOptions(T=0.01))
     est = estimate_sweep(big)
     assert est.samples == 10**9
-    # the driver's model: ~28 bytes a result cell (three float64 copies), over 26 columns here
-    assert est.driver_bytes > 10**9 * est.columns * 20
+    # the driver's model: ~38 bytes a result cell (measured), over 26 columns here
+    assert est.driver_bytes > 10**9 * est.columns * 30
     with pytest.raises(ValueError, match=r"1,000,000,000 samples: its driver would need about .* of memory"):
         tj.sweep(big)
 

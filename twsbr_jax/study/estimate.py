@@ -1,6 +1,7 @@
 """What a sweep will cost before it runs: its number of samples, the driver's memory, the output's
 size on disk and, calibrated on this machine, its wall time (``twsbr sweep --dry-run``), and the
-refusal of a plan that cannot finish here.
+refusal of a plan that cannot finish here (issue 24: the driver still holds every row; a
+streaming driver and a partitioned output are the next steps).
 
 The counts are exact (the product of the grid axes' sizes, times ``samples`` where an axis is
 random or sensor noise replicates the points), computed from the plan without building its table.
@@ -28,10 +29,12 @@ from typing import NamedTuple
 
 import pandas as pd
 
-#: bytes of driver memory per result cell (three float64 copies and pandas' overhead), measured
-DRIVER_BYTES_PER_CELL = 28.0
-#: the driver process without any sample (Python, JAX, XLA, the compiled programs)
-DRIVER_BASE_BYTES = 600 * 2**20
+#: bytes of driver memory per result cell (the table, the chunks' rows and the assembled output,
+#: with pandas' overhead): peak RSS of an LQR sweep of 25 columns grew by 952 bytes a sample from
+#: 10^5 to 5*10^5 samples (765 to 1,146 MB; benchmarks/README.md, "Sweep size")
+DRIVER_BYTES_PER_CELL = 38.0
+#: the driver process without any sample (Python, JAX, XLA, the compiled programs): the same fit
+DRIVER_BASE_BYTES = 670 * 10**6
 #: an average ``%.17g`` float and its separator; the calibration measures the plan's own
 CSV_BYTES_PER_CELL = 19.0
 PARQUET_BYTES_PER_CELL = 8.0

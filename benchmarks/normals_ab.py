@@ -32,11 +32,11 @@ def alternatives(H, jnp):
         return H._mix(jnp.stack([base + H._c(0x632BE5AB * (j + 1)) for j in js])) >> 8
 
     def sin_turn(m):  # sin(2 pi m 2^-24), quadrant from the integer
-        from twsbr_jax.core.trig import _kernels
+        from twsbr_jax.core.trig import kernels
 
         q = (m + U(1 << 21)) >> 22
         x = (m - (q << 22)).astype(jnp.int32).astype(jnp.float32) * np.float32(2 * math.pi * 2.0 ** -24)
-        s, c = _kernels(x)
+        s, c = kernels(x)
         v = jnp.where((q & U(1)) == U(1), c, s)
         return jnp.where((q & U(2)) == U(2), -v, v)
 

@@ -16,8 +16,8 @@ import pytest
 from helpers import ROOT, fault_injected
 
 from twsbr_jax.cli import build_parser, main
-from twsbr_jax.cli._common import progress
-from twsbr_jax.cli._logging import cli_logging
+from twsbr_jax.cli.common import progress
+from twsbr_jax.cli.messages import cli_logging
 from twsbr_jax.control import CONTROLLERS
 from twsbr_jax.control.design import LQR_OPTIONS
 from twsbr_jax.core.validate import DTYPES

@@ -34,9 +34,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from twsbr_jax.control import CONTROLLERS, Controller, resolve_controller
-from twsbr_jax.control.design import _nominal_jit
+from twsbr_jax.control.design import nominal_jit
 from twsbr_jax.control.gainsets import load_gains, named_gains
-from twsbr_jax.control.linear import _loop_map, _pieces
+from twsbr_jax.control.linear import loop_map, loop_pieces
 from twsbr_jax.core import validate
 from twsbr_jax.model.nonlinear import linearise
 from twsbr_jax.model.params import PlantParams
@@ -103,7 +103,7 @@ def _gains(ctrl: Controller, gains, params: PlantParams, model: PlantParams, pla
         gains = "paper"
     if isinstance(gains, str):
         if ctrl is CONTROLLERS["lqr"] and gains in ("nominal", "scheduled"):
-            gains = _nominal_jit(plant, model if gains == "nominal" else params)
+            gains = nominal_jit(plant, model if gains == "nominal" else params)
         elif gains.endswith(".json"):
             gains = load_gains(gains, ctrl)[1]
         else:
@@ -122,7 +122,7 @@ def _gains(ctrl: Controller, gains, params: PlantParams, model: PlantParams, pla
 
 def _controller_state_names(ctrl: Controller, gains, model: PlantParams) -> list[str]:
     """``name_field[i]`` for every entry of the controller's flattened internal state."""
-    *_, flat_c0, unravel = _pieces(ctrl, gains, model, model, "paper")
+    *_, flat_c0, unravel = loop_pieces(ctrl, gains, model, model, "paper")
     names = []
     for path, leaf in jax.tree_util.tree_flatten_with_path(unravel(flat_c0))[0]:
         key = re.sub(r"\W+", "_", jax.tree_util.keystr(path)).strip("_")
@@ -133,9 +133,9 @@ def _controller_state_names(ctrl: Controller, gains, model: PlantParams) -> list
 
 @functools.partial(jax.jit, static_argnames=("controller", "plant", "dt"))
 def _loop_matrices(controller: Controller, gains, params, model, plant: str, dt: float | None):
-    """``(A, B)`` of the loop at upright rest: the Jacobians of ``linear._loop_map``'s ``F`` in
+    """``(A, B)`` of the loop at upright rest: the Jacobians of ``linear.loop_map``'s ``F`` in
     the state and in the added torques (compiled once per controller, plant and ``dt``)."""
-    F, z0 = _loop_map(controller, gains, params, model, plant, dt)
+    F, z0 = loop_map(controller, gains, params, model, plant, dt)
     return jax.jacobian(F, argnums=(0, 1))(z0, jnp.zeros(2, z0.dtype))
 
 

@@ -48,7 +48,7 @@ from twsbr_jax.sim.sharding import SAMPLE, SHARED, local_devices
 from twsbr_jax.study.axes import Grid, LogUniform, Normal, Uniform, Values
 from twsbr_jax.study.batch import chunk_inputs, run_chunk
 from twsbr_jax.study.plan import Space, SweepPlan
-from twsbr_jax.study.sweep import _parsed, prepare, sweep
+from twsbr_jax.study.sweep import parse_plan, prepare, sweep
 
 METHODS = ("auto", "gradient", "cem", "random")
 
@@ -141,7 +141,7 @@ class Dim(NamedTuple):
 
 def box_of(plan) -> tuple[list[Dim], dict]:
     """The searched axes of ``plan`` and its fixed columns' values (``{column: value}``)."""
-    p = _parsed(plan)
+    p = parse_plan(plan)
     domain = {"Mp_kg": (0.0, True, False)}
     for spec, _ in p["axes"]:
         domain[spec.column] = (spec.lower, spec.strict, spec.integer)
@@ -632,7 +632,7 @@ def fixed_plan(plan, point: dict, requirements=()):
     plant, scen = space.plant, space.scenario
     hw = space.hardware_
     gains = dict(space.gains)
-    targets = {spec.column: spec.target for spec, _ in _parsed(plan)["axes"]}
+    targets = {spec.column: spec.target for spec, _ in parse_plan(plan)["axes"]}
     for col, v in point.items():
         ax = Values(float(v))
         if col == "Mp_kg":

@@ -22,7 +22,7 @@ import sys
 
 from twsbr_jax.cli import bench, info, paper, replay, summary, sweep, tune, worst
 from twsbr_jax.cli import run as run_study
-from twsbr_jax.cli._logging import cli_logging
+from twsbr_jax.cli.messages import cli_logging
 from twsbr_jax.cli.study import print_study
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io.store import WriteError
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
     # what the outputs' provenance records (a study file sets its own before this)
     if getattr(args, "invocation", None) is None:
         args.invocation = {"argv": ["twsbr", *(sys.argv[1:] if argv is None else list(argv))]}
-    with cli_logging(quiet=args.quiet):  # library records as `twsbr: ...` lines (cli/_logging.py)
+    with cli_logging(quiet=args.quiet):  # library records as `twsbr: ...` lines (cli/messages.py)
         return _main(args)
 
 

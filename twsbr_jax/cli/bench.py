@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import sys
 
-from twsbr_jax.cli._common import add_simulation_args
+from twsbr_jax.cli.common import add_simulation_args
 from twsbr_jax.core import validate
 from twsbr_jax.model.plant import check_plant
 from twsbr_jax.sim.bench import bench_engine, format_table, load_baselines_module

@@ -6,8 +6,8 @@ import argparse
 import sys
 from typing import cast
 
-from twsbr_jax.cli._common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
-from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.cli.common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
+from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.control.gainsets import controller_of_file, load_gains
 from twsbr_jax.core import validate
 from twsbr_jax.io import provenance as _provenance

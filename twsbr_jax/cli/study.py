@@ -48,7 +48,7 @@ import tomllib
 from typing import Any, NamedTuple, cast
 
 from twsbr_jax.cli import sweep as cli_sweep
-from twsbr_jax.cli._common import pairs
+from twsbr_jax.cli.common import pairs
 from twsbr_jax.control import resolve_controller
 from twsbr_jax.core import validate
 from twsbr_jax.model.params import PlantParams
@@ -58,7 +58,7 @@ from twsbr_jax.study import sweep as _sweep
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.axes import check_positive
 from twsbr_jax.study.plan import Execution, GainSet, SimOptions, SweepPlan
-from twsbr_jax.study.sweep import _gain_set, plan_sweep
+from twsbr_jax.study.sweep import gain_set, plan_sweep
 from twsbr_jax.study.text import CONVERTERS, GROUPS, assemble_space, gain_axis, model_value
 
 #: Flags that are not study keys: they act on the command line itself.
@@ -632,7 +632,7 @@ def _sweep_objects(kind: str, v: _Values):
         **{k: axis(k.replace("_", "-"), spec_axis(k))
            for k in ("torque_limit", "slew_limit", "motor_tau", "delay_steps", "theta0",
                      "heading0", "offset_x", "offset_y")})
-    gains = v.one("gains", lambda t: _gain_set(ctrl, t))
+    gains = v.one("gains", lambda t: gain_set(ctrl, t))
     model = PlantParams()._replace(**v.table("model", model_value))
     samples, seed = v.one("samples", CONVERTERS["samples"]), v.one("seed", CONVERTERS["seed"])
     T, dt = v.one("T", CONVERTERS["T"]), v.one("dt", CONVERTERS["dt"])
@@ -689,7 +689,7 @@ def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: di
     plan = SweepPlan(controller=ctrl, space=space, gains=gains or GainSet("paper"), model=model,
                      samples=samples, seed=seed, sim=sim)
     try:
-        p = _sweep._parsed(plan)
+        p = _sweep.parse_plan(plan)
         table = _sweep.sample_table(p["columns"], samples, seed,
                                     replicate=uncertainty.needs_noise_replicates(p["axes"]))
     except ValueError:
@@ -701,7 +701,7 @@ def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: di
         drawn = table[column].to_numpy()
         try:
             if spec is not None:
-                uncertainty._check_lower(spec, drawn, ax.text())
+                uncertainty.check_lower(spec, drawn, ax.text())
             elif column == "Mp_kg":
                 check_positive("mp", drawn, ax.text())
         except ValueError as e:

@@ -5,15 +5,15 @@ from __future__ import annotations
 import pathlib
 import sys
 
-from twsbr_jax.cli import _choices as choices
-from twsbr_jax.cli._common import (
+from twsbr_jax.cli import choices
+from twsbr_jax.cli.common import (
     add_scheduler_args,
     add_simulation_args,
     add_uncertainty_args,
     pairs,
     uncertainty_kwargs,
 )
-from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.core import validate
 from twsbr_jax.runtime.cluster import open_executor, parse_scheduler
 from twsbr_jax.sim.metrics import METRIC_NAMES
@@ -27,12 +27,12 @@ from twsbr_jax.study.text import plan_from_text
 
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="batch sweep over body mass, disturbance and gains")
-    _add_sweep_args(p)
+    add_sweep_args(p)
     p.add_argument("--out", required=True, help="FILE.csv or FILE.parquet (resumable)")
     _add_dry_run(p)
     p.set_defaults(func=run_sweep)
     p = sub.add_parser("map", help="heatmap of a metric with the fall boundary, and a summary")
-    _add_sweep_args(p)
+    add_sweep_args(p)
     p.add_argument("--metric", default="rms_tracking_error_m",
                    help=f"metric column to draw (default rms_tracking_error_m): {choices.metrics()}")
     p.add_argument("--x", default=None, metavar="AXISNAME",
@@ -62,7 +62,7 @@ def dry_run(plan, ex, out) -> None:
         print(f"would be refused: {e}")
 
 
-def _add_sweep_args(p) -> None:
+def add_sweep_args(p) -> None:
     p.add_argument("--controller", required=True, help="lqr, smc, smc-sign or pid")
     p.add_argument("--gains", default=None,
                    help="gain-set name (paper; search for pid; nominal or scheduled for lqr) "

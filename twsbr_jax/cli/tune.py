@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import sys
 
-from twsbr_jax.cli import _choices as choices
-from twsbr_jax.cli._common import add_scheduler_args, add_simulation_args, add_uncertainty_args, uncertainty_kwargs
-from twsbr_jax.cli._common import progress as _progress
+from twsbr_jax.cli import choices
+from twsbr_jax.cli.common import add_scheduler_args, add_simulation_args, add_uncertainty_args, uncertainty_kwargs
+from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.core import validate
 from twsbr_jax.runtime.cluster import open_executor
 from twsbr_jax.study.plan import SimOptions

@@ -7,15 +7,15 @@ import json
 import sys
 
 from twsbr_jax.analysis.worst import Search, box_of, margin, save, worst_case
-from twsbr_jax.cli._common import progress as _progress
-from twsbr_jax.cli.sweep import _add_sweep_args, sweep_plan
+from twsbr_jax.cli.common import progress as _progress
+from twsbr_jax.cli.sweep import add_sweep_args, sweep_plan
 from twsbr_jax.core import validate
 from twsbr_jax.sim.requirements import parse_requirements
 
 
 def register(sub) -> None:
     p = sub.add_parser("worst-case", help="search the box of a sweep's axes for its worst case")
-    _add_sweep_args(p)
+    add_sweep_args(p)
     _add_search_args(p)
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write worst_point.csv (a one-row sweep, replayable), history.csv, "
@@ -25,7 +25,7 @@ def register(sub) -> None:
     p.set_defaults(func=run_worst_case)
     p = sub.add_parser("margin", help="how far the box of a sweep's axes can grow before a "
                                       "requirement is violated")
-    _add_sweep_args(p)
+    add_sweep_args(p)
     _add_search_args(p, budget="200")
     p.add_argument("--k-max", default="100", help="largest scale tried (default 100)")
     p.add_argument("--tol", default="0.001", help="relative tolerance of the bisection (default 0.001)")

@@ -91,10 +91,10 @@ def nominal_gains(plant: str, Q=None, R=None, nominal: PlantParams | None = None
     dtype = validate.dtype(dtype)
     nominal = PlantParams() if nominal is None else nominal
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), nominal)
-    return _nominal_jit(plant, p, Q, R)
+    return nominal_jit(plant, p, Q, R)
 
 
-_nominal_jit = jax.jit(lqr_design, static_argnames=("plant",))
+nominal_jit = jax.jit(lqr_design, static_argnames=("plant",))
 
 
 def option_gains(option: str, plant: str, params_batch: PlantParams, Q=None, R=None,

@@ -44,7 +44,7 @@ class LinearStability(NamedTuple):
     n_neutral: jnp.ndarray  # continuous eigenvalues within NEUTRAL_TOL of zero
 
 
-def _pieces(controller: Controller, gains, params: PlantParams, model: PlantParams, plant: str):
+def loop_pieces(controller: Controller, gains, params: PlantParams, model: PlantParams, plant: str):
     dyn = get_plant(plant)
     dtype = jnp.result_type(params.Mp)
     z0 = jnp.zeros((), dtype)
@@ -65,12 +65,12 @@ def _split(z, nc):
     return z[:6], z[6:6 + nc]
 
 
-def _loop_map(controller: Controller, gains, params: PlantParams, model: PlantParams, plant: str,
+def loop_map(controller: Controller, gains, params: PlantParams, model: PlantParams, plant: str,
               dt: float | None):
     """``(F, z0)``: the continuous closed loop ``z' = F(z)`` (``dt is None``) or the one-period
     map ``z_next = F(z)`` of the digital loop, and the upright rest ``z0``. ``F(z, w)`` adds the
     input torques ``w`` to the controller's output (the input of ``interop.closed_loop_ss``)."""
-    dyn, dtype, robot, obs, flat_c0, unravel = _pieces(controller, gains, params, model, plant)
+    dyn, dtype, robot, obs, flat_c0, unravel = loop_pieces(controller, gains, params, model, plant)
     nc = flat_c0.shape[0]
     plant_step = None if dt is None else rk4(dyn, dt)
 
@@ -93,14 +93,14 @@ def _loop_map(controller: Controller, gains, params: PlantParams, model: PlantPa
 def closed_loop_matrix(controller: Controller, gains, params: PlantParams, model: PlantParams,
                        plant: str = "paper"):
     """Jacobian of the continuous closed loop at upright, shape ``(6 + n_c, 6 + n_c)``."""
-    F, z0 = _loop_map(controller, gains, params, model, plant, None)
+    F, z0 = loop_map(controller, gains, params, model, plant, None)
     return jax.jacobian(F)(z0)
 
 
 def digital_loop_matrix(controller: Controller, gains, params: PlantParams, model: PlantParams,
                         dt: float, plant: str = "paper"):
     """Jacobian of one control period of the digital loop (docs/model.md §5) at upright."""
-    F, z0 = _loop_map(controller, gains, params, model, plant, dt)
+    F, z0 = loop_map(controller, gains, params, model, plant, dt)
     return jax.jacobian(F)(z0)
 
 

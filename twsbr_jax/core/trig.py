@@ -59,7 +59,7 @@ def _reduce(x):
     return r, q
 
 
-def _kernels(r):
+def kernels(r):
     z = r * r
     if r.dtype == jnp.float64:
         s = r + (z * r) * (_S64[0] + z * _horner(z, _S64[1:]))
@@ -74,7 +74,7 @@ def _kernels(r):
 
 def _sincos_impl(x):
     r, q = _reduce(x)
-    s, c = _kernels(r)
+    s, c = kernels(r)
     # rotate by q quarter turns: j = q mod 4 from the integer q; odd j swaps sin and cos, bit 1 of
     # j (of j + 1) negates the sine (the cosine). Six integer/select operations instead of the
     # fifteen of an all-float rotation (benchmarks/README.md: +5-10 %). The integer is int32 for

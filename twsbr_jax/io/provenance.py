@@ -36,7 +36,7 @@ from twsbr_jax.core.version import __version__
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.runtime.config import XLA_CPU_BACKEND_OPTIONS, XLA_CPU_FLAGS
 
-log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/_logging.py)
+log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
 
 #: Version of the record's layout.
 FORMAT = 1

@@ -55,7 +55,7 @@ from twsbr_jax.io.provenance import check_environment
 
 FLOAT_FORMAT = "%.17g"
 
-log = logging.getLogger(__name__)  # notes and warnings; the CLI prints them (cli/_logging.py)
+log = logging.getLogger(__name__)  # notes and warnings; the CLI prints them (cli/messages.py)
 
 
 class WriteError(RuntimeError):

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from twsbr_jax.core.trig import _kernels
+from twsbr_jax.core.trig import kernels
 from twsbr_jax.core.types import ArrayLeaf, LeafT
 from twsbr_jax.model.plant import RobotState
 
@@ -115,7 +115,7 @@ def _sincos_turn(m):
     q = (m + _U(1 << 21)) >> 22
     f = (m - (q << 22)).astype(jnp.int32)  # wraps to [-2^21, 2^21)
     x = f.astype(jnp.float32) * np.float32(2.0 * math.pi * 2.0 ** -24)
-    sn, cs = _kernels(x)
+    sn, cs = kernels(x)
     swap = (q & _U(1)) == _U(1)
     sn, cs = jnp.where(swap, cs, sn), jnp.where(swap, sn, cs)
     return jnp.where((q & _U(2)) == _U(2), -sn, sn), jnp.where(((q + _U(1)) & _U(2)) == _U(2), -cs, cs)

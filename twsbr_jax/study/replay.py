@@ -44,7 +44,7 @@ from twsbr_jax.study.plan import SweepPlan
 from twsbr_jax.study.sweep import prepare
 from twsbr_jax.viz.plots import case_figure
 
-log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/_logging.py)
+log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
 
 
 RTOL = {"float64": 1e-12, "float32": 1e-5}

@@ -143,7 +143,7 @@ class Prepared(NamedTuple):
                         self.scheduled, self.axes, self.seed, self.model)
 
 
-def _lower(space) -> dict:
+def lower_space(space) -> dict:
     """The sweep's axes from a :class:`~twsbr_jax.study.plan.Space`: ``mp``, ``disturbance``, the gain
     axes and the uncertainty keywords of ``_uncertainty.parse`` (axis objects where a leaf is
     given: an axis, or a number other than its default), and the fixed leaves without a column."""
@@ -173,12 +173,12 @@ def _lower(space) -> dict:
                 reference=None if default_path else traj, reference_params=ref_params, base=base, **given)
 
 
-def _parsed(plan) -> dict:
+def parse_plan(plan) -> dict:
     """The axes of ``plan``, parsed and range-checked: ``mp``, ``disturbance``, ``gains`` (name
     -> axis), ``axes`` (the uncertainty axes, ``(spec, axis)``), ``columns`` (every result column
     of an axis -> its axis), the reference ``path`` and its fingerprint ``path_text``, the
     controllers' ``nominal`` plant, the ``base`` scenario (the fixed leaves without a column)."""
-    low = _lower(plan.space)
+    low = lower_space(plan.space)
     base = low.pop("base")
     validate.non_negative("disturbance start", base.disturbance_start)
     validate.non_negative("disturbance duration", base.disturbance_duration)
@@ -203,7 +203,7 @@ def _parsed(plan) -> dict:
 def plan_axes(plan) -> dict[str, Axis]:
     """Every result column of an axis of ``plan`` -> its axis (a fixed value is ``Values(x)``),
     in the table's order, without building the table."""
-    return _parsed(plan)["columns"]
+    return parse_plan(plan)["columns"]
 
 
 def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, *,
@@ -234,7 +234,7 @@ def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, 
     if not isinstance(sim, SimOptions):
         raise ValueError(f"sim must be a twsbr_jax.SimOptions, got {type(sim).__name__}")
     reqs = parse_requirements(requirements, sim.T)
-    plan = SweepPlan(controller=ctrl, space=space, gains=_gain_set(ctrl, gains), model=model,
+    plan = SweepPlan(controller=ctrl, space=space, gains=gain_set(ctrl, gains), model=model,
                      samples=validate.count("samples", samples),
                      seed=validate.integer("seed", seed, minimum=0), sim=sim,
                      requirements=tuple(r.text for r in reqs))
@@ -245,7 +245,7 @@ def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, 
     return plan
 
 
-def _gain_set(ctrl: Controller, gains) -> GainSet:
+def gain_set(ctrl: Controller, gains) -> GainSet:
     if isinstance(gains, GainSet):
         return gains
     if gains is None or gains == "paper":
@@ -273,7 +273,7 @@ def prepare(plan, *, design: bool = True, rows: int | None = None) -> Prepared:
     sim = plan.sim
     T, dt = sim.T, sim.dt
     dt_ = validate.dtype(sim.dtype)
-    p = _parsed(plan)
+    p = parse_plan(plan)
     base_scen, mp_ax, d_ax, g_axes, axes = p["base"], p["mp"], p["disturbance"], p["gains"], p["axes"]
     dstart, ddur, names_all = base_scen.disturbance_start, base_scen.disturbance_duration, p["names"]
     gains_name = plan.gains.name
@@ -321,7 +321,7 @@ def estimate_sweep(plan, *, out=None, execution=None, calibrate: bool = False) -
     number of samples, the driver's memory and the output's size on disk (for ``out``), computed
     without building its table; with ``calibrate``, its wall time here too, from one chunk of the
     plan's own program (``execution``'s chunk size and devices) run after compiling it."""
-    p = _parsed(plan)
+    p = parse_plan(plan)
     n = sample_count(p["columns"], plan.samples, uncertainty.needs_noise_replicates(p["axes"]))
     reqs = len(getattr(plan, "requirements", ()))
     columns = 4 + len(p["columns"]) + len(METRIC_NAMES) + len(LINEAR_COLUMNS) + (1 + reqs if reqs else 0)

@@ -75,14 +75,14 @@ def _parse(spec: Spec, text) -> Axis:
         raise ValueError(f"{spec.name}: {ax.text()!r} must be a whole number of periods "
                          "(a value or a grid of integers)")
     if not isinstance(ax, Normal):  # a normal axis is checked once drawn (check_drawn)
-        _check_lower(spec, np.asarray([ax.support()[0]]), ax.text())
+        check_lower(spec, np.asarray([ax.support()[0]]), ax.text())
     if spec.integer and max(ax.points()) > MAX_DELAY_STEPS:
         raise ValueError(f"{spec.name}: {ax.text()!r} is beyond the maximum of {MAX_DELAY_STEPS} "
                          "periods")
     return ax
 
 
-def _check_lower(spec: Spec, values: np.ndarray, text: str) -> None:
+def check_lower(spec: Spec, values: np.ndarray, text: str) -> None:
     bad = values <= spec.lower if spec.strict else values < spec.lower
     if np.any(bad):
         rel = ">" if spec.strict else ">="
@@ -154,7 +154,7 @@ def parse_model(model) -> PlantParams:
     for field, v in values.items():
         x = validate.finite(f"model {field}", v)
         spec = _param_spec(field)
-        _check_lower(spec._replace(name=f"model {field}"), np.asarray([x]), str(v))
+        check_lower(spec._replace(name=f"model {field}"), np.asarray([x]), str(v))
         out[field] = x
     return PlantParams()._replace(**out)
 
@@ -163,7 +163,7 @@ def check_drawn(axes: list[tuple[Spec, Axis]], table: pd.DataFrame) -> None:
     """Range checks of the drawn values (a normal axis can draw a negative standard deviation)."""
     for spec, ax in axes:
         if ax.random:
-            _check_lower(spec, table[spec.column].to_numpy(), ax.text())
+            check_lower(spec, table[spec.column].to_numpy(), ax.text())
 
 
 def needs_noise_replicates(axes) -> bool:

@@ -36,7 +36,7 @@ from twsbr_jax.sim.sharding import local_devices, pad_batch, shard_batch
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.batch import batch_from_rows
 from twsbr_jax.study.plan import SimOptions, Space
-from twsbr_jax.study.sweep import _lower
+from twsbr_jax.study.sweep import lower_space
 from twsbr_jax.tuning.cost import CostWeights, aggregate, sample_cost
 from twsbr_jax.tuning.parametrisation import Parametrisation, default_fields, make_parametrisation
 from twsbr_jax.tuning.plan import (
@@ -156,7 +156,7 @@ def prepare_tuning(plan, *, seeds: int = 1) -> Prepared:
     eval_samples = plan.samples if ev is None or ev.samples is None else ev.samples
     eval_seed = plan.seed + seeds if ev is None or ev.seed is None else ev.seed
     dtype = validate.dtype(sim.dtype)
-    low = _lower(plan.space)
+    low = lower_space(plan.space)
     base = low.pop("base")
     low.pop("gain_axes")
     mp_ax, ud_ax = sample_axis("mp", low.pop("mp"), positive=True), sample_axis("disturbance", low.pop("disturbance"))

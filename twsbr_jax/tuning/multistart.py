@@ -33,7 +33,7 @@ from twsbr_jax.tuning.loop import TuneResult, prepare_tuning, tune
 from twsbr_jax.tuning.plan import TunePlan
 from twsbr_jax.tuning.report import write_outputs
 
-log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/_logging.py)
+log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
 
 
 def _digest(plan) -> str:

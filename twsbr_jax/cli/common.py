@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from twsbr_jax.cli import _choices as choices
-from twsbr_jax.cli._logging import quiet
+from twsbr_jax.cli import choices
+from twsbr_jax.cli.messages import quiet
 
 
 def progress() -> bool:

@@ -22,6 +22,20 @@ def _number(name: str, value) -> float:
         raise ValueError(f"{name} must be a number, got {value!r}") from None
 
 
+
+def text_number(what: str, part: str, text: str | None = None) -> float:
+    """``part`` of a text (``text``, named in the message when given) as a finite float: a
+    ``ValueError`` that names ``what`` otherwise. The command line's and study files' grammars
+    (axes, requirements) read their numbers with it."""
+    where = "" if text is None else f" in {text!r}"
+    try:
+        x = float(part)
+    except ValueError:
+        raise ValueError(f"{what}: {part!r}{where} is not a number") from None
+    if not math.isfinite(x):
+        raise ValueError(f"{what}: {part!r}{where} is not finite")
+    return x
+
 def positive(name: str, value) -> float:
     x = _number(name, value)
     if not math.isfinite(x) or x <= 0.0:

@@ -36,6 +36,7 @@ from typing import NamedTuple, Union
 
 import jax.numpy as jnp
 
+from twsbr_jax.core import validate
 from twsbr_jax.sim.metrics import METRIC_NAMES
 
 #: The signals of the temporal forms: name -> what it is.
@@ -87,14 +88,6 @@ _ALWAYS = re.compile(r"^\s*always\s*\[\s*([^,\]]+)\s*,\s*([^\]]+)\s*\]\s*(.+)$")
 _SETTLE = re.compile(r"^\s*settle\s*\[\s*([^\]]+)\s*\]\s*(.+)$")
 
 
-def _number(what: str, text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise ValueError(f"{what}: {text!r} is not a number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{what}: {text!r} must be finite")
-    return x
 
 
 def parse_requirement(text: str | Requirement, T: float | None = None) -> Requirement:
@@ -109,12 +102,13 @@ def parse_requirement(text: str | Requirement, T: float | None = None) -> Requir
         m = _ALWAYS.match(s) or _SETTLE.match(s)
         if m:
             if m.re is _ALWAYS:
-                t0 = _number(f"requirement {s!r}: window start", m.group(1))
+                t0 = validate.text_number(f"requirement {s!r}: window start", m.group(1))
                 t1s = m.group(2).strip()
-                t1 = math.inf if t1s == "end" else _number(f"requirement {s!r}: window end", t1s)
+                t1 = math.inf if t1s == "end" else validate.text_number(f"requirement {s!r}: window end", t1s)
                 rest = m.group(3)
             else:
-                t0, t1, rest = _number(f"requirement {s!r}: settling time", m.group(1)), math.inf, m.group(2)
+                t0, t1, rest = validate.text_number(f"requirement {s!r}: settling time", m.group(1)), math.inf, \
+                    m.group(2)
             b = _BOUND.match(rest)
             if not b:
                 raise ValueError(f"requirement {s!r}: expected SIGNAL<=VALUE or SIGNAL>=VALUE after the window")
@@ -123,7 +117,7 @@ def parse_requirement(text: str | Requirement, T: float | None = None) -> Requir
                 raise ValueError(f"requirement {s!r}: unknown signal {sig!r}; choose from {', '.join(SIGNALS)}")
             if not t0 < t1:
                 raise ValueError(f"requirement {s!r}: the window [{t0:g}, {t1:g}] is empty or reversed")
-            req = Requirement(s, "always", sig, op, _number(f"requirement {s!r}", val), t0, t1)
+            req = Requirement(s, "always", sig, op, validate.text_number(f"requirement {s!r}", val), t0, t1)
         else:
             b = _BOUND.match(s)
             if not b:
@@ -133,7 +127,7 @@ def parse_requirement(text: str | Requirement, T: float | None = None) -> Requir
             if name in _NO_BOUND or name not in METRIC_NAMES:
                 ok = [n for n in METRIC_NAMES if n not in _NO_BOUND]
                 raise ValueError(f"requirement {s!r}: unknown metric {name!r}; choose from {', '.join(ok)}")
-            bound = _number(f"requirement {s!r}", val)
+            bound = validate.text_number(f"requirement {s!r}", val)
             if name in _PEAKS and op == "<=":
                 req = Requirement(s, "always", _PEAKS[name], op, bound)
             else:

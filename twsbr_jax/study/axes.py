@@ -278,14 +278,6 @@ _BLOCK = 1024
 # -- the text grammar (the command line and study files only) ---------------------------------
 
 
-def _num(name, text, part):
-    try:
-        x = float(part)
-    except ValueError:
-        raise ValueError(f"{name}: {part!r} in {text!r} is not a number") from None
-    if not math.isfinite(x):
-        raise ValueError(f"{name}: {part!r} in {text!r} is not finite")
-    return x
 
 
 def parse_axis(name: str, text, *, positive: bool = False) -> Axis:
@@ -307,11 +299,11 @@ def parse_axis(name: str, text, *, positive: bool = False) -> Axis:
 def _parse_text(name: str, t: str) -> Axis:
     parts = t.split(":")
     if len(parts) == 1 and "," in t:
-        return Values(*(_num(name, t, p) for p in t.split(",")))
+        return Values(*(validate.text_number(name, p, t) for p in t.split(",")))
     if len(parts) == 1:
-        return Values(_num(name, t, parts[0]))
+        return Values(validate.text_number(name, parts[0], t))
     if len(parts) == 3 and parts[0] in ("uniform", "loguniform", "normal"):
-        lo, hi = _num(name, t, parts[1]), _num(name, t, parts[2])
+        lo, hi = validate.text_number(name, parts[1], t), validate.text_number(name, parts[2], t)
         kind = parts[0]
         if kind == "normal":
             if hi < 0:
@@ -323,7 +315,7 @@ def _parse_text(name: str, t: str) -> Axis:
             raise ValueError(f"{name}: loguniform needs LO > 0, got {t!r}")
         return Uniform(lo, hi) if kind == "uniform" else LogUniform(lo, hi)
     if len(parts) == 3:
-        lo, hi = _num(name, t, parts[0]), _num(name, t, parts[1])
+        lo, hi = validate.text_number(name, parts[0], t), validate.text_number(name, parts[1], t)
         try:
             n = int(parts[2])
         except ValueError:

@@ -24,7 +24,7 @@ def add_simulation_args(p, *, T_default: str = "150") -> None:
 
 def add_scheduler_args(p) -> None:
     """``--scheduler``, ``--scheduler-file``: run the chunks (or seeds) on a Dask cluster."""
-    g = p.add_argument_group("Dask cluster (the dask extra; README, Scaling out)")
+    g = p.add_argument_group("Dask cluster (the dask extra; docs/scaling-out.md)")
     g.add_argument("--scheduler", default=None, metavar="local:N|tcp://HOST:PORT",
                    help="run each chunk as a task: local:N starts N worker processes here, "
                         "tcp://HOST:PORT connects to a running scheduler (default: in-process)")

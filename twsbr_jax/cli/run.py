@@ -15,7 +15,7 @@ from twsbr_jax.cli import study as _study
 def register(sub, build_parser) -> None:
     """``build_parser``: the whole command line's parser, whose subcommands a study's jobs are."""
     p = sub.add_parser("run", help="run a study file: jobs [KIND.NAME] of paper, sweep, map, "
-                                   "tune, ... in file order (README, Study files)")
+                                   "tune, ... in file order (docs/study-files.md)")
     p.add_argument("study", metavar="STUDY.toml", help="the study file")
     p.add_argument("--check", action="store_true",
                    help="only check every job (build and validate it), run none")

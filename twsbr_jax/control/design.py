@@ -24,7 +24,7 @@ tracking accuracy wanted), 0.2 m/s of speed error (about the reference's own spe
 (2.9 deg) of tilt, 0.5 rad/s of tilt rate, 0.1 rad of heading error, 1 rad/s of yaw-rate error;
 5 N m of ``C_theta``, 1 N m of ``C_phi``. So ``Q = diag(400, 25, 400, 4, 100, 1)``,
 ``R = diag(0.04, 1)``, the same for both plants. The gains they give and how far in ``Mp`` each
-design holds are results: README, "LQR designs and the nonlinear plant"
+design holds are results: docs/nonlinear.md
 (``experiments/nonlinear_comparison.py`` writes the nominal gains to ``results/nonlinear/``).
 """
 

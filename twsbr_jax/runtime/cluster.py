@@ -9,7 +9,7 @@ executor for ``sweep(..., executor=...)`` and ``tune(..., executor=...)``:
   its own slice of the cores, through its environment (``XLA_FLAGS``, ``JAX_PLATFORMS=cpu``,
   ``JAX_ENABLE_X64``, ``TWSBR_PIN_CORES``) and the preload :mod:`twsbr_jax.runtime.dask_worker`;
 * ``tcp://HOST:PORT`` (or ``tls://``, ``HOST:PORT``): a running scheduler; its workers are
-  configured where they are started (README, "Scaling out");
+  configured where they are started (docs/scaling-out.md);
 * a scheduler file (``dask scheduler --scheduler-file FILE``): the same, its address read there.
 
 Bad input (``local:0``, a file that does not exist, an unreachable scheduler, Dask not

@@ -433,7 +433,7 @@ class Slots(NamedTuple):
     the next pending sample when its own one is done; ``block`` steps between two looks at which
     lanes are done. Neither changes a sample's result (tests/sim/test_slots.py)."""
 
-    slots: int = 256  # measured: 64 lanes cost 2-3x per sample-step of 256, 512 no gain (README)
+    slots: int = 256  # measured: 64 lanes cost 2-3x per sample-step of 256, 512 no gain (docs/performance.md)
     block: int = 500
 
 

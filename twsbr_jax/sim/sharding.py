@@ -7,7 +7,7 @@ per-sample program on its own shard with no communication: the vmapped function 
 ``jax.shard_map`` over a 1-D mesh named ``sample``. (Leaving the partitioning to ``jit`` instead
 lets XLA insert collectives around non-partitionable calls such as the eigenvalue solver, which
 can stall host devices that share two cores.) After ``jax.distributed.initialize()`` the same
-code sees every host's devices through ``jax.devices()``; see README, "Scaling out".
+code sees every host's devices through ``jax.devices()``; see docs/scaling-out.md.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ def pool_program(controller, config, devices, slots: Slots):
     its share, each from its own thread so the devices compute at once; not ``shard_map``,
     whose SPMD-partitioned program XLA fuses otherwise than the one-device program, so that a
     noisy SMC sample moved by ~1e-15 between one and two devices (a one-device Dask worker
-    against the two-device in-process run: README, "Scaling out")."""
+    against the two-device in-process run: docs/scaling-out.md)."""
     one = jax.jit(lambda g, p, m, s: run_slots(controller, config, g, p, m, s, slots))
     if len(devices) == 1:
         return one

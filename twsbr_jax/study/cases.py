@@ -29,7 +29,7 @@ class Case(NamedTuple):
 PAPER_CASES = (Case(1, 3.0, 0.0), Case(2, 3.0, 0.5), Case(3, 6.0, 0.0), Case(4, 10.0, 0.0),
                Case(5, 50.0, 0.0))
 
-# (controller, gain-set name): Table 2 for all three, the PID set that stabilises (README), and
+# (controller, gain-set name): Table 2 for all three, the PID set that stabilises (docs/model-choices.md), and
 # LQR designed by Riccati on the plant in use: once at 3 kg ("nominal") and per case ("scheduled")
 DEFAULT_RUNS = (("lqr", "paper"), ("smc", "paper"), ("pid", "paper"), ("pid", "search"),
                 ("lqr", "nominal"), ("lqr", "scheduled"))

@@ -124,7 +124,7 @@ def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = F
         devices = local_devices(plan.devices)
     except ValueError as e:
         raise ValueError(f"on a worker: {e} (start workers with --preload twsbr_jax.runtime.dask_worker, "
-                         "README: Scaling out)") from None
+                         "docs/scaling-out.md)") from None
     df = run_chunk(plan.job._replace(dtype=dtype), rows, devices=devices, **plan.kw)
     if as_csv:
         df = to_csv_bytes(df)

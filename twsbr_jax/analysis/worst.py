@@ -178,7 +178,6 @@ class Evaluator:
     def __init__(self, plan, reqs, dims, fixed, search: Search, devices=None):
         import jax.numpy as jnp
 
-
         self.prep = prep = prepare(plan)
         self.dims, self.fixed, self.search, self.reqs = dims, fixed, search, reqs
         self.devices = local_devices() if devices is None else devices
@@ -271,7 +270,6 @@ class Evaluator:
     def _gradient_program(self, n: int):
         import jax
         import jax.numpy as jnp
-
 
         p, s = self.prep, self.search
         cfg = self.config._replace(temperature=s.temperature, checkpoint_every=s.checkpoint)
@@ -688,7 +686,6 @@ def save(result: WorstCase, plan, requirements, out, *, baseline: WorstCase | No
     ``robustness`` that of the one-row sweep."""
     import json
     import pathlib
-
 
     out = pathlib.Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -103,7 +103,6 @@ def build_parser() -> argparse.ArgumentParser:
 def _configure_process() -> None:
     import jax
 
-
     try:
         configure_cpu()
     except RuntimeError:  # main() called where JAX already runs: its settings stay

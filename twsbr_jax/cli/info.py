@@ -17,7 +17,6 @@ def register(sub) -> None:
 def run(args) -> None:
     import sys
 
-
     rec = read(args.file)  # ValueError (one line, exit 2) when there is none
     if stale(args.file, rec):
         print(f"twsbr info: note: {rec.get('data_file')} changed after this record was written "

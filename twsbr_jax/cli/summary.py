@@ -48,7 +48,6 @@ def run(args) -> None:
         import hashlib
         import pathlib
 
-
         inputs = [{"file": str(f), "sha256": hashlib.sha256(pathlib.Path(f).read_bytes()).hexdigest()}
                   for f in args.files]  # the tables summarised (each with its own provenance)
         rec = _provenance.collect("summary", {"inputs": inputs, "by": by, "metrics": list(metrics),

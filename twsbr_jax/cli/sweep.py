@@ -122,7 +122,6 @@ def sweep_job(plan, ex, *, out, fresh=False, scheduler=None, scheduler_file=None
     ``[sweep.NAME]`` both run it with the objects."""
     import dataclasses
 
-
     validate.writable_file(out, create=False)
     if check_only:
         return
@@ -160,7 +159,6 @@ def map_job(plan, ex, *, out, metric="rms_tracking_error_m", x=None, y=None, fre
             scheduler=None, scheduler_file=None, invocation=None, check_only: bool = False) -> None:
     """``twsbr map`` once its plan and execution are built (the flags' path and a study's)."""
     import dataclasses
-
 
     check_metric(metric)
     x, y = map_axes(plan, x, y)

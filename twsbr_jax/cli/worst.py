@@ -71,7 +71,6 @@ def _checked(args):
 def run_worst_case(args, check_only: bool = False) -> None:
     import dataclasses
 
-
     plan, reqs, search = _checked(args)
     if args.out is not None:
         validate.writable_dir(args.out, create=not check_only)
@@ -108,7 +107,6 @@ def run_worst_case(args, check_only: bool = False) -> None:
 
 def run_margin(args, check_only: bool = False) -> None:
     import pathlib
-
 
     plan, reqs, search = _checked(args)
     k_max, tol = validate.positive("k-max", args.k_max), validate.positive("tol", args.tol)

@@ -87,7 +87,6 @@ def environment() -> dict:
     import jaxlib
 
 
-
     return {
         "twsbr_jax": __version__, "jax": jax.__version__, "jaxlib": jaxlib.__version__,
         "backend": jax.default_backend(), "x64": validate.x64_enabled(),
@@ -128,7 +127,6 @@ def collect(kind: str, settings: dict, *, invocation: dict | None = None) -> dic
     sweep's hold its plan, ``settings["plan"]``, from which a replay reruns)."""
     import jax
     import pandas as pd
-
 
     flags = os.environ.get("XLA_FLAGS", "")
     devices = jax.local_devices()
@@ -172,7 +170,6 @@ def devices_record(devices) -> dict:
     devices, the CPU model, the host name and the XLA options in force there."""
     import jax
     import jaxlib
-
 
     devices = list(devices)
     return {"platform": devices[0].platform if devices else None,

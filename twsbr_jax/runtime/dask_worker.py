@@ -30,7 +30,6 @@ def configure_worker() -> None:
     """Apply the settings above to this process (idempotent; before its first computation)."""
     import jax
 
-
     x64 = os.environ.get("JAX_ENABLE_X64", "1").lower() not in ("0", "false", "")
     jax.config.update("jax_enable_x64", x64)
     platforms = os.environ.get("JAX_PLATFORMS", "")

@@ -139,7 +139,6 @@ class Trajectory(NamedTuple):
         import numpy as np
         import pandas as pd
 
-
         cols: dict[str, Any] = {"t_s": self.t}
         cols.update({f"{k}_{CHANNEL_UNITS[k]}": v for k, v in self.state._asdict().items()})
         cols.update(x_d_m=self.x_d, y_d_m=self.y_d, s_d_m=self.s_d, phi_d_rad=self.phi_d,

@@ -87,7 +87,6 @@ def chunk_meta(devices) -> dict:
     """The backend and versions a chunk is computed with, as its file header records them."""
     import jax
 
-
     return {"backend": devices[0].platform, "jax": jax.__version__, "twsbr": __version__}
 
 

@@ -463,7 +463,6 @@ def robustness_map(plan: SweepPlan, metric: str = "rms_tracking_error_m", *, x: 
     Everything is checked before anything runs."""
     import re
 
-
     if metric not in METRIC_NAMES or metric in ("fell",):
         raise ValueError(f"unknown metric {metric!r}; choose from "
                          f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")

@@ -124,7 +124,6 @@ def replay(file, sample, *, out=None, fmt: str = "csv", decimate=None,
     the file's directory) as ``STEM_sampleI.{csv,parquet,png}``. See the module docstring."""
     import jax
 
-
     path = pathlib.Path(file)
     sample = validate.integer("sample", sample, minimum=0)
     if fmt not in ("csv", "parquet"):

@@ -97,6 +97,12 @@ def sample_count(axes: dict[str, Axis], samples: int, replicate: bool = False) -
     return math.prod(shape) * n_mc
 
 
+def plan_count(parsed: dict, samples: int) -> int:
+    """The number of samples of a plan from its :func:`parse_plan` (sensor noise replicates the
+    grid points ``samples`` times, as any random axis does)."""
+    return sample_count(parsed["columns"], samples, uncertainty.needs_noise_replicates(parsed["axes"]))
+
+
 def sample_table(axes: dict[str, Axis], samples: int, seed: int,
                  replicate: bool = False, start: int = 0, stop: int | None = None) -> pd.DataFrame:
     """One row per sample, a column per axis (``{column: axis}``, in the columns' order): the
@@ -240,7 +246,7 @@ def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, 
                      requirements=tuple(r.text for r in reqs))
     # every check, nothing designed or compiled; of a plan too large to tabulate here, the checks of
     # its first rows (sweep() checks every row before it computes anything, once it fits)
-    n = estimate_sweep(plan).samples
+    n = plan_count(parse_plan(plan), plan.samples)
     prepare(plan, design=False, rows=None if n <= CHECKED_ROWS else CHECKED_ROWS)
     return plan
 
@@ -322,7 +328,7 @@ def estimate_sweep(plan, *, out=None, execution=None, calibrate: bool = False) -
     without building its table; with ``calibrate``, its wall time here too, from one chunk of the
     plan's own program (``execution``'s chunk size and devices) run after compiling it."""
     p = parse_plan(plan)
-    n = sample_count(p["columns"], plan.samples, uncertainty.needs_noise_replicates(p["axes"]))
+    n = plan_count(p, plan.samples)
     reqs = len(getattr(plan, "requirements", ()))
     columns = 4 + len(p["columns"]) + len(METRIC_NAMES) + len(LINEAR_COLUMNS) + (1 + reqs if reqs else 0)
     steps = round(plan.sim.T / plan.sim.dt)

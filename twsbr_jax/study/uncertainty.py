@@ -260,7 +260,6 @@ def resolve_reference(reference):
     import hashlib
     import pathlib
 
-
     if reference is None:
         return Figure8(), "figure8"
     if hasattr(reference, "_fields"):

@@ -248,7 +248,6 @@ def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> Tune
     import pandas as pd
     from tqdm.auto import tqdm
 
-
     ctrl, par, samples, steps, dtype = plan.controller, prep.par, plan.samples, plan.steps, prep.dtype
     T, dt, weights, obj = plan.sim.T, plan.sim.dt, plan.objective.weights, plan.objective.pair
     init_name, init_gains, fields, grad = plan.initial_name, plan.initial, plan.fields, plan.gradient.mode

@@ -50,7 +50,6 @@ def tune_seed_task(plan):
     """One tuning (``tune(plan)``, in this process on its own devices), its arrays on the host."""
     import jax
 
-
     r = tune(plan)
     host = lambda t: jax.tree_util.tree_map(np.asarray, t)
     return r._replace(gains=host(r.gains), initial=host(r.initial))
@@ -73,7 +72,6 @@ def tune_seeds(plan, seeds: int, eval_seed: int, executor, out_dir, progress: bo
 
     import pandas as pd
     from tqdm.auto import tqdm
-
 
     seed = plan.seed
     evaluation = None if plan.evaluation is None else dataclasses.replace(plan.evaluation, seed=eval_seed)

@@ -47,7 +47,6 @@ def evaluate_gains(ctrl, gain_sets: dict, mp, disturbance, n: int, seed: int, *,
     T, dt, dtype, plant = sim.T, sim.dt, validate.dtype(sim.dtype), sim.plant
     import pandas as pd
 
-
     mp_ax, ud_ax = sample_axis("mp", mp, positive=True), sample_axis("disturbance", disturbance)
 
     table = draw_table(mp_ax, ud_ax, axes, n, jax.random.PRNGKey(seed), held_out=True)
@@ -105,7 +104,6 @@ def tuning_figure(result):
     """Loss, gradient norm and gains over the steps of a :class:`TuneResult`: a matplotlib
     ``Figure`` (drawn without pyplot, so no backend is chosen)."""
     from matplotlib.figure import Figure
-
 
     h = result.history
     fig = Figure(figsize=(15, 4.2))

@@ -11,7 +11,10 @@ apart, after a warm-up call that compiles its programs, the minimum of ``--round
 * ``linear``: the linear-stability program and its columns (``run_chunk`` with and without it);
 * ``csv`` / ``parquet``: the rows formatted as the store writes them (``to_csv_bytes``, the
   Parquet bytes with provenance);
-* ``sweep to csv``: the whole ``tj.sweep(plan, out=...csv)``, store and assembly included.
+* ``sweep to csv``: the whole ``tj.sweep(plan, out=...csv)``, store and assembly included;
+* ``sweep to a dataset``: the whole ``tj.sweep`` of the plan with one metric and no linear
+  stability to a partitioned Parquet dataset (``out=DIR/``), at chunks of ``--chunk``, 4,096 and
+  16,384 samples.
 
 Prints microseconds per sample and writes ``results/bench_sweep_overhead.json``. Run:
 ``python benchmarks/sweep_overhead.py [--samples 100000] [--chunk 1024] [--T 0.002]``.
@@ -84,10 +87,18 @@ def main(argv=None) -> int:
         def whole():
             tj.sweep(plan, out=out, execution=tj.Execution(chunk=k), fresh=True)
         parts["sweep to csv"] = _best(whole, a.rounds)
+        # a dataset of few columns, without the linear-stability ones, at several chunk sizes
+        lean = tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=a.T), metrics=["rms_tracking_error_m"],
+                             linear=False)
+        for chunk in sorted({k, 4096, 16384}):
+            def to_dataset(chunk=chunk):
+                tj.sweep(lean, out=f"{d}/ds{chunk}/", execution=tj.Execution(chunk=chunk), fresh=True)
+            parts[f"sweep to a dataset, --columns rms_tracking_error_m --no-linear, chunk {chunk}"] = \
+                _best(to_dataset, a.rounds)
 
     per = {name: 1e6 * t / n for name, t in parts.items()}
     for name, us in per.items():
-        print(f"{name:45s} {us:8.2f} us/sample")
+        print(f"{name:45s} {us:8.2f} us/sample", flush=True)
     rec = {"samples": n, "chunk": k, "T": a.T, "columns": rows.shape[1], "us_per_sample": per,
            "seconds": parts, "machine": {"cpu": _cpu(), "cores": _cores(), "python": platform.python_version(),
                                          "devices": len(devs)},

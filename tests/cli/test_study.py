@@ -70,6 +70,9 @@ def test_study_gives_the_bytes_of_its_command_lines(tmp_path, capsys):
 
 
 PRINTED = [
+    ["sweep", "--controller", "lqr", "--mp", "1:5:2", "--require", "no-fall", "--require",
+     "rms_tracking_error_m<=0.1", "--columns", "rms_tracking_error_m,alive_s", "--no-linear",
+     "--T", "1", "--out", "{t}/data.parquet/"],
     ["sweep", "--controller", "smc", "--mp", "1:5:2", "--gain", "c1=0.5:2:2", "--gain",
      "eta2=3", "--sensor-noise", "theta=0.001", "--torque-limit", "20", "--fresh", "--T", "1",
      "--out", "{t}/printed.csv"],
@@ -156,6 +159,10 @@ BAD = [  # (study text after GOOD_JOB, the line named, what the message says)
      "[sweep.lqr] param: R: '-1' gives 1 value(s) not > 0"),
     ('[map.smc]\ncontroller = "smc"\nmetric = "joy"\nout = "{t}/m"\n', 8,
      "[map.smc] metric: unknown metric"),
+    ('[sweep.lqr]\ncontroller = "lqr"\ncolumns = "joy"\nout = "{t}/d/"\n', 8,
+     "[sweep.lqr] columns: unknown metric joy"),
+    ('[sweep.lqr]\ncontroller = "lqr"\nrequire = ["no-fall", "joy<=1"]\nout = "{t}/d/"\n', 8,
+     "[sweep.lqr] require: "),
     ('[tune.smc]\ncontroller = "smc"\nsteps = 0\nout = "{t}/tu"\n', 8, "[tune.smc] steps: steps must be at least 1"),
     ('[sweep.lqr]\ncontroller = "lqr"\n', 6, "[sweep.lqr] the following arguments are required: --out"),
     ('[swoop.lqr]\ncontroller = "lqr"\n', 6, "unknown job kind 'swoop'"),

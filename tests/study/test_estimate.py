@@ -74,7 +74,9 @@ def test_a_billion_sample_grid_is_refused_in_one_line_before_anything_runs(tmp_p
     r = run_twsbr([*BILLION, "--out", str(tmp_path / "big.csv")], timeout=120)
     assert r.returncode == 2, r.stderr
     line, = r.stderr.strip().splitlines()
-    assert line.startswith("twsbr: error: the sweep has 1,000,000,000 samples") and "--dry-run" in line
+    # one file is assembled in memory: the message names the dataset form, which is not
+    assert line.startswith("twsbr: error: the sweep has 1,000,000,000 samples: a single .csv file")
+    assert line.endswith(f"--out {tmp_path / 'big'}.parquet/")
     assert not (tmp_path / "big.csv").exists()
 
 

@@ -187,7 +187,7 @@ class Evaluator:
         if prep.config.hardware:
             cfg = cfg._replace(max_delay=delay_capacity(int(delay)))
         self.config = cfg
-        self.columns = list(prep.table.columns)
+        self.columns = list(prep.rows(0, 1).columns)
         self.dtype = prep.dtype
         self.jnp = jnp
         self.simulations = 0
@@ -204,7 +204,7 @@ class Evaluator:
             elif c == "controller":
                 data[c] = self.prep.ctrl.name
             elif c == "gains":
-                data[c] = self.prep.table["gains"].iloc[0]
+                data[c] = self.prep.layout.gains
             elif c in self.fixed:
                 data[c] = np.full(n, self.fixed[c])
         for j, d in enumerate(self.dims):

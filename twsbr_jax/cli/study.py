@@ -53,13 +53,14 @@ from twsbr_jax.control import resolve_controller
 from twsbr_jax.core import validate
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.runtime.cluster import parse_scheduler
+from twsbr_jax.sim.requirements import parse_requirements
 from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study import sweep as _sweep
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.axes import check_positive
 from twsbr_jax.study.plan import Execution, GainSet, SimOptions, SweepPlan
 from twsbr_jax.study.sweep import gain_set, plan_sweep
-from twsbr_jax.study.text import CONVERTERS, GROUPS, assemble_space, gain_axis, model_value
+from twsbr_jax.study.text import CONVERTERS, GROUPS, assemble_space, gain_axis, metric_names, model_value
 
 #: Flags that are not study keys: they act on the command line itself.
 _NOT_KEYS = {"help", "print-study", "version"}
@@ -655,7 +656,11 @@ def _sweep_objects(kind: str, v: _Values):
         ex = Execution(chunk=chunk, devices=devices)
     except ValueError as e:
         raise v.fail(None, str(e)) from None
-    plan = _plan(v, ctrl, space, gains, model, samples, seed, sim, columns)
+    output: dict[str, Any] = dict(requirements=_requirements(v, sim.T))
+    if "columns" in v.keys:  # a sweep's (a map draws every metric and the stability boundaries)
+        output.update(metrics=v.one("columns", lambda t: _sweep.kept_metrics(metric_names("columns", t))),
+                      linear=not v.flag("no-linear"))
+    plan = _plan(v, ctrl, space, gains, model, samples, seed, sim, columns, output)
     options = dict(out=v.one("out", _out_check(kind)), fresh=v.flag("fresh"), scheduler=scheduler,
                    scheduler_file=scheduler_file)
     if kind == "map":
@@ -675,15 +680,28 @@ def _sweep_objects(kind: str, v: _Values):
 
 
 def _out_check(kind: str):
-    check = validate.writable_file if kind == "sweep" else validate.writable_dir
-    return lambda t: (check(t, create=False), t)[1]
+    if kind == "sweep":  # a file, or a dataset's directory
+        return lambda t: (_sweep.output_form(t, create=False), t)[1]
+    return lambda t: (validate.writable_dir(t, create=False), t)[1]
 
 
-def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: dict):
+def _requirements(v: _Values, T: float) -> tuple[str, ...]:
+    """A sweep job's ``require`` (a text or an array of texts), each checked on its own."""
+    if not v.given("require"):
+        return ()
+    values = v.job.values["require"]
+    texts = [v.convert("require", _scalar, t) for t in (values if isinstance(values, list) else [values])]
+    for t in texts:
+        v.convert("require", lambda x: parse_requirements([x], T), t)
+    return tuple(texts)
+
+
+def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: dict, output: dict):
     """The checked plan. A drawn value out of its axis's range is that axis's key's: the draws
-    are made again here, column by column; any other error of the plan is the job's."""
+    are made again here, column by column; any other error of the plan is the job's. ``output``:
+    the plan's ``requirements``, ``metrics`` and ``linear`` (a sweep's and a map's)."""
     try:
-        return plan_sweep(ctrl, space, gains=gains, model=model, samples=samples, seed=seed, sim=sim)
+        return plan_sweep(ctrl, space, gains=gains, model=model, samples=samples, seed=seed, sim=sim, **output)
     except ValueError as e:
         error = e
     plan = SweepPlan(controller=ctrl, space=space, gains=gains or GainSet("paper"), model=model,

@@ -21,14 +21,18 @@ from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study.estimate import check_fits, describe
 from twsbr_jax.study.maps import pick_axes, robustness_map
 from twsbr_jax.study.plan import Execution
-from twsbr_jax.study.sweep import estimate_sweep, plan_axes, sweep
+from twsbr_jax.study.sweep import check_output, count_fell, estimate_sweep, plan_axes, sweep
 from twsbr_jax.study.text import plan_from_text
 
 
 def register(sub) -> None:
     p = sub.add_parser("sweep", help="batch sweep over body mass, disturbance and gains")
     add_sweep_args(p)
-    p.add_argument("--out", required=True, help="FILE.csv or FILE.parquet (resumable)")
+    p.add_argument("--out", required=True,
+                   help="FILE.csv or FILE.parquet (one file, up to 10^7 samples), or DIR/ (a name ending in /, "
+                        "e.g. big.parquet/: a partitioned Parquet dataset, one part file per chunk, any size); "
+                        "resumable")
+    _add_output_args(p)
     _add_dry_run(p)
     p.set_defaults(func=run_sweep)
     p = sub.add_parser("map", help="heatmap of a metric with the fall boundary, and a summary")
@@ -45,6 +49,14 @@ def register(sub) -> None:
     p.set_defaults(func=run_map)
 
 
+def _add_output_args(p) -> None:
+    p.add_argument("--columns", default=None, metavar="METRICS",
+                   help="keep only these metric columns, comma-separated (fell is always kept; "
+                        f"default all): {choices.metrics()}")
+    p.add_argument("--no-linear", action="store_true",
+                   help="skip the linear-stability columns (their eigenvalues are not computed)")
+
+
 def _add_dry_run(p) -> None:
     p.add_argument("--dry-run", action="store_true",
                    help="print the number of samples, the driver's memory, the output's size on disk and the "
@@ -57,6 +69,7 @@ def dry_run(plan, ex, out) -> None:
     est = estimate_sweep(plan, out=out, execution=ex, calibrate=True)
     print(describe(est))
     try:
+        check_output(plan, out, create=False)
         check_fits(est)
     except ValueError as e:
         print(f"would be refused: {e}")
@@ -95,6 +108,7 @@ def sweep_plan(args):
         gain_axes=pairs("--gain", args.gain), samples=args.samples, seed=args.seed, T=args.T,
         dt=args.dt, dtype=args.dtype, plant=args.plant, disturbance_start=args.disturbance_start,
         disturbance_duration=args.disturbance_duration, requirements=getattr(args, "require", ()),
+        metrics=getattr(args, "columns", None), linear=not getattr(args, "no_linear", False),
         **uncertainty_kwargs(args, "3"))
 
 
@@ -122,14 +136,14 @@ def sweep_job(plan, ex, *, out, fresh=False, scheduler=None, scheduler_file=None
     ``[sweep.NAME]`` both run it with the objects."""
     import dataclasses
 
-    validate.writable_file(out, create=False)
+    check_output(plan, out, create=False)
     if check_only:
         return
     with open_executor(scheduler, scheduler_file) as executor:
-        df = sweep(plan, out=out, execution=dataclasses.replace(ex, executor=executor),
-                   progress=_progress(), fresh=fresh, invocation=invocation)
-    print(f"twsbr sweep: {len(df)} samples, {int(df['fell'].sum())} fell -> {out}",
-          file=sys.stderr)
+        rows = sweep(plan, out=out, execution=dataclasses.replace(ex, executor=executor),
+                     progress=_progress(), fresh=fresh, invocation=invocation)
+    n, fell = count_fell(rows)
+    print(f"twsbr sweep: {n} samples, {fell} fell -> {out}", file=sys.stderr)
 
 
 def check_metric(metric: str) -> str:

@@ -89,6 +89,13 @@ def count(name: str, value) -> int:
     return integer(name, value, minimum=1)
 
 
+def flag(name: str, value) -> bool:
+    """A true/false argument (a bool or numpy bool; not a number or a text)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise ValueError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 def x64_enabled() -> bool:
     """Whether JAX's 64-bit mode is on (``jax.config.update("jax_enable_x64", True)``)."""
     # jax's Config sets its options as attributes at run time, which its types do not declare

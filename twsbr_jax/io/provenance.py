@@ -42,6 +42,10 @@ log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py
 FORMAT = 1
 #: Parquet schema-metadata key.
 PARQUET_KEY = b"twsbr"
+#: the provenance file of a sweep dataset (a directory of Parquet part files): Parquet's
+#: ``_common_metadata``, the parts' schema with the provenance in its metadata under
+#: :data:`PARQUET_KEY` (pyarrow, pandas and dask.dataframe skip names starting with ``_`` or ``.``)
+DATASET_METADATA = "_common_metadata"
 SIDECAR_SUFFIX = ".meta.json"
 _DEVICE_COUNT_FLAG = "xla_force_host_platform_device_count"
 
@@ -245,14 +249,20 @@ def png_metadata(data_file) -> dict:
 
 
 def read(path) -> dict:
-    """The provenance of ``path``: a CSV's sidecar, a Parquet's schema metadata, or a
-    ``.meta.json`` itself. ``ValueError`` when there is none (or the file is missing)."""
+    """The provenance of ``path``: a CSV's sidecar, a Parquet's schema metadata (a dataset
+    directory's: its :data:`DATASET_METADATA`'s), or a ``.meta.json`` itself. ``ValueError``
+    when there is none (or the file is missing)."""
     path = pathlib.Path(path)
     if not path.exists():
         raise ValueError(f"{str(path)!r} does not exist")
+    if path.is_dir():  # a dataset: its metadata file
+        if not (path / DATASET_METADATA).is_file():
+            raise ValueError(f"{str(path)!r} has no twsbr provenance (no {DATASET_METADATA}: not a "
+                             "finished sweep dataset)")
+        path = path / DATASET_METADATA
     if path.name.endswith(SIDECAR_SUFFIX):
         src = path
-    elif path.suffix == ".parquet":
+    elif path.suffix == ".parquet" or path.name == DATASET_METADATA:
         import pyarrow.parquet as pq
 
         try:

@@ -51,7 +51,7 @@ import pandas as pd
 
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.files import atomic_write
-from twsbr_jax.io.provenance import check_environment
+from twsbr_jax.io.provenance import DATASET_METADATA, check_environment
 
 FLOAT_FORMAT = "%.17g"
 
@@ -199,10 +199,12 @@ class ChunkStore:
     a store that is dropped unclosed releases the lock when it is collected). A ``WriteError``
     from any method also ends the store, since nothing more can be written by it."""
 
+    MANIFEST = "manifest.json"
+
     def __init__(self, out, fingerprint: dict, n_chunks: int, fresh: bool = False,
                  environment=None):
         self.out = pathlib.Path(out)
-        self.dir = self.out.with_name(self.out.name + ".parts")
+        self.dir = self._parts_dir()
         self.n_chunks = n_chunks
         lock = output_lock(self.out)
         lock.acquire()  # ValueError here: another writer, and nothing on disk was touched
@@ -214,6 +216,9 @@ class ChunkStore:
             self.close()
             raise
 
+    def _parts_dir(self) -> pathlib.Path:
+        return self.out.with_name(self.out.name + ".parts")
+
     def _open(self, fingerprint: dict, fresh: bool, environment=None) -> None:
         """``environment`` (``_provenance.environment``, or a function returning it, called once
         the lock is held so that a second writer is refused at once): stored in the manifest; a
@@ -222,7 +227,7 @@ class ChunkStore:
             environment = environment()
         n_chunks = self.n_chunks
         manifest = {"fingerprint": fingerprint, "n_chunks": n_chunks}
-        mpath = self.dir / "manifest.json"
+        mpath = self.dir / self.MANIFEST
         if fresh and self.dir.exists():
             shutil.rmtree(self.dir)
         if mpath.exists():
@@ -273,16 +278,24 @@ class ChunkStore:
         """Write chunk ``i`` (its rows, or their ``to_csv_bytes`` as a cluster worker formats
         them); ``meta`` (``chunk_meta``: backend and versions) goes in its header, and a backend
         other than that of the chunks already seen is refused (``ValueError``)."""
-        body = df if isinstance(df, bytes) else to_csv_bytes(df)
-        rows = body.count(b"\n") - 1 if isinstance(df, bytes) else len(df)
+        body, rows = self._encode(df)
         meta = dict(meta or {})
         self.check_backend(meta)
         extra = "".join(f" {k}={v}" for k, v in meta.items())
-        head = f"# sha256={hashlib.sha256(body).hexdigest()} rows={rows}{extra}\n".encode()
         if meta.get("backend"):
             self._seen_backends()[meta["backend"]] = i
         with self._guard():
-            atomic_write(self._path(i), head + body)
+            self._write(i, body, f"sha256={hashlib.sha256(body).hexdigest()} rows={rows}{extra}")
+
+    def _encode(self, df: pd.DataFrame | bytes) -> tuple[bytes, int]:
+        """``(file body, rows)`` of a chunk's rows (or of their body, formatted by a worker)."""
+        if isinstance(df, bytes):
+            return df, df.count(b"\n") - 1
+        return to_csv_bytes(df), len(df)
+
+    def _write(self, i: int, body: bytes, check: str) -> None:
+        """Chunk ``i``'s file: its ``check`` line (checksum, rows, backend), then its body."""
+        atomic_write(self._path(i), f"# {check}\n".encode() + body)
 
     def _body(self, i: int) -> bytes | None:
         p = self._path(i)
@@ -353,3 +366,129 @@ class ChunkStore:
         finally:
             self.close()
         return pd.read_csv(io.BytesIO(data))
+
+
+def is_dataset_path(out) -> bool:
+    """Whether a sweep's ``out`` names a partitioned Parquet dataset: a text ending in ``/``, or
+    an existing directory."""
+    return str(out).endswith(("/", os.sep)) or pathlib.Path(out).is_dir()
+
+
+def part_bytes(df: pd.DataFrame) -> bytes:
+    """A chunk's rows as one part file of a dataset: Parquet, floats as float64 (a float32
+    sweep's parts have the schema of a float64 one's, as its CSV has), no provenance."""
+    wide = {c: df[c].astype("float64") for c in df.columns if df[c].dtype == "float32"}
+    return _provenance.parquet_bytes(df.assign(**wide) if wide else df, None)
+
+
+class DatasetStore(ChunkStore):
+    """A sweep written as a partitioned Parquet dataset: the directory ``OUT`` holds one part file
+    per chunk (``part-000000.parquet``, ...), each written atomically and followed by its
+    checksum file ``.part-000000.parquet.sha256`` (SHA-256, rows and backend: a part without an
+    intact checksum file is recomputed), the manifest ``_manifest.json`` and, once every part is
+    there, :data:`DATASET_METADATA` with the provenance. Nothing is assembled: the driver never
+    holds more than a chunk. The lock is ``OUT.lock`` beside the directory, as a file's."""
+
+    MANIFEST = "_manifest.json"
+
+    def _parts_dir(self) -> pathlib.Path:
+        return self.out
+
+    def _path(self, i: int) -> pathlib.Path:
+        return self.dir / f"part-{i:06d}.parquet"
+
+    def _sum_path(self, i: int) -> pathlib.Path:
+        return self.dir / f".part-{i:06d}.parquet.sha256"
+
+    def _encode(self, df: pd.DataFrame | bytes) -> tuple[bytes, int]:
+        """A part's bytes (its rows' :func:`part_bytes`, or those a cluster worker made) and rows."""
+        body = df if isinstance(df, bytes) else part_bytes(df)
+        return body, _parquet_rows(body)
+
+    def _write(self, i: int, body: bytes, check: str) -> None:
+        """Part ``i``, then its checksum file (a part without one is recomputed)."""
+        self._sum_path(i).unlink(missing_ok=True)
+        atomic_write(self._path(i), body)
+        atomic_write(self._sum_path(i), f"{check}\n".encode())
+
+    def _body(self, i: int) -> bytes | None:
+        p, q = self._path(i), self._sum_path(i)
+        if not p.exists():
+            q.unlink(missing_ok=True)
+            return None
+        ok = False
+        fields: dict = {}
+        try:
+            fields = dict(kv.split("=", 1) for kv in q.read_text().split())
+            body = p.read_bytes()
+            ok = hashlib.sha256(body).hexdigest() == fields["sha256"] and _parquet_rows(body) == int(fields["rows"])
+        except (OSError, ValueError, KeyError, UnicodeDecodeError):
+            ok = False
+        if not ok:
+            log.warning("part file %s is damaged or unfinished; recomputing it", p)
+            p.unlink(missing_ok=True)
+            q.unlink(missing_ok=True)
+            return None
+        if fields.get("backend"):
+            self._seen_backends().setdefault(fields["backend"], i)
+        return body
+
+    def finish(self, provenance: dict | None = None):
+        """Check every part and write :data:`DATASET_METADATA` (the parts' schema, the provenance
+        in its metadata); returns the dataset (:func:`open_dataset`). The parts stay: they are
+        the output."""
+        import pyarrow.parquet as pq
+
+        try:
+            schema = None
+            for i in range(self.n_chunks):
+                body = self._body(i)
+                if body is None:
+                    raise ValueError("a part went missing while the sweep ran; run it again")
+                if schema is None:
+                    schema = pq.read_schema(self._path(i))
+            assert schema is not None
+            meta = dict(schema.metadata or {})
+            if provenance is not None:
+                meta[_provenance.PARQUET_KEY] = _provenance.dumps(provenance).encode()
+            buf = io.BytesIO()
+            pq.write_metadata(schema.with_metadata(meta), buf)
+            with self._guard():
+                atomic_write(self.dir / DATASET_METADATA, buf.getvalue())
+        finally:
+            self.close()
+        return open_dataset(self.out)
+
+
+def _parquet_rows(body: bytes) -> int:
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.ParquetFile(io.BytesIO(body)).metadata.num_rows
+    except Exception as e:  # pyarrow's own error types for a damaged file
+        raise ValueError(f"not a Parquet file: {e}") from None
+
+
+def open_dataset(path):
+    """A finished sweep dataset as a ``pyarrow.dataset.Dataset`` (lazy: nothing is read until
+    asked; ``.to_table()``, ``.to_batches()``, ``.count_rows()``; pandas: ``.to_table().to_pandas()``
+    or ``pandas.read_parquet(path)``; dask: ``dask.dataframe.read_parquet(path)``)."""
+    import pyarrow.dataset as pads
+
+    return pads.dataset(str(path), format="parquet")
+
+
+def dataset_parts_intact(path) -> bool:
+    """Every part file of the dataset ``path`` matches its checksum file (and there is one per
+    part): the parts did not change after they were written."""
+    path = pathlib.Path(path)
+    parts = sorted(path.glob("part-*.parquet"))
+    for p in parts:
+        q = path / f".{p.name}.sha256"
+        try:
+            fields = dict(kv.split("=", 1) for kv in q.read_text().split())
+            if hashlib.sha256(p.read_bytes()).hexdigest() != fields["sha256"]:
+                return False
+        except (OSError, ValueError, KeyError):
+            return False
+    return bool(parts)

@@ -118,9 +118,10 @@ def chunk_inputs(job: ChunkJob, rows: pd.DataFrame, *, size: int):
 
 
 def run_chunk(job: ChunkJob, rows: pd.DataFrame, *, chunk: int, devices, with_linear: bool = True,
-              slots: Slots = Slots()) -> pd.DataFrame:
+              slots: Slots = Slots(), metrics: tuple[str, ...] | None = None) -> pd.DataFrame:
     """Simulate one chunk of the table (padded to ``chunk`` samples over ``devices``); returns
-    its rows with every metric column."""
+    its rows with every metric column (``metrics``: only these), the requirements' robustness
+    and, ``with_linear``, the linear-stability columns."""
     controller, config = job.ctrl, job.config
     n = len(rows)
     # at least two samples per device: XLA compiles a batch of one as a scalar program whose
@@ -130,19 +131,19 @@ def run_chunk(job: ChunkJob, rows: pd.DataFrame, *, chunk: int, devices, with_li
     m = _compiled("sim", controller, config, devices, slots)(g, params, model, scen)
     lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None
     m, lin = jax.device_get((m, lin))
-    out = rows.reset_index(drop=True).copy()
-    for k in METRIC_NAMES:
-        out[k] = np.asarray(getattr(m, k))[:n]
-    out["fell"] = out["fell"].astype(bool)
+    cols = {c: rows[c].to_numpy() for c in rows.columns}  # one frame built at the end: no copies
+    for k in METRIC_NAMES if metrics is None else metrics:
+        cols[k] = np.asarray(getattr(m, k))[:n]
+    cols["fell"] = np.asarray(m.fell)[:n].astype(bool)
     if config.requirements:
         rob = m.robustness
-        out["robustness"] = np.asarray(rob.value)[:n]
+        cols["robustness"] = np.asarray(rob.value)[:n]
         for r, v in zip(config.requirements, rob.each):
-            out[r.column] = np.asarray(v)[:n]
+            cols[r.column] = np.asarray(v)[:n]
     if with_linear:
-        out["max_real_eig_per_s"] = np.asarray(lin.max_real)[:n]
-        out["stable_linear"] = np.asarray(lin.stable_linear)[:n].astype(bool)
-        out["spectral_radius"] = np.asarray(lin.spectral_radius)[:n]
-        out["stable_digital"] = np.asarray(lin.stable_digital)[:n].astype(bool)
-        out["dt_too_coarse"] = out["stable_linear"] & ~out["stable_digital"]
-    return out
+        cols["max_real_eig_per_s"] = np.asarray(lin.max_real)[:n]
+        cols["stable_linear"] = np.asarray(lin.stable_linear)[:n].astype(bool)
+        cols["spectral_radius"] = np.asarray(lin.spectral_radius)[:n]
+        cols["stable_digital"] = np.asarray(lin.stable_digital)[:n].astype(bool)
+        cols["dt_too_coarse"] = cols["stable_linear"] & ~cols["stable_digital"]
+    return pd.DataFrame(cols)

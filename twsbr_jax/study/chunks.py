@@ -39,7 +39,7 @@ from typing import NamedTuple
 from twsbr_jax.core import validate
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io.provenance import devices_record, workers_section
-from twsbr_jax.io.store import to_csv_bytes
+from twsbr_jax.io.store import part_bytes, to_csv_bytes
 from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study.batch import ChunkJob, run_chunk
 
@@ -111,11 +111,12 @@ def worker_record(devices) -> dict:
     return {"address": address, "name": name, **devices_record(devices)}
 
 
-def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = False):
+def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, form: str | None = None):
     """Compute chunk ``i`` (its sample ``rows``) of the sweep ``payload`` on this process's
     devices; returns ``(rows with every metric, chunk_meta, worker_record)``, the rows as the
-    store's CSV bytes with ``as_csv`` (formatted here, not by the driver: formatting is the
-    largest part of a chunk's cost to the driver). ``chunk_meta`` holds ``worker=ADDRESS`` (no
+    store's file body with ``form`` (``"csv"``: a CSV chunk's, ``"parquet"``: a dataset's part;
+    formatted here, not by the driver: formatting is the largest part of a chunk's cost to the
+    driver). ``chunk_meta`` holds ``worker=ADDRESS`` (no
     whitespace: it goes in the chunk file's header) when a Dask worker ran it."""
     plan = _plan(digest, payload)
     try:
@@ -125,8 +126,10 @@ def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = F
         raise ValueError(f"on a worker: {e} (start workers with --preload twsbr_jax.runtime.dask_worker, "
                          "docs/scaling-out.md)") from None
     df = run_chunk(plan.job._replace(dtype=dtype), rows, devices=devices, **plan.kw)
-    if as_csv:
+    if form == "csv":
         df = to_csv_bytes(df)
+    elif form == "parquet":
+        df = part_bytes(df)
     who = worker_record(devices)
     meta = chunk_meta(devices)
     if who["address"] is not None:
@@ -134,7 +137,7 @@ def sweep_chunk_task(digest: str, payload: bytes, i: int, rows, as_csv: bool = F
     return df, meta, who
 
 
-def run_sweep_tasks(executor, plan: TaskPlan, todo, rows_of, save, as_csv: bool,
+def run_sweep_tasks(executor, plan: TaskPlan, todo, rows_of, save, form: str | None,
                     max_in_flight: int | None = None) -> list[dict]:
     """Chunks ``todo`` of a sweep as :func:`sweep_chunk_task` tasks on ``executor`` (rows
     ``rows_of(i)``), each result handed to ``save(i, rows, meta)`` as it arrives; returns the
@@ -143,7 +146,7 @@ def run_sweep_tasks(executor, plan: TaskPlan, todo, rows_of, save, as_csv: bool,
     seen = []
 
     def submit(ex, i):
-        return ex.submit(sweep_chunk_task, digest, payload, i, rows_of(i), as_csv)
+        return ex.submit(sweep_chunk_task, digest, payload, i, rows_of(i), form)
 
     def on_result(i, result):
         rows, meta, who = result

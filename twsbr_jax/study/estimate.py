@@ -1,18 +1,21 @@
 """What a sweep will cost before it runs: its number of samples, the driver's memory, the output's
 size on disk and, calibrated on this machine, its wall time (``twsbr sweep --dry-run``), and the
-refusal of a plan that cannot finish here (issue 24: the driver still holds every row; a
-streaming driver and a partitioned output are the next steps).
+refusal of a plan that cannot finish here.
 
 The counts are exact (the product of the grid axes' sizes, times ``samples`` where an axis is
 random or sensor noise replicates the points), computed from the plan without building its table.
-The sizes are a model of the present driver, which holds the whole sample table, the chunks'
-results and the assembled output in memory at once (about three copies of the result's cells):
+The sizes are a model of the driver, which generates each chunk's rows from their indices:
 
-* driver memory: ``DRIVER_BYTES_PER_CELL`` bytes per cell of the result (one row per sample,
-  one column per axis, metric and linear-stability value), plus ``DRIVER_BASE_BYTES`` for the
-  process (JAX, XLA and the compiled programs);
-* output: a CSV cell is its ``%.17g`` text (``CSV_BYTES_PER_CELL`` on average, measured on a
-  calibration chunk when one is run), a Parquet cell 8 bytes before compression.
+* to a partitioned Parquet dataset (``--out DIR/``) the driver holds only the chunks in flight
+  (:data:`LOCAL_IN_FLIGHT` in this process, ``max_in_flight`` on an executor), so its memory is
+  ``DRIVER_BASE_BYTES`` plus ``DRIVER_BYTES_PER_CELL`` bytes per cell of those chunks, whatever
+  the number of samples;
+* in memory and to one file (``.csv``, ``.parquet``: assembled at the end) it holds every row:
+  ``DRIVER_BYTES_PER_CELL`` bytes per cell of the result (one row per sample, one column per
+  axis, metric and linear-stability value), plus ``DRIVER_BASE_BYTES`` for the process (JAX,
+  XLA and the compiled programs);
+* output: a CSV cell is its ``%.17g`` text (``CSV_BYTES_PER_CELL`` on average), a Parquet cell 8
+  bytes before compression; a calibration chunk measures the plan's own, compressed.
 
 The wall time comes from a calibration run: one chunk of the plan's own program (its controller,
 hardware settings and horizon) on ``calibration_samples`` samples, compiled first and then timed,
@@ -38,6 +41,8 @@ DRIVER_BASE_BYTES = 670 * 10**6
 #: an average ``%.17g`` float and its separator; the calibration measures the plan's own
 CSV_BYTES_PER_CELL = 19.0
 PARQUET_BYTES_PER_CELL = 8.0
+#: the chunks a dataset's driver holds at once in this process (one computed, one being written)
+LOCAL_IN_FLIGHT = 2
 #: the share of the available memory and of the free disk a sweep may plan to use
 HEADROOM = 0.8
 
@@ -116,29 +121,38 @@ def check_fits(est: Estimate) -> None:
             "sweep fewer samples, write Parquet, or see the estimate with --dry-run")
 
 
-def size_estimate(samples: int, columns: int, steps: int, out=None, *,
-                  csv_bytes_per_cell: float = CSV_BYTES_PER_CELL) -> Estimate:
-    """The sizes of a sweep of ``samples`` rows of ``columns`` cells to ``out`` (None, ``.csv`` or
-    ``.parquet``), uncalibrated."""
+def size_estimate(samples: int, columns: int, steps: int, out=None, *, form: str | None = None,
+                  chunk: int = 1024, in_flight: int | None = None,
+                  csv_bytes_per_cell: float = CSV_BYTES_PER_CELL,
+                  parquet_bytes_per_cell: float = PARQUET_BYTES_PER_CELL) -> Estimate:
+    """The sizes of a sweep of ``samples`` rows of ``columns`` cells to ``out`` (None, ``.csv``,
+    ``.parquet`` or a dataset directory, ``form`` ``"dataset"``), uncalibrated. A dataset's
+    driver holds the chunks in flight (``in_flight``, default :data:`LOCAL_IN_FLIGHT`, of
+    ``chunk`` samples), every other form's every row."""
     cells = float(samples) * columns
-    per_cell = PARQUET_BYTES_PER_CELL if out is not None and str(out).endswith(".parquet") else csv_bytes_per_cell
+    form = form or ("memory" if out is None else "file")
+    parquet = form == "dataset" or (out is not None and str(out).endswith(".parquet"))
+    per_cell = parquet_bytes_per_cell if parquet else csv_bytes_per_cell
     disk = None
     if out is not None:
-        parent = os.path.dirname(os.path.abspath(out)) or "."
+        parent = os.path.abspath(out) if form == "dataset" else os.path.dirname(os.path.abspath(out)) or "."
         while not os.path.isdir(parent):
             parent = os.path.dirname(parent)
         disk = shutil.disk_usage(parent).free
-    return Estimate(samples, columns, steps, DRIVER_BASE_BYTES + DRIVER_BYTES_PER_CELL * cells,
+    held = (min(samples, chunk * (in_flight or LOCAL_IN_FLIGHT)) * columns if form == "dataset"
+            else cells)
+    return Estimate(samples, columns, steps, DRIVER_BASE_BYTES + DRIVER_BYTES_PER_CELL * held,
                     cells * per_cell if out is not None else 0.0, memory_available(), disk, None, None)
 
 
-def calibrate(run_rows, rows: pd.DataFrame, to_csv) -> dict:
+def calibrate(run_rows, rows: pd.DataFrame, to_csv, to_parquet) -> dict:
     """Time ``run_rows(rows)`` (a chunk of the plan's program) after a first call that compiles
-    it; ``to_csv``: the store's CSV formatting, to measure the bytes per cell."""
+    it; ``to_csv``, ``to_parquet``: the store's formats, to measure the bytes per cell."""
     run_rows(rows)  # compile
     t0 = time.perf_counter()
     done = run_rows(rows)
     wall = time.perf_counter() - t0
     csv = to_csv(done, header=False)
-    return {"samples": len(rows), "wall_s": wall,
-            "csv_bytes_per_cell": len(csv) / max(done.size, 1)}
+    cells = max(done.size, 1)
+    return {"samples": len(rows), "wall_s": wall, "csv_bytes_per_cell": len(csv) / cells,
+            "parquet_bytes_per_cell": len(to_parquet(done)) / cells}

@@ -255,6 +255,8 @@ class SweepPlan:
     seed: int
     sim: SimOptions
     requirements: tuple[str, ...] = ()  # requirement texts (twsbr_jax.sim.requirements): robustness columns
+    metrics: tuple[str, ...] | None = None  # the metric columns kept (None: all; ``fell`` always)
+    linear: bool = True  # the linear-stability columns (twsbr_jax.control.linear)
 
     def to_dict(self) -> dict:
         name = builtin_name(self.controller)
@@ -269,6 +271,10 @@ class SweepPlan:
         }
         if self.requirements:  # only where given: a plan without records what it did before
             d["requirements"] = list(self.requirements)
+        if self.metrics is not None:
+            d["metrics"] = list(self.metrics)
+        if not self.linear:
+            d["linear"] = False
         return d
 
     def to_json(self) -> str:
@@ -290,7 +296,9 @@ class SweepPlan:
         return cls(controller=controller, space=Space.from_dict(d["space"]),
                    gains=GainSet(g["name"], values), model=_decode(d["model"], PlantParams()),
                    samples=int(d["samples"]), seed=int(d["seed"]), sim=SimOptions(**d["sim"]),
-                   requirements=tuple(d.get("requirements", ())))
+                   requirements=tuple(d.get("requirements", ())),
+                   metrics=None if d.get("metrics") is None else tuple(d["metrics"]),
+                   linear=bool(d.get("linear", True)))
 
     @classmethod
     def from_json(cls, text: str, controller: Controller | None = None) -> SweepPlan:

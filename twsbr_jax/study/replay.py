@@ -35,7 +35,7 @@ import pandas as pd
 from twsbr_jax.core import validate
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.files import atomic_write
-from twsbr_jax.io.store import guard_writes, output_lock
+from twsbr_jax.io.store import guard_writes, open_dataset, output_lock
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.rollout import simulate_batch
 from twsbr_jax.sim.sharding import local_devices
@@ -70,10 +70,15 @@ def _data_file(path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-def _read_rows(path: pathlib.Path) -> pd.DataFrame:
+def _read_rows(path: pathlib.Path, sample: int) -> pd.DataFrame:
+    """The rows of a sweep output (a dataset's: only those of ``sample``, read by a filter)."""
     if not path.exists():
         raise ValueError(f"data file {str(path)!r} does not exist")
     try:
+        if path.is_dir():
+            import pyarrow.dataset as pads
+
+            return open_dataset(path).to_table(filter=pads.field("sample") == sample).to_pandas()
         return pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
     except Exception as e:  # a damaged file: pandas and pyarrow raise their own error types
         raise ValueError(f"{str(path)!r} cannot be read as a sweep table ({e})") from None
@@ -133,7 +138,7 @@ def replay(file, sample, *, out=None, fmt: str = "csv", decimate=None,
     if _provenance.stale(data, prov):
         log.warning("replay: %s changed after its provenance was written (its SHA-256 differs); "
                     "checking its row anyway", data)
-    rows = _read_rows(data)
+    rows = _read_rows(data, sample)
     if "sample" not in rows:
         raise ValueError(f"{str(data)!r} has no sample column")
     hit = rows.index[rows["sample"] == sample]
@@ -150,11 +155,10 @@ def replay(file, sample, *, out=None, fmt: str = "csv", decimate=None,
         diff = _provenance.environment_diff(prov.get("environment") or {}, env)
         log.info("replay: note: another environment than the sweep's (%s)", "; ".join(diff))
 
-    table = plan.table
-    mine = table[table["sample"] == sample]
-    if len(mine) == 0:
+    if not 0 <= sample < plan.n_samples:
         raise ValueError(f"sample {sample} is not in the sweep that {str(data)!r} records")
-    for col in table.columns:
+    mine = plan.rows(sample, sample + 1)  # a row is a function of its index alone
+    for col in mine.columns:
         a, b = mine[col].iloc[0], row.get(col)
         if col not in rows or not (a == b if isinstance(a, str) else _same(a, b, 0.0)):
             raise ValueError(f"{str(data)!r} sample {sample}: column {col} is {b!r} in the file but "

@@ -21,6 +21,7 @@ import logging
 import math
 import os
 import pathlib
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -35,7 +36,15 @@ from twsbr_jax.core import validate
 from twsbr_jax.core.types import StrPath
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io import provenance as _provenance
-from twsbr_jax.io.store import ChunkStore, to_csv_bytes
+from twsbr_jax.io.store import (
+    ChunkStore,
+    DatasetStore,
+    dataset_parts_intact,
+    is_dataset_path,
+    open_dataset,
+    part_bytes,
+    to_csv_bytes,
+)
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import Figure8
 from twsbr_jax.sim.metrics import METRIC_NAMES
@@ -125,8 +134,9 @@ def sample_table(axes: dict[str, Axis], samples: int, seed: int,
 
 
 class Prepared(NamedTuple):
-    """A :class:`~twsbr_jax.study.plan.SweepPlan` made ready to run: its sample table, its program's
-    configuration, its gains and scenario (``twsbr replay`` reruns samples from it)."""
+    """A :class:`~twsbr_jax.study.plan.SweepPlan` made ready to run: its program's configuration,
+    its gains and scenario, and its sample table as a function of the rows asked for
+    (:meth:`rows`: never built whole by a sweep; ``twsbr replay`` reruns samples from it)."""
 
     ctrl: Controller
     config: Any
@@ -137,7 +147,7 @@ class Prepared(NamedTuple):
     axes: list
     seed: int
     model: PlantParams
-    table: pd.DataFrame
+    layout: TableLayout
     dtype: Any
     fingerprint: dict
     path: Any  # the reference path
@@ -147,6 +157,84 @@ class Prepared(NamedTuple):
         """What each chunk of this sweep shares (:func:`twsbr_jax.study.batch.run_chunk`)."""
         return ChunkJob(self.ctrl, self.config, self.gains, self.dtype, self.scenario, self.names,
                         self.scheduled, self.axes, self.seed, self.model)
+
+    @property
+    def n_samples(self) -> int:
+        """The sweep's number of samples."""
+        return self.layout.n_samples
+
+    def rows(self, start: int = 0, stop: int | None = None) -> pd.DataFrame:
+        """The table's rows ``start:stop`` (each a function of its index alone), range-checked."""
+        return self.layout.rows(start, stop)
+
+    @property
+    def table(self) -> pd.DataFrame:
+        """The whole sample table (small plans: a sweep itself builds it chunk by chunk)."""
+        return self.layout.rows()
+
+
+class TableLayout(NamedTuple):
+    """A sweep's sample table without its rows: its axes (``columns``), Monte-Carlo ``samples``
+    per grid point, ``seed``, ``replicate`` (sensor noise), the controller and gain-set names of
+    every row, and the drawn columns whose values need a range check (``checks``: ``(column,
+    axis text, spec)``, a spec None for the body mass)."""
+
+    columns: dict
+    samples: int
+    seed: int
+    replicate: bool
+    controller: str
+    gains: str
+    checks: tuple = ()
+
+    @property
+    def n_samples(self) -> int:
+        return sample_count(self.columns, self.samples, self.replicate)
+
+    def rows(self, start: int = 0, stop: int | None = None) -> pd.DataFrame:
+        table = sample_table(self.columns, self.samples, self.seed, self.replicate, start, stop)
+        self._check(table)
+        table.insert(2, "controller", self.controller)
+        table.insert(3, "gains", self.gains)
+        return table
+
+    def _check(self, table) -> None:
+        for column, text, spec in self.checks:
+            if spec is None:
+                check_positive("mp", table[column].to_numpy(), text)
+            else:
+                uncertainty.check_lower(spec, table[column].to_numpy(), text)
+
+    def check_all(self, stop: int | None = None, block: int = 10**6) -> None:
+        """Range-check every drawn value (of the first ``stop`` rows) that can leave its range,
+        ``block`` rows at a time (only those columns are drawn; memory bounded by ``block``);
+        the first block with a bad value raises, with that block's count."""
+        if not self.checks:
+            return
+        n = self.n_samples if stop is None else min(stop, self.n_samples)
+        for start in range(0, n, block):
+            index = np.arange(start, min(start + block, n))
+            part = pd.DataFrame({c: draw(self.columns[c], self.seed, c, index) for c, _, _ in self.checks})
+            self._check(part)
+
+
+def _checks(p: dict) -> tuple:
+    """The drawn columns of a parsed plan whose axis can draw a value out of its range (a normal
+    axis: a mass or a radius can come out negative): ``TableLayout.checks``."""
+    specs = {spec.column: spec for spec, _ in p["axes"]}
+    out = []
+    for column, ax in p["columns"].items():
+        if not ax.random:
+            continue
+        lo = ax.support()[0]
+        if column == "Mp_kg":
+            if lo <= 0:
+                out.append((column, ax.text(), None))
+        elif column in specs:
+            spec = specs[column]
+            if lo < spec.lower or (spec.strict and lo <= spec.lower):
+                out.append((column, ax.text(), spec))
+    return tuple(out)
 
 
 def lower_space(space) -> dict:
@@ -215,7 +303,8 @@ def plan_axes(plan) -> dict[str, Axis]:
 def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, *,
                gains: str | os.PathLike[str] | Gains = "paper", model: PlantParams | None = None,
                samples: int = 1, seed: int = 0, sim: SimOptions | None = None,
-               requirements: Requirements = ()) -> SweepPlan:
+               requirements: Requirements = (), metrics: Sequence[str] | None = None,
+               linear: bool = True) -> SweepPlan:
     """The plan of a sweep of ``controller`` (a :class:`~twsbr_jax.control.Controller`, or
     a built-in name) over ``space``.
 
@@ -228,7 +317,9 @@ def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, 
     compiled (the ranges of the axes too). ``requirements``: texts of
     :mod:`twsbr_jax.sim.requirements` (``"no-fall"``, ``"rms_tracking_error_m<=0.1"``,
     ``"always[5,end] abs_theta_deg<=2"``): their robustness joins the rows (``robustness``, the
-    conjunction, and one ``rob_...`` column each)."""
+    conjunction, and one ``rob_...`` column each). ``metrics``: only these metric columns are
+    kept in the rows (``fell`` always is; default all of :data:`~twsbr_jax.METRIC_NAMES`);
+    ``linear=False``: no linear-stability columns (their eigenvalues are not computed)."""
     ctrl = resolve_controller(controller)
     space = Space() if space is None else space
     if not isinstance(space, Space):
@@ -243,12 +334,29 @@ def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, 
     plan = SweepPlan(controller=ctrl, space=space, gains=gain_set(ctrl, gains), model=model,
                      samples=validate.count("samples", samples),
                      seed=validate.integer("seed", seed, minimum=0), sim=sim,
-                     requirements=tuple(r.text for r in reqs))
+                     requirements=tuple(r.text for r in reqs), metrics=kept_metrics(metrics),
+                     linear=validate.flag("linear", linear))
     # every check, nothing designed or compiled; of a plan too large to tabulate here, the checks of
     # its first rows (sweep() checks every row before it computes anything, once it fits)
     n = plan_count(parse_plan(plan), plan.samples)
-    prepare(plan, design=False, rows=None if n <= CHECKED_ROWS else CHECKED_ROWS)
+    prepare(plan, design=False, rows=min(n, CHECKED_ROWS))
     return plan
+
+
+def kept_metrics(metrics) -> tuple[str, ...] | None:
+    """The metric columns a plan keeps (:func:`plan_sweep`'s ``metrics``), checked: None (all),
+    or names of :data:`~twsbr_jax.METRIC_NAMES` (``fell`` added where missing), in that order."""
+    if metrics is None:
+        return None
+    if isinstance(metrics, str):
+        raise ValueError(f"metrics must be a sequence of metric names, got the text {metrics!r}")
+    names = list(metrics)
+    unknown = [m for m in names if m not in METRIC_NAMES]
+    if unknown:
+        raise ValueError(f"unknown metric {', '.join(map(str, unknown))}; choose from {', '.join(METRIC_NAMES)}")
+    if len(set(names)) < len(names):
+        raise ValueError(f"metrics names a metric twice: {', '.join(names)}")
+    return tuple(m for m in METRIC_NAMES if m in names or m == "fell")
 
 
 def gain_set(ctrl: Controller, gains) -> GainSet:
@@ -272,8 +380,10 @@ def gain_set(ctrl: Controller, gains) -> GainSet:
 
 
 def prepare(plan, *, design: bool = True, rows: int | None = None) -> Prepared:
-    """The sample table and settings of ``plan``; ``design=False``: checks only (no gains
-    designed by Riccati); ``rows``: only the table's first ``rows`` rows (a calibration)."""
+    """The settings of ``plan`` and its sample table's layout (:class:`TableLayout`: no row is
+    built here); ``design=False``: checks only (no gains designed by Riccati); ``rows``: the range
+    checks of the table's first ``rows`` rows too (a caller that builds the whole table, or
+    every chunk's rows, has them checked as they are built)."""
     ctrl = plan.controller
     name = ctrl.name
     sim = plan.sim
@@ -293,17 +403,15 @@ def prepare(plan, *, design: bool = True, rows: int | None = None) -> Prepared:
     if gains_name in ("nominal", "scheduled") and base is None and design:  # on the nominal model
 
         base = nominal_gains(sim.plant, nominal=nominal)
-    table = sample_table(p["columns"], plan.samples, plan.seed,
-                         replicate=uncertainty.needs_noise_replicates(axes), stop=rows)
-    check_positive("mp", table["Mp_kg"].to_numpy(), mp_ax.text())
-    uncertainty.check_drawn(axes, table)
-    if len(table) == 0:
+    layout = TableLayout(p["columns"], plan.samples, plan.seed, uncertainty.needs_noise_replicates(axes),
+                         name, gains_name, _checks(p))
+    if layout.n_samples == 0:
         raise ValueError("the sweep has no samples")
-    table.insert(2, "controller", name)
-    table.insert(3, "gains", gains_name)
+    if rows is not None:
+        layout.check_all(rows)
     reqs = parse_requirements(getattr(plan, "requirements", ()), T)
     config = make_config(T, dt, plant=sim.plant, requirements=reqs,
-                         **uncertainty.program_settings(axes, table))
+                         **uncertainty.program_settings(axes))
     scenario = base_scen._replace(trajectory=path)
     fingerprint = {
         "version": __version__, "controller": name, "gains": gains_name,
@@ -319,7 +427,68 @@ def prepare(plan, *, design: bool = True, rows: int | None = None) -> Prepared:
     if axes or p["model_given"] or path_text != "figure8":
         fingerprint["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=path_text)
     return Prepared(ctrl, config, base, scenario, names_all, scheduled, axes, plan.seed, nominal,
-                    table, dt_, fingerprint, path)
+                    layout, dt_, fingerprint, path)
+
+
+#: the most samples a sweep writes to one file: a CSV or Parquet file is assembled in the driver's
+#: memory; a larger sweep writes a dataset (a directory of part files), whose driver holds a chunk
+MAX_FILE_SAMPLES = 10**7
+
+
+def output_form(out, create: bool = True) -> tuple[str, pathlib.Path | None]:
+    """``(form, path)`` of a sweep's ``out``: ``"memory"`` (None), ``"file"`` (``.csv`` or
+    ``.parquet``) or ``"dataset"`` (a text ending in ``/``, or an existing directory: a
+    partitioned Parquet dataset, :class:`~twsbr_jax.io.store.DatasetStore`), checked (a file's
+    directory made, unless not ``create``)."""
+    if out is None:
+        return "memory", None
+    if is_dataset_path(out):
+        path = validate.writable_dir(out, create=False)
+        if path.exists() and any(path.iterdir()) and not (
+                (path / DatasetStore.MANIFEST).exists() or (path / _provenance.DATASET_METADATA).exists()):
+            raise ValueError(f"output directory {str(path)!r} holds other files and is not a twsbr sweep "
+                             "dataset; write the dataset to a new or empty directory")
+        return "dataset", path
+    path = validate.writable_file(out, create=create)
+    if path.suffix not in (".csv", ".parquet"):
+        raise ValueError(f"output file {str(path)!r} must end in .csv or .parquet (or in / for a "
+                         "Parquet dataset, a directory of part files)")
+    return "file", path
+
+
+def check_output(plan, out, create: bool = True) -> tuple[str, pathlib.Path | None, int]:
+    """``(form, path, samples)`` of a sweep of ``plan`` to ``out`` (:func:`output_form`),
+    refused (``ValueError``, one line naming the dataset form) where ``out`` is one file and the
+    plan has over :data:`MAX_FILE_SAMPLES` samples."""
+    form, path = output_form(out, create)
+    n = plan_count(parse_plan(plan), plan.samples)
+    if form == "file" and n > MAX_FILE_SAMPLES:
+        assert path is not None
+        raise ValueError(f"the sweep has {n:,} samples: a single {path.suffix} file is assembled in memory "
+                         f"and refused beyond {MAX_FILE_SAMPLES:,}; write a Parquet dataset (a directory of "
+                         f"part files) instead: --out {path.with_suffix('')}.parquet/")
+    return form, path, n
+
+
+def count_fell(rows) -> tuple[int, int]:
+    """``(samples, fallen)`` of a sweep's result: a DataFrame, or a dataset read a batch at a time."""
+    if isinstance(rows, pd.DataFrame):
+        return len(rows), int(rows["fell"].sum())
+    n = fell = 0
+    for batch in rows.to_batches(columns=["fell"]):
+        n += batch.num_rows
+        fell += int(np.count_nonzero(batch.column(0).to_numpy(zero_copy_only=False)))
+    return n, fell
+
+
+def result_columns(plan, p: dict | None = None) -> int:
+    """The number of columns of a sweep's rows (the sample's, the axes', the metrics kept, the
+    robustness and the linear-stability columns)."""
+    p = parse_plan(plan) if p is None else p
+    reqs = len(getattr(plan, "requirements", ()))
+    metrics = len(METRIC_NAMES if plan.metrics is None else plan.metrics)
+    return (4 + len(p["columns"]) + metrics + (len(LINEAR_COLUMNS) if plan.linear else 0)
+            + (1 + reqs if reqs else 0))
 
 
 def estimate_sweep(plan, *, out=None, execution=None, calibrate: bool = False) -> Estimate:
@@ -329,34 +498,48 @@ def estimate_sweep(plan, *, out=None, execution=None, calibrate: bool = False) -
     plan's own program (``execution``'s chunk size and devices) run after compiling it."""
     p = parse_plan(plan)
     n = plan_count(p, plan.samples)
-    reqs = len(getattr(plan, "requirements", ()))
-    columns = 4 + len(p["columns"]) + len(METRIC_NAMES) + len(LINEAR_COLUMNS) + (1 + reqs if reqs else 0)
+    form = output_form(out, create=False)[0] if out is not None else "memory"
+    columns = result_columns(plan, p)
     steps = round(plan.sim.T / plan.sim.dt)
-    est = size_estimate(n, columns, steps, out)
+    ex = Execution() if execution is None else execution
+    kw: dict[str, Any] = dict(form=form, chunk=ex.chunk, in_flight=ex.max_in_flight)
+    est = size_estimate(n, columns, steps, out, **kw)
     if not calibrate:
         return est
-    ex = Execution() if execution is None else execution
     devs = local_devices(ex.devices)
     k = min(n, ex.chunk)
     prep = prepare(plan, rows=k)
-    cal = calibrate_chunk(lambda rows: run_chunk(prep.job, rows, chunk=k, devices=devs, slots=ex.slots),
-                          prep.table, to_csv_bytes)
-    est = size_estimate(n, columns, steps, out, csv_bytes_per_cell=cal["csv_bytes_per_cell"])
+    cal = calibrate_chunk(lambda rows: run_chunk(prep.job, rows, chunk=k, devices=devs, slots=ex.slots,
+                                                 with_linear=plan.linear, metrics=plan.metrics),
+                          prep.rows(0, k), to_csv_bytes, part_bytes)
+    est = size_estimate(n, columns, steps, out, csv_bytes_per_cell=cal["csv_bytes_per_cell"],
+                        parquet_bytes_per_cell=cal["parquet_bytes_per_cell"], **kw)
     return est._replace(wall_s=cal["wall_s"] * -(-n // k), calibration=cal)
 
 
 def sweep(plan: SweepPlan, *, out: StrPath | None = None, execution: Execution | None = None,
-          progress: bool = False, fresh: bool = False, invocation: dict | None = None) -> pd.DataFrame:
+          progress: bool = False, fresh: bool = False, invocation: dict | None = None) -> Any:
     """Run the sweep ``plan`` (:func:`twsbr_jax.plan_sweep`) and return one row per sample
     (columns: ``sample, seed, controller, gains, Mp_kg, disturbance_Nm``, the swept gains, the
-    other axes given, every metric, the linear-stability columns).
+    other axes given, the metrics, the requirements' robustness, the linear-stability columns).
+    The samples are generated chunk by chunk from the plan, never as one table.
 
-    ``out`` (``.csv`` or ``.parquet``): the rows are also written, resumably: a run interrupted
-    and started again with the same plan continues from its last complete chunk. A finished
-    output of the same plan and environment is read back, not recomputed; one of another plan is
-    refused unless ``fresh`` (which also discards unfinished work). The output carries its
-    provenance (a CSV's ``OUT.meta.json``, a Parquet's schema metadata): the plan, the
-    environment and ``invocation`` (e.g. ``{"argv": [...]}``) verbatim.
+    ``out``: where the rows are also written, resumably (a run interrupted and started again
+    with the same plan continues from its last complete chunk):
+
+    * ``FILE.csv`` or ``FILE.parquet``: one file, assembled at the end (so held in memory once:
+      refused beyond :data:`MAX_FILE_SAMPLES` samples); returns a ``pandas.DataFrame``;
+    * ``DIR/`` (a text ending in ``/``, or an existing directory): a partitioned Parquet dataset,
+      one part file per chunk (:class:`~twsbr_jax.io.store.DatasetStore`); the driver holds only
+      the chunks in flight, whatever the number of samples; returns the dataset, lazily, as a
+      ``pyarrow.dataset.Dataset`` (``.to_table().to_pandas()``; ``pandas.read_parquet(DIR)`` and
+      ``dask.dataframe.read_parquet(DIR)`` read it too).
+
+    Without ``out`` the rows are returned as a DataFrame. A finished output of the same plan and
+    environment is read back, not recomputed; one of another plan is refused unless ``fresh``
+    (which also discards unfinished work). The output carries its provenance (a CSV's
+    ``OUT.meta.json``, a Parquet's schema metadata, a dataset's ``_common_metadata``): the plan,
+    the environment and ``invocation`` (e.g. ``{"argv": [...]}``) verbatim.
 
     ``execution``: :class:`~twsbr_jax.study.plan.Execution` (chunk size, devices, an executor). The
     rows are the same bytes in-process or on an executor.
@@ -366,52 +549,55 @@ def sweep(plan: SweepPlan, *, out: StrPath | None = None, execution: Execution |
     ex = Execution() if execution is None else execution
     if not isinstance(ex, Execution):
         raise ValueError(f"execution must be a twsbr_jax.Execution, got {type(ex).__name__}")
-    if out is not None:
-        out = validate.writable_file(out)
-        if out.suffix not in (".csv", ".parquet"):
-            raise ValueError(f"output file {str(out)!r} must end in .csv or .parquet")
+    form, path, n = check_output(plan, out)
     devs = local_devices(ex.devices) if ex.executor is None else None  # a worker resolves its own
-    check_fits(estimate_sweep(plan, out=out))  # before the table is built: a plan that cannot finish
+    check_fits(estimate_sweep(plan, out=out, execution=ex))  # before anything is built: a plan that cannot finish
     prep = prepare(plan)
-    table, chunk, name = prep.table, ex.chunk, prep.ctrl.name
+    prep.layout.check_all()  # every drawn value in range before anything is computed (columns at risk only)
+    chunk, name = ex.chunk, prep.ctrl.name
     fingerprint = dict(prep.fingerprint, chunk=chunk, plan=plan.to_dict())
-    n_chunks = -(-len(table) // chunk)
+    n_chunks = -(-n // chunk)
     provenance = None
-    if out is not None:
+    if path is not None:
         provenance = _provenance.collect(
-            "sweep", dict(fingerprint, samples_total=len(table), program=program_record(prep.config),
+            "sweep", dict(fingerprint, samples_total=n, program=program_record(prep.config),
                           scheduling=dict(chunk=chunk, slots=ex.slots.slots, block=ex.slots.block,
                                           devices=None if devs is None else len(devs),
                                           executor=None if ex.executor is None else type(ex.executor).__name__),
                           reference_path=dict(type=type(prep.path).__name__, **prep.path._asdict()),
                           model=prep.model, chunks=n_chunks),
             invocation=invocation)
-        done = _finished(out, provenance, fresh)
+        done = _finished(path, provenance, fresh, n_chunks if form == "dataset" else None)
         if done is not None:
             return done
     # the store takes the output's lock first (one writer per output) and holds it to the end
-    store = (ChunkStore(out, fingerprint, n_chunks, fresh=fresh,
-                        environment=_provenance.environment) if out is not None else None)
-    kw: dict[str, Any] = dict(chunk=chunk, slots=ex.slots)
+    store_type = DatasetStore if form == "dataset" else ChunkStore
+    store = (store_type(path, fingerprint, n_chunks, fresh=fresh, environment=_provenance.environment)
+             if path is not None else None)
+    kw: dict[str, Any] = dict(chunk=chunk, slots=ex.slots, with_linear=plan.linear, metrics=plan.metrics)
+    rows_of = lambda i: prep.rows(i * chunk, (i + 1) * chunk)
+    run = _Run(n, n_chunks, chunk, name, progress, store, provenance)
     try:
         if ex.executor is not None:
             task = _distribute.TaskPlan(prep.job._replace(dtype=None), plan.sim.dtype, ex.devices, kw)
-            return _run_chunks(table, store, n_chunks, chunk, name, progress, None, provenance=provenance,
-                               executor=ex.executor, plan=task, max_in_flight=ex.max_in_flight)
+            return _run_chunks(run, rows_of, None, executor=ex.executor, plan=task, max_in_flight=ex.max_in_flight,
+                               form=None if store is None else ("parquet" if form == "dataset" else "csv"))
 
-        return _run_chunks(table, store, n_chunks, chunk, name, progress,
-                           lambda rows: run_chunk(prep.job, rows, devices=devs, **kw),
-                           meta=chunk_meta(devs), provenance=provenance)
+        return _run_chunks(run, rows_of, lambda rows: run_chunk(prep.job, rows, devices=devs, **kw),
+                           meta=chunk_meta(devs))
     finally:
         if store is not None:
             store.close()
 
 
-def _finished(out: pathlib.Path, provenance: dict, fresh: bool) -> pd.DataFrame | None:
+def _finished(out: pathlib.Path, provenance: dict, fresh: bool, parts: int | None = None) -> Any:
     """A finished output of ``out``: its rows when its provenance records this plan and
     environment (nothing is rewritten); a ``ValueError`` when it records another plan (unless
-    ``fresh``); None when there is none (or ``fresh``)."""
+    ``fresh``); None when there is none (or ``fresh``). ``parts``: ``out`` is a dataset of that
+    many part files (an unfinished one, without its metadata file, is None: resumed)."""
     if fresh or not out.exists():
+        return None
+    if parts is not None and not (out / _provenance.DATASET_METADATA).exists():
         return None
     try:
         old = _provenance.read(out)
@@ -420,7 +606,9 @@ def _finished(out: pathlib.Path, provenance: dict, fresh: bool) -> pd.DataFrame 
     if old is None or old.get("kind") != "sweep":
         raise ValueError(f"{str(out)!r} exists and is not a twsbr sweep output; pass --fresh to "
                          "replace it")
-    if _provenance.stale(out, old):
+    changed = (_provenance.stale(out, old) if parts is None
+               else not dataset_parts_intact(out) or len(list(out.glob("part-*.parquet"))) != parts)
+    if changed:
         raise ValueError(f"{str(out)!r} changed after its provenance was written; pass --fresh to "
                          "replace it")
     same_plan = old.get("settings", {}).get("plan") == json.loads(json.dumps(provenance["settings"]["plan"]))
@@ -432,21 +620,36 @@ def _finished(out: pathlib.Path, provenance: dict, fresh: bool) -> pd.DataFrame 
         raise ValueError(f"{str(out)!r} holds the same plan computed in another environment "
                          f"({'; '.join(diff)}); pass --fresh to recompute it")
     log.info("%s is complete (the same plan and environment): nothing to do", out)
+    if parts is not None:
+        return open_dataset(out)
     return pd.read_parquet(out) if out.suffix == ".parquet" else pd.read_csv(out)
 
 
-def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=None, *,
-                provenance=None, executor=None, plan=None, max_in_flight=None) -> pd.DataFrame:
-    """Each chunk not already in ``store``, computed and saved as it completes, with progress:
-    here with ``compute(rows)``, or as tasks on ``executor`` (``_distribute``; ``plan`` what
-    they share). A chunk's rows are kept only without a store (which reads them back)."""
+class _Run(NamedTuple):
+    """One sweep's run: its samples and chunks, its progress bar's name, its store and provenance."""
+
+    samples: int
+    n_chunks: int
+    chunk: int
+    name: str
+    progress: bool
+    store: Any
+    provenance: dict | None
+
+
+def _run_chunks(run: _Run, rows_of, compute, meta=None, *, executor=None, plan=None, max_in_flight=None,
+                form=None) -> Any:
+    """Each chunk not already in the store, its rows made by ``rows_of(i)``, computed and saved
+    as it completes, with progress: here with ``compute(rows)``, or as tasks on ``executor``
+    (``_distribute``; ``plan`` what they share; ``form`` the store's file body they make). A
+    chunk's rows are kept only without a store (which reads them back, or is the output)."""
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(table), unit="sample", desc=f"sweep {name}", disable=not progress,
-               smoothing=0.3)
-    rows_of = lambda i: table.iloc[i * chunk:(i + 1) * chunk]
+    store, n, chunk, n_chunks = run.store, run.samples, run.chunk, run.n_chunks
+    bar = tqdm(total=n, unit="sample", desc=f"sweep {run.name}", disable=not run.progress, smoothing=0.3)
+    size = lambda i: min(chunk, n - i * chunk)
     todo = [i for i in range(n_chunks) if store is None or not store.complete(i)]
-    bar.update(len(table) - sum(len(rows_of(i)) for i in todo))
+    bar.update(n - sum(size(i) for i in todo))
     frames = {}
     n_done = n_chunks - len(todo)
 
@@ -457,7 +660,7 @@ def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=Non
         else:
             frames[i] = done
         n_done += 1
-        bar.update(len(rows_of(i)))
+        bar.update(size(i))
         bar.set_postfix(chunk=f"{n_done}/{n_chunks}")
 
     if executor is None:
@@ -467,11 +670,11 @@ def _run_chunks(table, store, n_chunks, chunk, name, progress, compute, meta=Non
             save(i, compute(rows_of(i)), meta)
     else:
         # the worker formats the chunk file's body; each task says which worker and devices ran it
-        workers = _distribute.run_sweep_tasks(executor, plan, todo, rows_of, save,
-                                              as_csv=store is not None, max_in_flight=max_in_flight)
-        if provenance is not None:
-            provenance["workers"] = workers
+        workers = _distribute.run_sweep_tasks(executor, plan, todo, rows_of, save, form=form,
+                                              max_in_flight=max_in_flight)
+        if run.provenance is not None:
+            run.provenance["workers"] = workers
     bar.close()
     if store is not None:
-        return store.finish(provenance)  # the rows exactly as written, whether resumed or not
+        return store.finish(run.provenance)  # the rows exactly as written, whether resumed or not
     return pd.concat([frames[i] for i in range(n_chunks)], ignore_index=True)

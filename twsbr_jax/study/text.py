@@ -128,11 +128,21 @@ def model_from_text(model) -> PlantParams:
 
 
 def plan_from_text(controller, *, gains=None, samples="1", seed="0", T="150", dt="0.001",
-                   dtype="float64", plant="paper", model=None, requirements=(), **space) -> SweepPlan:
+                   dtype="float64", plant="paper", model=None, requirements=(), metrics=None, linear=True,
+                   **space) -> SweepPlan:
     """A :class:`SweepPlan` from a sweep's texts as the flags give them (``space``: the keywords
-    of :func:`space_from_text`)."""
+    of :func:`space_from_text`; ``metrics``: a comma-separated text of the metric columns kept)."""
     sim = SimOptions(T=T, dt=dt, dtype=dtype, plant=plant)
     return plan_sweep(controller, space_from_text(**space), gains=gains, model=model_from_text(model),
                       samples=validate.count("samples", samples),
                       seed=validate.integer("seed", seed, minimum=0), sim=sim,
-                      requirements=tuple(requirements or ()))
+                      requirements=tuple(requirements or ()), linear=linear,
+                      metrics=None if metrics is None else metric_names("--columns", metrics))
+
+
+def metric_names(flag: str, text: str) -> list[str]:
+    """The names of a comma-separated text (``--columns rms_tracking_error_m,fell``), each once."""
+    names = [c.strip() for c in str(text).split(",")]
+    if not all(names):
+        raise ValueError(f"{flag} expects comma-separated metric names, got {text!r}")
+    return names

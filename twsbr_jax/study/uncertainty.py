@@ -171,13 +171,14 @@ def needs_noise_replicates(axes) -> bool:
     return any(spec.target[0] == "noise" for spec, _ in axes)
 
 
-def program_settings(axes, table: pd.DataFrame, base=None) -> dict:
+def program_settings(axes, base=None) -> dict:
     """The ``SimConfig`` fields ``hardware, max_delay, noisy, quantised, motor_dynamics, biased``
     for a sweep with these axes: static, so a sweep over other values of the same axes reuses its
     program. ``base``: the base scenario's ``Hardware`` (a caller's own), whose biases, slew
     limits and lags are kept too (in a program with the hardware model)."""
     hardware = any(spec.hardware for spec, _ in axes)
-    delay = max((int(table[spec.column].max()) for spec, _ in axes if spec.integer), default=0)
+    # an integer axis is a value or a grid (never random): its largest point is the table's
+    delay = max((int(max(ax.points())) for spec, ax in axes if spec.integer), default=0)
     kept: dict[str, Any] = (_fixed_settings(base) if base is not None
                             else dict(biased=(), motor_dynamics=False))
     return dict(hardware=hardware, max_delay=delay_capacity(delay),

@@ -171,7 +171,7 @@ def prepare_tuning(plan, *, seeds: int = 1) -> Prepared:
     table = draw_table(mp_ax, ud_ax, axes, plan.samples, jax.random.PRNGKey(plan.seed))
     uncertainty.check_drawn(axes, table)
     config = make_config(T, dt, plant=sim.plant, checkpoint_every=int(checkpoint_every),
-                         **uncertainty.program_settings(axes, table, scenario.hardware))
+                         **uncertainty.program_settings(axes, scenario.hardware))
     return Prepared(config, par, mp_ax, ud_ax, axes, nominal, path_text, table, scenario, dtype,
                     int(checkpoint_every), eval_samples, eval_seed, eval_T)
 

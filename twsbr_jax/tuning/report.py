@@ -55,7 +55,7 @@ def evaluate_gains(ctrl, gain_sets: dict, mp, disturbance, n: int, seed: int, *,
     params, scen = batch_from_rows(table, Scenario() if scenario is None else scenario, dtype,
                                    axes, seed)
     config = make_config(T, dt, plant=plant, **uncertainty.program_settings(
-        axes, table, None if scenario is None else scenario.hardware))
+        axes, None if scenario is None else scenario.hardware))
     model = cast_tree(PlantParams() if nominal is None else nominal, dtype)
     rows = []
     for name, g in gain_sets.items():

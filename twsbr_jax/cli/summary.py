@@ -1,26 +1,39 @@
-"""``twsbr summary``: the Monte-Carlo summary of existing sweep tables (CSV or Parquet)."""
+"""``twsbr summary``: the Monte-Carlo summary of existing sweep tables (CSV or Parquet files,
+or partitioned Parquet dataset directories, which are streamed in bounded memory)."""
 
 from __future__ import annotations
 
+import hashlib
+import pathlib
 import sys
+
+import pandas as pd
 
 from twsbr_jax.core import validate
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.study.maps import SUMMARY_METRICS, mc_summary, read_sweep_tables
+from twsbr_jax.study.summaries import plan_samples, summarise
 
 
 def register(sub) -> None:
     p = sub.add_parser("summary", help="fall probability (Wilson 95 %% interval) and survivor "
                                        "statistics of sweep tables")
-    p.add_argument("files", nargs="+", metavar="FILE", help="sweep tables, .csv or .parquet "
-                   "(several are concatenated)")
+    p.add_argument("files", nargs="+", metavar="FILE|DIR", help="sweep tables, .csv or .parquet "
+                   "files or partitioned Parquet dataset directories (several are concatenated; "
+                   "with a directory among them all are streamed in bounded memory)")
     p.add_argument("--by", default="controller,gains", metavar="COLUMNS",
                    help="columns to group by, comma-separated (default controller,gains)")
     p.add_argument("--metrics", default=None, metavar="NAMES",
                    help="metrics to summarise, comma-separated (default rms_tracking_error_m,"
                         "max_abs_theta_deg)")
     p.add_argument("--out", default=None, metavar="FILE.csv", help="also write the table here")
+    p.add_argument("--target-width", default=None, metavar="W",
+                   help="add samples_needed: the samples each group needs for its fall "
+                        "probability's Wilson 95 %% interval to be at most W wide (e.g. 0.02)")
+    p.add_argument("--target-rel-width", default=None, metavar="R",
+                   help="the same with the width R times the group's fall probability "
+                        "(e.g. 0.5); with --target-width too, the larger count")
     p.set_defaults(func=run)
 
 
@@ -41,19 +54,49 @@ def run(args) -> None:
         out = validate.writable_file(args.out)
         if out.suffix != ".csv":
             raise ValueError(f"output file {str(out)!r} must end in .csv")
-    df = read_sweep_tables(args.files, by=by, metrics=metrics)
-    summary = mc_summary(df, by=by, ci=True, metrics=metrics)
+    width, rel = (None if t is None else validate.text_number(flag, t) for flag, t in
+                  (("--target-width", getattr(args, "target_width", None)),
+                   ("--target-rel-width", getattr(args, "target_rel_width", None))))
+    if width is not None or rel is not None:
+        plan_samples(pd.DataFrame({"fall_probability": [0.5]}), width, rel)  # checked first
+    if any(pathlib.Path(f).is_dir() for f in args.files):  # a dataset: streamed
+        summary = summarise(args.files, by=by, ci=True, metrics=metrics)
+    else:
+        summary = mc_summary(read_sweep_tables(args.files, by=by, metrics=metrics), by=by, ci=True,
+                             metrics=metrics)
+    if width is not None or rel is not None:
+        summary = plan_samples(summary, width, rel)
     print(summary.to_string(index=False))
+    if "samples_needed" in summary and (summary["fall_probability"] == 0).any():
+        print("twsbr summary: samples_needed where no sample fell: "
+              + ("the Wilson upper bound z^2/(n+z^2) at the width (the rule of three says 3/W); "
+                 if width is not None else "")
+              + ("none for a relative width (<NA>)" if rel is not None else ""),
+              file=sys.stderr)
     if out is not None:
-        import hashlib
-        import pathlib
-
-        inputs = [{"file": str(f), "sha256": hashlib.sha256(pathlib.Path(f).read_bytes()).hexdigest()}
-                  for f in args.files]  # the tables summarised (each with its own provenance)
-        rec = _provenance.collect("summary", {"inputs": inputs, "by": by, "metrics": list(metrics),
-                                              "interval": "Wilson score, 95 %"},
-                                  invocation=getattr(args, "invocation", None))
+        inputs = [_input(f) for f in args.files]  # the tables summarised (each with its own provenance)
+        settings = {"inputs": inputs, "by": by, "metrics": list(metrics),
+                    "interval": "Wilson score, 95 %"}
+        if "samples_needed" in summary:
+            settings["target_width"], settings["target_rel_width"] = width, rel
+        rec = _provenance.collect("summary", settings, invocation=getattr(args, "invocation", None))
         with output_lock(out), guard_writes(out):
             _provenance.write_csv(summary, out, rec, "%.6g")
-        print(f"twsbr summary: {len(df)} samples in {len(summary)} groups -> {out}",
+        print(f"twsbr summary: {int(summary['samples'].sum())} samples in {len(summary)} groups -> {out}",
               file=sys.stderr)
+
+
+def _input(f) -> dict:
+    """A summarised table for the provenance: a file and its SHA-256, or a dataset directory, its
+    part files and the SHA-256 of their bytes in name order (read in 1 MiB blocks)."""
+    p = pathlib.Path(f)
+    if not p.is_dir():
+        return {"file": str(f), "sha256": hashlib.sha256(p.read_bytes()).hexdigest()}
+    h = hashlib.sha256()
+    parts = sorted(q for q in p.rglob("*.parquet")
+                   if not any(s.startswith(("_", ".")) for s in q.relative_to(p).parts))
+    for q in parts:
+        with q.open("rb") as fh:
+            while block := fh.read(1 << 20):
+                h.update(block)
+    return {"dataset": str(f), "parts": len(parts), "sha256": h.hexdigest()}

@@ -1,7 +1,9 @@
-"""Robustness pictures and Monte-Carlo summaries of sweep tables."""
+"""Robustness pictures and Monte-Carlo summaries of sweep tables (in memory; those of tables of
+any size, streamed in bounded memory, are :mod:`twsbr_jax.study.summaries`'s)."""
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -16,47 +18,35 @@ from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.study.cases import PAPER_CASES
 from twsbr_jax.study.plan import Execution, SweepPlan
+from twsbr_jax.study.summaries import SUMMARY_METRICS as SUMMARY_METRICS
+from twsbr_jax.study.summaries import Z95 as Z95
+from twsbr_jax.study.summaries import (
+    axis_profile,
+    cvar,
+    map_cells,
+    numeric_columns,
+    open_sources,
+    sample_rows,
+    summarise,
+    wilson_interval,
+)
 from twsbr_jax.study.sweep import plan_axes, sweep
 from twsbr_jax.study.uncertainty import _SCALARS, PARAM_COLUMNS
 
-SUMMARY_METRICS = ("rms_tracking_error_m", "max_abs_theta_deg")
 
-
-def cvar(x: np.ndarray, alpha: float = 0.95) -> float:
-    """Mean of the worst ``1 - alpha`` fraction (upper tail), at least one value."""
-    x = np.sort(np.asarray(x, float))
-    if x.size == 0:
-        return float("nan")
-    k = max(1, int(np.ceil(round((1.0 - alpha) * x.size, 9))))  # 1 - 0.95 > 0.05 in binary
-    return float(x[-k:].mean())
-
-
-#: z of the two-sided 95 % normal quantile, for the Wilson score interval.
-Z95 = 1.959963984540054
-
-
-def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a proportion ``k / n`` (95 % by default): stays inside [0, 1]
-    and is not degenerate at ``k = 0`` or ``k = n``, unlike the normal approximation."""
-    if n <= 0:
-        return float("nan"), float("nan")
-    p = k / n
-    den = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z / den * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    lo = 0.0 if k == 0 else max(0.0, centre - half)  # exact ends: no round-off residue
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return float(lo), float(hi)
-
-
-def mc_summary(df: pd.DataFrame, by=("controller", "gains"), *, ci: bool = False,
+def mc_summary(df, by=("controller", "gains"), *, ci: bool = False,
                metrics=SUMMARY_METRICS) -> pd.DataFrame:
     """Fall probability and, over the samples that did not fall, mean / p50 / p95 / CVaR95 of
     the tracking error and peak tilt (or ``metrics``). A fallen sample is counted in
     ``fall_probability`` only: its metrics cover a truncated run and would bias the statistics.
     ``ci``: also ``fall_probability_wilson95_lo`` / ``_hi``, the Wilson score 95 % interval of
     the fall probability (off by default, so the columns of earlier summaries stay as they were).
+    ``df``: a sweep table in memory, or the path(s) of sweep tables (files, partitioned Parquet
+    dataset directories), which are streamed in bounded memory by
+    :func:`twsbr_jax.study.summaries.summarise` (its docstring says which statistics are exact).
     """
+    if not isinstance(df, pd.DataFrame):
+        return summarise(df, by, ci=ci, metrics=metrics)
     rows = []
     for key, g in df.groupby(list(by), sort=True, dropna=False):
         row = dict(zip(by, key if isinstance(key, tuple) else (key,)))
@@ -80,15 +70,21 @@ def mc_summary(df: pd.DataFrame, by=("controller", "gains"), *, ci: bool = False
 
 
 def read_sweep_tables(files, by=("controller", "gains"), metrics=SUMMARY_METRICS) -> pd.DataFrame:
-    """Sweep tables (``.csv`` or ``.parquet``) read and concatenated, for :func:`mc_summary`.
-    ``ValueError`` naming the file for one that is missing or unreadable, is not a sweep table
-    (no ``fell`` column, or a ``fell`` that is not true/false) or lacks a column of ``by`` or
-    ``metrics``."""
+    """Sweep tables (``.csv`` or ``.parquet`` files, or partitioned Parquet dataset directories)
+    read whole and concatenated, for :func:`mc_summary` (for tables too large for memory pass
+    their paths to :func:`mc_summary`, which streams them). ``ValueError`` naming the file for
+    one that is missing or unreadable, is not a sweep table (no ``fell`` column, or a ``fell``
+    that is not true/false) or lacks a column of ``by`` or ``metrics``."""
     import pathlib
 
     frames = []
     for f in files:
         p = pathlib.Path(f)
+        if p.is_dir():
+            (src,) = open_sources(p, [*by, *metrics])
+            d = src.dataset.to_table().to_pandas()
+            frames.append(d.assign(fell=d["fell"].astype(bool)))
+            continue
         if not p.is_file():
             raise ValueError(f"no such file: {str(p)!r}")
         try:
@@ -277,14 +273,13 @@ def _mark_cases(ax, x: str, y: str | None, cases, xr, yr) -> None:
                 label="paper's cases' masses (case number)")
 
 
-def _stability_contours(ax, df: pd.DataFrame, x: str, y: str, index, columns) -> None:
+def _stability_contours(ax, stab: dict, x: str, y: str, index, columns) -> None:
+    """The boundaries of the linear-stability shares ``stab`` (column -> cells, as the map)."""
     drawn: dict[str, np.ndarray] = {}
     for col, colour, ls, label in _STABILITY:
-        if col not in df:
+        if col not in stab:
             continue
-        s = (df.assign(_s=df[col].astype(float))
-             .pivot_table(index=y, columns=x, values="_s", aggfunc="mean")
-             .reindex(index=index, columns=columns).to_numpy())
+        s = stab[col]
         if not (np.nanmin(s) < 0.5 < np.nanmax(s)) or min(s.shape) < 2:
             continue  # stable (or unstable) over the whole map: no boundary to draw
         same = next((k for k, v in drawn.items() if np.array_equal(v, s > 0.5)), None)
@@ -344,6 +339,16 @@ def _heatmap(fig, ax, df, metric, x, y, fell, cases) -> None:
                                                       aggfunc="mean")
     t = (df[~fell].pivot_table(index=y, columns=x, values=metric, aggfunc="mean")
          .reindex(index=f.index, columns=f.columns))
+    stab = {col: (df.assign(_s=df[col].astype(float))
+                  .pivot_table(index=y, columns=x, values="_s", aggfunc="mean")
+                  .reindex(index=f.index, columns=f.columns).to_numpy())
+            for col, *_ in _STABILITY if col in df}
+    _heatmap_grid(fig, ax, f, t, stab, metric, x, y, cases)
+
+
+def _heatmap_grid(fig, ax, f, t, stab, metric, x, y, cases) -> None:
+    """A heatmap from its cells: fall shares ``f`` and survivors' means ``t`` (frames indexed by
+    ``y``, columned by ``x``), stability shares ``stab`` (column -> array)."""
     z = np.ma.masked_invalid(t.to_numpy(float))
     scale = colour_scale(z.compressed())
     im = ax.pcolormesh(f.columns, f.index, z, shading="nearest", cmap="viridis", norm=scale.norm)
@@ -351,7 +356,7 @@ def _heatmap(fig, ax, df, metric, x, y, fell, cases) -> None:
     if np.nanmin(f.to_numpy()) < 0.5 < np.nanmax(f.to_numpy()):
         ax.contour(f.columns, f.index, f.to_numpy(), levels=[0.5], colors="red", linewidths=2)
     ax.plot([], [], color="red", lw=2, label="fall boundary (white: fell)")
-    _stability_contours(ax, df, x, y, f.index, f.columns)
+    _stability_contours(ax, stab, x, y, f.index, f.columns)
     if _geometric(np.asarray(f.columns, float)):
         ax.set_xscale("log")
     if _geometric(np.asarray(f.index, float)):
@@ -414,6 +419,65 @@ def _line(fig, ax, df, metric, x, fell, cases) -> None:
     ax.set(xlabel=x, ylabel=ylabel)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
+
+
+def map_from_dataset(source, metric: str, title: str = "", *, x: str | None = None,
+                     y: str | None = None, cases=True, max_points: int = 200_000) -> Figure:
+    """:func:`draw_map` of sweep tables of any size (paths: files or partitioned Parquet dataset
+    directories), read in batches in bounded memory: a pass for the axis columns' values, then
+
+    * at most ``max_points`` rows in all: those rows (only the columns drawn), and
+      :func:`draw_map` of them, the same picture;
+    * a grid (both axes with at most 4,096 values, every pair present): the heatmap from the
+      cells' fall shares and survivors' means, streamed (:func:`summaries.map_cells`), the same
+      picture as :func:`draw_map` of all rows;
+    * else (a scattered axis, or one axis: a line): :func:`draw_map` of a deterministic sample
+      of ``max_points`` rows (:func:`summaries.sample_rows`: a bottom-k sample by a hash of
+      ``sample``), which the title says.
+
+    ``x``, ``y``, ``cases`` as :func:`draw_map`. ``ValueError`` (one line) for an unknown
+    metric or axis, or a source that is missing or not a sweep table."""
+    if metric not in METRIC_NAMES or metric == "fell":
+        raise ValueError(f"unknown metric {metric!r}; choose from "
+                         f"{', '.join(m for m in METRIC_NAMES if m != 'fell')}")
+    sources = open_sources(source, [metric])
+    names = [c for c in sources[0].columns if all(c in s.columns for s in sources)]
+    numeric = numeric_columns(sources[0])
+    cols = [c for c in names if c not in _NOT_AXES and c not in METRIC_NAMES and c in numeric]
+    prof = axis_profile(sources, cols)
+    x, y = pick_axes(cols, [c for c in prof.varying()], x, y)
+    nunique = lambda c: math.inf if prof.values[c] is None else len(prof.values[c])  # noqa: E731
+    if y is not None and nunique(x) < 2:
+        x, y = y, None
+    if y is not None and nunique(y) < 2:
+        y = None
+    drawn = [c for c in (x, y, metric, "fell", *(s for s, *_ in _STABILITY), "sample")
+             if c is not None and c in names]
+    if prof.rows <= max_points or y is None or math.inf in (nunique(x), nunique(y)):
+        df, rows = sample_rows(sources, drawn, max_points)
+        fig = draw_map(df, metric, title, x=x, y=y, cases=cases)
+        if rows > len(df):
+            fig.axes[0].set_title(f"{title}\n(a deterministic sample of {len(df):,} of "
+                                  f"{rows:,} rows)", fontsize=10)
+        return fig
+    cells = map_cells(sources, metric, x, y, profile=prof)
+    if len(cells) < nunique(x) * nunique(y):  # not every pair present: a scatter of a sample
+        df, rows = sample_rows(sources, drawn, max_points)
+        fig = draw_map(df, metric, title, x=x, y=y, cases=cases)
+        fig.axes[0].set_title(f"{title}\n(a deterministic sample of {len(df):,} of {rows:,} rows)",
+                              fontsize=10)
+        return fig
+    piv = lambda col: cells.pivot(index=y, columns=x, values=col)  # noqa: E731
+    f = piv("fall_share")
+    t = piv(f"{metric}_mean").reindex(index=f.index, columns=f.columns)
+    stab = {c: piv(c).reindex(index=f.index, columns=f.columns).to_numpy()
+            for c, *_ in _STABILITY if c in cells}
+    fig = Figure(figsize=(8, 5.5))
+    ax = fig.subplots()
+    _heatmap_grid(fig, ax, f, t, stab, metric, x, y, _paper_cases(cases))
+    ax.set_title(title)
+    fig.tight_layout()
+    return fig
 
 
 def fall_probability_map(df: pd.DataFrame, x: str, y: str, title: str = "") -> Figure:

@@ -19,11 +19,18 @@ from twsbr_jax.cli import main
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.study import summaries
 from twsbr_jax.study.maps import draw_map, map_from_dataset, mc_summary, read_sweep_tables
-from twsbr_jax.study.summaries import (Z95, float_keys, key_floats, percentile_from, percentile_ranks,
-                                       plan_samples, sample_rows, samples_needed, summarise,
-                                       wilson_interval)
-
-METRICS = ["rms_tracking_error_m", "max_abs_theta_deg"]
+from twsbr_jax.study.summaries import (
+    Z95,
+    float_keys,
+    key_floats,
+    percentile_from,
+    percentile_ranks,
+    plan_samples,
+    sample_rows,
+    samples_needed,
+    summarise,
+    wilson_interval,
+)
 
 
 def _table(rng, n, controller, gains, p_fall, *, ties=False):
@@ -182,7 +189,7 @@ def test_cli_summary_bad_dataset_inputs_one_line_exit_2(table, dataset, tmp_path
         ([str(dataset), "--metrics", "happiness"], "unknown column happiness"),
         ([str(strings)], "strings' is not a sweep table ('fell' is not true/false)"),
         ([str(twos)], "twos' is not a sweep table ('fell' is not true/false)"),
-        ([str(broken)], "broken"),
+        ([str(broken)], "broken/part-000001.parquet' as a sweep table: Parquet magic bytes"),
         ([str(dataset), str(tmp_path / "missing")], "no such file or dataset"),
         ([str(dataset), "--target-width", "0"], "an interval width must lie in (0, 1], got 0.0"),
         ([str(dataset), "--target-width", "wide"], "--target-width: 'wide' is not a number"),

@@ -43,6 +43,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.dataset as pads
+import pyarrow.parquet as pq
 
 from twsbr_jax.core.types import StrPath
 
@@ -194,6 +195,8 @@ def open_source(path: StrPath) -> Source:
             d.schema  # noqa: B018  (a CSV is read on its first access)
         else:
             raise ValueError(f"no such file or dataset: {str(p)!r}")
+    except pa.ArrowException as e:  # (some are ValueErrors too)
+        raise ValueError(f"cannot read {str(p)!r} as a sweep table: {_first_line(e)}") from None
     except ValueError:
         raise
     except Exception as e:  # pyarrow's many parse errors: one line, the file
@@ -243,14 +246,30 @@ def _floats(batch: pa.RecordBatch, name: str) -> np.ndarray:
 
 def iter_batches(sources: Sequence[Source], columns: Sequence[str],
                  batch_rows: int = BATCH_ROWS) -> Iterator[tuple[Source, pa.RecordBatch]]:
-    """The record batches of the ``columns`` of each source in turn (files in name order)."""
+    """The record batches of the ``columns`` of each source in turn (part files in name order).
+    Parquet is read a file and a row group at a time (``ParquetFile.iter_batches``: no
+    read-ahead, so memory holds one row group, not the dataset scanner's queue of files)."""
+    cols = list(dict.fromkeys(columns))
     for s in sources:
+        f = ""
         try:
-            scanner = s.dataset.scanner(columns=list(dict.fromkeys(columns)), batch_size=batch_rows,
-                                        use_threads=True)
-            for b in scanner.to_batches():
+            if isinstance(s.dataset, pads.FileSystemDataset) and isinstance(
+                    s.dataset.format, pads.ParquetFileFormat):
+                for f in s.dataset.files:
+                    with pq.ParquetFile(f) as pf:
+                        missing = [c for c in cols if c not in pf.schema_arrow.names]
+                        if missing:
+                            raise ValueError(f"unknown column {', '.join(missing)} in {f!r}")
+                        for b in pf.iter_batches(batch_size=batch_rows, columns=cols):
+                            if b.num_rows:
+                                yield s, b
+                continue
+            for b in s.dataset.scanner(columns=cols, batch_size=batch_rows).to_batches():
                 if b.num_rows:
                     yield s, b
+        except pa.ArrowException as e:  # (some are ValueErrors too): one line, the file
+            where = str(s.path) if s.path.is_file() else f"{s.path}/{pathlib.Path(f).name}"
+            raise ValueError(f"cannot read {where!r} as a sweep table: {_first_line(e)}") from None
         except ValueError:
             raise
         except Exception as e:

@@ -282,3 +282,17 @@ def test_map_from_dataset_scatter_is_a_deterministic_sample(grid, tmp_path):
     ref = draw_map(mc, "rms_tracking_error_m", "t")
     np.testing.assert_array_equal(whole.axes[0].collections[0].get_offsets(),
                                   ref.axes[0].collections[0].get_offsets())
+
+
+def test_missing_and_boolean_group_keys_as_pandas(tmp_path):
+    """Missing group values form a group of their own, last, as groupby(dropna=False) does."""
+    rng = np.random.default_rng(0)
+    n = 2000
+    df = pd.DataFrame({"controller": rng.choice(["a", "b", None], n), "gains": "g",
+                       "Mp_kg": rng.choice([1.0, 2.0, np.nan], n), "ok": rng.uniform(size=n) < 0.5,
+                       "fell": rng.uniform(size=n) < 0.1, "rms_tracking_error_m": rng.normal(size=n),
+                       "max_abs_theta_deg": rng.normal(size=n)})
+    write_dataset(df, tmp_path / "ds", parts=3)
+    for by in (["controller", "Mp_kg"], ["ok"], ["Mp_kg", "ok"]):
+        pd.testing.assert_frame_equal(summarise(tmp_path / "ds", by), mc_summary(df, by),
+                                      check_exact=True)

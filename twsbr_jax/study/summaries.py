@@ -42,6 +42,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
@@ -290,17 +291,20 @@ class _Groups:
 
     def codes(self, batch: pa.RecordBatch) -> np.ndarray:
         codes, uniques = [], []
-        for c in self.by:
-            k, u = pd.factorize(batch.column(c).to_pandas(), use_na_sentinel=False)
-            codes.append(k.astype(np.int64))
-            uniques.append(np.asarray(u, dtype=object))
+        for c in self.by:  # missing values encoded as a value of their own, as dropna=False
+            d = pc.dictionary_encode(batch.column(c), null_encoding="encode")
+            codes.append(d.indices.to_numpy(zero_copy_only=False).astype(np.int64))
+            uniques.append(np.asarray(d.dictionary.to_pylist() + [None], dtype=object)[:-1])
         if len(codes) == 1:
             combo, local = codes[0], np.arange(len(uniques[0]))
             local_keys = [(u,) for u in uniques[0]]
         else:
             dims = [len(u) for u in uniques]
             flat = np.ravel_multi_index(codes, dims)
-            local, combo = np.unique(flat, return_inverse=True)
+            present = np.flatnonzero(np.bincount(flat, minlength=math.prod(dims)))
+            lut = np.zeros(math.prod(dims), np.int64)
+            lut[present] = np.arange(len(present))
+            local, combo = present, lut[flat]
             idx = np.unravel_index(local, dims)
             local_keys = [tuple(uniques[i][idx[i][j]] for i in range(len(dims)))
                           for j in range(len(local))]
@@ -321,7 +325,8 @@ class _Groups:
 
 def _split(codes: np.ndarray) -> list[tuple[int, np.ndarray]]:
     """``(group, row positions in order)`` of each group present in a batch."""
-    order = np.argsort(codes, kind="stable")
+    small = codes.astype(np.int16) if len(codes) and codes.max() < 1 << 15 else codes
+    order = np.argsort(small, kind="stable")  # a radix sort for 16-bit codes
     sc = codes[order]
     cuts = np.flatnonzero(np.diff(sc)) + 1
     starts = np.concatenate(([0], cuts))

@@ -9,6 +9,7 @@ import sys
 
 import pandas as pd
 
+from twsbr_jax.cli import common
 from twsbr_jax.core import validate
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import guard_writes, output_lock
@@ -60,7 +61,12 @@ def run(args) -> None:
     if width is not None or rel is not None:
         plan_samples(pd.DataFrame({"fall_probability": [0.5]}), width, rel)  # checked first
     if any(pathlib.Path(f).is_dir() for f in args.files):  # a dataset: streamed
-        summary = summarise(args.files, by=by, ci=True, metrics=metrics)
+        from tqdm.auto import tqdm
+
+        with tqdm(desc="rows read (about 3 passes)", unit="row", unit_scale=True,
+                  disable=not common.progress()) as bar:
+            summary = summarise(args.files, by=by, ci=True, metrics=metrics,
+                                progress=lambda n: bar.update(n - bar.n))
     else:
         summary = mc_summary(read_sweep_tables(args.files, by=by, metrics=metrics), by=by, ci=True,
                              metrics=metrics)

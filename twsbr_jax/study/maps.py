@@ -453,7 +453,8 @@ def map_from_dataset(source, metric: str, title: str = "", *, x: str | None = No
         y = None
     drawn = [c for c in (x, y, metric, "fell", *(s for s, *_ in _STABILITY), "sample")
              if c is not None and c in names]
-    if prof.rows <= max_points or y is None or math.inf in (nunique(x), nunique(y)):
+    if (prof.rows <= max_points or y is None or math.inf in (nunique(x), nunique(y))
+            or nunique(x) * nunique(y) > 1 << 22):  # no grid of at most 2^22 cells
         df, rows = sample_rows(sources, drawn, max_points)
         fig = draw_map(df, metric, title, x=x, y=y, cases=cases)
         if rows > len(df):

@@ -296,3 +296,13 @@ def test_missing_and_boolean_group_keys_as_pandas(tmp_path):
     for by in (["controller", "Mp_kg"], ["ok"], ["Mp_kg", "ok"]):
         pd.testing.assert_frame_equal(summarise(tmp_path / "ds", by), mc_summary(df, by),
                                       check_exact=True)
+
+
+def test_all_fallen_needs_one_pass(table, tmp_path):
+    """No survivors anywhere: counts only, one pass over the rows, NaN statistics."""
+    fallen = table.assign(fell=True)
+    write_dataset(fallen, tmp_path / "ds", parts=2)
+    read = []
+    got = summarise(tmp_path / "ds", ci=True, progress=read.append)
+    pd.testing.assert_frame_equal(got, mc_summary(fallen, ci=True), check_exact=True)
+    assert read[-1] == len(fallen)  # rows read in all: one pass

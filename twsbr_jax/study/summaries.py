@@ -510,7 +510,7 @@ def summarise(source, by: Sequence[str] = ("controller", "gains"), *, ci: bool =
                 jobs.setdefault((t.lo, t.hi, False, shift), []).append(t)
         return jobs
 
-    first = True
+    first = any(st.mode == "small" for sts in stats for st in sts)  # a pass to collect them
     while first or any(pending(st) for st in large):
         plan = {id(st): window_jobs(st) for st in large}
         acc: dict[tuple, list] = {}

@@ -186,3 +186,21 @@ def test_the_estimate_of_a_dataset_does_not_grow_with_its_samples():
                       sim=tj.SimOptions(T=0.01)), out="/tmp/x/") for n in (10**5, 10**9))
     assert small.driver_bytes == large.driver_bytes and large.output_bytes == 10**4 * small.output_bytes
     assert np.isclose(large.output_bytes, 10**9 * large.columns * 8.0)
+
+
+def test_a_map_beyond_one_files_limit_is_a_dataset_summarised_and_drawn_streaming(monkeypatch, tmp_path):
+    """The limit lowered to 10 samples: the map's rows go to a dataset, its summary is the one of
+    the same rows in memory (exact here: few survivors, summaries.py), its figure is drawn."""
+    from twsbr_jax.study import maps
+
+    plan = tj.plan_sweep("lqr", tj.Space(plant=tj.PlantParams(Mp=tj.Grid(2.0, 80.0, 6)),
+                                         scenario=tj.Scenario(disturbance=tj.Grid(0.0, 0.5, 3))),
+                         sim=tj.SimOptions(T=T))
+    small = tj.robustness_map(plan, out=tmp_path / "small", execution=EX)
+    monkeypatch.setattr(maps, "MAX_FILE_SAMPLES", 10)
+    big = tj.robustness_map(plan, out=tmp_path / "big", execution=EX)
+    stem = "map_lqr_paper_Mp_kg_disturbance_Nm"
+    assert [f.name for f in big.files] == [f"{stem}.parquet", f"{stem}_rms_tracking_error_m.png", f"{stem}_summary.csv"]
+    assert isinstance(big.table, pads.Dataset) and big.table.count_rows() == 18
+    pd.testing.assert_frame_equal(big.summary, small.summary)
+    assert (tmp_path / "big" / f"{stem}_rms_tracking_error_m.png").stat().st_size > 10_000

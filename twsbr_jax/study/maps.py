@@ -30,7 +30,7 @@ from twsbr_jax.study.summaries import (
     summarise,
     wilson_interval,
 )
-from twsbr_jax.study.sweep import plan_axes, sweep
+from twsbr_jax.study.sweep import MAX_FILE_SAMPLES, parse_plan, plan_axes, plan_count, sweep
 from twsbr_jax.study.uncertainty import _SCALARS, PARAM_COLUMNS
 
 
@@ -541,12 +541,18 @@ def robustness_map(plan: SweepPlan, metric: str = "rms_tracking_error_m", *, x: 
     out = validate.writable_dir(out)
     part = lambda t: re.sub(r"[^A-Za-z0-9._-]+", "_", str(t)).strip("_") or "_"
     stem = "_".join(part(p) for p in ("map", ctrl, gains, x, y) if p is not None)
-    csv, png, summary_csv = out / f"{stem}.csv", out / f"{stem}_{metric}.png", out / f"{stem}_summary.csv"
+    # the rows: one CSV up to MAX_FILE_SAMPLES, else a partitioned Parquet dataset, summarised
+    # and drawn in bounded memory (summaries.summarise, map_from_dataset)
+    large = plan_count(parse_plan(plan), plan.samples) > MAX_FILE_SAMPLES
+    csv = out / (f"{stem}.parquet" if large else f"{stem}.csv")
+    png, summary_csv = out / f"{stem}_{metric}.png", out / f"{stem}_summary.csv"
     with output_lock(out):  # one writer per output directory (the sweep locks its CSV too)
-        df = sweep(plan, out=csv, execution=execution, progress=progress, fresh=fresh, invocation=invocation)
-        summary = mc_summary(df)
+        df = sweep(plan, out=f"{csv}/" if large else csv, execution=execution, progress=progress, fresh=fresh,
+                   invocation=invocation)
+        summary = summarise(csv) if large else mc_summary(df)
         rec = _provenance.collect("map", {"sweep_file": csv.name, "metric": metric}, invocation=invocation)
-        fig = draw_map(df, metric, x=x, y=y, title=title)
+        fig = map_from_dataset(csv, metric, x=x, y=y, title=title) if large else draw_map(df, metric, x=x, y=y,
+                                                                                            title=title)
         with guard_writes(out):
             fig.savefig(png, dpi=110, metadata=_provenance.png_metadata(csv.name))
             _provenance.write_csv(summary, summary_csv, rec, "%.6g")

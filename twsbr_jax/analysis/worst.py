@@ -43,8 +43,8 @@ import pandas as pd
 from twsbr_jax.core import validate
 from twsbr_jax.model.hardware import delay_capacity
 from twsbr_jax.sim.requirements import Requirements, parse_requirements
-from twsbr_jax.sim.rollout import rollout
-from twsbr_jax.sim.sharding import SAMPLE, SHARED, local_devices
+from twsbr_jax.sim.rollout import rollout, sample_axes
+from twsbr_jax.sim.sharding import SAMPLE, SHARED, local_devices, sample_specs
 from twsbr_jax.study.axes import Grid, LogUniform, Normal, Uniform, Values
 from twsbr_jax.study.batch import chunk_inputs, run_chunk
 from twsbr_jax.study.plan import Space, SweepPlan
@@ -280,13 +280,15 @@ class Evaluator:
         def one(g, pp, m, sc):
             return rollout(p.ctrl, cfg, g, pp, m, sc)[0].robustness
 
-        sim = jax.vmap(one, in_axes=(0, 0, None, 0))
-        if len(self.devices) > 1:
-            from jax.sharding import Mesh
+        def sim(g, pp, m, sc):  # a waypoint path unbatched, whole on every device (is_shared)
+            f = jax.vmap(one, in_axes=(0, 0, None, sample_axes(sc)))
+            if len(self.devices) > 1:
+                from jax.sharding import Mesh
 
-            mesh = Mesh(np.asarray(self.devices), ("sample",))
-            sim = jax.shard_map(sim, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, SAMPLE),
-                                out_specs=SAMPLE, check_vma=False)
+                mesh = Mesh(np.asarray(self.devices), ("sample",))
+                f = jax.shard_map(f, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, sample_specs(sc)),
+                                  out_specs=SAMPLE, check_vma=False)
+            return f(g, pp, m, sc)
 
         def total(U, sets, lo, hi):
             cols = dict(const)

@@ -53,7 +53,14 @@ from twsbr_jax.model.hardware import (
 from twsbr_jax.model.kinematic import KinematicGains, kinematic_law_and_rate, tracking_error
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
 from twsbr_jax.model.plant import Inputs, RobotState, check_plant, get_plant, wheel_torques
-from twsbr_jax.model.reference import Figure8, Path, reference, reference_and_rate, start_heading
+from twsbr_jax.model.reference import (
+    Figure8,
+    Path,
+    Waypoints,
+    reference,
+    reference_and_rate,
+    start_heading,
+)
 from twsbr_jax.sim.metrics import MetricAcc, Metrics, finalize, init_acc, update_acc
 from twsbr_jax.sim.requirements import Signals, finalize_req, init_req, update_req
 
@@ -449,13 +456,13 @@ def _block_length(n_steps: int, target: int) -> tuple[int, bool]:
 def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
               model: PlantParams, scenario: Scenario, slots: Slots = Slots()) -> Metrics:
     """The metrics of a pool of samples (a leading sample axis on ``gains``, ``params`` and
-    ``scenario``; ``model`` shared) on ``slots.slots`` lanes: a ``lax.while_loop`` over blocks of
-    ``slots.block`` steps; after each block a lane whose sample fell, diverged or reached the
-    horizon writes that sample's metrics and starts the next pending sample from its own start
-    (each lane has its own step counter); the loop ends when no sample is left. A sample's
-    arithmetic is that of :func:`rollout`, on a batch of ``slots.slots`` lanes whatever the pool's
-    size: its result does not depend on which lane, pool, device or worker computed it, nor on
-    when its neighbours fell. Forward only (``while_loop`` has no reverse mode)."""
+    ``scenario``, but for a shared path (:func:`is_shared`); ``model`` shared) on ``slots.slots``
+    lanes: a ``lax.while_loop`` over blocks of ``slots.block`` steps; after each block a lane whose
+    sample fell, diverged or reached the horizon writes that sample's metrics and starts the next
+    pending sample from its own start (each lane has its own step counter); the loop ends when no
+    sample is left. A sample's arithmetic is that of :func:`rollout`, on a batch of ``slots.slots``
+    lanes whatever the pool's size: its result does not depend on which lane, pool, device or worker
+    computed it, nor on when its neighbours fell. Forward only (``while_loop`` has no reverse mode)."""
     n = config.n_steps
     size = jax.tree_util.tree_leaves(params)[0].shape[0]
     # a pool smaller than the lanes runs on fewer (a multiple of 16, the widths whose bits were
@@ -466,7 +473,12 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
 
     def inputs(idx) -> tuple[Any, Any, Any]:  # (gains, params, scenario) of the samples idx
         j = jnp.minimum(idx, size - 1)
-        return jax.tree_util.tree_map(lambda x: x[j], (gains, params, scenario))
+        return map_samples(lambda x: x[j], (gains, params, scenario))  # a shared path as it is
+
+    # the lanes' functions: a shared path (is_shared) enters each one unbatched
+    axes = (0, 0, sample_axes(scenario))
+    lanes_of = lambda f: jax.vmap(f, in_axes=axes)
+    lanes_with_carry = lambda f: jax.vmap(f, in_axes=axes + (0,))
 
     def start(g, p, s):
         return initial_carry(make_loop(controller, plain, g, p, model, s))
@@ -482,8 +494,8 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
         return carry_metrics(make_loop(controller, plain, g, p, model, s), c)
 
     idx0 = jnp.arange(lanes, dtype=jnp.int32)
-    carry0 = jax.vmap(start)(*inputs(idx0))
-    m0 = jax.vmap(metrics)(*inputs(idx0), carry0)
+    carry0 = lanes_of(start)(*inputs(idx0))
+    m0 = lanes_with_carry(metrics)(*inputs(idx0), carry0)
     out0 = jax.tree_util.tree_map(lambda v: jnp.zeros((size,) + v.shape[1:], v.dtype), m0)
     rows = jnp.arange(size, dtype=jnp.int32)
     # the lane each started sample went to (padded by ``lanes``: see the refill below); a row
@@ -501,7 +513,7 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
         # the run; XLA:CPU's multi-output fusion fails to compile the equivalent scatter here)
         lane = lane_of[:size]
         written = done[lane] & (idx[lane] == rows)
-        m = jax.vmap(metrics)(*inputs(idx), carry)
+        m = lanes_with_carry(metrics)(*inputs(idx), carry)
         out = jax.tree_util.tree_map(
             lambda o, v: jnp.where(written.reshape((-1,) + (1,) * (o.ndim - 1)), v[lane], o), out, m)
         # the r-th done lane (in lane order) takes sample nxt + r
@@ -511,14 +523,14 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
         # and are rewritten when they do; rows below nxt are never touched (nxt only grows, and
         # the clamp of an offset past ``size`` only writes the padding)
         lane_of = jax.lax.dynamic_update_slice(lane_of, order, (jnp.minimum(nxt, size),))
-        fresh = jax.vmap(start)(*inputs(new_idx))
+        fresh = lanes_of(start)(*inputs(new_idx))
         carry = jax.tree_util.tree_map(
             lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, carry)
         return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out, lane_of
 
     def body(st):
         idx, carry, nxt, out, lane_of = st
-        carry = jax.vmap(run_block)(*inputs(idx), carry)
+        carry = lanes_with_carry(run_block)(*inputs(idx), carry)
         done = (idx < size) & ((~carry.alive) | (carry.k >= n))
         st = (idx, carry, nxt, out, lane_of)
         # most blocks of samples that do not fall finish none: skip the harvest and refill
@@ -534,7 +546,8 @@ def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gain
                    params: PlantParams[Batch], model: PlantParams,
                    scenario: Scenario[Batch]) -> tuple[Metrics, Trajectory | None]:
     """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
-    every leaf, ``model`` is shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
+    every leaf but a shared path's (:func:`is_shared`), ``model`` is shared. Returns
+    ``(Metrics, Trajectory | None)`` with that axis.
 
     ``scenario.hardware`` is read only when ``config.hardware`` is on (delays only up to
     ``config.max_delay``, noise, quanta and biases only on ``config.noisy``, ``config.quantised``
@@ -542,7 +555,7 @@ def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gain
     set them with ``hardware.program_settings(scenario.hardware)``, as :func:`simulate` and the
     sweeps do."""
     f = functools.partial(rollout, controller, config)
-    return jax.vmap(f, in_axes=(0, 0, None, 0))(gains, params, model, scenario)
+    return jax.vmap(f, in_axes=(0, 0, None, sample_axes(scenario)))(gains, params, model, scenario)
 
 
 def _as(x, dtype):
@@ -557,6 +570,31 @@ def cast_tree(tree, dtype):
     return jax.tree_util.tree_map(lambda x: _as(x, dtype), tree)
 
 
+def is_shared(node) -> bool:
+    """Whether ``node`` (a subtree of a scenario) is shared by every sample of a batch, its leaves
+    without a sample axis: a :class:`~twsbr_jax.model.reference.Waypoints` path, always (its knots
+    and coefficients are the same for every sample, and a copy per sample of a long path would
+    cost the batch size times its memory). Every other node is batched, a built-in path's scalar
+    parameters included (they can be swept). The one rule that :func:`broadcast_tree`,
+    :func:`map_samples`, :func:`sample_axes` and the batched programs apply."""
+    return isinstance(node, Waypoints)
+
+
+def map_samples(f, tree):
+    """``tree_map(f, tree)`` over the leaves that carry the sample axis; a shared node
+    (:func:`is_shared`) is kept as it is (slicing, gathering or padding the samples)."""
+    return jax.tree_util.tree_map(lambda x: x if is_shared(x) else f(x), tree, is_leaf=is_shared)
+
+
+def sample_axes(tree, batched: Any = 0, shared: Any = None):
+    """A prefix of ``tree`` holding ``batched`` at every leaf with the sample axis and ``shared``
+    at every shared node (:func:`is_shared`): ``vmap``'s ``in_axes`` (default ``0``/``None``) or,
+    with ``PartitionSpec("sample")``/``PartitionSpec()``, ``shard_map``'s ``in_specs`` and the
+    shardings of ``device_put``."""
+    return jax.tree_util.tree_map(lambda x: shared if is_shared(x) else batched, tree,
+                                  is_leaf=is_shared)
+
+
 def broadcast_tree(tree, n: int, dtype, template=None):
     """Every leaf of ``tree`` as an array of ``dtype`` with a leading sample axis of ``n``.
 
@@ -564,10 +602,10 @@ def broadcast_tree(tree, n: int, dtype, template=None):
     (the same pytree for one sample, e.g. ``controller.default_gains()``), a leaf whose shape is
     ``(n,) + `` its template leaf's shape is taken as already batched and kept; one of the
     template's shape is broadcast; any other shape is a ``ValueError``. (A shape alone cannot
-    tell: the SMC's ``c`` of shape ``(3,)`` and a batch of 3 scalars look the same.)"""
+    tell: the SMC's ``c`` of shape ``(3,)`` and a batch of 3 scalars look the same.) A shared
+    node (:func:`is_shared`: a waypoint path) is cast, not broadcast."""
     if template is None:
-        return jax.tree_util.tree_map(
-            lambda x: jnp.broadcast_to(_as(x, dtype), (n,) + jnp.shape(x)), tree)
+        return map_samples(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), cast_tree(tree, dtype))
 
     def b(x, t):
         x, shape = _as(x, dtype), jnp.shape(t)
@@ -578,7 +616,8 @@ def broadcast_tree(tree, n: int, dtype, template=None):
         raise ValueError(f"a leaf of shape {x.shape} fits neither one sample {shape} nor a "
                          f"batch of {n} {(n,) + shape}")
 
-    return jax.tree_util.tree_map(b, tree, template)
+    return jax.tree_util.tree_map(lambda x, t: cast_tree(x, dtype) if is_shared(x) else b(x, t), tree,
+                                  template, is_leaf=is_shared)
 
 
 def simulate(controller: Controller[Gains], gains: Gains | None = None,

@@ -20,7 +20,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from twsbr_jax.core import validate
-from twsbr_jax.sim.rollout import Slots, rollout, run_slots
+from twsbr_jax.sim.rollout import Slots, map_samples, rollout, run_slots, sample_axes
 
 SAMPLE = PartitionSpec("sample")
 SHARED = PartitionSpec()
@@ -39,26 +39,40 @@ def local_devices(n: int | None = None):
 
 def pad_batch(tree, n: int, multiple: int):
     """Pad the leading axis of every leaf to a multiple of ``multiple`` by repeating the last
-    sample (padding rows are valid samples, computed and then dropped)."""
+    sample (padding rows are valid samples, computed and then dropped); a shared node
+    (``rollout.is_shared``: a waypoint path) has no sample axis and is kept as it is."""
     m = -(-n // multiple) * multiple
     if m == n:
         return tree
-    return jax.tree_util.tree_map(
-        lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], m - n, axis=0)]), tree)
+    return map_samples(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], m - n, axis=0)]), tree)
 
 
 def shard_batch(tree, devices):
-    return jax.device_put(tree, NamedSharding(Mesh(np.asarray(devices), ("sample",)), SAMPLE))
+    """``tree`` on ``devices``, its sample axis split over them; a shared node (a waypoint path)
+    replicated on each."""
+    mesh = Mesh(np.asarray(devices), ("sample",))
+    return jax.device_put(tree, sample_axes(tree, NamedSharding(mesh, SAMPLE), NamedSharding(mesh, SHARED)))
+
+
+def sample_specs(tree):
+    """``shard_map``'s ``in_specs`` for ``tree``: its sample axis split (``SAMPLE``), a shared
+    node (a waypoint path) whole on every device (``SHARED``)."""
+    return sample_axes(tree, SAMPLE, SHARED)
 
 
 def batched_program(one, devices):
     """``jit`` of ``vmap(one)`` over ``(gains, params, model, scenario)`` (``model`` shared),
-    split over ``devices`` with ``shard_map`` when there is more than one."""
-    f = jax.vmap(one, in_axes=(0, 0, None, 0))
-    if len(devices) > 1:
-        mesh = Mesh(np.asarray(devices), ("sample",))
-        f = jax.shard_map(f, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, SAMPLE),
-                          out_specs=SAMPLE, check_vma=False)
+    split over ``devices`` with ``shard_map`` when there is more than one. A shared node of the
+    scenario (``rollout.is_shared``: a waypoint path) enters unbatched and whole on each device."""
+
+    def f(g, p, m, s):
+        v = jax.vmap(one, in_axes=(0, 0, None, sample_axes(s)))
+        if len(devices) > 1:
+            mesh = Mesh(np.asarray(devices), ("sample",))
+            v = jax.shard_map(v, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, sample_specs(s)),
+                              out_specs=SAMPLE, check_vma=False)
+        return v(g, p, m, s)
+
     return jax.jit(f)
 
 
@@ -76,8 +90,8 @@ def pool_program(controller, config, devices, slots: Slots):
         return one
     devices = list(devices)
 
-    def share(j, d, g, p, m, s, w):
-        part = jax.tree_util.tree_map(lambda x: np.asarray(x)[j * w:(j + 1) * w], (g, p, s))
+    def share(j, d, g, p, m, s, w):  # a shared path (rollout.is_shared) whole to every device
+        part = map_samples(lambda x: np.asarray(x)[j * w:(j + 1) * w], (g, p, s))
         part, md = jax.device_put((part, m), d)
         return jax.device_get(one(part[0], part[1], md, part[2]))
 

@@ -17,7 +17,7 @@ from twsbr_jax.control.design import scheduled_gains
 from twsbr_jax.control.linear import linear_stability
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree
+from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree, map_samples
 from twsbr_jax.sim.sharding import batched_program, pad_batch, pool_program
 from twsbr_jax.study import uncertainty
 
@@ -88,12 +88,13 @@ def _compiled(kind, controller, config, devices, slots: Slots = Slots()):
 
 def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed: int = 0):
     """``(params, scenario)`` for each row: its ``Mp_kg`` and ``disturbance_Nm``, and the
-    columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``)."""
+    columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``). A waypoint path is shared
+    by the rows, not copied per row (``rollout.is_shared``)."""
     n = len(rows)
     params = cast_tree(PlantParams(Mp=uncertainty.column(rows, "Mp_kg")), dtype)
     params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))
     scen = cast_tree(scenario, dtype)
-    scen = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), scen)
+    scen = map_samples(lambda x: jnp.broadcast_to(x, (n,) + x.shape), scen)
     scen = scen._replace(disturbance=jnp.asarray(uncertainty.column(rows, "disturbance_Nm"), dtype))
     if axes:
         params, scen = uncertainty.apply_rows(axes, rows, params, scen, dtype, seed)
@@ -102,7 +103,8 @@ def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed
 
 def chunk_inputs(job: ChunkJob, rows: pd.DataFrame, *, size: int):
     """``(gains, params, scenario, model)`` of a chunk's rows, padded to ``size`` samples, as the
-    sweep's programs take them (:func:`run_chunk`, and ``twsbr replay``'s recording run)."""
+    sweep's programs take them (:func:`run_chunk`, and ``twsbr replay``'s recording run); a
+    waypoint path shared by the samples, with no sample axis."""
     config, gains, dtype, scenario, names = job.config, job.gains, job.dtype, job.scenario, job.names
     scheduled, axes, seed, model = job.scheduled, job.axes, job.seed, job.model
     n = len(rows)

@@ -31,8 +31,8 @@ from twsbr_jax.core.validate import dtype_name
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import output_lock
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.sim.rollout import cast_tree, make_config, program_record, rollout
-from twsbr_jax.sim.sharding import local_devices, pad_batch, shard_batch
+from twsbr_jax.sim.rollout import cast_tree, make_config, program_record, rollout, sample_axes
+from twsbr_jax.sim.sharding import local_devices, pad_batch, sample_specs, shard_batch
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.batch import batch_from_rows
 from twsbr_jax.study.plan import SimOptions, Space
@@ -60,18 +60,22 @@ def make_loss(controller, config, par: Parametrisation, n: int, T: float, weight
     runs under ``shard_map`` (each device its own shard, no communication); the aggregate is
     taken over the gathered costs."""
 
-    def per_sample(z, params, model, scen):
+    def one_device(z, params, model, scen):  # a waypoint path unbatched (rollout.is_shared)
         g = cast_tree(par.to_gains(z), dtype)
-        metrics, _ = jax.vmap(lambda p, s: rollout(controller, config, g, p, model, s))(params, scen)
+        run = lambda p, s: rollout(controller, config, g, p, model, s)
+        metrics, _ = jax.vmap(run, in_axes=(0, sample_axes(scen)))(params, scen)
         return sample_cost(metrics, T, weights), metrics
 
-    if devices is not None and len(devices) > 1:
+    def per_sample(z, params, model, scen):
+        if devices is None or len(devices) <= 1:
+            return one_device(z, params, model, scen)
         from jax.sharding import Mesh, PartitionSpec
 
         mesh = Mesh(np.asarray(devices), ("sample",))
         rep, smp = PartitionSpec(), PartitionSpec("sample")
-        per_sample = jax.shard_map(per_sample, mesh=mesh, in_specs=(rep, smp, rep, smp),
-                                   out_specs=smp, check_vma=False)
+        f = jax.shard_map(one_device, mesh=mesh, in_specs=(rep, smp, rep, sample_specs(scen)),
+                          out_specs=smp, check_vma=False)
+        return f(z, params, model, scen)
 
     def loss(z, params, model, scen):
         costs, metrics = per_sample(z, params, model, scen)

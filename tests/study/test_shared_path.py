@@ -2,6 +2,8 @@
 sample: the sweep's inputs carry the path's own arrays, the compiled programs take it once, and
 every row is the bits of the run on per-sample copies (the rule switched off)."""
 
+import hashlib
+
 import jax
 import numpy as np
 import pandas as pd
@@ -9,13 +11,15 @@ import pytest
 
 import twsbr_jax.sim.rollout as rollout_mod
 from twsbr_jax.control import LQR
+from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.model.reference import Figure8, waypoints
 from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree, make_config
 from twsbr_jax.sim.sharding import local_devices, pool_program, simulate_sharded
 from twsbr_jax.study.axes import Grid
 from twsbr_jax.study.batch import chunk_inputs, run_chunk
-from twsbr_jax.study.plan import SimOptions, Space
-from twsbr_jax.study.sweep import plan_sweep, prepare
+from twsbr_jax.study.plan import Execution, SimOptions, Space
+from twsbr_jax.study.replay import replay
+from twsbr_jax.study.sweep import plan_sweep, prepare, sweep
 
 T = 0.3  # a short horizon: the path's sharing, not the run's length, is under test
 
@@ -29,10 +33,15 @@ def _path(m: int):
 
 
 @pytest.fixture(scope="module")
-def prep():
+def plan():
     space = Space(plant=Space().plant._replace(Mp=Grid(2.0, 4.0, 5)),
                   scenario=Scenario(trajectory=_path(2000), disturbance=Grid(0.0, 2.0, 2)))
-    return prepare(plan_sweep("lqr", space, sim=SimOptions(T=T)))
+    return plan_sweep("lqr", space, sim=SimOptions(T=T))
+
+
+@pytest.fixture(scope="module")
+def prep(plan):
+    return prepare(plan)
 
 
 def test_chunk_inputs_carry_the_path_once(prep):
@@ -105,3 +114,19 @@ def test_sharded_program_shares_the_path(prep, monkeypatch):
     for f in shared._fields:
         np.testing.assert_array_equal(np.asarray(getattr(shared, f)), np.asarray(getattr(copied, f)),
                                       err_msg=f)
+
+
+def test_waypoint_provenance_is_a_digest_and_replay_rebuilds_the_path(plan, tmp_path):
+    """A waypoint sweep's provenance records the path's knot count and the SHA-256 of its arrays
+    (computed here by hand), not its coefficients; ``replay`` rebuilds the path from the plan
+    recorded beside it and reproduces a row. (Chunks of 8, as above: the compiled programs are
+    reused.)"""
+    path = plan.space.scenario.trajectory
+    out = tmp_path / "wp.csv"
+    sweep(plan, out=out, execution=Execution(chunk=8))
+    ref = _provenance.read(out)["settings"]["reference_path"]
+    digest = hashlib.sha256(b"".join(np.asarray(a, np.float64).tobytes() for a in path)).hexdigest()
+    assert ref == dict(type="Waypoints", knots=2000, sha256=digest,
+                       sha256_of="t, cx, cy: float64, C order, concatenated")
+    r = replay(out, 7, out=tmp_path)
+    assert r.matches, r.mismatches

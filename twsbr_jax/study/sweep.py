@@ -16,6 +16,7 @@ the output file and joined at the end.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -46,7 +47,7 @@ from twsbr_jax.io.store import (
     to_csv_bytes,
 )
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.model.reference import Figure8
+from twsbr_jax.model.reference import Figure8, Waypoints
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.requirements import Requirements, parse_requirements
 from twsbr_jax.sim.rollout import Scenario, make_config, program_record
@@ -343,6 +344,21 @@ def plan_sweep(controller: str | Controller[Gains], space: Space | None = None, 
     return plan
 
 
+def path_record(path) -> dict:
+    """The reference path as a sweep's provenance records it (``reference_path``): a built-in
+    path's type and parameters; a :class:`~twsbr_jax.model.reference.Waypoints` path's type, knot
+    count and the SHA-256 of its arrays (``t``, ``cx``, ``cy`` as float64 in C order, one after
+    the other), not its coefficients (a 10^6-knot path was 200 MB of JSON here; the plan
+    recorded beside it keeps them, for ``twsbr replay``)."""
+    if not isinstance(path, Waypoints):
+        return dict(type=type(path).__name__, **path._asdict())
+    digest = hashlib.sha256()
+    for a in path:
+        digest.update(np.ascontiguousarray(np.asarray(a, np.float64)).tobytes())
+    return dict(type="Waypoints", knots=int(np.shape(path.t)[0]), sha256=digest.hexdigest(),
+                sha256_of="t, cx, cy: float64, C order, concatenated")
+
+
 def kept_metrics(metrics) -> tuple[str, ...] | None:
     """The metric columns a plan keeps (:func:`plan_sweep`'s ``metrics``), checked: None (all),
     or names of :data:`~twsbr_jax.METRIC_NAMES` (``fell`` added where missing), in that order."""
@@ -564,7 +580,7 @@ def sweep(plan: SweepPlan, *, out: StrPath | None = None, execution: Execution |
                           scheduling=dict(chunk=chunk, slots=ex.slots.slots, block=ex.slots.block,
                                           devices=None if devs is None else len(devs),
                                           executor=None if ex.executor is None else type(ex.executor).__name__),
-                          reference_path=dict(type=type(prep.path).__name__, **prep.path._asdict()),
+                          reference_path=path_record(prep.path),
                           model=prep.model, chunks=n_chunks),
             invocation=invocation)
         done = _finished(path, provenance, fresh, n_chunks if form == "dataset" else None)

@@ -13,8 +13,9 @@ from twsbr_jax.cli import common
 from twsbr_jax.core import validate
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import guard_writes, output_lock
+from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.study.maps import SUMMARY_METRICS, mc_summary, read_sweep_tables
-from twsbr_jax.study.summaries import plan_samples, summarise
+from twsbr_jax.study.summaries import open_sources, plan_samples, summarise
 
 
 def register(sub) -> None:
@@ -47,9 +48,20 @@ def _names(flag: str, text: str) -> list[str]:
     return names
 
 
+def default_metrics(files) -> tuple[str, ...]:
+    """The default metrics of tables: those of ``SUMMARY_METRICS`` they all hold, else (a sweep
+    with ``--columns``) every metric they all hold but ``fell``."""
+    try:
+        have = set.intersection(*(set(s.columns) for s in open_sources(files)))
+    except ValueError:  # a missing or bad table: the reader says so, in its own words
+        return SUMMARY_METRICS
+    return (tuple(m for m in SUMMARY_METRICS if m in have)
+            or tuple(m for m in METRIC_NAMES if m in have and m != "fell"))
+
+
 def run(args) -> None:
     by = _names("--by", args.by)
-    metrics = SUMMARY_METRICS if args.metrics is None else tuple(_names("--metrics", args.metrics))
+    metrics = default_metrics(args.files) if args.metrics is None else tuple(_names("--metrics", args.metrics))
     out = None
     if args.out is not None:
         out = validate.writable_file(args.out)

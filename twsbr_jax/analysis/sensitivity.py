@@ -1,0 +1,510 @@
+"""Global sensitivity of a sweep's output to its random axes: Sobol' first-order and total
+indices with bootstrap 95 % intervals (SALib), and derivative-based indices (DGSM) from exact
+gradients through the closed loop (docs/sensitivity.md).
+
+**Inputs.** Every random axis of the plan (``Uniform``, ``LogUniform``, ``Normal``; a result
+column each, ``Mp_kg``, ``R_m``, ``noise_theta_rad``, ...) is one input; a fixed value stays
+fixed; a grid or a set of several values is refused (run one analysis per grid point). A point
+of the unit cube ``q`` is mapped to each axis by its inverse CDF (:func:`inverse_cdf`; a
+normal's unit sample is clipped to ``[Q_CLIP, 1 - Q_CLIP]``, about ``+-6.4`` standard
+deviations). An axis type with a ``ppf(q)`` method is mapped by it: that is the extension point
+for further distributions (truncated-normal, log-normal).
+
+**Design and estimator.** Saltelli's scheme on a scrambled Sobol' sequence (SALib's
+``sample.sobol``) without second-order indices: ``N (D + 2)`` simulations for ``N`` base samples
+and ``D`` inputs; SALib's ``analyze.sobol``: Saltelli et al. (2010)'s first-order and Jansen's
+total-order estimators, each with a bootstrap over the base samples whose standard deviation
+times 1.96 is the reported ``*_conf`` (the 95 % interval is ``S +- conf``, a normal
+approximation).
+
+**Outputs.** Any metric column of :data:`~twsbr_jax.sim.metrics.METRIC_NAMES`, ``fell`` (the
+fall indicator: its indices are those of the fall probability) or ``robustness`` (the
+conjunction of requirements). A fallen sample's metrics cover a truncated run, so a metric other
+than ``fell`` and ``alive_s`` is refused as soon as a sample falls (the message says how to ask
+instead: ``fell``, or a requirement's robustness).
+
+**Sensor noise** (``noise``): ``"averaged"`` (default) runs each point on ``realisations`` noise
+realisations, the ``sample`` indices ``0 .. R-1``, the same for every point (common random
+numbers: the output is then a deterministic function of the parameters, the mean over those
+realisations); ``"grouped"``: the noise key is one more input, ``noise_key``, its ``sample``
+index drawn from the unit sample (``floor(q 2**31)``), so its indices are the noise's share.
+
+**DGSM** (``dgsm=True``, the robustness output only): at the ``N`` base points, the exact
+gradient of the smooth robustness (soft minima at ``temperature``; docs/model.md §13) by reverse
+mode through the scan (:meth:`~twsbr_jax.analysis.worst.Evaluator.gradient_program`, realisation
+0), ``nu_i = E[(df/dx_i)^2]`` in the axis's unit, and the Poincare bound on the total index
+``ST_i <= C_i nu_i / Var f``: ``C_i = (b - a)^2 / pi^2`` for a uniform axis, the same in log
+coordinates for a log-uniform one (``nu`` taken in ``log x``), ``sigma^2`` for a normal one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import time
+from collections.abc import Callable, Mapping
+from typing import Any, NamedTuple, cast
+
+import numpy as np
+import pandas as pd
+
+from twsbr_jax.analysis.worst import Dim, Evaluator, Search
+from twsbr_jax.core import validate
+from twsbr_jax.io.files import atomic_write
+from twsbr_jax.sim.metrics import METRIC_NAMES
+from twsbr_jax.sim.requirements import Requirements, parse_requirements
+from twsbr_jax.study.axes import LogUniform, Normal, Uniform
+from twsbr_jax.study.batch import run_chunk
+from twsbr_jax.study.plan import SweepPlan
+from twsbr_jax.study.sweep import parse_plan
+
+#: The outputs: every metric column, and ``robustness`` (the requirements' conjunction).
+OUTPUTS: tuple[str, ...] = (*METRIC_NAMES, "robustness")
+#: Metrics that stay meaningful when a sample falls (the others are refused then).
+FALL_SAFE = ("fell", "alive_s", "robustness")
+#: A normal axis's unit sample is clipped to ``[Q_CLIP, 1 - Q_CLIP]`` (its inverse CDF is infinite at 0, 1).
+Q_CLIP = 1e-10
+#: The column of the grouped noise input.
+NOISE_INPUT = "noise_key"
+NOISE_MODES = ("averaged", "grouped")
+_KEY_RANGE = 2**31
+
+
+@dataclasses.dataclass(frozen=True)
+class Sobol:
+    """How a sensitivity analysis is run (module docstring). Checked when built.
+
+    ``samples``: ``N`` base samples, a power of two >= 8 (the Sobol' sequence's balance);
+    ``resamples``: bootstrap resamples of the intervals; ``seed``: of the sequence's scrambling
+    and of the bootstrap; ``batch``: simulations per compiled program (every batch the same
+    program); ``realisations`` and ``noise``: sensor noise; ``dgsm``: the derivative-based
+    indices too, with the smooth robustness's ``temperature`` and ``checkpoint`` steps per
+    rematerialised block of the gradient."""
+
+    samples: int = 1024
+    resamples: int = 1000
+    seed: int = 0
+    batch: int = 1024
+    realisations: int = 1
+    noise: str = "averaged"
+    dgsm: bool = False
+    temperature: float = 0.01
+    checkpoint: int = 500
+
+    def __post_init__(self) -> None:
+        n = validate.count("samples", self.samples)
+        if n < 8 or n & (n - 1):
+            raise ValueError(f"samples (N base samples) must be a power of two >= 8 for the Sobol' "
+                             f"sequence and the bootstrap, got {self.samples!r}")
+        object.__setattr__(self, "samples", n)
+        r = validate.count("resamples", self.resamples)
+        if r < 10:
+            raise ValueError(f"resamples must be at least 10 for a bootstrap interval, got {self.resamples!r}")
+        object.__setattr__(self, "resamples", r)
+        object.__setattr__(self, "seed", validate.integer("seed", self.seed, minimum=0))
+        object.__setattr__(self, "batch", validate.count("batch", self.batch))
+        object.__setattr__(self, "realisations", validate.count("realisations", self.realisations))
+        if self.noise not in NOISE_MODES:
+            raise ValueError(f"noise must be one of {', '.join(NOISE_MODES)}, got {self.noise!r}")
+        if self.noise == "grouped" and self.realisations != 1:
+            raise ValueError("noise='grouped' draws one noise key per point: realisations must be 1")
+        object.__setattr__(self, "temperature", validate.positive("temperature", self.temperature))
+        object.__setattr__(self, "checkpoint", validate.count("checkpoint", self.checkpoint))
+
+
+class Input(NamedTuple):
+    """One input of the analysis: a random axis under its result column (``axis`` None: the
+    grouped noise key)."""
+
+    column: str
+    axis: Any
+    lower: float = -math.inf  # the physical domain: value > lower (strict) or >= lower
+    strict: bool = False
+
+    def values(self, q: np.ndarray) -> np.ndarray:
+        """The input's values at unit samples ``q`` (:func:`inverse_cdf`; the noise key's
+        ``sample`` index)."""
+        if self.axis is None:
+            return np.minimum(np.floor(np.asarray(q) * _KEY_RANGE), _KEY_RANGE - 1).astype(np.int64)
+        return inverse_cdf(self.axis, q)
+
+
+def _uniform(ax, q):
+    return ax.lo + q * (ax.hi - ax.lo)
+
+
+def _loguniform(ax, q):
+    return np.exp(math.log(ax.lo) + q * (math.log(ax.hi) - math.log(ax.lo)))
+
+
+def _normal(ax, q):
+    from scipy.special import ndtri  # SALib's own dependency
+
+    return ax.mean + ax.std * ndtri(np.clip(q, Q_CLIP, 1.0 - Q_CLIP))
+
+
+#: The inverse CDF of each axis type, ``f(axis, q) -> values`` (an axis with ``ppf`` needs none).
+INVERSE_CDF: dict[type, Callable[[Any, np.ndarray], np.ndarray]] = {
+    Uniform: _uniform, LogUniform: _loguniform, Normal: _normal}
+
+
+def inverse_cdf(axis, q) -> np.ndarray:
+    """The values of a random ``axis`` at unit samples ``q`` in ``[0, 1]``: its own ``ppf(q)``
+    where it has one, else :data:`INVERSE_CDF`'s entry for its type."""
+    q = np.asarray(q, np.float64)
+    ppf = getattr(axis, "ppf", None)
+    if ppf is not None:
+        return np.asarray(ppf(q), np.float64)
+    f = INVERSE_CDF.get(type(axis))
+    if f is None:
+        raise ValueError(f"no inverse CDF for the axis {axis!r}: a sensitivity analysis maps "
+                         f"{', '.join(t.__name__ for t in INVERSE_CDF)} axes (or an axis with ppf(q))")
+    return np.asarray(f(axis, q), np.float64)
+
+
+def plan_inputs(plan) -> tuple[list[Input], dict]:
+    """The inputs of ``plan`` (its random axes, in the table's column order) and its fixed
+    columns' values; a grid or a set of several values is a ``ValueError``, and so is a plan
+    without a random axis."""
+    p = parse_plan(plan)
+    domain = {"Mp_kg": (0.0, True)}
+    for spec, _ in p["axes"]:
+        domain[spec.column] = (spec.lower, spec.strict)
+    inputs, fixed = [], {}
+    for col, ax in p["columns"].items():
+        if ax.random:
+            lower, strict = domain.get(col, (-math.inf, False))
+            inputs.append(Input(col, ax, lower, strict))
+        elif ax.fixed:
+            fixed[col] = float(ax.points()[0])
+        else:
+            raise ValueError(f"{col}: {ax.text()!r} is a grid; a sensitivity analysis is over random "
+                             "axes only: run one analysis per grid point (give the axis one value)")
+    if not inputs:
+        raise ValueError("no random axis: give at least one axis a distribution (uniform:LO:HI, "
+                         "loguniform:LO:HI, normal:MEAN:STD) to analyse")
+    return inputs, fixed
+
+
+def check_output(output: str) -> str:
+    """``output`` if it is a metric column or ``robustness``, else a ``ValueError``."""
+    if output == "fell_at_s":
+        raise ValueError("fell_at_s is not a number for a sample that does not fall: ask for alive_s "
+                         "(the time alive) or fell")
+    if output not in OUTPUTS:
+        raise ValueError(f"unknown output {output!r}; choose a metric ({', '.join(METRIC_NAMES)}) "
+                         "or robustness")
+    return output
+
+
+def saltelli_sample(d: int, samples: int, seed: int = 0) -> np.ndarray:
+    """Saltelli's ``(N (d + 2), d)`` matrix of unit samples without second-order indices
+    (SALib's ``sample.sobol``, scrambled Sobol' sequence): for each base sample its ``A`` row,
+    the ``d`` rows ``AB_i`` (``A`` with column ``i`` from ``B``) and its ``B`` row."""
+    sample, _ = _salib()
+    problem = {"num_vars": d, "names": [f"x{i}" for i in range(d)], "bounds": [[0.0, 1.0]] * d}
+    return np.asarray(sample.sample(problem, samples, calc_second_order=False, scramble=True,
+                                    seed=seed), np.float64)
+
+
+def sobol_estimate(names: list[str], Y: np.ndarray, resamples: int = 1000, seed: int = 0) -> dict:
+    """SALib's first-order and total indices of outputs ``Y`` of :func:`saltelli_sample`'s
+    matrix, with the half-widths of their bootstrap 95 % intervals: ``{"S1", "ST", "S1_conf",
+    "ST_conf"}``, each ``{name: value}``. A constant output has no indices: a ``ValueError``."""
+    _, analyze = _salib()
+    Y = np.asarray(Y, np.float64)
+    if not np.all(np.isfinite(Y)):
+        raise ValueError(f"{int(np.sum(~np.isfinite(Y)))} output value(s) are not finite")
+    if np.ptp(Y) == 0:
+        raise ValueError(f"the output is the same ({Y[0]:.6g}) at every one of the {len(Y)} points: "
+                         "it has no variance to apportion (for fell: nothing fell, or everything did)")
+    problem = {"num_vars": len(names), "names": list(names), "bounds": [[0.0, 1.0]] * len(names)}
+    # SALib reads seed 0 as "no seed"
+    s = analyze.analyze(problem, Y, calc_second_order=False, num_resamples=resamples, conf_level=0.95,
+                        seed=seed + 1)
+    return {k: {n: float(v) for n, v in zip(names, s[k])} for k in ("S1", "ST", "S1_conf", "ST_conf")}
+
+
+def _salib():
+    try:
+        from SALib.analyze import sobol as analyze
+        from SALib.sample import sobol as sample
+    except ImportError:
+        raise ValueError("sensitivity analysis needs SALib: pip install 'twsbr_jax[sensitivity]' "
+                         "(or pip install SALib)") from None
+    return sample, analyze
+
+
+#: A model of the pipeline: ``{column: values}`` of the points -> the output at each.
+Model = Callable[[Mapping[str, np.ndarray]], np.ndarray]
+
+
+class SobolResult(NamedTuple):
+    """The result of :func:`sensitivity` (and :func:`sobol_pipeline`)."""
+
+    output: str
+    inputs: tuple  # the input columns, in order
+    S1: dict  # {column: first-order index}
+    ST: dict  # {column: total index}
+    S1_conf: dict  # {column: half-width of the bootstrap 95 % interval}
+    ST_conf: dict
+    samples: int  # N base samples
+    evaluations: int  # points evaluated, N (D + 2)
+    simulations: int  # forward simulations (points x realisations); 0 for a plain model
+    mean: float  # of the output over the points
+    variance: float
+    wall_s: float
+    noise: str | None = None  # "averaged" (with realisations), "grouped", or None without noise
+    realisations: int = 1
+    fell_share: float | None = None  # share of the simulations that fell (a simulator)
+    dgsm: dict | None = None  # {"nu", "bound", "points", "excluded", "temperature", "variance"}
+    points: pd.DataFrame | None = None  # each point: the unit samples, the values, the output
+
+    def to_json(self) -> dict:
+        """The result as JSON-ready values (``points`` left out)."""
+        d = self._asdict()
+        d.pop("points")
+        d["inputs"] = list(self.inputs)
+        return d
+
+
+def sobol_pipeline(inputs: list[Input], model: Model, options: Sobol | None = None) -> SobolResult:
+    """Sobol' indices of ``model`` over ``inputs``: Saltelli's matrix (:func:`saltelli_sample`),
+    each unit column mapped by its input (:meth:`Input.values`, the inverse CDF), ``model`` on
+    every point, the estimator (:func:`sobol_estimate`). The simulator is one such model
+    (:func:`sensitivity`); so is a closed form."""
+    options = Sobol() if options is None else options
+    t0 = time.perf_counter()
+    names = [i.column for i in inputs]
+    Q = saltelli_sample(len(inputs), options.samples, options.seed)
+    values = {i.column: i.values(Q[:, j]) for j, i in enumerate(inputs)}
+    Y = np.asarray(model(values), np.float64)
+    if Y.shape != (len(Q),):
+        raise ValueError(f"the model returned shape {Y.shape}, expected ({len(Q)},)")
+    est = sobol_estimate(names, Y, options.resamples, options.seed)
+    points = pd.DataFrame({**{f"q_{n}": Q[:, j] for j, n in enumerate(names)}, **values, "output": Y})
+    return SobolResult("output", tuple(names), est["S1"], est["ST"], est["S1_conf"], est["ST_conf"],
+                       options.samples, len(Q), 0, float(Y.mean()), float(Y.var()),
+                       time.perf_counter() - t0, points=points)
+
+
+class Simulator:
+    """The sweep's simulator as a :data:`Model`: the points as rows of the plan's table, run in
+    batches of ``options.batch`` (one compiled program), the ``output`` column of each (the
+    mean over the noise realisations)."""
+
+    def __init__(self, plan: SweepPlan, output: str, requirements: Requirements, inputs: list[Input],
+                 fixed: dict, options: Sobol, progress: bool = False):
+        self.output, self.options, self.inputs, self.progress = output, options, inputs, progress
+        self.reqs = parse_requirements(requirements, plan.sim.T) if output == "robustness" else ()
+        plan1 = dataclasses.replace(plan, samples=1, requirements=tuple(r.text for r in self.reqs))
+        self.dims = [_dim(i) for i in inputs if i.axis is not None]
+        search = Search(population=options.batch, temperature=options.temperature,
+                        checkpoint=options.checkpoint)
+        self.ev = Evaluator(plan1, self.reqs, self.dims, fixed, search)
+        self.noisy = any(spec.target[0] == "noise" for spec, _ in self.ev.prep.axes)
+        self.job = self.ev.prep.job._replace(config=self.ev.config)
+        self.simulations = 0
+        self.fell = 0
+
+    def rows(self, values: Mapping[str, np.ndarray], sample) -> pd.DataFrame:
+        """The table rows of the points ``values`` (``{column: values}``) on noise ``sample``."""
+        n = len(next(iter(values.values())))
+        rows = self.ev.rows(np.zeros((n, len(self.dims))), sample)
+        for col, v in values.items():
+            if col != NOISE_INPUT:
+                rows[col] = np.asarray(v, np.float64)
+        return rows
+
+    def check(self, values: Mapping[str, np.ndarray]) -> None:
+        """Every value inside its axis's physical domain (a normal axis's tails), before any run."""
+        for i in self.inputs:
+            if i.axis is None:
+                continue
+            v = np.asarray(values[i.column])
+            bad = v <= i.lower if i.strict else v < i.lower
+            if np.any(bad):
+                rel = ">" if i.strict else ">="
+                raise ValueError(f"{i.column}: {i.axis.text()!r} maps {int(np.sum(bad))} of the {len(v)} "
+                                 f"points to values not {rel} {i.lower:g} (its tails reach "
+                                 f"{v.min():.4g}); use a narrower or a positive distribution")
+
+    def __call__(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        from tqdm.auto import tqdm
+
+        self.check(values)
+        o = self.options
+        n = len(next(iter(values.values())))
+        if NOISE_INPUT in values:
+            frames = [self.rows(values, np.asarray(values[NOISE_INPUT]))]
+        else:
+            frames = [self.rows(values, k) for k in range(o.realisations)]
+        rows = pd.concat(frames, ignore_index=True)
+        out = np.empty(len(rows))
+        bar = tqdm(total=len(rows), unit="sim", desc=f"sensitivity ({self.output})", disable=not self.progress)
+        for i in range(0, len(rows), o.batch):
+            df = run_chunk(self.job, rows.iloc[i:i + o.batch], chunk=o.batch, devices=self.ev.devices,
+                           with_linear=False)
+            fell = df["fell"].to_numpy()
+            self.fell += int(fell.sum())
+            if self.fell and self.output not in FALL_SAFE:
+                raise ValueError(f"{self.fell} of the first {i + len(df)} simulations fell: their "
+                                 f"{self.output} covers a truncated run; ask for the fall indicator "
+                                 "(--metric fell) or a requirement's robustness (--require "
+                                 f"'{self.output}<=VALUE') instead")
+            out[i:i + len(df)] = df[self.output].to_numpy(np.float64)
+            self.simulations += len(df)
+            bar.update(len(df))
+        bar.close()
+        return out.reshape(len(frames), n).mean(axis=0)
+
+    def dgsm(self, values: Mapping[str, np.ndarray]) -> dict:
+        """The derivative-based indices at the points ``values`` (module docstring)."""
+        import jax.numpy as jnp
+
+        o = self.options
+        n = len(next(iter(values.values())))
+        k = max(1, len(self.ev.devices))
+        size = -(-min(o.batch, n) // k) * k
+        program = self.ev.gradient_program(size)
+        lo, hi = self.ev.bounds()
+        U = np.column_stack([_to_box(d, np.asarray(values[d.column])) for d in self.dims])
+        grads, exact = [], []
+        for i in range(0, n, size):
+            u = U[i:i + size]
+            m = len(u)
+            if m < size:  # the one program: the last batch padded with copies of its last point
+                u = np.vstack([u, np.repeat(u[-1:], size - m, axis=0)])
+            (_, ex), g = program(jnp.asarray(u), {}, jnp.asarray(lo), jnp.asarray(hi))
+            grads.append(np.asarray(g)[:m])
+            exact.append(np.asarray(ex)[:m])
+        G, F = np.vstack(grads), np.concatenate(exact)
+        ok = np.all(np.isfinite(G), axis=1) & np.isfinite(F)
+        G, F = G[ok], F[ok]
+        var = float(F.var())
+        nu, bound = {}, {}
+        axes = [i for i in self.inputs if i.axis is not None]
+        for j, (d, inp) in enumerate(zip(self.dims, axes)):
+            gq = G[:, j]  # d f / d U, U the box coordinate (log x for a log axis)
+            if isinstance(inp.axis, Normal):
+                gx = gq / (d.hi - d.lo)
+                nu[d.column] = float(np.mean(gx ** 2))
+                c_nu = inp.axis.std ** 2 * nu[d.column]
+            else:  # uniform in U: the Poincare constant of [0, 1] is 1 / pi^2
+                span = d.hi - d.lo if d.kind == "lin" else math.log(d.hi) - math.log(d.lo)
+                nu[d.column] = float(np.mean((gq / span) ** 2))  # in x, or in log x
+                c_nu = float(np.mean(gq ** 2)) / math.pi ** 2
+            bound[d.column] = c_nu / var if var > 0 else None
+        return dict(nu=nu, bound=bound, points=int(ok.sum()), excluded=int((~ok).sum()),
+                    temperature=o.temperature, variance=var)
+
+
+def _dim(i: Input) -> Dim:
+    """The gradient program's box coordinate of an input: linear in ``x`` (a normal's over
+    ``mean +- 3 std``; the map is not clipped, its tails lie outside ``[0, 1]``), or in ``log x``."""
+    ax = i.axis
+    if isinstance(ax, Uniform):
+        return Dim(i.column, "lin", ax.lo, ax.hi, lower=i.lower, strict=i.strict)
+    if isinstance(ax, LogUniform):
+        return Dim(i.column, "log", ax.lo, ax.hi, lower=i.lower, strict=i.strict)
+    if isinstance(ax, Normal):
+        if ax.std == 0:
+            raise ValueError(f"{i.column}: {ax.text()!r} has no spread")
+        return Dim(i.column, "lin", ax.mean - 3 * ax.std, ax.mean + 3 * ax.std, lower=i.lower, strict=i.strict)
+    lo, hi = inverse_cdf(ax, np.asarray([Q_CLIP, 1 - Q_CLIP]))  # an extension axis: its (clipped) support
+    return Dim(i.column, "lin", float(lo), float(hi), lower=i.lower, strict=i.strict)
+
+
+def _to_box(d: Dim, x: np.ndarray) -> np.ndarray:
+    if d.kind == "log":
+        return (np.log(x) - math.log(d.lo)) / (math.log(d.hi) - math.log(d.lo))
+    return (x - d.lo) / (d.hi - d.lo)
+
+
+def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: Sobol | None = None, *,
+                requirements: Requirements = (), progress: bool = False) -> SobolResult:
+    """Sobol' indices (and with ``options.dgsm`` the DGSM) of ``output`` over the random axes of
+    ``plan`` (:func:`~twsbr_jax.plan_sweep` of a :class:`~twsbr_jax.Space`; its ``samples`` are
+    not used: ``options.samples`` are the base samples). ``output``: a metric column, ``fell``
+    or ``robustness``, the conjunction of ``requirements`` (texts of
+    :mod:`twsbr_jax.sim.requirements`; default the plan's, else ``no-fall``). Everything is
+    checked before anything is compiled (module docstring)."""
+    options = Sobol() if options is None else options
+    check_output(output)
+    if not isinstance(plan, SweepPlan):
+        raise ValueError(f"sensitivity takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")
+    if requirements and output != "robustness":
+        raise ValueError(f"requirements are given but the output is {output!r}: ask for robustness")
+    if options.dgsm and output != "robustness":
+        raise ValueError("DGSM follows the gradient of the requirements' robustness: the output must be "
+                         "robustness (--require REQ)")
+    reqs = tuple(r.text for r in parse_requirements(requirements or plan.requirements or ("no-fall",),
+                                                    plan.sim.T))
+    inputs, fixed = plan_inputs(plan)
+    noisy = any(spec.target[0] == "noise" for spec, _ in parse_plan(plan)["axes"])
+    if not noisy and (options.realisations > 1 or options.noise == "grouped"):
+        raise ValueError("realisations and grouped noise need sensor noise (--sensor-noise CHANNEL=AXIS)")
+    if options.noise == "grouped" and noisy:
+        inputs = [*inputs, Input(NOISE_INPUT, None)]
+    sim = Simulator(plan, output, reqs, inputs, fixed, options, progress)
+    t0 = time.perf_counter()
+    r = sobol_pipeline(inputs, sim, options)
+    dg = None
+    if options.dgsm:
+        base = cast(pd.DataFrame, r.points).iloc[::len(inputs) + 2]  # the A rows of Saltelli's matrix
+        dg = sim.dgsm({i.column: base[i.column].to_numpy() for i in inputs if i.axis is not None})
+    noise = (options.noise if noisy else None)
+    return r._replace(output=output, simulations=sim.simulations, wall_s=time.perf_counter() - t0,
+                      noise=noise, realisations=options.realisations if noise == "averaged" else 1,
+                      fell_share=sim.fell / max(sim.simulations, 1), dgsm=dg)
+
+
+def figure(result: SobolResult, title: str = ""):
+    """Bars of ``S1`` and ``ST`` per input with their 95 % intervals (and the DGSM bound on
+    ``ST`` as a marker where computed): a matplotlib ``Figure``, drawn without pyplot."""
+    from matplotlib.figure import Figure
+
+    names = list(result.inputs)
+    x = np.arange(len(names))
+    fig = Figure(figsize=(max(4.8, 1.1 * len(names) + 2.0), 3.8))
+    ax = fig.subplots()
+    w = 0.38
+    ax.bar(x - w / 2, [result.S1[n] for n in names], w, yerr=[result.S1_conf[n] for n in names],
+           capsize=3, color="tab:blue", label="first order S1")
+    ax.bar(x + w / 2, [result.ST[n] for n in names], w, yerr=[result.ST_conf[n] for n in names],
+           capsize=3, color="tab:orange", label="total ST")
+    if result.dgsm is not None:
+        b = [min(result.dgsm["bound"].get(n, np.nan), 1.5) for n in names]
+        ax.plot(x + w / 2, b, "kv", ms=6, ls="none", label="DGSM bound on ST (capped at 1.5)")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("Sobol' index (95 % interval)")
+    ax.set_title(title or f"{result.output}: N = {result.samples}, {result.evaluations} points", fontsize=9)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save(result: SobolResult, out, *, title: str = "", extra: dict | None = None) -> list:
+    """Write ``sensitivity.json`` (the result and ``extra``), ``sensitivity.csv`` (a row per
+    input), ``points.csv`` (every point: unit samples, values, output) and ``sensitivity.png``
+    into directory ``out``; returns the paths."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rec = dict(result.to_json(), **(extra or {}))
+    table = pd.DataFrame({"input": list(result.inputs),
+                          **{k: [getattr(result, k)[n] for n in result.inputs]
+                             for k in ("S1", "S1_conf", "ST", "ST_conf")}})
+    if result.dgsm is not None:
+        table["dgsm_nu"] = [result.dgsm["nu"].get(n, np.nan) for n in result.inputs]
+        table["dgsm_bound"] = [result.dgsm["bound"].get(n, np.nan) for n in result.inputs]
+    files = [out / "sensitivity.json", out / "sensitivity.csv", out / "points.csv", out / "sensitivity.png"]
+    atomic_write(files[0], (json.dumps(rec, indent=1, allow_nan=False) + "\n").encode())
+    atomic_write(files[1], table.to_csv(index=False).encode())
+    if result.points is not None:
+        atomic_write(files[2], result.points.to_csv(index=False).encode())
+    figure(result, title).savefig(files[3], dpi=120)
+    return [str(f) for f in files]

@@ -1,0 +1,113 @@
+"""``twsbr sensitivity``: Sobol' first-order and total indices, with bootstrap 95 % intervals, of
+a metric, the fall indicator or the requirements' robustness over a sweep's random axes, and
+derivative-based indices from exact gradients (``twsbr_jax.analysis.sensitivity``,
+docs/sensitivity.md)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+from twsbr_jax.analysis.sensitivity import NOISE_MODES, OUTPUTS, Sobol, check_output, plan_inputs, save, sensitivity
+from twsbr_jax.cli.common import progress as _progress
+from twsbr_jax.cli.sweep import add_sweep_args, sweep_plan
+from twsbr_jax.core import validate
+from twsbr_jax.sim.requirements import parse_requirements
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sensitivity", help="Sobol' indices (and DGSM) of a metric, the fall indicator "
+                                           "or a requirement over a sweep's random axes")
+    add_sweep_args(p)
+    p.set_defaults(samples="1024", func=run_sensitivity)
+    for a in p._actions:  # the sweep's own flags, read here as the analysis reads them
+        if a.dest == "samples":
+            a.help = ("N base samples, a power of two >= 8: N (D + 2) points for D random axes "
+                      "(default 1024)")
+        elif a.dest == "chunk":
+            a.help = "simulations per compiled batch (default 1024)"
+        elif a.dest == "seed":
+            a.help = "seed of the sensor-noise realisations (default 0)"
+    g = p.add_argument_group("sensitivity (docs/sensitivity.md)")
+    g.add_argument("--metric", default=None,
+                   help="the output: a metric column, fell (the fall indicator) or robustness (of the "
+                        "--require requirements); default robustness with --require, else "
+                        f"rms_tracking_error_m. Choices: {', '.join(OUTPUTS)}")
+    g.add_argument("--realisations", default="1",
+                   help="sensor noise: average each point over R noise realisations (sample indices "
+                        "0..R-1, the same for every point; default 1)")
+    g.add_argument("--noise", default="averaged",
+                   help=f"sensor noise as {' or '.join(NOISE_MODES)}: averaged over --realisations, or "
+                        "one grouped input noise_key drawn per point (default averaged)")
+    g.add_argument("--resamples", default="1000", help="bootstrap resamples of the intervals (default 1000)")
+    g.add_argument("--sobol-seed", default="0",
+                   help="seed of the Sobol' sequence's scrambling and of the bootstrap (default 0)")
+    g.add_argument("--dgsm", action="store_true",
+                   help="also the derivative-based indices (DGSM) from exact gradients of the smooth "
+                        "robustness, and their bound on the total indices")
+    g.add_argument("--temperature", default="0.01",
+                   help="of the smooth robustness the DGSM's gradients follow (default 0.01)")
+    g.add_argument("--json", action="store_true",
+                   help='print the result as JSON: {"S1", "ST", "S1_conf", "ST_conf", ...}, each keyed '
+                        "by the axis's column")
+    g.add_argument("--out", default=None, metavar="DIR",
+                   help="write sensitivity.json, sensitivity.csv, points.csv and sensitivity.png here")
+
+
+def _checked(args):
+    """The plan, output, requirements and options, every value checked before anything is compiled."""
+    if args.scheduler is not None or args.scheduler_file is not None:
+        raise ValueError("twsbr sensitivity runs in this process: --scheduler is not supported")
+    plan = sweep_plan(args)
+    reqs = list(args.require)
+    output = args.metric or ("robustness" if reqs else "rms_tracking_error_m")
+    check_output(output)
+    if reqs and output != "robustness":
+        raise ValueError(f"--require gives a robustness output, but --metric is {output!r}: "
+                         "drop one of them (or --metric robustness)")
+    reqs = reqs or (["no-fall"] if output == "robustness" else [])
+    if reqs:
+        parse_requirements(reqs, plan.sim.T)
+    options = Sobol(samples=args.samples, resamples=args.resamples, seed=args.sobol_seed, batch=args.chunk,
+                    realisations=args.realisations, noise=args.noise, dgsm=args.dgsm,
+                    temperature=args.temperature)
+    if options.dgsm and output != "robustness":
+        raise ValueError("--dgsm follows the gradient of a requirement's robustness: give --require REQ")
+    plan_inputs(plan)
+    if args.out is not None:
+        validate.writable_file(args.out, create=False)
+    return plan, output, reqs, options
+
+
+def run_sensitivity(args, check_only: bool = False) -> None:
+    plan, output, reqs, options = _checked(args)
+    if args.out is not None:
+        validate.writable_dir(args.out, create=not check_only)
+    if check_only:
+        return
+    r = sensitivity(plan, output, options, requirements=reqs, progress=_progress())
+    rec = r.to_json()
+    rec["requirements"] = reqs
+    if args.out is not None:
+        title = f"{plan.controller.name}: {output}" + (f" of {' and '.join(reqs)}" if reqs else "")
+        rec["files"] = save(r, args.out, title=title,
+                            extra={"requirements": reqs, "invocation": getattr(args, "invocation", None)})
+    if args.json:
+        print(json.dumps(rec, allow_nan=False))
+    else:
+        print(f"Sobol' indices of {output}" + (f" ({' and '.join(reqs)})" if reqs else "")
+              + f": N = {r.samples} base samples, {r.evaluations} points, {r.simulations} simulations "
+              f"({r.wall_s:.1f} s)")
+        w = max(len(c) for c in r.inputs)
+        print(f"  {'input':<{w}}  {'S1':>16}  {'ST':>16}" + ("  DGSM bound on ST" if r.dgsm else ""))
+        for c in r.inputs:
+            line = (f"  {c:<{w}}  {r.S1[c]:7.3f} +- {r.S1_conf[c]:5.3f}  "
+                    f"{r.ST[c]:7.3f} +- {r.ST_conf[c]:5.3f}")
+            if r.dgsm and c in r.dgsm["bound"]:
+                b = r.dgsm["bound"][c]
+                line += f"  {b:.3g}" if b is not None else "  -"
+            print(line)
+        print(f"output mean {r.mean:.6g}, variance {r.variance:.6g}; fell in "
+              f"{100 * (r.fell_share or 0.0):.2f} % of the simulations")
+    if args.out is not None:
+        print(f"twsbr sensitivity: wrote {', '.join(rec['files'])}", file=sys.stderr)

@@ -81,6 +81,7 @@ nav:
   - Analyses:
       - Tuning: tuning.md
       - Worst cases and margins: worst-cases.md
+      - Sensitivity: sensitivity.md
       - Robustness maps: robustness.md
   - Results:
       - Reproduction of the paper: reproduction.md

@@ -133,10 +133,16 @@ def test_fall_indicator_and_a_metric_of_a_fallen_run():
     space = tj.Space(plant=PlantParams(Mp=Uniform(5.0, 50.0)), scenario=tj.Scenario(theta0=Uniform(0.0, 0.6)),
                      hardware=tj.Hardware(torque_limit=Uniform(0.3, 5.0)))
     plan = tj.plan_sweep("lqr", space, sim=SIM)
-    r = sensitivity(plan, "fell", Sobol(samples=8, batch=40, resamples=100))
+    options = Sobol(samples=8, batch=40, resamples=100)
+    r = sensitivity(plan, "fell", options, also=("alive_s",))
     assert 0 < r.fell_share < 1 and r.mean == pytest.approx(r.fell_share, rel=1e-12)
     assert set(np.unique(r.points["output"])) == {0.0, 1.0}
     assert set(r.S1) == set(r.ST) == {"Mp_kg", "theta0_rad", "torque_limit_Nm"}
+    # an output estimated beside it from the same simulations is that output's own analysis
+    alone = sensitivity(plan, "alive_s", options)
+    assert np.array_equal(alone.points["output"], r.points["alive_s"])
+    assert {k: r.also["alive_s"][k] for k in ("S1", "ST", "S1_conf", "ST_conf")} == \
+        {k: alone._asdict()[k] for k in ("S1", "ST", "S1_conf", "ST_conf")}
     with pytest.raises(ValueError, match="fell: their rms_tracking_error_m covers a truncated run"):
         sensitivity(plan, "rms_tracking_error_m", Sobol(samples=8, batch=40, resamples=100))
 

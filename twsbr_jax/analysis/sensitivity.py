@@ -261,6 +261,7 @@ class SobolResult(NamedTuple):
     fell_share: float | None = None  # share of the simulations that fell (a simulator)
     dgsm: dict | None = None  # {"nu", "bound", "points", "excluded", "temperature", "variance"}
     points: pd.DataFrame | None = None  # each point: the unit samples, the values, the output
+    also: dict | None = None  # {output: {"S1", "ST", "S1_conf", "ST_conf", "mean", "variance"} or its "error"}
 
     def to_json(self) -> dict:
         """The result as JSON-ready values (``points`` left out)."""
@@ -296,9 +297,11 @@ class Simulator:
     mean over the noise realisations)."""
 
     def __init__(self, plan: SweepPlan, output: str, requirements: Requirements, inputs: list[Input],
-                 fixed: dict, options: Sobol, progress: bool = False):
+                 fixed: dict, options: Sobol, progress: bool = False, also: tuple[str, ...] = ()):
         self.output, self.options, self.inputs, self.progress = output, options, inputs, progress
-        self.reqs = parse_requirements(requirements, plan.sim.T) if output == "robustness" else ()
+        self.outputs = (output, *[a for a in also if a != output])
+        self.reqs = parse_requirements(requirements, plan.sim.T) if "robustness" in self.outputs else ()
+        self.values: dict[str, np.ndarray] = {}  # each output at the points of the last call
         plan1 = dataclasses.replace(plan, samples=1, requirements=tuple(r.text for r in self.reqs))
         self.dims = [_dim(i) for i in inputs if i.axis is not None]
         search = Search(population=options.batch, temperature=options.temperature,
@@ -342,23 +345,26 @@ class Simulator:
         else:
             frames = [self.rows(values, k) for k in range(o.realisations)]
         rows = pd.concat(frames, ignore_index=True)
-        out = np.empty(len(rows))
+        out = {k: np.empty(len(rows)) for k in self.outputs}
+        unsafe = [k for k in self.outputs if k not in FALL_SAFE]
         bar = tqdm(total=len(rows), unit="sim", desc=f"sensitivity ({self.output})", disable=not self.progress)
         for i in range(0, len(rows), o.batch):
             df = run_chunk(self.job, rows.iloc[i:i + o.batch], chunk=o.batch, devices=self.ev.devices,
                            with_linear=False)
             fell = df["fell"].to_numpy()
             self.fell += int(fell.sum())
-            if self.fell and self.output not in FALL_SAFE:
+            if self.fell and unsafe:
                 raise ValueError(f"{self.fell} of the first {i + len(df)} simulations fell: their "
-                                 f"{self.output} covers a truncated run; ask for the fall indicator "
+                                 f"{unsafe[0]} covers a truncated run; ask for the fall indicator "
                                  "(--metric fell) or a requirement's robustness (--require "
-                                 f"'{self.output}<=VALUE') instead")
-            out[i:i + len(df)] = df[self.output].to_numpy(np.float64)
+                                 f"'{unsafe[0]}<=VALUE') instead")
+            for k in self.outputs:
+                out[k][i:i + len(df)] = df[k].to_numpy(np.float64)
             self.simulations += len(df)
             bar.update(len(df))
         bar.close()
-        return out.reshape(len(frames), n).mean(axis=0)
+        self.values = {k: v.reshape(len(frames), n).mean(axis=0) for k, v in out.items()}
+        return self.values[self.output]
 
     def dgsm(self, values: Mapping[str, np.ndarray]) -> dict:
         """The derivative-based indices at the points ``values`` (module docstring)."""
@@ -424,18 +430,23 @@ def _to_box(d: Dim, x: np.ndarray) -> np.ndarray:
 
 
 def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: Sobol | None = None, *,
-                requirements: Requirements = (), progress: bool = False) -> SobolResult:
+                requirements: Requirements = (), also: tuple[str, ...] = (),
+                progress: bool = False) -> SobolResult:
     """Sobol' indices (and with ``options.dgsm`` the DGSM) of ``output`` over the random axes of
     ``plan`` (:func:`~twsbr_jax.plan_sweep` of a :class:`~twsbr_jax.Space`; its ``samples`` are
     not used: ``options.samples`` are the base samples). ``output``: a metric column, ``fell``
     or ``robustness``, the conjunction of ``requirements`` (texts of
     :mod:`twsbr_jax.sim.requirements`; default the plan's, else ``no-fall``). Everything is
-    checked before anything is compiled (module docstring)."""
+    checked before anything is compiled (module docstring). ``also``: further outputs whose
+    indices are estimated from the same simulations (:attr:`SobolResult.also`; e.g. ``fell``
+    beside ``robustness``; an output without variance is recorded with its reason)."""
     options = Sobol() if options is None else options
     check_output(output)
+    for a in also:
+        check_output(a)
     if not isinstance(plan, SweepPlan):
         raise ValueError(f"sensitivity takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")
-    if requirements and output != "robustness":
+    if requirements and "robustness" not in (output, *also):
         raise ValueError(f"requirements are given but the output is {output!r}: ask for robustness")
     if options.dgsm and output != "robustness":
         raise ValueError("DGSM follows the gradient of the requirements' robustness: the output must be "
@@ -448,17 +459,26 @@ def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: 
         raise ValueError("realisations and grouped noise need sensor noise (--sensor-noise CHANNEL=AXIS)")
     if options.noise == "grouped" and noisy:
         inputs = [*inputs, Input(NOISE_INPUT, None)]
-    sim = Simulator(plan, output, reqs, inputs, fixed, options, progress)
+    sim = Simulator(plan, output, reqs, inputs, fixed, options, progress, tuple(also))
     t0 = time.perf_counter()
     r = sobol_pipeline(inputs, sim, options)
     dg = None
     if options.dgsm:
         base = cast(pd.DataFrame, r.points).iloc[::len(inputs) + 2]  # the A rows of Saltelli's matrix
         dg = sim.dgsm({i.column: base[i.column].to_numpy() for i in inputs if i.axis is not None})
+    others: dict[str, dict] = {}
+    for a in sim.outputs[1:]:
+        y = sim.values[a]
+        cast(pd.DataFrame, r.points)[a] = y
+        try:
+            others[a] = sobol_estimate(list(r.inputs), y, options.resamples, options.seed)
+        except ValueError as e:  # a constant output (nothing fell): its reason instead
+            others[a] = {"error": str(e)}
+        others[a].update(mean=float(y.mean()), variance=float(y.var()))
     noise = (options.noise if noisy else None)
     return r._replace(output=output, simulations=sim.simulations, wall_s=time.perf_counter() - t0,
                       noise=noise, realisations=options.realisations if noise == "averaged" else 1,
-                      fell_share=sim.fell / max(sim.simulations, 1), dgsm=dg)
+                      fell_share=sim.fell / max(sim.simulations, 1), dgsm=dg, also=others or None)
 
 
 def figure(result: SobolResult, title: str = ""):

@@ -369,6 +369,7 @@ class Simulator:
     def dgsm(self, values: Mapping[str, np.ndarray]) -> dict:
         """The derivative-based indices at the points ``values`` (module docstring)."""
         import jax.numpy as jnp
+        from tqdm.auto import tqdm
 
         o = self.options
         n = len(next(iter(values.values())))
@@ -378,6 +379,7 @@ class Simulator:
         lo, hi = self.ev.bounds()
         U = np.column_stack([_to_box(d, np.asarray(values[d.column])) for d in self.dims])
         grads, exact = [], []
+        bar = tqdm(total=n, unit="gradient", desc="sensitivity (DGSM)", disable=not self.progress)
         for i in range(0, n, size):
             u = U[i:i + size]
             m = len(u)
@@ -386,6 +388,8 @@ class Simulator:
             (_, ex), g = program(jnp.asarray(u), {}, jnp.asarray(lo), jnp.asarray(hi))
             grads.append(np.asarray(g)[:m])
             exact.append(np.asarray(ex)[:m])
+            bar.update(m)
+        bar.close()
         G, F = np.vstack(grads), np.concatenate(exact)
         ok = np.all(np.isfinite(G), axis=1) & np.isfinite(F)
         G, F = G[ok], F[ok]

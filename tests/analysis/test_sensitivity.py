@@ -25,6 +25,7 @@ from twsbr_jax.analysis.sensitivity import (
     sensitivity,
     sobol_pipeline,
 )
+from twsbr_jax.cli import main
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.study.axes import Grid, LogUniform, Normal, Uniform
 
@@ -214,9 +215,13 @@ def test_command_line_json(tmp_path):
     (["--mp", "uniform:3:40", "--metric", "nosuch"], "unknown output 'nosuch'"),
     (["--mp", "uniform:3:40", "--samples", "4"], "power of two >= 8"),
     (["--mp", "3:40:4", "--param", "R=uniform:0.09:0.11"], "is a grid"),
+    (["--mp", "uniform:3:40", "--dgsm"], "--dgsm follows the gradient"),
+    (["--mp", "uniform:3:40", "--metric", "fell", "--require", "no-fall"], "drop one of them"),
 ])
-def test_command_line_bad_input_is_one_line(args, message):
-    r = run_twsbr(["sensitivity", "--controller", "lqr", "--T", "1", *args])
-    assert r.returncode == 2
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("twsbr: error: ") and message in lines[0], r.stderr
+def test_command_line_bad_input_is_one_line(args, message, capsys):
+    """In this process (the command line's main, as a subprocess runs it; the JSON test above
+    runs one): exit status 2 and one line, before anything is compiled."""
+    capsys.readouterr()
+    assert main(["sensitivity", "--controller", "lqr", "--T", "1", *args]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("twsbr: error: ") and message in lines[0], lines

@@ -6,6 +6,7 @@ the command line's JSON and bad input."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -19,6 +20,7 @@ import twsbr_jax as tj
 from twsbr_jax.analysis.sensitivity import (
     Input,
     Sobol,
+    hsic_indices,
     inverse_cdf,
     plan_inputs,
     saltelli_sample,
@@ -90,6 +92,30 @@ def test_inverse_cdf_clips_a_normal_and_takes_an_axis_with_ppf():
     assert np.allclose(inverse_cdf(Tri(), np.array([0.25, 1.0])), [0.5, 1.0])
 
 
+def test_hsic_equals_the_double_sum_formula_and_finds_a_dependence():
+    """The biased HSIC as Gretton et al. (2005) write it, sums over the points (a loop here), and
+    a dependence that no correlation sees: y = x1^2 on a symmetric x1, x2 independent of it."""
+    rng = np.random.default_rng(3)
+    x1, x2 = rng.uniform(-1, 1, 200), rng.uniform(-1, 1, 200)
+    y = x1 ** 2
+    r = hsic_indices({"x1": x1, "x2": x2}, y, permutations=99, seed=0)
+
+    def gram(v):
+        s = np.std(v)
+        return np.array([[math.exp(-0.5 * ((a - b) / s) ** 2) for b in v] for a in v])
+
+    n = 40
+    K, L = gram(x1[:n]), gram(y[:n])
+    want = (np.sum(K * L) / n ** 2 + K.sum() * L.sum() / n ** 4
+            - 2 * sum(K[i, j] * L[i, k] for i in range(n) for j in range(n) for k in range(n)) / n ** 3)
+    got = hsic_indices({"x1": x1[:n]}, y[:n], permutations=1)["HSIC"]["x1"]
+    assert got == pytest.approx(want, rel=1e-10)  # the same sums in another order
+    assert abs(np.corrcoef(x1, y)[0, 1]) < 0.2  # no linear trace of it
+    assert r["p_value"]["x1"] == 0.01 and r["R2HSIC"]["x1"] > 0.3  # no permutation reaches it
+    # an independent input: R2HSIC of the order 1/n (the biased estimator's floor)
+    assert r["R2HSIC"]["x2"] < 0.05 and r["p_value"]["x2"] > 0.01
+
+
 @pytest.fixture(scope="module")
 def simulated():
     """The engine's indices of the RMS tracking error over SPACE, N = 8 (32 simulations)."""
@@ -135,7 +161,8 @@ def test_fall_indicator_and_a_metric_of_a_fallen_run():
                      hardware=tj.Hardware(torque_limit=Uniform(0.3, 5.0)))
     plan = tj.plan_sweep("lqr", space, sim=SIM)
     options = Sobol(samples=8, batch=40, resamples=100)
-    r = sensitivity(plan, "fell", options, also=("alive_s",))
+    r = sensitivity(plan, "fell", dataclasses.replace(options, hsic=True, permutations=20), also=("alive_s",))
+    assert r.hsic["points"] == 16 and all(0 <= v <= 1 for v in r.hsic["R2HSIC"].values())
     assert 0 < r.fell_share < 1 and r.mean == pytest.approx(r.fell_share, rel=1e-12)
     assert set(np.unique(r.points["output"])) == {0.0, 1.0}
     assert set(r.S1) == set(r.ST) == {"Mp_kg", "theta0_rad", "torque_limit_Nm"}

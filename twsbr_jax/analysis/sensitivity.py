@@ -35,6 +35,9 @@ mode through the scan (:meth:`~twsbr_jax.analysis.worst.Evaluator.gradient_progr
 0), ``nu_i = E[(df/dx_i)^2]`` in the axis's unit, and the Poincare bound on the total index
 ``ST_i <= C_i nu_i / Var f``: ``C_i = (b - a)^2 / pi^2`` for a uniform axis, the same in log
 coordinates for a log-uniform one (``nu`` taken in ``log x``), ``sigma^2`` for a normal one.
+
+**HSIC** (``hsic=True``): :func:`hsic_indices` of each input on the ``A`` and ``B`` points; of
+``robustness`` the target version (the indicator of a violated requirement).
 """
 
 from __future__ import annotations
@@ -81,7 +84,9 @@ class Sobol:
     and of the bootstrap; ``batch``: simulations per compiled program (every batch the same
     program); ``realisations`` and ``noise``: sensor noise; ``dgsm``: the derivative-based
     indices too, with the smooth robustness's ``temperature`` and ``checkpoint`` steps per
-    rematerialised block of the gradient."""
+    rematerialised block of the gradient; ``hsic``: HSIC indices too (:func:`hsic_indices`) on
+    the first ``hsic_points`` of the ``A`` and ``B`` points, with ``permutations`` for their
+    p-values."""
 
     samples: int = 1024
     resamples: int = 1000
@@ -92,6 +97,9 @@ class Sobol:
     dgsm: bool = False
     temperature: float = 0.01
     checkpoint: int = 500
+    hsic: bool = False
+    hsic_points: int = 1024
+    permutations: int = 200
 
     def __post_init__(self) -> None:
         n = validate.count("samples", self.samples)
@@ -112,6 +120,8 @@ class Sobol:
             raise ValueError("noise='grouped' draws one noise key per point: realisations must be 1")
         object.__setattr__(self, "temperature", validate.positive("temperature", self.temperature))
         object.__setattr__(self, "checkpoint", validate.count("checkpoint", self.checkpoint))
+        object.__setattr__(self, "hsic_points", validate.count("hsic_points", self.hsic_points))
+        object.__setattr__(self, "permutations", validate.count("permutations", self.permutations))
 
 
 class Input(NamedTuple):
@@ -260,6 +270,7 @@ class SobolResult(NamedTuple):
     realisations: int = 1
     fell_share: float | None = None  # share of the simulations that fell (a simulator)
     dgsm: dict | None = None  # {"nu", "bound", "points", "excluded", "temperature", "variance"}
+    hsic: dict | None = None  # {"HSIC", "R2HSIC", "p_value", "target", "points"} (hsic_indices)
     points: pd.DataFrame | None = None  # each point: the unit samples, the values, the output
     also: dict | None = None  # {output: {"S1", "ST", "S1_conf", "ST_conf", "mean", "variance"} or its "error"}
 
@@ -479,10 +490,72 @@ def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: 
         except ValueError as e:  # a constant output (nothing fell): its reason instead
             others[a] = {"error": str(e)}
         others[a].update(mean=float(y.mean()), variance=float(y.var()))
+    hs = None
+    if options.hsic:
+        pts = cast(pd.DataFrame, r.points)
+        d = len(inputs) + 2
+        ab = pts[(np.arange(len(pts)) % d == 0) | (np.arange(len(pts)) % d == d - 1)].iloc[:options.hsic_points]
+        y = ab["output"].to_numpy()
+        target, what = None, output
+        if output == "robustness":
+            target, what = y < 0, "robustness < 0 (a requirement violated)"
+        elif output == "fell":
+            what = "fell (the fall indicator)"
+        try:
+            hs = hsic_indices({i.column: ab[i.column].to_numpy(np.float64) for i in inputs}, y,
+                              target=target, permutations=options.permutations, seed=options.seed)
+        except ValueError as e:  # nothing in the target region: its reason instead
+            hs = {"error": str(e)}
+        hs.update(target=what, points=len(ab))
     noise = (options.noise if noisy else None)
-    return r._replace(output=output, simulations=sim.simulations, wall_s=time.perf_counter() - t0,
+    return r._replace(hsic=hs, output=output, simulations=sim.simulations, wall_s=time.perf_counter() - t0,
                       noise=noise, realisations=options.realisations if noise == "averaged" else 1,
                       fell_share=sim.fell / max(sim.simulations, 1), dgsm=dg, also=others or None)
+
+
+def hsic_indices(values: Mapping[str, np.ndarray], y: np.ndarray, *, target: np.ndarray | None = None,
+                 permutations: int = 200, seed: int = 0) -> dict:
+    """Hilbert-Schmidt independence criteria of each input with the output ``y`` (Gretton et
+    al. 2005; Da Veiga 2015) in the usual setting of OpenTURNS's HSIC estimators: Gaussian
+    kernels whose length scale is each variable's standard deviation, the biased (V-statistic) estimator
+    ``HSIC = tr(K H L H) / n^2`` (``H`` the centring matrix), ``R2HSIC = HSIC(X, Y) /
+    sqrt(HSIC(X, X) HSIC(Y, Y))`` in [0, 1], and a permutation p-value of independence (``1 +``
+    the permutations at least as large, over ``1 + permutations``). ``target``: the target
+    version, the output replaced by the indicator of the region of interest (a fall, a violated
+    requirement): which input the falls depend on. Returns ``{"HSIC", "R2HSIC", "p_value"}``,
+    each ``{input: value}``."""
+    permutations = validate.count("permutations", permutations)
+    out = np.asarray(y, np.float64) if target is None else np.asarray(target, np.float64)
+    n = len(out)
+    if np.ptp(out) == 0:
+        raise ValueError("the (target) output is the same at every point: it has no dependence to measure")
+    L = _centred_gram(out)
+    l_norm = float(np.sum(L * L)) / n ** 2
+    grams = {col: _centred_gram(np.asarray(x, np.float64)) for col, x in values.items()}
+    res: dict[str, dict] = {"HSIC": {}, "R2HSIC": {}, "p_value": {}}
+    for col, K in grams.items():
+        h = float(np.sum(K * L)) / n ** 2
+        k_norm = float(np.sum(K * K)) / n ** 2
+        res["HSIC"][col] = h
+        res["R2HSIC"][col] = h / math.sqrt(k_norm * l_norm) if k_norm > 0 else 0.0
+    # the HSIC of a permuted output: its centred matrix with rows and columns permuted (H is
+    # invariant under a permutation), each permutation's matrix shared by every input
+    above = dict.fromkeys(grams, 0)
+    rng = np.random.default_rng(seed)
+    for _ in range(permutations):
+        p = rng.permutation(n)
+        Lp = L[np.ix_(p, p)]
+        for col, K in grams.items():
+            above[col] += int(np.sum(K * Lp) / n ** 2 >= res["HSIC"][col])
+    res["p_value"] = {col: (1 + k) / (1 + permutations) for col, k in above.items()}
+    return res
+
+
+def _centred_gram(v: np.ndarray) -> np.ndarray:
+    """``H K H`` of the Gaussian kernel ``exp(-(v_i - v_j)^2 / (2 s^2))``, ``s`` the std of ``v``."""
+    s = float(np.std(v))
+    K = np.exp(-0.5 * ((v[:, None] - v[None, :]) / s) ** 2) if s > 0 else np.ones((len(v), len(v)))
+    return K - K.mean(axis=0, keepdims=True) - K.mean(axis=1, keepdims=True) + K.mean()
 
 
 def figure(result: SobolResult, title: str = ""):

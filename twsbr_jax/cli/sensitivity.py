@@ -47,6 +47,11 @@ def register(sub) -> None:
                         "robustness, and their bound on the total indices")
     g.add_argument("--temperature", default="0.01",
                    help="of the smooth robustness the DGSM's gradients follow (default 0.01)")
+    g.add_argument("--hsic", action="store_true",
+                   help="also HSIC dependence indices (R2HSIC, permutation p-values) on the A and B points; "
+                        "of robustness: the target version, the indicator of a violated requirement")
+    g.add_argument("--hsic-points", default="1024", help="points of the HSIC estimate (default 1024)")
+    g.add_argument("--permutations", default="200", help="permutations of the HSIC p-values (default 200)")
     g.add_argument("--json", action="store_true",
                    help='print the result as JSON: {"S1", "ST", "S1_conf", "ST_conf", ...}, each keyed '
                         "by the axis's column")
@@ -70,7 +75,8 @@ def _checked(args):
         parse_requirements(reqs, plan.sim.T)
     options = Sobol(samples=args.samples, resamples=args.resamples, seed=args.sobol_seed, batch=args.chunk,
                     realisations=args.realisations, noise=args.noise, dgsm=args.dgsm,
-                    temperature=args.temperature)
+                    temperature=args.temperature, hsic=args.hsic, hsic_points=args.hsic_points,
+                    permutations=args.permutations)
     if options.dgsm and output != "robustness":
         raise ValueError("--dgsm follows the gradient of a requirement's robustness: give --require REQ")
     plan_inputs(plan)
@@ -107,6 +113,11 @@ def run_sensitivity(args, check_only: bool = False) -> None:
                 b = r.dgsm["bound"][c]
                 line += f"  {b:.3g}" if b is not None else "  -"
             print(line)
+        if r.hsic is not None and "R2HSIC" in r.hsic:
+            print(f"HSIC of {r.hsic['target']} on {r.hsic['points']} points: "
+                  + ", ".join(f"{c} R2 {r.hsic['R2HSIC'][c]:.3g} (p {r.hsic['p_value'][c]:.3g})" for c in r.inputs))
+        elif r.hsic is not None:
+            print(f"HSIC of {r.hsic['target']}: {r.hsic['error']}")
         print(f"output mean {r.mean:.6g}, variance {r.variance:.6g}; fell in "
               f"{100 * (r.fell_share or 0.0):.2f} % of the simulations")
     if args.out is not None:

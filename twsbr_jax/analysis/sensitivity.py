@@ -469,6 +469,10 @@ def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: 
     reqs = tuple(r.text for r in parse_requirements(requirements or plan.requirements or ("no-fall",),
                                                     plan.sim.T))
     inputs, fixed = plan_inputs(plan)
+    other = [i.column for i in inputs if type(i.axis) not in (Uniform, LogUniform, Normal)]
+    if options.dgsm and other:
+        raise ValueError(f"DGSM knows the Poincare constants of uniform, log-uniform and normal axes, "
+                         f"not of {', '.join(other)}'s distribution")
     noisy = any(spec.target[0] == "noise" for spec, _ in parse_plan(plan)["axes"])
     if not noisy and (options.realisations > 1 or options.noise == "grouped"):
         raise ValueError("realisations and grouped noise need sensor noise (--sensor-noise CHANNEL=AXIS)")

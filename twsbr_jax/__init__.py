@@ -9,6 +9,9 @@ computing anything. The model is described in ``docs/model.md``.
 
 import logging as _logging
 
+from twsbr_jax.analysis.sensitivity import Sobol as Sobol
+from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
+from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
 from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import margin as margin
 from twsbr_jax.analysis.worst import worst_case as worst_case

@@ -118,7 +118,8 @@ def check_fits(est: Estimate) -> None:
         raise ValueError(
             f"the sweep has {est.samples:,} samples: its output would take about "
             f"{_size(est.output_bytes)} on disk, and {_size(est.disk_free)} is free there; "
-            "sweep fewer samples, write Parquet, or see the estimate with --dry-run")
+            "sweep fewer samples or columns (--columns, --no-linear), write Parquet, or see the estimate "
+            "with --dry-run")
 
 
 def size_estimate(samples: int, columns: int, steps: int, out=None, *, form: str | None = None,

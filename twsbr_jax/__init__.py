@@ -43,8 +43,10 @@ from twsbr_jax.sim.rollout import make_config as make_config
 from twsbr_jax.sim.rollout import simulate as simulate
 from twsbr_jax.sim.rollout import simulate_batch as simulate_batch
 from twsbr_jax.study.axes import Grid as Grid
+from twsbr_jax.study.axes import LogNormal as LogNormal
 from twsbr_jax.study.axes import LogUniform as LogUniform
 from twsbr_jax.study.axes import Normal as Normal
+from twsbr_jax.study.axes import TruncNormal as TruncNormal
 from twsbr_jax.study.axes import Uniform as Uniform
 from twsbr_jax.study.axes import Values as Values
 from twsbr_jax.study.maps import MapResult as MapResult

@@ -216,3 +216,22 @@ def test_joint_margin_never_exceeds_a_per_axis_margin():
     m = margin(plan, ["max_abs_theta_deg<=6"], Search(method="cem", budget=8, population=8), tol=1e-2)
     assert set(m.per_axis) == {"Mp_kg", "theta0_rad"}
     assert m.bounded and m.margin <= min(m.per_axis.values()) * (1 + 1e-12)
+
+
+def test_box_of_truncated_and_log_normal_axes():
+    from twsbr_jax.study.axes import LogNormal, TruncNormal
+
+    plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=TruncNormal(2.0, 0.5, 0.0, math.inf),
+                                                           R=LogNormal(0.1, 0.2),
+                                                           L=TruncNormal(0.1, 0.01, 0.2, math.inf))),
+                         sim=SIM)
+    d = {x.column: x for x in box_of(plan)[0]}
+    # the truncation clipped to mean -/+ 3 std: [max(0, 0.5), 3.5]
+    assert (d["Mp_kg"].kind, d["Mp_kg"].lo, d["Mp_kg"].hi) == ("lin", 0.5, 3.5)
+    # a log-normal's 0.135 % / 99.865 % quantiles, exp(-/+3 sigma) about the median, in log space
+    assert d["R_m"].kind == "log"
+    assert (d["R_m"].lo, d["R_m"].hi) == pytest.approx((0.1 * math.exp(-0.6), 0.1 * math.exp(0.6)), rel=1e-12)
+    # a truncation beyond 3 std of the mean: the truncated law's own quantiles (scipy's truncnorm)
+    stats = pytest.importorskip("scipy.stats")
+    ref = stats.truncnorm(10.0, math.inf, loc=0.1, scale=0.01)
+    assert (d["L_m"].lo, d["L_m"].hi) == pytest.approx((ref.ppf(0.00135), ref.ppf(0.99865)), rel=1e-9)

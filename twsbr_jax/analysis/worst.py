@@ -2,8 +2,10 @@
 requirements most (docs/model.md §13), and the largest scale of the box that still meets them.
 
 **The box** is made of a :class:`~twsbr_jax.SweepPlan`'s axes: a grid or uniform axis spans
-``[lo, hi]``, a log-uniform one the same in log space, a normal one ``mean ± 3 std``; a
-``Values`` axis of several values and an integer axis (``delay_steps``) are sets of values;
+``[lo, hi]``, a log-uniform one the same in log space, a normal one ``mean ± 3 std``, a
+truncated normal its truncation clipped to ``mean ± 3 std`` (where the two do not overlap, its
+0.135 % to 99.865 % quantiles), a log-normal one those quantiles, ``median * exp(±3 sigma)``, in
+log space; a ``Values`` axis of several values and an integer axis (``delay_steps``) are sets of values;
 fixed values stay fixed. Every candidate is a point of the box in unit coordinates ``[0, 1]^d``.
 
 **Noise**: a candidate's sensor-noise realisation is that of sample index 0 of the plan's seed
@@ -45,7 +47,7 @@ from twsbr_jax.model.hardware import delay_capacity
 from twsbr_jax.sim.requirements import Requirements, parse_requirements
 from twsbr_jax.sim.rollout import rollout
 from twsbr_jax.sim.sharding import SAMPLE, SHARED, local_devices
-from twsbr_jax.study.axes import Grid, LogUniform, Normal, Uniform, Values
+from twsbr_jax.study.axes import Grid, LogNormal, LogUniform, Normal, TruncNormal, Uniform, Values
 from twsbr_jax.study.batch import chunk_inputs, run_chunk
 from twsbr_jax.study.plan import Space, SweepPlan
 from twsbr_jax.study.sweep import parse_plan, prepare, sweep
@@ -160,6 +162,16 @@ def box_of(plan) -> tuple[list[Dim], dict]:
         elif isinstance(ax, Normal):
             d = Dim(col, "lin", ax.mean - 3 * ax.std, ax.mean + 3 * ax.std, **kw)
             dims.append(d._replace(lo=d._clip(d.lo), hi=d._clip(d.hi)))
+        elif isinstance(ax, TruncNormal):
+            lo, hi = max(ax.lo, ax.mean - 3 * ax.std), min(ax.hi, ax.mean + 3 * ax.std)
+            if not lo < hi:  # the truncation lies beyond 3 std of the mean
+                lo, hi = ax.quantile(0.00135), ax.quantile(0.99865)
+            d = Dim(col, "lin", lo, hi, **kw)
+            dims.append(d._replace(lo=d._clip(d.lo), hi=d._clip(d.hi)))
+        elif isinstance(ax, LogNormal):
+            # the 0.135 % and 99.865 % quantiles (a normal's mean -/+ 3 std, in log space)
+            dims.append(Dim(col, "log", ax.median * math.exp(-3 * ax.sigma),
+                            ax.median * math.exp(3 * ax.sigma), **kw))
         else:  # pragma: no cover - every axis type is listed above
             raise ValueError(f"{col}: cannot search an axis {ax!r}")
     if not dims:

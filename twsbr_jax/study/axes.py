@@ -1,11 +1,14 @@
 """Sweep axes: the values a swept leaf takes over the samples.
 
-Five typed axes, each checked when built (one clear ``ValueError``):
+Seven typed axes, each checked when built (one clear ``ValueError``):
 
 * :class:`Values` ``(v1, v2, ...)``: the given points (one of them: a fixed value);
 * :class:`Grid` ``(lo, hi, n)``: ``n`` evenly spaced points, both ends included;
 * :class:`Uniform` ``(lo, hi)``, :class:`LogUniform` ``(lo, hi)`` and :class:`Normal`
-  ``(mean, std)``: Monte-Carlo distributions.
+  ``(mean, std)``: Monte-Carlo distributions;
+* :class:`TruncNormal` ``(mean, std, lo, hi)`` (a normal restricted to ``[lo, hi]``, either end
+  may be infinite) and :class:`LogNormal` ``(median, sigma)`` (``median * exp(sigma * Z)``):
+  distributions for quantities that must stay in a range or positive (a mass).
 
 The deterministic axes (values, grids) span a product over the samples; each random axis gets
 one draw per sample, a function of the sweep's seed, the axis's result column (not its position
@@ -13,7 +16,8 @@ among the arguments) and the sample's index (:func:`draw`), so a sample's values
 on what else the sweep holds or on how it is split into chunks.
 
 The command line's text grammar (``VALUE``, ``V1,V2,...``, ``LO:HI:COUNT``, ``uniform:LO:HI``,
-``loguniform:LO:HI``, ``normal:MEAN:STD``) is read into these objects by :func:`parse_axis`, which
+``loguniform:LO:HI``, ``normal:MEAN:STD``, ``truncnormal:MEAN:STD:LO:HI`` (``LO``, ``HI`` may be
+``-inf``, ``inf``), ``lognormal:MEDIAN:SIGMA``) is read into these objects by :func:`parse_axis`, which
 only the command line and study files use; :meth:`text` writes it back.
 """
 
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import statistics
 import zlib
 from typing import Any, ClassVar, Union, cast
 
@@ -28,8 +33,8 @@ import numpy as np
 
 from twsbr_jax.core import validate
 
-__all__ = ["Values", "Grid", "Uniform", "LogUniform", "Normal", "AxisLike", "is_axis", "as_axis",
-           "parse_axis", "axis_from_json"]
+__all__ = ["Values", "Grid", "Uniform", "LogUniform", "Normal", "TruncNormal", "LogNormal", "AxisLike",
+           "is_axis", "as_axis", "parse_axis", "axis_from_json"]
 
 
 def _g(x: float) -> str:
@@ -190,11 +195,105 @@ class Normal(_Axis):
         return f"normal:{_g(self.mean)}:{_g(self.std)}"
 
 
-Axis = Union[Values, Grid, Uniform, LogUniform, Normal]
+@dataclasses.dataclass(frozen=True)
+class TruncNormal(_Axis):
+    """A normal of ``mean`` and ``std > 0`` restricted to ``[lo, hi]`` (its density renormalised):
+    ``lo`` may be ``-inf``, ``hi`` ``inf``, not both (that is :class:`Normal`). ``mean`` need not
+    lie in ``[lo, hi]``. Drawn by the inverse CDF of a uniform draw (the upper tail by symmetry,
+    so a truncation far in either tail keeps its precision): scipy's
+    ``truncnorm((lo - mean) / std, (hi - mean) / std, loc=mean, scale=std)``."""
+
+    mean: float
+    std: float
+    lo: float
+    hi: float
+    random: ClassVar[bool] = True
+    kind: ClassVar[str] = "truncnormal"
+
+    def __post_init__(self) -> None:
+        mean, std = _number("TruncNormal: mean", self.mean), _number("TruncNormal: std", self.std)
+        lo, hi = (_bound(f"TruncNormal: {w}", v) for w, v in (("lo", self.lo), ("hi", self.hi)))
+        if not std > 0:
+            raise ValueError(f"TruncNormal({mean:g}, {std:g}, {lo:g}, {hi:g}) needs std > 0")
+        if not lo < hi or (lo == -math.inf and hi == math.inf):
+            raise ValueError(f"TruncNormal({mean:g}, {std:g}, {lo:g}, {hi:g}) needs lo < hi, at "
+                             "least one of them finite (else use Normal)")
+        a, b = (lo - mean) / std, (hi - mean) / std
+        if min(abs(a), abs(b)) > 30 and a * b > 0:  # Phi of both ends rounds to the same number
+            raise ValueError(f"TruncNormal({mean:g}, {std:g}, {lo:g}, {hi:g}): [lo, hi] lies more "
+                             "than 30 standard deviations from the mean")
+        for f, v in (("mean", mean), ("std", std), ("lo", lo), ("hi", hi)):
+            object.__setattr__(self, f, v)
+
+    def support(self) -> tuple[float, float]:
+        return self.lo, self.hi
+
+    def quantile(self, q: float) -> float:
+        """The ``q``-quantile (``0 <= q <= 1``), by the same inverse CDF as the draws."""
+        nd = statistics.NormalDist()
+        a, b = (self.lo - self.mean) / self.std, (self.hi - self.mean) / self.std
+        flip = a > 0
+        lo, hi = (-b, -a) if flip else (a, b)
+        plo, phi = (0.5 * math.erfc(-x / math.sqrt(2.0)) for x in (lo, hi))  # exact in the lower tail
+        p = plo + ((1 - q) if flip else q) * (phi - plo)
+        t = nd.inv_cdf(min(max(p, 1e-300), 1 - 1e-16))
+        return self.mean + self.std * min(max(-t if flip else t, a), b)
+
+    def text(self) -> str:
+        return f"truncnormal:{_g(self.mean)}:{_g(self.std)}:{_g(self.lo)}:{_g(self.hi)}"
+
+    def to_json(self) -> dict:
+        """Infinite bounds as the strings ``"-inf"``, ``"inf"`` (strict JSON has no infinity)."""
+        def b(x: float):
+            return x if math.isfinite(x) else ("inf" if x > 0 else "-inf")
+
+        return {"axis": "truncnormal", "mean": self.mean, "std": self.std, "lo": b(self.lo),
+                "hi": b(self.hi)}
+
+
+@dataclasses.dataclass(frozen=True)
+class LogNormal(_Axis):
+    """``median * exp(sigma * Z)``, ``Z`` standard normal: ``log`` of the value is normal with
+    mean ``log(median)`` and standard deviation ``sigma`` (``median > 0``, ``sigma >= 0``); every
+    value is positive. scipy's ``lognorm(s=sigma, scale=median)``; its mean is
+    ``median * exp(sigma**2 / 2)``. (A ``sigma`` of 0.1 is a spread of about 10 %.)"""
+
+    median: float
+    sigma: float
+    random: ClassVar[bool] = True
+    kind: ClassVar[str] = "lognormal"
+
+    def __post_init__(self) -> None:
+        m, s = _number("LogNormal: median", self.median), _number("LogNormal: sigma", self.sigma)
+        if not (m > 0 and s >= 0):
+            raise ValueError(f"LogNormal({m:g}, {s:g}) needs median > 0 and sigma >= 0")
+        object.__setattr__(self, "median", m)
+        object.__setattr__(self, "sigma", s)
+
+    def support(self) -> tuple[float, float]:
+        """``(median, median)`` for ``sigma = 0``, else ``(0, inf)`` (0 itself is never drawn)."""
+        return (self.median, self.median) if self.sigma == 0 else (0.0, math.inf)
+
+    def text(self) -> str:
+        return f"lognormal:{_g(self.median)}:{_g(self.sigma)}"
+
+
+def _bound(what: str, x) -> float:
+    """A truncation bound: a number, ``inf`` or ``-inf`` allowed (not NaN)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{what} must be a number, got {x!r}")
+    x = float(x)
+    if math.isnan(x):
+        raise ValueError(f"{what} must not be NaN")
+    return x
+
+
+Axis = Union[Values, Grid, Uniform, LogUniform, Normal, TruncNormal, LogNormal]
 #: A swept leaf: a plain number (a fixed value) or an axis.
 AxisLike = Union[float, Axis]
 _KINDS: dict[str, type] = {"values": Values, "grid": Grid, "uniform": Uniform,
-                           "loguniform": LogUniform, "normal": Normal}
+                           "loguniform": LogUniform, "normal": Normal, "truncnormal": TruncNormal,
+                           "lognormal": LogNormal}
 
 
 def is_axis(x) -> bool:
@@ -215,6 +314,8 @@ def axis_from_json(d: dict) -> Axis:
         raise ValueError(f"unknown axis {d!r}")
     if cls is Values:
         return Values(*d["values"])
+    if cls is TruncNormal:
+        d = {k: (float(v) if v in ("inf", "-inf") else v) for k, v in d.items()}
     return cls(**d)
 
 
@@ -243,7 +344,36 @@ def _draw_program():
     return draw
 
 
+def _shaped_draw_program():
+    # the truncated and log-normal axes' draws: a program apart from _draw_program's, so the
+    # uniform, log-uniform and normal draws stay bit-identical to what they were
+    import jax
+    import jax.numpy as jnp
+    from jax.scipy.special import ndtr, ndtri
+
+    @jax.jit
+    def draw(key, index, kind, a, b, c, d):
+        # kind 0: truncated normal (mean a, std b, bounds c, d); 1: log-normal (median a, sigma b)
+        alpha, beta = (c - a) / b, (d - a) / b
+        flip = alpha > 0  # the upper tail: draw its mirror image, where ndtr keeps its digits
+        lo, hi = jnp.where(flip, -beta, alpha), jnp.where(flip, -alpha, beta)
+        plo, phi = ndtr(lo), ndtr(hi)
+
+        def one(i):
+            k = jax.random.fold_in(key, i)
+            u = jax.random.uniform(k, (), jnp.float64)
+            z = jax.random.normal(k, (), jnp.float64)
+            t = ndtri(plo + u * (phi - plo))
+            t = jnp.clip(jnp.where(flip, -t, t), alpha, beta)
+            return jnp.where(kind == 0, a + b * t, a * jnp.exp(b * z))
+
+        return jax.vmap(one)(index)
+
+    return draw
+
+
 _DRAW: list[Any] = []
+_SHAPED: list[Any] = []
 
 
 def draw(axis: Axis, seed: int, column: str, index) -> np.ndarray:
@@ -255,20 +385,29 @@ def draw(axis: Axis, seed: int, column: str, index) -> np.ndarray:
                            "jax.config.update('jax_enable_x64', True) before computing anything")
     if not _DRAW:
         _DRAW.append(_draw_program())
+    if not _SHAPED:
+        _SHAPED.append(_shaped_draw_program())
     index = np.asarray(index, np.int64)
     if index.size and (index.min() < 0 or index.max() >= 2**32):
         raise ValueError(f"sample indices must lie in [0, 2**32), got {index.min()}..{index.max()}")
-    if isinstance(axis, Normal):
-        kind, a, b = 2, axis.mean, axis.std
-    else:
-        r = cast(_Range, axis)  # a random axis: Uniform or LogUniform
-        kind, a, b = (0 if isinstance(r, Uniform) else 1), r.lo, r.hi
     # every index is drawn at lane (i mod _BLOCK) of its own block of _BLOCK indices: XLA:CPU's
     # vectorised normal (erfinv) rounds by the lane an element sits in, so a value must not
     # depend on where its index sits in the array asked for (a part of a table is the whole's rows)
     blocks, where = np.unique(index // _BLOCK, return_inverse=True)
     lanes = (blocks[:, None] * _BLOCK + np.arange(_BLOCK)).astype(np.uint32)
-    values = np.asarray(_DRAW[0](_column_key(seed, column), lanes.ravel(), kind, a, b), np.float64)
+    key = _column_key(seed, column)
+    if isinstance(axis, TruncNormal):
+        values = _SHAPED[0](key, lanes.ravel(), 0, axis.mean, axis.std, axis.lo, axis.hi)
+    elif isinstance(axis, LogNormal):
+        values = _SHAPED[0](key, lanes.ravel(), 1, axis.median, axis.sigma, 0.0, 1.0)
+    else:
+        if isinstance(axis, Normal):
+            kind, a, b = 2, axis.mean, axis.std
+        else:
+            r = cast(_Range, axis)  # a random axis: Uniform or LogUniform
+            kind, a, b = (0 if isinstance(r, Uniform) else 1), r.lo, r.hi
+        values = _DRAW[0](key, lanes.ravel(), kind, a, b)
+    values = np.asarray(values, np.float64)
     return values.reshape(len(blocks), _BLOCK)[where.reshape(index.shape), index % _BLOCK]
 
 
@@ -291,7 +430,11 @@ def parse_axis(name: str, text, *, positive: bool = False) -> Axis:
             text = repr(float(text))
         t = str(text).strip()
         ax = _parse_text(name, t)
-    if positive and not isinstance(ax, Normal) and ax.support()[0] <= 0:
+    # a normal and a log-normal axis are checked once drawn; a truncated normal's draws lie
+    # inside (lo, hi) but for rounding, so lo = 0 is a positive axis too
+    lowest = ax.support()[0]
+    if positive and not isinstance(ax, (Normal, LogNormal)) and (
+            lowest < 0 if isinstance(ax, TruncNormal) else lowest <= 0):
         raise ValueError(f"{name}: values must be > 0, got {t!r}")
     return ax
 
@@ -302,6 +445,8 @@ def _parse_text(name: str, t: str) -> Axis:
         return Values(*(validate.text_number(name, p, t) for p in t.split(",")))
     if len(parts) == 1:
         return Values(validate.text_number(name, parts[0], t))
+    if parts[0] in ("truncnormal", "lognormal"):
+        return _parse_shaped(name, t, parts)
     if len(parts) == 3 and parts[0] in ("uniform", "loguniform", "normal"):
         lo, hi = validate.text_number(name, parts[1], t), validate.text_number(name, parts[2], t)
         kind = parts[0]
@@ -326,7 +471,36 @@ def _parse_text(name: str, t: str) -> Axis:
             raise ValueError(f"{name}: grid {t!r} needs LO < HI")
         return Grid(lo, hi, n)
     raise ValueError(f"{name}: cannot read {t!r}; expected VALUE, V1,V2,..., LO:HI:COUNT, "
-                     "uniform:LO:HI, loguniform:LO:HI or normal:MEAN:STD")
+                     "uniform:LO:HI, loguniform:LO:HI, normal:MEAN:STD, "
+                     "truncnormal:MEAN:STD:LO:HI or lognormal:MEDIAN:SIGMA")
+
+
+def _parse_shaped(name: str, t: str, parts: list[str]) -> Axis:
+    """``truncnormal:MEAN:STD:LO:HI`` (``LO``, ``HI`` may be ``-inf``, ``inf``) or
+    ``lognormal:MEDIAN:SIGMA``."""
+    if parts[0] == "lognormal":
+        if len(parts) != 3:
+            raise ValueError(f"{name}: cannot read {t!r}; expected lognormal:MEDIAN:SIGMA")
+        m, s = validate.text_number(name, parts[1], t), validate.text_number(name, parts[2], t)
+        if not m > 0:
+            raise ValueError(f"{name}: the median in {t!r} must be > 0")
+        if s < 0:
+            raise ValueError(f"{name}: sigma in {t!r} must be >= 0")
+        return LogNormal(m, s)
+    if len(parts) != 5:
+        raise ValueError(f"{name}: cannot read {t!r}; expected truncnormal:MEAN:STD:LO:HI")
+    mean, std = validate.text_number(name, parts[1], t), validate.text_number(name, parts[2], t)
+    lo, hi = (float(p) if p.strip().lower() in ("inf", "+inf", "-inf")
+              else validate.text_number(name, p, t) for p in parts[3:])
+    if not std > 0:
+        raise ValueError(f"{name}: the standard deviation in {t!r} must be > 0")
+    if not lo < hi or (lo == -math.inf and hi == math.inf):
+        raise ValueError(f"{name}: {t!r} needs LO < HI, at least one of them finite "
+                         "(else use normal:MEAN:STD)")
+    try:
+        return TruncNormal(mean, std, lo, hi)
+    except ValueError as e:
+        raise ValueError(f"{name}: {e}") from None
 
 
 def check_positive(name: str, values: np.ndarray, text: str) -> None:

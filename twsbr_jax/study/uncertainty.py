@@ -21,7 +21,7 @@ from twsbr_jax.model.hardware import CHANNEL_UNITS, CHANNELS, delay_capacity, no
 from twsbr_jax.model.hardware import program_settings as _fixed_settings
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import Figure8, path_from_name
-from twsbr_jax.study.axes import Axis, Normal, parse_axis
+from twsbr_jax.study.axes import Axis, LogNormal, Normal, TruncNormal, parse_axis
 
 #: Result column of each physical parameter.
 PARAM_COLUMNS = {"Mp": "Mp_kg", "Mw": "Mw_kg", "R": "R_m", "L": "L_m", "d": "d_m", "g": "g_m_s2"}
@@ -74,8 +74,10 @@ def _parse(spec: Spec, text) -> Axis:
     if spec.integer and (ax.random or any(float(v) != int(v) for v in ax.points())):
         raise ValueError(f"{spec.name}: {ax.text()!r} must be a whole number of periods "
                          "(a value or a grid of integers)")
-    if not isinstance(ax, Normal):  # a normal axis is checked once drawn (check_drawn)
-        check_lower(spec, np.asarray([ax.support()[0]]), ax.text())
+    if not isinstance(ax, (Normal, LogNormal)):  # those are checked once drawn (check_drawn)
+        # a truncated normal draws inside (lo, hi) but for rounding: lo itself may be the bound
+        check_lower(spec._replace(strict=spec.strict and not isinstance(ax, TruncNormal)),
+                    np.asarray([ax.support()[0]]), ax.text())
     if spec.integer and max(ax.points()) > MAX_DELAY_STEPS:
         raise ValueError(f"{spec.name}: {ax.text()!r} is beyond the maximum of {MAX_DELAY_STEPS} "
                          "periods")

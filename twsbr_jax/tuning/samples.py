@@ -8,7 +8,7 @@ import numpy as np
 
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.sim.rollout import Scenario, broadcast_tree
-from twsbr_jax.study.axes import Axis, Grid, LogUniform, Normal, Uniform, parse_axis
+from twsbr_jax.study.axes import Axis, Grid, LogNormal, LogUniform, Normal, TruncNormal, Uniform, parse_axis
 
 
 def sample_axis(name, spec, positive: bool = False) -> Axis:
@@ -28,6 +28,12 @@ def _values(ax, n: int, key) -> np.ndarray:
                           np.float64)
     if isinstance(ax, Normal):
         return np.asarray(ax.mean + ax.std * jax.random.normal(key, (n,), f64), np.float64)
+    if isinstance(ax, TruncNormal):
+        a, b = (ax.lo - ax.mean) / ax.std, (ax.hi - ax.mean) / ax.std
+        return np.asarray(ax.mean + ax.std * jax.random.truncated_normal(key, a, b, (n,), f64),
+                          np.float64)
+    if isinstance(ax, LogNormal):
+        return np.asarray(ax.median * jnp.exp(ax.sigma * jax.random.normal(key, (n,), f64)), np.float64)
     return ax.points()
 
 

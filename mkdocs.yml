@@ -82,6 +82,7 @@ nav:
       - Tuning: tuning.md
       - Worst cases and margins: worst-cases.md
       - Sensitivity: sensitivity.md
+      - Rare events (fall probabilities): rare-events.md
       - Robustness maps: robustness.md
   - Results:
       - Reproduction of the paper: reproduction.md

@@ -9,6 +9,9 @@ computing anything. The model is described in ``docs/model.md``.
 
 import logging as _logging
 
+from twsbr_jax.analysis.rare import FallProbability as FallProbability
+from twsbr_jax.analysis.rare import RareSearch as RareSearch
+from twsbr_jax.analysis.rare import fall_probability as fall_probability
 from twsbr_jax.analysis.sensitivity import Sobol as Sobol
 from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
 from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity

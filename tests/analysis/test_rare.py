@@ -149,6 +149,8 @@ def test_command_line_json_and_files(capsys, tmp_path, theta_star):
     assert {"p", "ci95", "simulations", "method"} <= set(rec)
     assert rec["method"] == "mc" and rec["simulations"] == 500 and len(rec["ci95"]) == 2
     assert rec["ci95"][0] <= rec["p"] <= rec["ci95"][1]
+    # p ~ 0.03 in 500 simulations: a width near 1, so the default target of 0.3 is said to be missed
+    assert "the target width 0.3 was not reached within the budget" in rec["statement"]
     assert (tmp_path / "fp" / "fall_probability.png").stat().st_size > 0
     saved = json.loads((tmp_path / "fp" / "fall_probability.json").read_text())
     assert saved["p"] == rec["p"] and saved["requirements"] == ["no-fall"]

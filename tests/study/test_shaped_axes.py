@@ -9,9 +9,9 @@ import math
 
 import numpy as np
 import pytest
-from helpers import run_twsbr
 
 import twsbr_jax as tj
+from twsbr_jax.cli import main
 from twsbr_jax.study import axes
 from twsbr_jax.study.axes import LogNormal, TruncNormal
 
@@ -111,9 +111,10 @@ def test_a_sweep_draws_a_truncated_mass_and_a_lognormal_radius(tmp_path):
     assert df["Mp_kg"].min() >= 0.5 and df["R_m"].min() > 0
     np.testing.assert_array_equal(df["Mp_kg"], axes.draw(TruncNormal(2.0, 3.0, 0.5, INF), 1, "Mp_kg",
                                                          np.arange(64)))
-    r = run_twsbr(["sweep", "--controller", "lqr", "--mp", "truncnormal:2:3:0.5:inf", "--param", "R=lognormal:0.1:0.05",
-                   "--samples", "64", "--seed", "1", "--T", "0.2", "--out", str(tmp_path / "s.csv")])
-    assert r.returncode == 0, r.stderr
+    # the command line's grammar gives the same rows (in this process: the program is compiled once)
+    assert main(["sweep", "--controller", "lqr", "--mp", "truncnormal:2:3:0.5:inf", "--param",
+                 "R=lognormal:0.1:0.05", "--samples", "64", "--seed", "1", "--T", "0.2",
+                 "--out", str(tmp_path / "s.csv")]) == 0
     import pandas as pd
 
     cli = pd.read_csv(tmp_path / "s.csv")

@@ -497,7 +497,10 @@ def _ce(sim: Simulator, d: int, search: RareSearch, rng):
         y = np.concatenate(ys)
         p = float(y.mean())
         se = float(y.std(ddof=1)) / math.sqrt(len(y))
-        note = f"{len(y)} samples from the frozen proposal"
+        hits = int(np.count_nonzero(y))
+        note = f"{len(y)} samples from the frozen proposal, {hits} of them violations"
+        if hits < 30:  # the weighted mean's spread rests on a few weights
+            note += " (few: the central-limit interval is rough)"
     ci = (max(0.0, p - Z95 * se), p + Z95 * se)
     return dict(p=p, ci95=ci, converged=True, levels=pd.DataFrame(rows),
                 proposal=dict(mean=mu.tolist(), std=sd.tolist()), cov=se / p if p > 0 else None,
@@ -539,7 +542,8 @@ def fall_probability(plan: SweepPlan, requirements: Requirements = ("no-fall",),
         need = needed_mc(k / m, search.target_rel_width or 0.3)
         if need <= search.budget or d == 0 or search.budget - m < search.batch:
             method = "mc"
-            rows = [dict(level=0, simulations=m, violations=k, p=k / m)]
+            lo, hi = wilson_interval(k, m)
+            rows = [dict(level=0, simulations=m, violations=k, p=k / m, ci_lo=lo, ci_hi=hi)]
             rec = _mc(sim, d, search, rng, k, m, rows)
         else:
             method = "ce" if d <= CE_MAX_AXES else "subset"
@@ -551,6 +555,11 @@ def fall_probability(plan: SweepPlan, requirements: Requirements = ("no-fall",),
     else:
         rec = {"mc": _mc, "subset": _subset, "ce": _ce}[method](sim, d, search, rng)
     bar.close()
+    lo, hi = rec["ci95"]
+    w = search.target_rel_width
+    if rec["converged"] and w is not None and not (rec["p"] > 0 and (hi - lo) / rec["p"] <= w):
+        width = f"{(hi - lo) / rec['p']:.3g}" if rec["p"] > 0 else "unbounded"
+        rec["statement"] += f"; the target width {w:g} was not reached within the budget (width {width})"
     return FallProbability(p=float(rec["p"]), ci95=(float(rec["ci95"][0]), float(rec["ci95"][1])),
                            simulations=sim.simulations, method=method, converged=rec["converged"],
                            statement=rec["statement"], wall_s=time.perf_counter() - t0,
@@ -570,14 +579,19 @@ def figure(result: FallProbability, space: Space, path, title: str = "") -> None
     if result.method == "ce" and result.proposal is not None:
         d = len(result.columns)
         fig, axs = plt.subplots(1, d + 1, figsize=(3.2 * (d + 1), 3.2), squeeze=False)
-        z = np.linspace(-5, 8, 400)
+        m_, s_ = np.asarray(result.proposal["mean"]), np.asarray(result.proposal["std"])
+        z = np.linspace(min(-5.0, float(np.min(m_ - 4 * s_))), max(5.0, float(np.max(m_ + 4 * s_))), 400)
         for j, col in enumerate(result.columns):
             ax = axs[0, j]
             m, s = result.proposal["mean"][j], result.proposal["std"][j]
             ax.plot(z, np.exp(-0.5 * z * z) / math.sqrt(2 * math.pi), label="prior")
             ax.plot(z, np.exp(-0.5 * ((z - m) / s) ** 2) / (s * math.sqrt(2 * math.pi)), label="proposal")
-            top = ax.secondary_xaxis("top", functions=(lambda u, a=space.axes[j]: np.interp(u, z, to_physical(a, z)),
-                                                       lambda x, a=space.axes[j]: np.interp(x, to_physical(a, z), z)))
+            # the axis's values on a top scale, ticked at whole standard-normal coordinates
+            top = ax.twiny()
+            top.set_xlim(ax.get_xlim())
+            ticks = np.arange(2 * math.ceil(z[0] / 2), z[-1], 2.0)
+            top.set_xticks(ticks, [f"{v:.3g}" for v in to_physical(space.axes[j], ticks)], fontsize=7,
+                           rotation=30)
             top.set_xlabel(col, fontsize=8)
             ax.set_xlabel("standard-normal coordinate")
             ax.legend(fontsize=7)

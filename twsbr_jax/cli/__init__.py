@@ -1,5 +1,5 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
-``info``, ``replay``, ``worst-case``, ``margin`` and ``run``.
+``info``, ``replay``, ``worst-case``, ``margin``, ``fall-probability`` and ``run``.
 
 Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
 passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax.study.text``),

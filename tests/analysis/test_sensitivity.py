@@ -252,3 +252,18 @@ def test_command_line_bad_input_is_one_line(args, message, capsys):
     assert main(["sensitivity", "--controller", "lqr", "--T", "1", *args]) == 2
     lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twsbr: error: ") and message in lines[0], lines
+
+
+def test_truncated_normal_and_log_normal_axes_map_by_their_inverse_cdfs():
+    """The shaped axes of the fall-probability analysis, against scipy's quantile functions
+    (1e-12: float64 normal CDFs and their inverse, a few ulp each)."""
+    import scipy.stats as st
+
+    from twsbr_jax.analysis.sensitivity import inverse_cdf
+
+    q = np.array([0.001, 0.2, 0.5, 0.8, 0.999])
+    tn = tj.TruncNormal(3.0, 2.0, 0.5, 10.0)
+    want = st.truncnorm((0.5 - 3.0) / 2.0, (10.0 - 3.0) / 2.0, loc=3.0, scale=2.0).ppf(q)
+    np.testing.assert_allclose(inverse_cdf(tn, q), want, rtol=1e-12)
+    np.testing.assert_allclose(inverse_cdf(tj.LogNormal(5.0, 0.5), q), st.lognorm(s=0.5, scale=5.0).ppf(q),
+                               rtol=1e-12)

@@ -53,12 +53,13 @@ from typing import Any, NamedTuple, cast
 import numpy as np
 import pandas as pd
 
+from twsbr_jax.analysis.rare import to_physical
 from twsbr_jax.analysis.worst import Dim, Evaluator, Search
 from twsbr_jax.core import validate
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.requirements import Requirements, parse_requirements
-from twsbr_jax.study.axes import LogUniform, Normal, Uniform
+from twsbr_jax.study.axes import LogNormal, LogUniform, Normal, TruncNormal, Uniform
 from twsbr_jax.study.batch import run_chunk
 from twsbr_jax.study.plan import SweepPlan
 from twsbr_jax.study.sweep import parse_plan
@@ -155,9 +156,17 @@ def _normal(ax, q):
     return ax.mean + ax.std * ndtri(np.clip(q, Q_CLIP, 1.0 - Q_CLIP))
 
 
+def _shaped(ax, q):
+    """A truncated-normal or log-normal axis: the fall-probability analysis's map from
+    standard-normal coordinates (exact in either tail), at ``Phi^-1(q)``."""
+    from scipy.special import ndtri
+
+    return to_physical(ax, ndtri(np.clip(q, Q_CLIP, 1.0 - Q_CLIP)))
+
+
 #: The inverse CDF of each axis type, ``f(axis, q) -> values`` (an axis with ``ppf`` needs none).
 INVERSE_CDF: dict[type, Callable[[Any, np.ndarray], np.ndarray]] = {
-    Uniform: _uniform, LogUniform: _loguniform, Normal: _normal}
+    Uniform: _uniform, LogUniform: _loguniform, Normal: _normal, TruncNormal: _shaped, LogNormal: _shaped}
 
 
 def inverse_cdf(axis, q) -> np.ndarray:

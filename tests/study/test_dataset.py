@@ -204,3 +204,16 @@ def test_a_map_beyond_one_files_limit_is_a_dataset_summarised_and_drawn_streamin
     assert isinstance(big.table, pads.Dataset) and big.table.count_rows() == 18
     pd.testing.assert_frame_equal(big.summary, small.summary)
     assert (tmp_path / "big" / f"{stem}_rms_tracking_error_m.png").stat().st_size > 10_000
+
+
+def test_a_sample_of_a_dataset_replays_from_its_metadata(tmp_path):
+    """twsbr replay reads only the asked sample's row of the parts (a filter) and recomputes it
+    from the plan in _common_metadata."""
+    from twsbr_jax.study.replay import replay
+
+    out = tmp_path / "r.parquet"
+    tj.sweep(_plan(), out=f"{out}/", execution=EX)
+    r = replay(out, 21, out=tmp_path / "rep")
+    assert r.matches and r.sample == 21 and int(r.row["sample"]) == 21
+    assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == ["r_sample21.csv", "r_sample21.csv.meta.json",
+                                                              "r_sample21.png"]

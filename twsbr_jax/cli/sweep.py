@@ -108,7 +108,7 @@ def sweep_plan(args):
         gain_axes=pairs("--gain", args.gain), samples=args.samples, seed=args.seed, T=args.T,
         dt=args.dt, dtype=args.dtype, plant=args.plant, disturbance_start=args.disturbance_start,
         disturbance_duration=args.disturbance_duration, requirements=getattr(args, "require", ()),
-        metrics=getattr(args, "columns", None), linear=not getattr(args, "no_linear", False),
+        rows=dict(metrics=getattr(args, "columns", None), linear=not getattr(args, "no_linear", False)),
         **uncertainty_kwargs(args, "3"))
 
 

@@ -128,15 +128,18 @@ def model_from_text(model) -> PlantParams:
 
 
 def plan_from_text(controller, *, gains=None, samples="1", seed="0", T="150", dt="0.001",
-                   dtype="float64", plant="paper", model=None, requirements=(), metrics=None, linear=True,
+                   dtype="float64", plant="paper", model=None, requirements=(), rows=None,
                    **space) -> SweepPlan:
     """A :class:`SweepPlan` from a sweep's texts as the flags give them (``space``: the keywords
-    of :func:`space_from_text`; ``metrics``: a comma-separated text of the metric columns kept)."""
+    of :func:`space_from_text`; ``rows``: ``{"metrics": "NAME,NAME", "linear": bool}``, the
+    columns kept, ``--columns`` and ``--no-linear``)."""
     sim = SimOptions(T=T, dt=dt, dtype=dtype, plant=plant)
+    rows = dict(rows or {})
+    metrics = rows.pop("metrics", None)
     return plan_sweep(controller, space_from_text(**space), gains=gains, model=model_from_text(model),
                       samples=validate.count("samples", samples),
                       seed=validate.integer("seed", seed, minimum=0), sim=sim,
-                      requirements=tuple(requirements or ()), linear=linear,
+                      requirements=tuple(requirements or ()), linear=rows.pop("linear", True),
                       metrics=None if metrics is None else metric_names("--columns", metrics))
 
 

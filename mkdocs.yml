@@ -81,6 +81,8 @@ nav:
   - Analyses:
       - Tuning: tuning.md
       - Worst cases and margins: worst-cases.md
+      - Sensitivity: sensitivity.md
+      - Rare events (fall probabilities): rare-events.md
       - Robustness maps: robustness.md
   - Results:
       - Reproduction of the paper: reproduction.md

@@ -9,6 +9,12 @@ computing anything. The model is described in ``docs/model.md``.
 
 import logging as _logging
 
+from twsbr_jax.analysis.rare import FallProbability as FallProbability
+from twsbr_jax.analysis.rare import RareSearch as RareSearch
+from twsbr_jax.analysis.rare import fall_probability as fall_probability
+from twsbr_jax.analysis.sensitivity import Sobol as Sobol
+from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
+from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
 from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import margin as margin
 from twsbr_jax.analysis.worst import worst_case as worst_case
@@ -40,8 +46,10 @@ from twsbr_jax.sim.rollout import make_config as make_config
 from twsbr_jax.sim.rollout import simulate as simulate
 from twsbr_jax.sim.rollout import simulate_batch as simulate_batch
 from twsbr_jax.study.axes import Grid as Grid
+from twsbr_jax.study.axes import LogNormal as LogNormal
 from twsbr_jax.study.axes import LogUniform as LogUniform
 from twsbr_jax.study.axes import Normal as Normal
+from twsbr_jax.study.axes import TruncNormal as TruncNormal
 from twsbr_jax.study.axes import Uniform as Uniform
 from twsbr_jax.study.axes import Values as Values
 from twsbr_jax.study.maps import MapResult as MapResult

@@ -85,7 +85,9 @@ BAD = [
      "output directory '{t}/ro/file' cannot be created"),
     (["sweep", "--controller", "lqr", "--out", "{t}/o.txt"],
      "output file '{t}/o.txt' must end in .csv or .parquet"),
-    (["sweep", "--controller", "lqr", "--out", "{t}"], "output file '{t}' is a directory"),
+    # an existing directory is a dataset's: one holding other files is never written into
+    (["sweep", "--controller", "lqr", "--out", "{t}"],
+     "output directory '{t}' holds other files and is not a twsbr sweep dataset"),
     (["map", "--controller", "lqr", "--metric", "happiness", "--out", "{t}/m"],
      "unknown metric 'happiness'"),
     (["paper", "--T", "-1", "--out", "{t}/p"], "T must be positive and finite, got '-1'"),

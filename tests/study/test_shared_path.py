@@ -144,13 +144,16 @@ def test_long_waypoint_sweep_runs_in_bounded_memory(tmp_path):
     f8 = Figure8()
     pd.DataFrame(dict(t=t, x=f8.A * np.sin(f8.Omega * t), y=f8.B * np.sin(2.0 * f8.Omega * t))).to_csv(
         f, index=False, float_format="%.17g")
-    report = ("import atexit, resource; atexit.register(lambda: print('maxrss_kB', "
-              "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)); ")
+    # the process's own high-water mark (VmHWM, its memory map's since exec), not getrusage's
+    # ru_maxrss, which Linux carries over exec from before it: a subprocess forked from a pytest
+    # worker that had grown to 3.9 GB reported 3.9 GB whatever it did
+    report = ("import atexit; atexit.register(lambda: print('maxrss_kB', next(int(l.split()[1]) "
+              "for l in open('/proc/self/status') if l.startswith('VmHWM:')), file=sys.stderr)); ")
     out = tmp_path / "long_sweep.csv"
     r = run_twsbr(["sweep", "--controller", "lqr", "--mp", "2:4:256", "--T", "0.1", "--chunk", "256",
                    "--no-linear", "--reference", str(f), "--out", str(out), "-q"], pre=report)
     assert r.returncode == 0, r.stderr
     assert len(pd.read_csv(out, comment="#")) == 256
-    rss = 1024 * int(r.stderr.split("maxrss_kB")[-1].split()[0])  # Linux: ru_maxrss in kB
+    rss = 1024 * int(r.stderr.split("maxrss_kB")[-1].split()[0])  # Linux: VmHWM in kB
     copies = 256 * 8 * (m + 2 * 4 * (m - 1))  # t, cx, cy in float64, once per sample
     assert rss < copies / 2, (rss, copies)

@@ -5,6 +5,7 @@ scheduler input is one line and exit 2. The tests that start a cluster are marke
 (``pytest -m "not cluster"`` leaves them out; the default suite and ``.ci/run`` run them)."""
 
 import concurrent.futures as cf
+import logging
 import socket
 import subprocess
 import sys
@@ -190,10 +191,10 @@ def test_killed_driver_resumes_on_the_cluster(tmp_path, reference_csv):
     assert leftovers(tmp_path) == []
 
 
-def test_multistart_tune_resumes_finished_seeds(tmp_path):
+def test_multistart_tune_resumes_finished_seeds(tmp_path, caplog):
     """``tune(seeds=2)`` on an executor: one tuning per task, scored on one held-out set (seed
-    ``seed + 2``); a rerun loads the finished tunings and runs only the missing one, to the same
-    table."""
+    ``seed + 2``); a rerun loads the finished tunings (``result.npz``, data) and runs only the one
+    whose file is damaged, to the same table and gains file."""
     import json
 
     import pandas as pd
@@ -217,10 +218,14 @@ def test_multistart_tune_resumes_finished_seeds(tmp_path):
     ev = [pd.read_csv(tmp_path / f"seed-{k:03d}" / "tuning_eval.csv") for k in (0, 1)]
     assert ev[0]["Mp_kg"].equals(ev[1]["Mp_kg"])
     assert table["initial_loss"][0] != table["initial_loss"][1]
-    kept = (tmp_path / "seed-000" / "result.pickle").stat().st_mtime_ns
-    (tmp_path / "seed-001" / "result.pickle").unlink()
-    again = tj.tune_multistart(plan, seeds=2, out=tmp_path)  # in this process, seed 1 only
-    assert (tmp_path / "seed-000" / "result.pickle").stat().st_mtime_ns == kept
+    kept = (tmp_path / "seed-000" / "result.npz").stat().st_mtime_ns
+    gains_file = (tmp_path / "tuned_gains.json").read_bytes()
+    (tmp_path / "seed-001" / "result.npz").write_bytes(b"damaged")  # read as data: run again
+    with caplog.at_level(logging.WARNING, logger="twsbr_jax"):
+        again = tj.tune_multistart(plan, seeds=2, out=tmp_path)  # in this process, seed 1 only
+    assert "running that tuning again" in caplog.text
+    assert (tmp_path / "seed-000" / "result.npz").stat().st_mtime_ns == kept
+    assert (tmp_path / "tuned_gains.json").read_bytes() == gains_file
     pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "seeds.csv").drop(columns="seconds"),
                                   table.drop(columns="seconds"))
     assert again.meta["best_seed"] == best

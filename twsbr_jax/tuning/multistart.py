@@ -9,10 +9,12 @@ seed; for K = 1 the usual ``seed + 1``). The best is the tuning whose tuned gain
 mean held-out cost (the training loss when the evaluation is skipped).
 
 Output (``out``, held by one writer): ``seed-NNN/`` per tuning with its usual files and a
-``result.pickle`` written last (atomically) that marks it finished, ``seeds.csv`` (one row per
-tuning), and the best tuning's ``tuned_gains.json``, ``tuning.csv``, ``tuning_eval.csv`` and
-``tuning.png`` at the top. A rerun with the same arguments loads the finished tunings and runs
-only the others; the driver writes every file, the workers only compute.
+``result.npz`` written last (atomically) that marks it finished (data only, read without pickle:
+:mod:`twsbr_jax.tuning.saved`), ``seeds.csv`` (one row per tuning), and the best tuning's
+``tuned_gains.json``, ``tuning.csv``, ``tuning_eval.csv`` and ``tuning.png`` at the top. A rerun
+with the same arguments loads the finished tunings and runs only the others (a damaged result
+file is run again, with a warning; a ``result.pickle`` of an earlier version is refused, since
+unpickling a file can run code); the driver writes every file, the workers only compute.
 """
 
 from __future__ import annotations
@@ -20,18 +22,19 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import logging
+import pathlib
 import pickle
 
 import numpy as np
 
 from twsbr_jax.core import validate
 from twsbr_jax.core.types import Executor, StrPath
-from twsbr_jax.io.files import atomic_write
 from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.study.chunks import run_on_executor
 from twsbr_jax.tuning.loop import TuneResult, prepare_tuning, tune
 from twsbr_jax.tuning.plan import TunePlan
 from twsbr_jax.tuning.report import write_outputs
+from twsbr_jax.tuning.saved import RESULT_FILE, DamagedResult, load_result, save_result
 
 log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
 
@@ -44,6 +47,24 @@ def _digest(plan) -> str:
 
         data = cloudpickle.dumps(plan, protocol=4)
     return hashlib.sha256(data).hexdigest()
+
+
+def finished(d: pathlib.Path, digest: str, template) -> TuneResult | None:
+    """The tuning saved in ``d`` (``result.npz``) if it is the one of ``digest``, else None (none
+    there, of other arguments, or damaged: then with a warning). ``ValueError`` (one line) for a
+    ``result.pickle`` there: never unpickled, as unpickling a file can run code."""
+    if (d / "result.pickle").exists():
+        raise ValueError(f"{str(d / 'result.pickle')!r} is a pickled tuning result, which is not "
+                         "read (unpickling a file can run code); delete it to run that tuning again")
+    f = d / RESULT_FILE
+    if not f.exists():
+        return None
+    try:
+        saved_digest, result = load_result(f, template)
+    except DamagedResult as e:
+        log.warning("%s; running that tuning again", e)
+        return None
+    return result if saved_digest == digest else None
 
 
 def tune_seed_task(plan):
@@ -80,16 +101,11 @@ def tune_seeds(plan, seeds: int, eval_seed: int, executor, out_dir, progress: bo
     results: dict = {}
     todo = []
     for k in range(seeds):
-        f = None if out_dir is None else out_dir / f"seed-{k:03d}" / "result.pickle"
-        if f is not None and f.exists():
-            try:
-                saved = pickle.loads(f.read_bytes())
-                if saved["digest"] == digests[k]:
-                    results[k] = saved["result"]
-                    continue
-            except Exception:  # damaged or from other arguments: run it again
-                pass
-        todo.append(k)
+        saved = None if out_dir is None else finished(out_dir / f"seed-{k:03d}", digests[k], plan.initial)
+        if saved is None:
+            todo.append(k)
+        else:
+            results[k] = saved
     if out_dir is not None and len(results):
         log.info("resuming %s: %d/%d tunings on disk", out_dir, len(results), seeds)
     bar = tqdm(total=seeds, initial=len(results), desc="tune seeds", unit="seed", disable=not progress)
@@ -100,7 +116,8 @@ def tune_seeds(plan, seeds: int, eval_seed: int, executor, out_dir, progress: bo
             with guard_writes(d):
                 d.mkdir(exist_ok=True)
                 write_outputs(r, d)
-                atomic_write(d / "result.pickle", pickle.dumps({"digest": digests[k], "result": r}))
+                if not save_result(d / RESULT_FILE, r, digests[k], plan.initial):
+                    log.warning("%s: this tuning has no exact form on disk; a rerun runs it again", d)
         results[k] = r
         bar.update(1)
 

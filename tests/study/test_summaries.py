@@ -1,6 +1,7 @@
-"""Streamed summaries of sweep tables and partitioned Parquet datasets (study/summaries.py):
-equal to the in-memory ``mc_summary`` on the same rows, exact quantiles, maps from datasets,
-sample-size planning, ``twsbr summary DIR/`` and its one-line errors."""
+"""Streamed summaries of sweep tables and partitioned Parquet datasets (study/summaries.py, with
+its sources.py, groups.py, order_stats.py, stats.py, cells.py and subsample.py): equal to the
+in-memory ``mc_summary`` on the same rows, exact quantiles, maps from datasets, sample-size
+planning, ``twsbr summary DIR/`` and its one-line errors."""
 
 from __future__ import annotations
 
@@ -19,18 +20,11 @@ from twsbr_jax.cli import main
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.study import summaries
 from twsbr_jax.study.maps import draw_map, map_from_dataset, mc_summary, read_sweep_tables
-from twsbr_jax.study.summaries import (
-    Z95,
-    float_keys,
-    key_floats,
-    percentile_from,
-    percentile_ranks,
-    plan_samples,
-    sample_rows,
-    samples_needed,
-    summarise,
-    wilson_interval,
-)
+from twsbr_jax.study.order_stats import float_keys, key_floats, percentile_from, percentile_ranks
+from twsbr_jax.study.sources import open_sources
+from twsbr_jax.study.stats import Z95, cvar_count, plan_samples, samples_needed, wilson_interval
+from twsbr_jax.study.subsample import sample_rows, splitmix64
+from twsbr_jax.study.summaries import summarise
 
 
 def _table(rng, n, controller, gains, p_fall, *, ties=False):
@@ -126,7 +120,7 @@ def test_quantiles_exact_on_awkward_data(tmp_path, monkeypatch):
     for name, v in cases.items():
         for q in (50, 95):
             assert got.loc[name, f"rms_tracking_error_m_p{q}"] == np.percentile(v, q), (name, q)
-        tail = np.sort(v)[-summaries.cvar_count(len(v)):]
+        tail = np.sort(v)[-cvar_count(len(v)):]
         # bit-equal where the tail was collected; else within the summation's round-off
         assert got.loc[name, "rms_tracking_error_m_cvar95"] == pytest.approx(
             tail.mean(), rel=1e-15, abs=1e-320)
@@ -272,11 +266,11 @@ def test_map_from_dataset_scatter_is_a_deterministic_sample(grid, tmp_path):
     b = write_dataset(mc, tmp_path / "b", parts=7)
     fig = map_from_dataset(a, "rms_tracking_error_m", "t", max_points=50)
     assert "a deterministic sample of 50 of 192 rows" in fig.axes[0].get_title()
-    s1, n1 = sample_rows(summaries.open_sources(a), ["sample", "Mp_kg"], 50)
-    s2, n2 = sample_rows(summaries.open_sources(b), ["sample", "Mp_kg"], 50)
+    s1, n1 = sample_rows(open_sources(a), ["sample", "Mp_kg"], 50)
+    s2, n2 = sample_rows(open_sources(b), ["sample", "Mp_kg"], 50)
     pd.testing.assert_frame_equal(s1, s2)  # the same rows however the table is split
     assert n1 == n2 == len(mc) and len(s1) == 50
-    h = summaries.splitmix64(mc["sample"].to_numpy().astype(np.uint64))
+    h = splitmix64(mc["sample"].to_numpy().astype(np.uint64))
     assert sorted(s1["sample"]) == sorted(mc["sample"][np.argsort(h)[:50]])  # the 50 smallest
     whole = map_from_dataset(a, "rms_tracking_error_m", "t")  # all rows: draw_map's picture
     ref = draw_map(mc, "rms_tracking_error_m", "t")

@@ -15,7 +15,9 @@ from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.study.maps import SUMMARY_METRICS, mc_summary, read_sweep_tables
-from twsbr_jax.study.summaries import open_sources, plan_samples, summarise
+from twsbr_jax.study.sources import open_sources
+from twsbr_jax.study.stats import plan_samples
+from twsbr_jax.study.summaries import summarise
 
 
 def register(sub) -> None:

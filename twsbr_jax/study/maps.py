@@ -17,21 +17,16 @@ from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import guard_writes, output_lock
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.study.cases import PAPER_CASES
+from twsbr_jax.study.cells import axis_profile, map_cells
 from twsbr_jax.study.plan import Execution, SweepPlan
+from twsbr_jax.study.sources import numeric_columns, open_sources
+from twsbr_jax.study.stats import Z95 as Z95
+from twsbr_jax.study.stats import cvar, wilson_interval
+from twsbr_jax.study.subsample import sample_rows
 from twsbr_jax.study.summaries import SUMMARY_METRICS as SUMMARY_METRICS
-from twsbr_jax.study.summaries import Z95 as Z95
-from twsbr_jax.study.summaries import (
-    axis_profile,
-    cvar,
-    map_cells,
-    numeric_columns,
-    open_sources,
-    sample_rows,
-    summarise,
-    wilson_interval,
-)
+from twsbr_jax.study.summaries import summarise
 from twsbr_jax.study.sweep import MAX_FILE_SAMPLES, parse_plan, plan_axes, plan_count, sweep
-from twsbr_jax.study.uncertainty import _SCALARS, PARAM_COLUMNS
+from twsbr_jax.study.uncertainty import PARAM_COLUMNS, scalar_columns
 
 
 def mc_summary(df, by=("controller", "gains"), *, ci: bool = False,
@@ -155,7 +150,7 @@ def axis_column(name: str, columns) -> str:
         return name
     aliases = {"mp": "Mp_kg", "disturbance": "disturbance_Nm"}
     aliases.update({k.lower(): v for k, v in PARAM_COLUMNS.items()})
-    aliases.update({k: s.column for k, s in _SCALARS.items()})
+    aliases.update(scalar_columns())
     key = str(name).strip().lower().replace("-", "_")
     col = aliases.get(key) or next((c for c in columns if c.lower() == key), None)
     if col is not None and col in columns:
@@ -429,11 +424,12 @@ def map_from_dataset(source, metric: str, title: str = "", *, x: str | None = No
     * at most ``max_points`` rows in all: those rows (only the columns drawn), and
       :func:`draw_map` of them, the same picture;
     * a grid (both axes with at most 4,096 values, every pair present): the heatmap from the
-      cells' fall shares and survivors' means, streamed (:func:`summaries.map_cells`), the same
-      picture as :func:`draw_map` of all rows;
+      cells' fall shares and survivors' means, streamed
+      (:func:`twsbr_jax.study.cells.map_cells`), the same picture as :func:`draw_map` of all
+      rows;
     * else (a scattered axis, or one axis: a line): :func:`draw_map` of a deterministic sample
-      of ``max_points`` rows (:func:`summaries.sample_rows`: a bottom-k sample by a hash of
-      ``sample``), which the title says.
+      of ``max_points`` rows (:func:`twsbr_jax.study.subsample.sample_rows`: a bottom-k sample
+      by a hash of ``sample``), which the title says.
 
     ``x``, ``y``, ``cases`` as :func:`draw_map`. ``ValueError`` (one line) for an unknown
     metric or axis, or a source that is missing or not a sweep table."""

@@ -55,6 +55,14 @@ _SCALARS = {
     "offset_x": Spec("offset_x", "offset_x_m", ("scenario", "offset_x"), -math.inf, False, False),
     "offset_y": Spec("offset_y", "offset_y_m", ("scenario", "offset_y"), -math.inf, False, False),
 }
+
+
+def scalar_columns() -> dict[str, str]:
+    """The result column of each scalar uncertainty axis, by the axis's name as the command line
+    spells it with underscores (``torque_limit`` -> ``torque_limit_Nm``, ``theta0`` -> ...)."""
+    return {k: spec.column for k, spec in _SCALARS.items()}
+
+
 #: Parameters of the built-in paths (reference.py): unit and range.
 _PATH_FIELDS = {"A": ("m", 0.0, True), "B": ("m", 0.0, True), "Omega": ("rad_s", -math.inf, False),
                 "radius": ("m", 0.0, True), "speed": ("m_s", 0.0, True),

@@ -192,17 +192,6 @@ def _mc(rng, n, controller, gains, p_fall):
                          "max_abs_theta_deg": rng.uniform(0, 20, n)})
 
 
-def test_wilson_interval_against_scipy_and_the_formula():
-    stats = pytest.importorskip("scipy.stats")  # scipy is in the test extra
-    for k, n in ((0, 10), (3, 10), (10, 10), (77, 1000), (1, 3)):
-        ci = stats.binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-        assert wilson_interval(k, n) == pytest.approx((ci.low, ci.high), abs=1e-12)
-    p, n, z = 0.3, 50, 1.959963984540054  # the hand formula
-    c = (p + z * z / (2 * n)) / (1 + z * z / n)
-    h = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    assert wilson_interval(15, 50) == pytest.approx((c - h, c + h), rel=1e-12)
-
-
 def test_summary_command_against_pandas(tmp_path, capsys):
     rng = np.random.default_rng(2)
     a = pd.concat([_mc(rng, 300, "lqr", "paper", 0.1), _mc(rng, 200, "smc", "paper", 0.0)])

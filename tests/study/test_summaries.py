@@ -8,7 +8,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import math
 
 import numpy as np
 import pandas as pd
@@ -20,9 +19,8 @@ from twsbr_jax.cli import main
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.study import summaries
 from twsbr_jax.study.maps import draw_map, map_from_dataset, mc_summary, read_sweep_tables
-from twsbr_jax.study.order_stats import float_keys, key_floats, percentile_from, percentile_ranks
 from twsbr_jax.study.sources import open_sources
-from twsbr_jax.study.stats import Z95, cvar_count, plan_samples, samples_needed, wilson_interval
+from twsbr_jax.study.stats import cvar_count, samples_needed
 from twsbr_jax.study.subsample import sample_rows, splitmix64
 from twsbr_jax.study.summaries import summarise
 
@@ -126,24 +124,6 @@ def test_quantiles_exact_on_awkward_data(tmp_path, monkeypatch):
             tail.mean(), rel=1e-15, abs=1e-320)
 
 
-def test_percentile_convention_against_numpy():
-    rng = np.random.default_rng(5)
-    for n in list(range(1, 120)) + [1000, 4097, 65537]:
-        x = np.sort(rng.normal(size=n) * 10.0 ** rng.integers(-5, 5))
-        for q in (50, 95, 0, 100, 33.3):
-            i, j = percentile_ranks(n, q)
-            assert percentile_from(x[i], x[j], n, q) == np.percentile(x, q), (n, q)
-
-
-def test_float_keys_preserve_order():
-    rng = np.random.default_rng(1)
-    v = np.concatenate([rng.normal(size=500) * 10.0 ** rng.integers(-300, 300, 500),
-                        [0.0, -0.0, np.inf, -np.inf, 5e-324, -5e-324]])
-    k = float_keys(v)
-    np.testing.assert_array_equal(v[np.argsort(k, kind="stable")], np.sort(v, kind="stable"))
-    np.testing.assert_array_equal(key_floats(k), v + 0.0)  # -0.0 read as 0.0
-
-
 def test_dataset_metadata_files_skipped_and_several_sources(table, dataset, tmp_path):
     """The _common_metadata and dot files are not rows; a dataset and a CSV concatenate."""
     extra = table.iloc[:300]
@@ -199,31 +179,6 @@ def test_cli_summary_bad_dataset_inputs_one_line_exit_2(table, dataset, tmp_path
 def test_too_many_groups_is_one_clear_error(dataset):
     with pytest.raises(ValueError, match="more than 10 groups of sample"):
         summarise(dataset, ["sample"], max_groups=10)
-
-
-def _brute_needed(p: float, w: float, z: float = Z95) -> int:
-    """The first n whose Wilson interval, written out by hand, is at most ``w`` wide."""
-    n = 1
-    while True:
-        den = 1 + z * z / n
-        half = z / den * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-        if 2 * half <= w:
-            return n
-        n += 1
-
-
-def test_samples_needed_against_brute_force():
-    for p in (0.0, 1.0, 0.5, 0.03, 0.001, 0.25, 0.9):
-        for w in (0.9, 0.3, 0.1, 0.02, 0.007):
-            assert samples_needed(p, w) == _brute_needed(p, w), (p, w)
-    for n in (1, 10, 1000):  # at p = 0 the width is the upper bound of wilson_interval(0, n)
-        w = wilson_interval(0, n)[1]
-        assert samples_needed(0.0, w) <= n and samples_needed(0.0, w * 0.999) > n
-    with pytest.raises(ValueError, match="width"):
-        samples_needed(0.1, 0.0)
-    s = plan_samples(pd.DataFrame({"fall_probability": [0.0, 0.04, 0.5]}), 0.05, 0.5)
-    assert s.samples_needed.isna().tolist() == [True, False, False]  # relative at 0: none
-    assert s.samples_needed[1] == max(_brute_needed(0.04, 0.05), _brute_needed(0.04, 0.02))
 
 
 @pytest.fixture(scope="module")

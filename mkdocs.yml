@@ -83,6 +83,7 @@ nav:
       - Worst cases and margins: worst-cases.md
       - Sensitivity: sensitivity.md
       - Rare events (fall probabilities): rare-events.md
+      - Certificates: certify.md
       - Robustness maps: robustness.md
   - Results:
       - Reproduction of the paper: reproduction.md

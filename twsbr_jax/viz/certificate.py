@@ -21,6 +21,7 @@ def bounds_figure(simulations, lower, upper, epsilon: float, title: str = "") ->
     ax.axhline(epsilon, color="k", lw=1.0, ls="--", label=f"epsilon = {epsilon:g}")
     ax.set_yscale("log")
     ax.set_ylim(floor, 1.0)
+    ax.set_xlim(0.0, 1.05 * float(np.max(n)))
     ax.set_xlabel("simulations")
     ax.set_ylabel("P(violation)")
     ax.legend(fontsize=7)

@@ -181,9 +181,9 @@ def test_the_certificates_stream_is_its_own():
 def test_dry_run_needs_and_times():
     plan = _plan(Normal(0.2, 0.1))
     d = dry_run(plan, 1e-3, 0.999, 6905, batch=8192, calibrate=False)
-    assert (d.need, d.batches) == (6905, 1)
+    assert (d.need, d.one_look, d.batches) == (6905, 6905, 1)
     d = dry_run(plan, 1e-3, 0.999, 10000, batch=2048, calibrate=False)
-    assert (d.need, d.batches) == (10000, 5)  # the last look (beta / 2); before it beta / 8 each
+    assert (d.need, d.one_look, d.batches) == (10000, 6905, 5)  # the last look (beta / 2); before it beta / 8 each
     # a larger budget: an earlier look passes, at beta / 18 (5 batches of 2048 >= 9,794)
     assert bounds.zero_failure_need(1e-3, 1e-3 / 18) == 9794
     d = dry_run(plan, 1e-3, 0.999, 20000, batch=2048, calibrate=False)

@@ -37,7 +37,7 @@ from typing import NamedTuple
 import numpy as np
 import pandas as pd
 
-from twsbr_jax.analysis.bounds import METHODS, Rule, budget_need, make_rule
+from twsbr_jax.analysis.bounds import METHODS, Rule, budget_need, make_rule, zero_failure_need
 from twsbr_jax.core import validate
 from twsbr_jax.io import provenance
 from twsbr_jax.io.files import atomic_write
@@ -212,6 +212,7 @@ class DryRun(NamedTuple):
     the batches to it, and the wall time from one calibrated batch."""
 
     need: int
+    one_look: int  # the classical need of a single look, ceil(ln(beta) / ln(1 - epsilon))
     batches: int
     budget: int
     batch: int
@@ -231,8 +232,9 @@ def dry_run(plan: SweepPlan, epsilon: float, confidence: float, budget: int, met
     rule, cplan = check(plan, epsilon, confidence, budget, method, batch, indifference)
     need = int(rule.need or 0)
     batches = rule.looks.index(need) + 1
+    one = zero_failure_need(rule.epsilon, rule.beta)
     if not calibrate:
-        return DryRun(need, batches, budget, int(batch), math.nan, math.nan, math.nan)
+        return DryRun(need, one, batches, budget, int(batch), math.nan, math.nan, math.nan)
     if not validate.x64_enabled():
         raise ValueError("certificates need JAX's 64-bit mode: "
                          "jax.config.update('jax_enable_x64', True) before computing anything")
@@ -244,7 +246,7 @@ def dry_run(plan: SweepPlan, epsilon: float, confidence: float, budget: int, met
         simulate(prep, 0, stop, chunk=int(batch), devices=devs)
         times.append(time.perf_counter() - t)
     compile_s = max(times[0] - times[1], 0.0)
-    return DryRun(need, batches, budget, int(batch), compile_s, times[1], compile_s + batches * times[1])
+    return DryRun(need, one, batches, budget, int(batch), compile_s, times[1], compile_s + batches * times[1])
 
 
 def save(cert: Certificate, out, invocation: dict | None = None) -> dict:

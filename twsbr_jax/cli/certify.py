@@ -83,7 +83,7 @@ def run_certify(args, check_only: bool = False) -> None:
             print(json.dumps(d.to_json(), allow_nan=False))
         else:
             print(f"a zero-failure pass needs {d.need} simulations ({d.batches} batch(es) of "
-                  f"{d.batch}; budget {d.budget}); about {d.wall_s:.1f} s "
+                  f"{d.batch}; budget {d.budget}; a single look: {d.one_look}); about {d.wall_s:.1f} s "
                   f"({d.compile_s:.1f} s compiling, {d.batch_s:.2f} s a batch, calibrated here)")
         return
     c = certify(plan, eps, conf, budget, progress=_progress(), **kw)

@@ -108,10 +108,9 @@ def _wrong_share(method, eps, conf, p, delta=4.0, reps=2000, budget=3000, batch=
 def test_wrong_verdicts_stay_within_one_minus_c(method, p, conf):
     wrong, reps, _ = _wrong_share(method, 0.05, conf, p)
     lo, hi = wilson_interval(wrong, reps)
-    # the share (with its own 95 % Monte-Carlo interval) is within 1 - C: the guarantee holds at
-    # the boundary, where a wrong verdict is most likely
-    assert wrong / reps <= 1 - conf, f"{wrong}/{reps} wrong, 95 % [{lo:.4f}, {hi:.4f}]"
-    assert lo < 1 - conf
+    # the share and its own 95 % Monte-Carlo (Wilson) interval lie within 1 - C: the guarantee
+    # holds at the boundary, where a wrong verdict is most likely (the shares: docs/certify.md)
+    assert wrong / reps <= 1 - conf and hi <= 1 - conf, f"{wrong}/{reps} wrong, 95 % [{lo:.4f}, {hi:.4f}]"
 
 
 @pytest.mark.parametrize("method", ["cp", "sprt"])

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
@@ -172,6 +173,9 @@ def test_the_certificates_stream_is_its_own():
     cplan = certificate_plan(plan, 100)
     assert cplan.seed == certificate_seed(7) == 7 + CERTIFY_TAG * 2**32
     assert cplan.samples == 100 and cplan.requirements == ("no-fall",)
+    # JAX's key of the seed: its high word the tag, where every seed below 2**32 has 0
+    assert np.asarray(jax.random.PRNGKey(cplan.seed)).tolist() == [CERTIFY_TAG, 7]
+    assert np.asarray(jax.random.PRNGKey(2**32 - 1)).tolist()[0] == 0
     a = tj.sweep(_plan(Normal(0.2, 0.1), seed=7, samples=100))["theta0_rad"].to_numpy()
     b = tj.sweep(cplan)["theta0_rad"].to_numpy()
     assert not np.any(np.isin(a, b))  # none of the plan's own draws

@@ -10,7 +10,7 @@ same inputs, compile apart, ``--rounds`` interleaved rounds (the minimum reporte
   fall at uniformly spread times (their fall times' quartiles are printed).
 
 The scan is the engine before issue 21 (``jit(vmap(rollout))``, sharded over the devices, one
-batch of ``chunk`` samples after another); the slot program is ``rollout.run_slots`` as sweeps
+batch of ``chunk`` samples after another); the slot program is ``slots.run_slots`` as sweeps
 run it (``Slots()``: 256 lanes per device, blocks of 500 steps). Writes
 ``results/bench_early_exit.json``. Run: ``python benchmarks/early_exit.py [--samples 8192]
 [--T 150] [--chunk 4096] [--rounds 2]``.
@@ -49,20 +49,22 @@ def main(argv=None) -> int:
 
     from twsbr_jax.control.gainsets import named_gains
     from twsbr_jax.model.params import PlantParams
+    from twsbr_jax.sim import batching as B
     from twsbr_jax.sim import rollout as R
+    from twsbr_jax.sim import slots as S
     from twsbr_jax.sim.sharding import batched_program, local_devices, pool_program
 
     devices = local_devices()
     cfg = R.make_config(a.T, 1e-3)
-    model = R.cast_tree(PlantParams(), jnp.float64)
+    model = B.cast_tree(PlantParams(), jnp.float64)
     n = a.samples
     mp = np.linspace(1.0, 20.0, n)
     rng = np.random.default_rng(0)
 
     def pool(gains, push=None):
-        g = R.broadcast_tree(gains, n, jnp.float64)
-        p = R.broadcast_tree(PlantParams(), n, jnp.float64)._replace(Mp=jnp.asarray(mp))
-        s = R.broadcast_tree(R.Scenario(), n, jnp.float64)
+        g = B.broadcast_tree(gains, n, jnp.float64)
+        p = B.broadcast_tree(PlantParams(), n, jnp.float64)._replace(Mp=jnp.asarray(mp))
+        s = B.broadcast_tree(R.Scenario(), n, jnp.float64)
         if push is not None:
             amp = np.where(np.arange(n) % 2 == 0, push, 0.0)
             s = s._replace(disturbance=jnp.asarray(amp), disturbance_start=jnp.asarray(rng.uniform(0.0, a.T - 1.0, n)))
@@ -72,7 +74,7 @@ def main(argv=None) -> int:
     cases = {"all fall": pool(tj.PID.default_gains()), "none fall": pool(search),
              "half fall": pool(search, a.push)}
     scan = batched_program(lambda g, p, m, s: R.rollout(tj.PID, cfg, g, p, m, s)[0], devices)
-    slots = pool_program(tj.PID, cfg, devices, R.Slots())
+    slots = pool_program(tj.PID, cfg, devices, S.Slots())
 
     def chunks(f, g, p, s):
         out = []
@@ -104,7 +106,7 @@ def main(argv=None) -> int:
               + (f", fall times quartiles {results[name]['fell_at_quartiles_s']}" if len(at) else ""),
               flush=True)
     rec = dict(samples=n, T=a.T, chunk=a.chunk, rounds=a.rounds, push_Nm=a.push, devices=len(devices),
-               slots=R.Slots()._asdict(),
+               slots=S.Slots()._asdict(),
                machine=dict(platform=platform.platform(), processor=platform.processor() or None),
                results=results)
     pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)

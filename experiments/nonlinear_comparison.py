@@ -42,8 +42,9 @@ from twsbr_jax.control.design import bryson_weights, nominal_gains, option_gains
 from twsbr_jax.control.gainsets import save_gains
 from twsbr_jax.control.linear import linear_stability
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.sim.rollout import Scenario, make_config
 from twsbr_jax.sim.sharding import simulate_sharded
 from twsbr_jax.study.cases import PAPER_CASES, run_cases
 

@@ -39,8 +39,9 @@ import pandas as pd
 
 import twsbr_jax as tj
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.sim.rollout import Scenario, make_config
 from twsbr_jax.sim.sharding import simulate_sharded
 from twsbr_jax.study.axes import Uniform
 

@@ -40,11 +40,11 @@ from twsbr_jax.sim.metrics import METRIC_NAMES as METRIC_NAMES
 from twsbr_jax.sim.metrics import Metrics as Metrics
 from twsbr_jax.sim.rollout import Scenario as Scenario
 from twsbr_jax.sim.rollout import SimConfig as SimConfig
-from twsbr_jax.sim.rollout import Slots as Slots
 from twsbr_jax.sim.rollout import Trajectory as Trajectory
 from twsbr_jax.sim.rollout import make_config as make_config
 from twsbr_jax.sim.rollout import simulate as simulate
 from twsbr_jax.sim.rollout import simulate_batch as simulate_batch
+from twsbr_jax.sim.slots import Slots as Slots
 from twsbr_jax.study.axes import Grid as Grid
 from twsbr_jax.study.axes import LogNormal as LogNormal
 from twsbr_jax.study.axes import LogUniform as LogUniform

@@ -16,7 +16,7 @@ from helpers import run_twsbr
 import twsbr_jax as tj
 from twsbr_jax.analysis.worst import Search, box_of, margin, worst_case
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.sim.rollout import cast_tree
+from twsbr_jax.sim.batching import cast_tree
 from twsbr_jax.study.axes import Grid, Uniform
 
 T = 2.0

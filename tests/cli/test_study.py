@@ -8,7 +8,7 @@ import pytest
 
 from twsbr_jax.cli import build_parser, main
 from twsbr_jax.cli import study as _study
-from twsbr_jax.study import batch as batch_mod
+from twsbr_jax.sim import programs
 
 STUDY = """\
 # a small study: defaults, a sweep, a map and a tuning
@@ -175,13 +175,13 @@ BAD = [  # (study text after GOOD_JOB, the line named, what the message says)
 def test_bad_study_is_one_line_exit_2_and_nothing_runs(text, line, what, tmp_path, capsys):
     study = tmp_path / "s.toml"
     study.write_text((GOOD_JOB + "\n" + text).replace("{t}", str(tmp_path)))
-    programs = set(batch_mod._PROGRAMS)
+    compiled = programs.compile_count()
     assert main(["run", str(study)]) == 2
     lines = _errors(capsys.readouterr().err)
     assert len(lines) == 1 and lines[0].startswith(f"twsbr: error: {study}:{line}: "), lines
     assert what in lines[0], lines
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
-    assert set(batch_mod._PROGRAMS) == programs  # nothing compiled
+    assert programs.compile_count() == compiled  # nothing compiled
 
 
 SHARED = [  # (study text, the line named, the message after "[KIND.NAME] out: ")
@@ -320,12 +320,12 @@ BY_KEY = [  # (study text, the line named, what the message says): the line is t
 def test_an_error_names_the_line_its_key_was_read_from(text, line, what, check, tmp_path, capsys):
     study = tmp_path / "s.toml"
     study.write_text(text.replace("{t}", str(tmp_path)))
-    programs = set(batch_mod._PROGRAMS)
+    compiled = programs.compile_count()
     assert main(["run", str(study)] + (["--check"] if check else [])) == 2
     lines = _errors(capsys.readouterr().err)
     assert len(lines) == 1 and lines[0].startswith(f"twsbr: error: {study}:{line}: {what}"), lines
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
-    assert set(batch_mod._PROGRAMS) == programs  # nothing compiled
+    assert programs.compile_count() == compiled  # nothing compiled
 
 
 def test_the_line_is_found_from_the_key_not_from_the_message(tmp_path, capsys, monkeypatch):

@@ -21,7 +21,7 @@ from twsbr_jax.control.linear import linear_stability
 from twsbr_jax.control.lqr import PAPER_K, LQRGains
 from twsbr_jax.model.nonlinear import small_angle_coefficients
 from twsbr_jax.model.params import PlantParams, as_params, paper_coefficients
-from twsbr_jax.sim.rollout import broadcast_tree
+from twsbr_jax.sim.batching import broadcast_tree
 
 # Both CARE solvers are backward stable; the default weights span 1 to 400 and the plants'
 # coefficients 0.4 to 33, so they differ by cond * eps: measured 4e-13 (relative to max |K|) at

@@ -328,7 +328,8 @@ def test_static_motor_switch_is_exact():
     infinite slew limit and a zero lag return the command itself). T = 0.5 s, two samples with
     noise, delay and a torque limit that binds."""
     from twsbr_jax.model.hardware import Channels, Hardware, noise_keys, program_settings
-    from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config, simulate_batch
+    from twsbr_jax.sim.batching import broadcast_tree, cast_tree
+    from twsbr_jax.sim.rollout import Scenario, make_config, simulate_batch
 
     hw = Hardware(torque_limit=0.5, delay_steps=1.0, noise=Channels(theta=0.002, v=0.01))
     settings = program_settings(hw)

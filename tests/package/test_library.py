@@ -19,7 +19,7 @@ from helpers import ROOT, text_sweep
 
 import twsbr_jax as tj
 from twsbr_jax.control.lqr import PAPER_K
-from twsbr_jax.sim.rollout import broadcast_tree
+from twsbr_jax.sim.batching import broadcast_tree
 
 _FRESH = r"""
 import json, os, sys

@@ -16,7 +16,8 @@ from twsbr_jax.model.kinematic import KinematicGains, kinematic_law, kinematic_l
 from twsbr_jax.model.params import PlantParams, paper_coefficients
 from twsbr_jax.model.plant import Inputs, RobotState, paper_dynamics
 from twsbr_jax.model.reference import Figure8, reference, reference_and_rate
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config, simulate_batch
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
+from twsbr_jax.sim.rollout import Scenario, make_config, simulate_batch
 
 F64 = jnp.float64
 

@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 import twsbr_jax as tj
 from twsbr_jax.control.linear import linear_stability
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config, simulate_batch
+from twsbr_jax.sim.rollout import Scenario, make_config, simulate_batch
 from twsbr_jax.study.maps import mc_summary
 
 N, T = 4, 0.5

@@ -15,6 +15,7 @@ import pytest
 import twsbr_jax as tj
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import reference
+from twsbr_jax.sim import batching as B
 from twsbr_jax.sim import rollout as R
 from twsbr_jax.sim.requirements import parse_requirement, parse_requirements
 from twsbr_jax.study.axes import Grid
@@ -28,7 +29,7 @@ REQS = ("no-fall", "max_abs_theta_deg<=3", "always[1,2.5] abs_theta_deg<=1.5",
 def _run(reqs, mp=3.0, temperature=0.0, record=1, ctrl=tj.LQR, **scen):
     cfg = R.make_config(T, DT, record_every=record, requirements=parse_requirements(reqs, T),
                         temperature=temperature)
-    one = lambda x: R.cast_tree(x, jnp.float64)
+    one = lambda x: B.cast_tree(x, jnp.float64)
     m, tr = jax.jit(lambda mp_: R.rollout(ctrl, cfg, one(ctrl.default_gains()),
                                           one(PlantParams(Mp=mp_)), one(PlantParams()),
                                           one(R.Scenario(**scen))))(jnp.float64(mp))
@@ -95,7 +96,7 @@ def test_gradient_of_the_smooth_value_matches_central_differences():
     reqs = ("always[0.5,end] abs_theta_deg<=2.5", "rms_tracking_error_m<=0.1")
     cfg = R.make_config(T, DT, requirements=parse_requirements(reqs, T), temperature=0.02,
                         checkpoint_every=250)
-    one = lambda x: R.cast_tree(x, jnp.float64)
+    one = lambda x: B.cast_tree(x, jnp.float64)
 
     def f(mp):
         m, _ = R.rollout(tj.LQR, cfg, one(tj.LQR.default_gains()), PlantParams(Mp=mp)._replace(

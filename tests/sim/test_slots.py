@@ -1,4 +1,4 @@
-"""The forward engine's scheduling (``rollout.run_slots``): early exit of fallen samples, lanes
+"""The forward engine's scheduling (``slots.run_slots``): early exit of fallen samples, lanes
 refilled with the next sample, and a sample's bits independent of how the work is split."""
 
 from __future__ import annotations
@@ -12,14 +12,16 @@ from helpers import text_sweep
 import twsbr_jax as tj
 from twsbr_jax.io.store import to_csv_bytes
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim import batching as B
 from twsbr_jax.sim import rollout as R
+from twsbr_jax.sim import slots as S
 
 
 def _pool(ctrl, mp, **scen):
     n = len(mp)
-    g = R.broadcast_tree(ctrl.default_gains(), n, jnp.float64)
-    p = R.broadcast_tree(PlantParams(), n, jnp.float64)._replace(Mp=jnp.asarray(mp, jnp.float64))
-    s = R.broadcast_tree(R.Scenario(**scen), n, jnp.float64)
+    g = B.broadcast_tree(ctrl.default_gains(), n, jnp.float64)
+    p = B.broadcast_tree(PlantParams(), n, jnp.float64)._replace(Mp=jnp.asarray(mp, jnp.float64))
+    s = B.broadcast_tree(R.Scenario(**scen), n, jnp.float64)
     return g, p, s
 
 
@@ -31,11 +33,11 @@ def test_slots_agree_with_the_scan_and_with_each_other(ctrl):
     of the loop moves them by far more)."""
     mp = np.linspace(1.0, 120.0, 24)
     cfg = R.make_config(2.5, 1e-3)
-    model = R.cast_tree(PlantParams(), jnp.float64)
+    model = B.cast_tree(PlantParams(), jnp.float64)
     g, p, s = _pool(ctrl, mp)
     ref, _ = R.simulate_batch(ctrl, cfg, g, p, model, s)
-    runs = [jax.jit(lambda g, p, s, sl=sl: R.run_slots(ctrl, cfg, g, p, model, s, sl))(g, p, s)
-            for sl in (R.Slots(8, 500), R.Slots(16, 250), R.Slots(8, 7))]  # 7: a guarded block
+    runs = [jax.jit(lambda g, p, s, sl=sl: S.run_slots(ctrl, cfg, g, p, model, s, sl))(g, p, s)
+            for sl in (S.Slots(8, 500), S.Slots(16, 250), S.Slots(8, 7))]  # 7: a guarded block
     for m in runs[1:]:
         for k in tj.METRIC_NAMES:
             np.testing.assert_array_equal(np.asarray(getattr(m, k)), np.asarray(getattr(runs[0], k)))
@@ -44,7 +46,7 @@ def test_slots_agree_with_the_scan_and_with_each_other(ctrl):
                                    rtol=1e-12, atol=0, equal_nan=True)
     # a pool of the first 7 samples alone: the same bits for them (no dependence on neighbours)
     g7, p7, s7 = _pool(ctrl, mp[:7])
-    few = jax.jit(lambda g, p, s: R.run_slots(ctrl, cfg, g, p, model, s, R.Slots(8, 500)))(g7, p7, s7)
+    few = jax.jit(lambda g, p, s: S.run_slots(ctrl, cfg, g, p, model, s, S.Slots(8, 500)))(g7, p7, s7)
     for k in tj.METRIC_NAMES:
         np.testing.assert_array_equal(np.asarray(getattr(few, k)), np.asarray(getattr(runs[0], k))[:7])
 

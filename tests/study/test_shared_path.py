@@ -1,4 +1,4 @@
-"""A waypoint path is shared by the samples of a batch (``rollout.is_shared``), not copied per
+"""A waypoint path is shared by the samples of a batch (``batching.is_shared``), not copied per
 sample: the sweep's inputs carry the path's own arrays, the compiled programs take it once, and
 every row is the bits of the run on per-sample copies (the rule switched off)."""
 
@@ -9,12 +9,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import twsbr_jax.sim.rollout as rollout_mod
+import twsbr_jax.sim.batching as batching_mod
 from twsbr_jax.control import LQR
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.model.reference import Figure8, waypoints
-from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree, make_config
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
+from twsbr_jax.sim.rollout import Scenario, make_config
 from twsbr_jax.sim.sharding import local_devices, pool_program, simulate_sharded
+from twsbr_jax.sim.slots import Slots
 from twsbr_jax.study.axes import Grid
 from twsbr_jax.study.batch import chunk_inputs, run_chunk
 from twsbr_jax.study.plan import Execution, SimOptions, Space
@@ -92,7 +94,7 @@ def test_rows_are_the_bits_of_per_sample_copies(prep, monkeypatch):
     devices = local_devices(2)
     shared = _rows(prep, devices, 8)
     with monkeypatch.context() as mp:
-        mp.setattr(rollout_mod, "is_shared", lambda node: False)
+        mp.setattr(batching_mod, "is_shared", lambda node: False)
         scen = chunk_inputs(prep.job, prep.rows(0, 3), size=4)[2]
         assert scen.trajectory.t.shape == (4, 2000)  # the patch restores the copies
         copied = _rows(prep, devices, 8)
@@ -108,7 +110,7 @@ def test_sharded_program_shares_the_path(prep, monkeypatch):
     g, params, scen, model = chunk_inputs(prep.job, rows, size=n)
     shared, _ = simulate_sharded(LQR, prep.config, g, params, model, scen, local_devices(2))
     with monkeypatch.context() as mp:
-        mp.setattr(rollout_mod, "is_shared", lambda node: False)
+        mp.setattr(batching_mod, "is_shared", lambda node: False)
         g, params, scen, model = chunk_inputs(prep.job, rows, size=n)
         copied, _ = simulate_sharded(LQR, prep.config, g, params, model, scen, local_devices(2))
     for f in shared._fields:

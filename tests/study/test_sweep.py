@@ -2,11 +2,13 @@
 sharded vs one device, resumable output under SIGKILL, damaged chunks, byte-identical reruns."""
 
 
+import jax
 import numpy as np
 import pandas as pd
 import pytest
 from helpers import SWEEP_ARGS, run_twsbr, text_sweep
 
+from twsbr_jax.sim import programs
 from twsbr_jax.study.axes import parse_axis
 from twsbr_jax.study.maps import cvar, mc_summary
 
@@ -36,22 +38,21 @@ def test_design_product_and_monte_carlo():
 
 
 def test_gain_sweep_changes_results_without_recompiling():
-    from twsbr_jax.study import batch as batch_mod
-
-    batch_mod._PROGRAMS.clear()  # a cache: what other tests compiled must not count here
+    programs.clear()  # a cache: what other tests compiled must not count here
+    before = programs.compile_count()
     a = text_sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8)
-    keys = set(batch_mod._PROGRAMS)
+    compiled = programs.compile_count()
+    assert programs.program_count() == 2  # simulation + eigenvalues
+    # each compiled once: the slot program on each of the devices, the eigenvalues on one
+    assert compiled - before == len(jax.local_devices()) + 1
     b = text_sweep("lqr", mp="5", gain_axes={"k_scale": "0.5:1.5:3"}, T=1.0, chunk=8)
-    assert set(batch_mod._PROGRAMS) == keys and len(keys) == 2  # simulation + eigenvalues
-    # each program was traced and compiled once for both grids and gain sets
-    assert all(batch_mod._PROGRAMS[k]._cache_size() == 1 for k in keys)
+    # the same two programs, nothing compiled for the second grid and gain set
+    assert programs.program_count() == 2 and programs.compile_count() == compiled
     assert a.rms_tracking_error_m.nunique() == 4 and b.rms_tracking_error_m.nunique() == 3
 
 
 def test_uncertainty_axes_change_results_without_recompiling():
     # every new axis is traced: other values of the same axes reuse the same two programs
-    from twsbr_jax.study import batch as batch_mod
-
     def run(**values):
         return text_sweep("smc", mp="3", T=0.7, chunk=8, seed=3, **values)
 
@@ -63,12 +64,13 @@ def test_uncertainty_axes_change_results_without_recompiling():
                   motor_tau="0", delay_steps="0:3:4", sensor_noise={"theta": "0.003"},
                   sensor_bias={"theta": "-0.02"}, sensor_quantum={"s": "0.002"}, theta0="-0.05",
                   heading0="0", offset_x="0", offset_y="0.1")
+    programs.clear()
+    before = programs.compile_count()
     a = run(**first)
-    keys = set(batch_mod._PROGRAMS)
+    held, compiled = programs.program_count(), programs.compile_count()
+    assert held == 2 and compiled - before == len(jax.local_devices()) + 1  # simulation + eigenvalues
     b = run(**second, samples=2)
-    assert set(batch_mod._PROGRAMS) == keys
-    new = [k for k in keys if k[2].hardware and k[2].n_steps == 700]
-    assert len(new) == 2 and all(batch_mod._PROGRAMS[k]._cache_size() == 1 for k in new)
+    assert programs.program_count() == held and programs.compile_count() == compiled
     assert len(a) == 4 and len(b) == 2 * 2 * 4 and b["rms_tracking_error_m"].nunique() == len(b)
 
 

@@ -12,7 +12,8 @@ from twsbr_jax import cli
 from twsbr_jax import tuning as tu
 from twsbr_jax.control.gainsets import load_gains, named_gains
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.sim.rollout import cast_tree, make_config
+from twsbr_jax.sim.batching import cast_tree
+from twsbr_jax.sim.rollout import make_config
 from twsbr_jax.study.axes import Grid, Uniform
 from twsbr_jax.tuning import loop as tu_loop
 from twsbr_jax.tuning import parametrisation as tu_par

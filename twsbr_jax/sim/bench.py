@@ -35,8 +35,9 @@ from twsbr_jax.control import get_controller
 from twsbr_jax.model.hardware import Channels, Hardware, noise_keys, program_settings
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.sim import sharding
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config, rollout
+from twsbr_jax.sim.rollout import Scenario, make_config, rollout
 from twsbr_jax.sim.sharding import local_devices, pad_batch, shard_batch
 
 MP_RANGE = (2.0, 10.0)  # body masses of the benchmark batch [kg]: all stable under Table 2 LQR

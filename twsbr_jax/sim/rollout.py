@@ -12,11 +12,12 @@ gradients or the rest of the batch.
 
 The pieces: :func:`step` advances one period, :func:`advance` runs ``n`` of them (one scan, or
 rematerialised blocks for reverse-mode gradients), :func:`rollout` records a decimated trajectory
-when asked and returns the metrics. :func:`run_slots` is the forward engine of sweeps: a pool of
-samples on a fixed number of lanes, a fallen sample's lane refilled with the next one, the loop
-ended once no sample is left (metrics equal to :func:`rollout`'s to round-off). The step runs
-the fast forms of ``twsbr_jax.fast`` (the paper plant's RK4 written out, the vectorisable
-sin/cos, the gains split into scalars), each equal to the readable model to round-off.
+when asked and returns the metrics; :func:`simulate_batch` is the compiled program of a batch,
+:func:`simulate` the single-robot entry point. The forward engine of sweeps, a pool of samples on
+a fixed number of lanes, is :func:`twsbr_jax.sim.slots.run_slots`; the pytrees of a batch, and
+what its samples share, are :mod:`twsbr_jax.sim.batching`'s. The step runs the fast forms of
+``twsbr_jax.fast`` (the paper plant's RK4 written out, the vectorisable sin/cos, the gains split
+into scalars), each equal to the readable model to round-off.
 """
 
 from __future__ import annotations
@@ -56,11 +57,11 @@ from twsbr_jax.model.plant import Inputs, RobotState, check_plant, get_plant, wh
 from twsbr_jax.model.reference import (
     Figure8,
     Path,
-    Waypoints,
     reference,
     reference_and_rate,
     start_heading,
 )
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree, sample_axes
 from twsbr_jax.sim.metrics import MetricAcc, Metrics, finalize, init_acc, update_acc
 from twsbr_jax.sim.requirements import Signals, finalize_req, init_req, update_req
 
@@ -434,120 +435,13 @@ def carry_metrics(loop: Loop, c: LoopCarry) -> Metrics:
     return m._replace(robustness=finalize_req(c.req, loop.requirements, loop.temperature, m))
 
 
-class Slots(NamedTuple):
-    """How a forward batch is scheduled (``run_slots``): ``slots`` lanes per device, each taking
-    the next pending sample when its own one is done; ``block`` steps between two looks at which
-    lanes are done. Neither changes a sample's result (tests/sim/test_slots.py)."""
-
-    slots: int = 256  # measured: 64 lanes cost 2-3x per sample-step of 256, 512 no gain (docs/performance.md)
-    block: int = 500
-
-
-def _block_length(n_steps: int, target: int) -> tuple[int, bool]:
-    """A block length near ``target`` that divides ``n_steps`` (every sample then ends on a block
-    boundary), or ``target`` itself with a guarded step when no divisor is close."""
-    target = max(1, min(target, n_steps))
-    for b in range(target, max(target // 2, 1) - 1, -1):
-        if n_steps % b == 0:
-            return b, False
-    return target, True
-
-
-def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, params: PlantParams,
-              model: PlantParams, scenario: Scenario, slots: Slots = Slots()) -> Metrics:
-    """The metrics of a pool of samples (a leading sample axis on ``gains``, ``params`` and
-    ``scenario``, but for a shared path (:func:`is_shared`); ``model`` shared) on ``slots.slots``
-    lanes: a ``lax.while_loop`` over blocks of ``slots.block`` steps; after each block a lane whose
-    sample fell, diverged or reached the horizon writes that sample's metrics and starts the next
-    pending sample from its own start (each lane has its own step counter); the loop ends when no
-    sample is left. A sample's arithmetic is that of :func:`rollout`, on a batch of ``slots.slots``
-    lanes whatever the pool's size: its result does not depend on which lane, pool, device or worker
-    computed it, nor on when its neighbours fell. Forward only (``while_loop`` has no reverse mode)."""
-    n = config.n_steps
-    size = jax.tree_util.tree_leaves(params)[0].shape[0]
-    # a pool smaller than the lanes runs on fewer (a multiple of 16, the widths whose bits were
-    # checked equal: tests/sim/test_slots.py), not on copies of its last sample
-    lanes = min(slots.slots, -(-size // 16) * 16)
-    block, guarded = _block_length(n, slots.block)
-    plain = config._replace(checkpoint_every=0, record_every=0)
-
-    def inputs(idx) -> tuple[Any, Any, Any]:  # (gains, params, scenario) of the samples idx
-        j = jnp.minimum(idx, size - 1)
-        return map_samples(lambda x: x[j], (gains, params, scenario))  # a shared path as it is
-
-    # the lanes' functions: a shared path (is_shared) enters each one unbatched
-    axes = (0, 0, sample_axes(scenario))
-    lanes_of = lambda f: jax.vmap(f, in_axes=axes)
-    lanes_with_carry = lambda f: jax.vmap(f, in_axes=axes + (0,))
-
-    def start(g, p, s):
-        return initial_carry(make_loop(controller, plain, g, p, model, s))
-
-    def run_block(g, p, s, c):
-        loop = make_loop(controller, plain, g, p, model, s)
-        if not guarded:
-            return advance(loop, plain, c, block)
-        body = lambda c, _: (_where(c.k < n, step(loop, c), c), None)
-        return jax.lax.scan(body, c, None, length=block)[0]
-
-    def metrics(g, p, s, c):
-        return carry_metrics(make_loop(controller, plain, g, p, model, s), c)
-
-    idx0 = jnp.arange(lanes, dtype=jnp.int32)
-    carry0 = lanes_of(start)(*inputs(idx0))
-    m0 = lanes_with_carry(metrics)(*inputs(idx0), carry0)
-    out0 = jax.tree_util.tree_map(lambda v: jnp.zeros((size,) + v.shape[1:], v.dtype), m0)
-    rows = jnp.arange(size, dtype=jnp.int32)
-    # the lane each started sample went to (padded by ``lanes``: see the refill below); a row
-    # whose sample has not started points at a lane that holds another sample
-    lane_of0 = jnp.where(rows < lanes, rows, 0)
-    lane_of0 = jnp.concatenate([lane_of0, jnp.zeros((lanes,), jnp.int32)])
-
-    def cond(st):
-        return jnp.any(st[0] < size)
-
-    def refill(done, st):
-        idx, carry, nxt, out, lane_of = st
-        # each pool row written by the lane that finished it, if any: a gather through lane_of,
-        # O(pool) per block (a one-hot lane x pool select cost ~1 ms a block at 256 x 2048, 8% of
-        # the run; XLA:CPU's multi-output fusion fails to compile the equivalent scatter here)
-        lane = lane_of[:size]
-        written = done[lane] & (idx[lane] == rows)
-        m = lanes_with_carry(metrics)(*inputs(idx), carry)
-        out = jax.tree_util.tree_map(
-            lambda o, v: jnp.where(written.reshape((-1,) + (1,) * (o.ndim - 1)), v[lane], o), out, m)
-        # the r-th done lane (in lane order) takes sample nxt + r
-        new_idx = jnp.where(done, nxt + jnp.cumsum(done) - 1, idx).astype(jnp.int32)
-        order = jnp.argsort(~done, stable=True).astype(jnp.int32)  # done lanes first
-        # rows nxt + r for r >= sum(done) get lanes that are not theirs: they have not started
-        # and are rewritten when they do; rows below nxt are never touched (nxt only grows, and
-        # the clamp of an offset past ``size`` only writes the padding)
-        lane_of = jax.lax.dynamic_update_slice(lane_of, order, (jnp.minimum(nxt, size),))
-        fresh = lanes_of(start)(*inputs(new_idx))
-        carry = jax.tree_util.tree_map(
-            lambda a, b: jnp.where(done.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), fresh, carry)
-        return new_idx, carry, nxt + jnp.sum(done, dtype=jnp.int32), out, lane_of
-
-    def body(st):
-        idx, carry, nxt, out, lane_of = st
-        carry = lanes_with_carry(run_block)(*inputs(idx), carry)
-        done = (idx < size) & ((~carry.alive) | (carry.k >= n))
-        st = (idx, carry, nxt, out, lane_of)
-        # most blocks of samples that do not fall finish none: skip the harvest and refill
-        return jax.lax.cond(jnp.any(done), functools.partial(refill, done), lambda st: st, st)
-
-    st = jax.lax.while_loop(cond, body, (idx0, carry0, jnp.asarray(lanes, jnp.int32), out0,
-                                         lane_of0))
-    return st[3]
-
-
 @functools.partial(jax.jit, static_argnames=("controller", "config"))
 def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gains,
                    params: PlantParams[Batch], model: PlantParams,
                    scenario: Scenario[Batch]) -> tuple[Metrics, Trajectory | None]:
     """The compiled program: ``gains``, ``params``, ``scenario`` carry a leading sample axis on
-    every leaf but a shared path's (:func:`is_shared`), ``model`` is shared. Returns
-    ``(Metrics, Trajectory | None)`` with that axis.
+    every leaf but a shared path's (:func:`~twsbr_jax.sim.batching.is_shared`), ``model`` is
+    shared. Returns ``(Metrics, Trajectory | None)`` with that axis.
 
     ``scenario.hardware`` is read only when ``config.hardware`` is on (delays only up to
     ``config.max_delay``, noise, quanta and biases only on ``config.noisy``, ``config.quantised``
@@ -556,68 +450,6 @@ def simulate_batch(controller: Controller[Gains], config: SimConfig, gains: Gain
     sweeps do."""
     f = functools.partial(rollout, controller, config)
     return jax.vmap(f, in_axes=(0, 0, None, sample_axes(scenario)))(gains, params, model, scenario)
-
-
-def _as(x, dtype):
-    """``x`` as an array of ``dtype``; unsigned integers (PRNG keys) keep their type."""
-    x = jnp.asarray(x)
-    return x if jnp.issubdtype(x.dtype, jnp.unsignedinteger) else x.astype(dtype)
-
-
-def cast_tree(tree, dtype):
-    """Every leaf of ``tree`` as an array of ``dtype`` (the trees passed here hold real numbers,
-    and PRNG keys, which stay unsigned integers: gains, parameters, scenarios)."""
-    return jax.tree_util.tree_map(lambda x: _as(x, dtype), tree)
-
-
-def is_shared(node) -> bool:
-    """Whether ``node`` (a subtree of a scenario) is shared by every sample of a batch, its leaves
-    without a sample axis: a :class:`~twsbr_jax.model.reference.Waypoints` path, always (its knots
-    and coefficients are the same for every sample, and a copy per sample of a long path would
-    cost the batch size times its memory). Every other node is batched, a built-in path's scalar
-    parameters included (they can be swept). The one rule that :func:`broadcast_tree`,
-    :func:`map_samples`, :func:`sample_axes` and the batched programs apply."""
-    return isinstance(node, Waypoints)
-
-
-def map_samples(f, tree):
-    """``tree_map(f, tree)`` over the leaves that carry the sample axis; a shared node
-    (:func:`is_shared`) is kept as it is (slicing, gathering or padding the samples)."""
-    return jax.tree_util.tree_map(lambda x: x if is_shared(x) else f(x), tree, is_leaf=is_shared)
-
-
-def sample_axes(tree, batched: Any = 0, shared: Any = None):
-    """A prefix of ``tree`` holding ``batched`` at every leaf with the sample axis and ``shared``
-    at every shared node (:func:`is_shared`): ``vmap``'s ``in_axes`` (default ``0``/``None``) or,
-    with ``PartitionSpec("sample")``/``PartitionSpec()``, ``shard_map``'s ``in_specs`` and the
-    shardings of ``device_put``."""
-    return jax.tree_util.tree_map(lambda x: shared if is_shared(x) else batched, tree,
-                                  is_leaf=is_shared)
-
-
-def broadcast_tree(tree, n: int, dtype, template=None):
-    """Every leaf of ``tree`` as an array of ``dtype`` with a leading sample axis of ``n``.
-
-    Without ``template`` every leaf is taken as one sample's and broadcast. With ``template``
-    (the same pytree for one sample, e.g. ``controller.default_gains()``), a leaf whose shape is
-    ``(n,) + `` its template leaf's shape is taken as already batched and kept; one of the
-    template's shape is broadcast; any other shape is a ``ValueError``. (A shape alone cannot
-    tell: the SMC's ``c`` of shape ``(3,)`` and a batch of 3 scalars look the same.) A shared
-    node (:func:`is_shared`: a waypoint path) is cast, not broadcast."""
-    if template is None:
-        return map_samples(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), cast_tree(tree, dtype))
-
-    def b(x, t):
-        x, shape = _as(x, dtype), jnp.shape(t)
-        if x.shape == (n,) + shape:
-            return x
-        if x.shape == shape:
-            return jnp.broadcast_to(x, (n,) + shape)
-        raise ValueError(f"a leaf of shape {x.shape} fits neither one sample {shape} nor a "
-                         f"batch of {n} {(n,) + shape}")
-
-    return jax.tree_util.tree_map(lambda x, t: cast_tree(x, dtype) if is_shared(x) else b(x, t), tree,
-                                  template, is_leaf=is_shared)
 
 
 def simulate(controller: Controller[Gains], gains: Gains | None = None,

@@ -4,15 +4,20 @@ On a CPU the ``twsbr`` CLI starts JAX with one host device per core
 (``--xla_force_host_platform_device_count``), so a batch is split across the cores; on GPUs the
 same code splits it across the GPUs. Samples are independent, so each device runs the whole
 per-sample program on its own shard with no communication: the vmapped function is wrapped in
-``jax.shard_map`` over a 1-D mesh named ``sample``. (Leaving the partitioning to ``jit`` instead
-lets XLA insert collectives around non-partitionable calls such as the eigenvalue solver, which
-can stall host devices that share two cores.) After ``jax.distributed.initialize()`` the same
+``jax.shard_map`` over a 1-D mesh named ``sample`` (:func:`over_samples`, the one place it is).
+(Leaving the partitioning to ``jit`` instead lets XLA insert collectives around
+non-partitionable calls such as the eigenvalue solver, which can stall host devices that share
+two cores.) After ``jax.distributed.initialize()`` the same
 code sees every host's devices through ``jax.devices()``; see docs/scaling-out.md.
 """
 
 from __future__ import annotations
 
+import contextvars
 import functools
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -20,7 +25,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from twsbr_jax.core import validate
-from twsbr_jax.sim.rollout import Slots, map_samples, rollout, run_slots, sample_axes
+from twsbr_jax.sim.batching import map_samples, sample_axes
+from twsbr_jax.sim.programs import cached
+from twsbr_jax.sim.rollout import rollout
+from twsbr_jax.sim.slots import Slots, run_slots
 
 SAMPLE = PartitionSpec("sample")
 SHARED = PartitionSpec()
@@ -40,18 +48,41 @@ def local_devices(n: int | None = None):
 def pad_batch(tree, n: int, multiple: int):
     """Pad the leading axis of every leaf to a multiple of ``multiple`` by repeating the last
     sample (padding rows are valid samples, computed and then dropped); a shared node
-    (``rollout.is_shared``: a waypoint path) has no sample axis and is kept as it is."""
+    (``batching.is_shared``: a waypoint path) has no sample axis and is kept as it is."""
     m = -(-n // multiple) * multiple
     if m == n:
         return tree
     return map_samples(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], m - n, axis=0)]), tree)
 
 
+def sample_mesh(devices) -> Mesh:
+    """The 1-D mesh of ``devices`` whose one axis, ``sample``, the batches are split along."""
+    return Mesh(np.asarray(devices), ("sample",))
+
+
+def over_samples(f: Callable, devices: Sequence | None, in_specs: Any, out_specs: Any = SAMPLE) -> Callable:
+    """``f`` split over ``devices`` along the sample axis: ``jax.shard_map`` over
+    :func:`sample_mesh` with ``in_specs`` and ``out_specs`` (``SAMPLE``: split, ``SHARED``: whole
+    on every device; :func:`sample_specs` of a scenario), each device running ``f`` on its own
+    shard with no communication (``check_vma`` off); ``f`` itself on one device (or ``None``).
+    Called where ``f`` is traced, since the specs follow the traced arguments' trees."""
+    if devices is None or len(devices) <= 1:
+        return f
+    return jax.shard_map(f, mesh=sample_mesh(devices), in_specs=in_specs, out_specs=out_specs,
+                         check_vma=False)
+
+
 def shard_batch(tree, devices):
     """``tree`` on ``devices``, its sample axis split over them; a shared node (a waypoint path)
     replicated on each."""
-    mesh = Mesh(np.asarray(devices), ("sample",))
+    mesh = sample_mesh(devices)
     return jax.device_put(tree, sample_axes(tree, NamedSharding(mesh, SAMPLE), NamedSharding(mesh, SHARED)))
+
+
+def replicate(tree, devices):
+    """``tree`` on ``devices``, whole on each (as a program split by :func:`over_samples` returns
+    its ``SHARED`` outputs)."""
+    return jax.device_put(tree, NamedSharding(sample_mesh(devices), SHARED))
 
 
 def sample_specs(tree):
@@ -62,22 +93,18 @@ def sample_specs(tree):
 
 def batched_program(one, devices):
     """``jit`` of ``vmap(one)`` over ``(gains, params, model, scenario)`` (``model`` shared),
-    split over ``devices`` with ``shard_map`` when there is more than one. A shared node of the
-    scenario (``rollout.is_shared``: a waypoint path) enters unbatched and whole on each device."""
+    split over ``devices`` (:func:`over_samples`). A shared node of the scenario
+    (``batching.is_shared``: a waypoint path) enters unbatched and whole on each device."""
 
     def f(g, p, m, s):
         v = jax.vmap(one, in_axes=(0, 0, None, sample_axes(s)))
-        if len(devices) > 1:
-            mesh = Mesh(np.asarray(devices), ("sample",))
-            v = jax.shard_map(v, mesh=mesh, in_specs=(SAMPLE, SAMPLE, SHARED, sample_specs(s)),
-                              out_specs=SAMPLE, check_vma=False)
-        return v(g, p, m, s)
+        return over_samples(v, devices, (SAMPLE, SAMPLE, SHARED, sample_specs(s)))(g, p, m, s)
 
     return jax.jit(f)
 
 
 def pool_program(controller, config, devices, slots: Slots):
-    """``jit`` of :func:`~twsbr_jax.sim.rollout.run_slots` over ``(gains, params, model, scenario)``
+    """``jit`` of :func:`~twsbr_jax.sim.slots.run_slots` over ``(gains, params, model, scenario)``
     (``model`` shared): each device runs its share of the pool on its own ``slots.slots`` lanes,
     with early exit and refill. With several devices the pool is cut into equal contiguous
     shares (its size a multiple of the devices) and each device runs the *one-device* program on
@@ -90,7 +117,7 @@ def pool_program(controller, config, devices, slots: Slots):
         return one
     devices = list(devices)
 
-    def share(j, d, g, p, m, s, w):  # a shared path (rollout.is_shared) whole to every device
+    def share(j, d, g, p, m, s, w):  # a shared path (batching.is_shared) whole to every device
         part = map_samples(lambda x: np.asarray(x)[j * w:(j + 1) * w], (g, p, s))
         part, md = jax.device_put((part, m), d)
         return jax.device_get(one(part[0], part[1], md, part[2]))
@@ -101,23 +128,16 @@ def pool_program(controller, config, devices, slots: Slots):
         if n % k:
             raise ValueError(f"a pool of {n} samples does not split over {k} devices")
         # one thread per device: XLA:CPU runs a call on the calling thread, so calls dispatched
-        # from one thread ran one device after the other (measured: 2.4x the time)
-        from concurrent.futures import ThreadPoolExecutor
-
+        # from one thread ran one device after the other (measured: 2.4x the time); each in a
+        # copy of the caller's context, so that its compilations count against the calling
+        # program (twsbr_jax.sim.programs)
         with ThreadPoolExecutor(k) as ex:
-            outs = list(ex.map(lambda jd: share(jd[0], jd[1], g, p, m, s, n // k), enumerate(devices)))
+            futures = [ex.submit(contextvars.copy_context().run, share, j, d, g, p, m, s, n // k)
+                       for j, d in enumerate(devices)]
+            outs = [f.result() for f in futures]
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
 
-    # the compiled programs per device (jit keeps one per device the program ran on), as a
-    # jitted function's _cache_size counts them: a sweep over new values must not add one (an
-    # attribute set on a function, from jit's private counter: neither is in their types)
-    run._cache_size = lambda: one._cache_size() // len(devices)  # type: ignore[attr-defined]
     return run
-
-
-@functools.lru_cache(maxsize=64)
-def _simulate_program(controller, config, devices):
-    return batched_program(functools.partial(rollout, controller, config), list(devices))
 
 
 def simulate_sharded(controller, config, gains, params, model, scenario, devices=None):
@@ -128,5 +148,7 @@ def simulate_sharded(controller, config, gains, params, model, scenario, devices
     n = jax.tree_util.tree_leaves(params)[0].shape[0]
     k = len(devices)
     g, p, s = (pad_batch(t, n, k) for t in (gains, params, scenario))
-    out = _simulate_program(controller, config, tuple(devices))(g, p, model, s)
+    program = cached(("simulate", controller, config, tuple(devices)),
+                     lambda: batched_program(functools.partial(rollout, controller, config), list(devices)))
+    out = program(g, p, model, s)
     return jax.tree_util.tree_map(lambda x: x[:n], out)

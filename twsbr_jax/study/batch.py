@@ -16,9 +16,12 @@ from twsbr_jax.control import Controller
 from twsbr_jax.control.design import scheduled_gains
 from twsbr_jax.control.linear import linear_stability
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree, map_samples
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, Slots, broadcast_tree, cast_tree, map_samples
+from twsbr_jax.sim.programs import cached
+from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.sim.sharding import batched_program, pad_batch, pool_program
+from twsbr_jax.sim.slots import Slots
 from twsbr_jax.study import uncertainty
 
 #: the linear-stability columns of a sweep's rows (:func:`run_chunk` with ``with_linear``)
@@ -69,27 +72,22 @@ def _lin_one(controller, config):
     return one
 
 
-_PROGRAMS: dict = {}
-
-
 def _compiled(kind, controller, config, devices, slots: Slots = Slots()):
-    """One compiled program per (kind, controller, config, devices, slots): a new grid or gain
-    set of the same chunk size reuses it. The simulation is the slot program (``run_slots``:
-    early exit of fallen samples, lanes refilled); the eigenvalue program runs on one device:
-    LAPACK's eigenvalue kernel was seen to stall when two host devices called it at once."""
+    """The program of ``kind`` (``"sim"`` or ``"lin"``) for (controller, config, devices, slots),
+    from the package's one program cache (``twsbr_jax.sim.programs``): a new grid or gain set of
+    the same chunk size reuses it. The simulation is the slot program (``run_slots``: early exit
+    of fallen samples, lanes refilled); the eigenvalue program runs on one device: LAPACK's
+    eigenvalue kernel was seen to stall when two host devices called it at once."""
     key = (kind, controller, config, tuple(devices), slots if kind == "sim" else None)
-    if key not in _PROGRAMS:
-        if kind == "sim":
-            _PROGRAMS[key] = pool_program(controller, config, list(devices), slots)
-        else:
-            _PROGRAMS[key] = batched_program(_lin_one(controller, config), list(devices))
-    return _PROGRAMS[key]
+    if kind == "sim":
+        return cached(key, lambda: pool_program(controller, config, list(devices), slots))
+    return cached(key, lambda: batched_program(_lin_one(controller, config), list(devices)))
 
 
 def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed: int = 0):
     """``(params, scenario)`` for each row: its ``Mp_kg`` and ``disturbance_Nm``, and the
     columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``). A waypoint path is shared
-    by the rows, not copied per row (``rollout.is_shared``)."""
+    by the rows, not copied per row (``batching.is_shared``)."""
     n = len(rows)
     params = cast_tree(PlantParams(Mp=uncertainty.column(rows, "Mp_kg")), dtype)
     params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))

@@ -15,8 +15,9 @@ from twsbr_jax.control.gainsets import named_gains
 from twsbr_jax.core import validate
 from twsbr_jax.model.hardware import noise_keys, program_settings
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config, simulate_batch
+from twsbr_jax.sim.rollout import Scenario, make_config, simulate_batch
 from twsbr_jax.study.plan import SimOptions
 
 

@@ -8,7 +8,7 @@ makes one from ``--scheduler``). Nothing here imports Dask.
 sample rows and the sweep's *plan* (controller, configuration, gains, scenario, axes: everything
 but the rows) as pickled bytes with their digest. A worker unpickles a plan once and keeps it
 (:data:`_PLANS`), so every later chunk of the sweep reuses the same objects and therefore the
-program compiled for them (``twsbr_jax.study.batch._compiled``); jitted functions are never sent. Devices are
+program compiled for them (``twsbr_jax.sim.programs``' cache); jitted functions are never sent. Devices are
 the worker's own (``jax.local_devices()``, resolved inside the task): ``jax.Device`` objects do
 not pickle, and a worker's JAX settings come from its environment (``twsbr_jax.runtime.dask_worker``).
 

@@ -56,7 +56,8 @@ from twsbr_jax.model.hardware import CHANNELS, Channels, Hardware
 from twsbr_jax.model.kinematic import KinematicGains
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.plant import check_plant
-from twsbr_jax.sim.rollout import Scenario, Slots
+from twsbr_jax.sim.rollout import Scenario
+from twsbr_jax.sim.slots import Slots
 from twsbr_jax.study.axes import AxisLike, axis_from_json, is_axis
 
 __all__ = ["Space", "SimOptions", "Execution", "SweepPlan"]
@@ -212,7 +213,7 @@ class Execution:
     ``executor`` anything with ``submit(fn, *args) -> Future`` (a Dask
     ``client.get_executor()``, a ``concurrent.futures`` pool: each chunk one task), at most
     ``max_in_flight`` chunks at once (default twice the workers' threads); ``slots`` the lanes per
-    device and the steps between refills of the simulation (:class:`~twsbr_jax.sim.rollout.Slots`: a
+    device and the steps between refills of the simulation (:class:`~twsbr_jax.sim.slots.Slots`: a
     fallen sample's lane takes the next sample; a sample's result does not depend on any of
     these). Checked when built."""
 

@@ -31,8 +31,18 @@ from twsbr_jax.core.validate import dtype_name
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import output_lock
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.sim.rollout import cast_tree, make_config, program_record, rollout, sample_axes
-from twsbr_jax.sim.sharding import local_devices, pad_batch, sample_specs, shard_batch
+from twsbr_jax.sim.batching import cast_tree, sample_axes
+from twsbr_jax.sim.rollout import make_config, program_record, rollout
+from twsbr_jax.sim.sharding import (
+    SAMPLE,
+    SHARED,
+    local_devices,
+    over_samples,
+    pad_batch,
+    replicate,
+    sample_specs,
+    shard_batch,
+)
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.batch import batch_from_rows
 from twsbr_jax.study.plan import SimOptions, Space
@@ -56,25 +66,18 @@ from twsbr_jax.tuning.samples import draw_table, sample_axis
 def make_loss(controller, config, par: Parametrisation, n: int, T: float, weights: CostWeights,
               objective, dtype, devices=None):
     """``loss(z, params, model, scenario) -> (loss, (costs, metrics))`` over a (padded) batch
-    whose first ``n`` rows are the real samples. With several ``devices`` the per-sample part
-    runs under ``shard_map`` (each device its own shard, no communication); the aggregate is
-    taken over the gathered costs."""
+    whose first ``n`` rows are the real samples. With several ``devices`` the per-sample part is
+    split over them (``sharding.over_samples``: each device its own shard, no communication); the
+    aggregate is taken over the gathered costs."""
 
-    def one_device(z, params, model, scen):  # a waypoint path unbatched (rollout.is_shared)
+    def one_device(z, params, model, scen):  # a waypoint path unbatched (batching.is_shared)
         g = cast_tree(par.to_gains(z), dtype)
         run = lambda p, s: rollout(controller, config, g, p, model, s)
         metrics, _ = jax.vmap(run, in_axes=(0, sample_axes(scen)))(params, scen)
         return sample_cost(metrics, T, weights), metrics
 
     def per_sample(z, params, model, scen):
-        if devices is None or len(devices) <= 1:
-            return one_device(z, params, model, scen)
-        from jax.sharding import Mesh, PartitionSpec
-
-        mesh = Mesh(np.asarray(devices), ("sample",))
-        rep, smp = PartitionSpec(), PartitionSpec("sample")
-        f = jax.shard_map(one_device, mesh=mesh, in_specs=(rep, smp, rep, sample_specs(scen)),
-                          out_specs=smp, check_vma=False)
+        f = over_samples(one_device, devices, (SHARED, SAMPLE, SHARED, sample_specs(scen)))
         return f(z, params, model, scen)
 
     def loss(z, params, model, scen):
@@ -108,12 +111,6 @@ def _guard(grads):
     """Zero every non-finite gradient entry; return the cleaned grads and how many there were."""
     bad = sum(jnp.sum(~jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads))
     return jax.tree_util.tree_map(lambda g: jnp.where(jnp.isfinite(g), g, 0.0), grads), bad
-
-
-def _replicate(tree, devices):
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    return jax.device_put(tree, NamedSharding(Mesh(np.asarray(devices), ("sample",)), PartitionSpec()))
 
 
 class TuneResult(NamedTuple):
@@ -246,26 +243,26 @@ def tune(plan: TunePlan, *, out: StrPath | None = None, progress: bool = False,
         return _optimise(plan, prepare_tuning(plan), out_dir, progress, invocation)
 
 
-def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> TuneResult:
-    """The body of :func:`tune`: the optimiser's loop, the evaluation, the files."""
-    import optax
-    import pandas as pd
-    from tqdm.auto import tqdm
-
-    ctrl, par, samples, steps, dtype = plan.controller, prep.par, plan.samples, plan.steps, prep.dtype
-    T, dt, weights, obj = plan.sim.T, plan.sim.dt, plan.objective.weights, plan.objective.pair
-    init_name, init_gains, fields, grad = plan.initial_name, plan.initial, plan.fields, plan.gradient.mode
-    axes, nominal, scenario, config = prep.axes, prep.nominal, prep.scenario, prep.config
-    params, scen = batch_from_rows(prep.table, scenario, dtype, axes, plan.seed)
-    devices = local_devices()
-    k = min(len(devices), samples)
-    params, scen = (pad_batch(t, samples, k) for t in (params, scen))
+def _training_batch(plan, prep: Prepared, devices):
+    """``(params, scenario, model)`` of the training table, padded to a multiple of ``devices``
+    and, with several, split over them."""
+    params, scen = batch_from_rows(prep.table, prep.scenario, prep.dtype, prep.axes, plan.seed)
+    k = len(devices)
+    params, scen = (pad_batch(t, plan.samples, k) for t in (params, scen))
     if k > 1:
-        params, scen = (shard_batch(t, devices[:k]) for t in (params, scen))
-    model = cast_tree(nominal, dtype)
+        params, scen = (shard_batch(t, devices) for t in (params, scen))
+    return params, scen, cast_tree(prep.nominal, prep.dtype)
 
-    loss_fn = make_loss(ctrl, config, par, samples, T, weights, obj, dtype, devices[:k])
-    opt = plan.optimizer.transform(steps) if isinstance(plan.optimizer, Adam) else plan.optimizer
+
+def _step_program(plan, prep: Prepared, devices):
+    """``(step, optimiser)``: the jitted ``step(z, opt_state, params, model, scenario) -> (z,
+    opt_state, info)``, one optimiser step on the batch loss with its diagnostics."""
+    import optax
+
+    grad = plan.gradient.mode
+    loss_fn = make_loss(plan.controller, prep.config, prep.par, plan.samples, plan.sim.T,
+                        plan.objective.weights, plan.objective.pair, prep.dtype, devices)
+    opt = plan.optimizer.transform(plan.steps) if isinstance(plan.optimizer, Adam) else plan.optimizer
 
     @jax.jit
     def step_fn(z, opt_state, params, model, scen):
@@ -281,16 +278,22 @@ def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> Tune
                     max_abs_theta_deg=jnp.max(metrics.max_abs_theta_deg))
         return new_z, new_state, info
 
-    z = par.initial_z()
-    opt_state = opt.init(z)
-    if k > 1:  # replicated, as step_fn returns them, so that the first call's program is reused
-        z, opt_state = _replicate((z, opt_state), devices[:k])
+    return step_fn, opt
+
+
+def _descend(plan, par: Parametrisation, step_fn, z, opt_state, batch, progress: bool):
+    """The optimiser's loop from ``(z, opt_state)`` on ``batch`` (``(params, model, scenario)``):
+    ``(rows, (best loss, its step, its z), seconds)``, a row per step, the last one only scoring
+    the final iterate."""
+    from tqdm.auto import tqdm
+
+    steps = plan.steps
     rows, best = [], (math.inf, 0, z)
     t0 = time.perf_counter()
-    bar = tqdm(range(steps + 1), desc=f"tune {ctrl.name}", unit="step", disable=not progress)
+    bar = tqdm(range(steps + 1), desc=f"tune {plan.controller.name}", unit="step", disable=not progress)
     for i in bar:
         ts = time.perf_counter()
-        new_z, new_state, info = step_fn(z, opt_state, params, model, scen)
+        new_z, new_state, info = step_fn(z, opt_state, *batch)
         info = {k_: np.asarray(v).item() for k_, v in jax.device_get(info).items()}
         info["wall_s"] = time.perf_counter() - ts  # the first includes compilation
         rows.append({"step": i, **info, **flat_gains(par.to_gains(z))})
@@ -300,22 +303,46 @@ def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> Tune
                         fell=int(info["n_fell"]))
         if i < steps:  # the last evaluation only scores the final iterate
             z, opt_state = new_z, new_state
-    seconds = time.perf_counter() - t0
+    return rows, best, time.perf_counter() - t0
+
+
+def _meta(plan, prep: Prepared, history, best) -> dict:
+    """The settings and the outcome of a tuning, as the gains file records them."""
+    obj = plan.objective.pair
+    opt_meta = (dict(lr=plan.optimizer.lr, schedule=plan.optimizer.schedule, clip=plan.optimizer.clip)
+                if isinstance(plan.optimizer, Adam) else dict(optimizer="an optax GradientTransformation"))
+    meta = dict(note=f"found by twsbr tune ({obj[0]}{'' if obj[0] == 'mean' else f':{obj[1]:g}'} "
+                     f"of the per-sample cost of twsbr_jax/tuning/cost.py) from the {plan.initial_name!r} set",
+                mp=prep.mp_ax.text(), disturbance=prep.ud_ax.text(), samples=plan.samples, seed=plan.seed,
+                steps=plan.steps, **opt_meta, T=plan.sim.T, dt=plan.sim.dt, fields=list(plan.fields),
+                grad=plan.gradient.mode, checkpoint_every=prep.checkpoint_every,
+                initial_loss=float(history["loss"].iloc[0]), best_loss=float(best[0]),
+                best_step=int(best[1]))
+    if prep.axes or prep.nominal != PlantParams() or prep.path_text != "figure8":
+        meta["uncertainty"] = dict(uncertainty.fingerprint(prep.axes, prep.nominal), reference=prep.path_text)
+    return meta
+
+
+def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> TuneResult:
+    """The body of :func:`tune`: the optimiser's loop, the evaluation, the files."""
+    import pandas as pd
+
+    ctrl, par, dtype, dt, weights = plan.controller, prep.par, prep.dtype, plan.sim.dt, plan.objective.weights
+    init_name, init_gains, scenario, config = plan.initial_name, plan.initial, prep.scenario, prep.config
+    devices = local_devices()
+    devices = devices[:min(len(devices), plan.samples)]
+    params, scen, model = _training_batch(plan, prep, devices)
+    step_fn, opt = _step_program(plan, prep, devices)
+    z = par.initial_z()
+    opt_state = opt.init(z)
+    if len(devices) > 1:  # replicated, as step_fn returns them, so that the first call's program is reused
+        z, opt_state = replicate((z, opt_state), devices)
+    rows, best, seconds = _descend(plan, par, step_fn, z, opt_state, (params, model, scen), progress)
     history = pd.DataFrame(rows)
     tuned = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), par.to_gains(best[2]))
     if builtin_name(ctrl) == "pid":
         tuned = tuned._replace(n_filter=jnp.asarray(init_gains.n_filter, jnp.float64))
-    opt_meta = (dict(lr=plan.optimizer.lr, schedule=plan.optimizer.schedule, clip=plan.optimizer.clip)
-                if isinstance(plan.optimizer, Adam) else dict(optimizer="an optax GradientTransformation"))
-    meta = dict(note=f"found by twsbr tune ({obj[0]}{'' if obj[0] == 'mean' else f':{obj[1]:g}'} "
-                     f"of the per-sample cost of twsbr_jax/tuning/cost.py) from the {init_name!r} set",
-                mp=prep.mp_ax.text(), disturbance=prep.ud_ax.text(), samples=samples, seed=plan.seed,
-                steps=steps, **opt_meta, T=T, dt=dt, fields=list(fields), grad=grad,
-                checkpoint_every=prep.checkpoint_every,
-                initial_loss=float(history["loss"].iloc[0]), best_loss=float(best[0]),
-                best_step=int(best[1]))
-    if axes or nominal != PlantParams() or prep.path_text != "figure8":
-        meta["uncertainty"] = dict(uncertainty.fingerprint(axes, nominal), reference=prep.path_text)
+    meta = _meta(plan, prep, history, best)
 
     evaluation = summary = None
     evaluate, plant = plan.evaluation is not None, plan.sim.plant
@@ -323,12 +350,12 @@ def _optimise(plan, prep: Prepared, out_dir, progress: bool, invocation) -> Tune
         evaluation, summary = evaluate_gains(
             ctrl, {init_name: init_gains, "tuned": tuned}, prep.mp_ax, prep.ud_ax, prep.eval_samples,
             prep.eval_seed, sim=SimOptions(T=prep.eval_T, dt=dt, dtype=dtype, plant=plant), weights=weights,
-            scenario=scenario, axes=axes, nominal=nominal)
+            scenario=scenario, axes=prep.axes, nominal=prep.nominal)
     provenance = None
     if out_dir is not None:
         provenance = _provenance.collect("tune", dict(
             meta, controller=ctrl.name, initial=init_name, initial_gains=init_gains,
-            tuned_gains=tuned, objective=list(obj), weights=weights._asdict(),
+            tuned_gains=tuned, objective=list(plan.objective.pair), weights=weights._asdict(),
             dtype=dtype_name(dtype), plant=plant, program=program_record(config),
             scenario=scenario._replace(trajectory=dict(type=type(scenario.trajectory).__name__,
                                                        **scenario.trajectory._asdict())),

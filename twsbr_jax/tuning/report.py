@@ -14,8 +14,9 @@ from twsbr_jax.core import validate
 from twsbr_jax.io.provenance import png_metadata, write_csv
 from twsbr_jax.io.store import guard_writes
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES, Metrics
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree, cast_tree, make_config
+from twsbr_jax.sim.rollout import Scenario, make_config
 from twsbr_jax.sim.sharding import simulate_sharded
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.batch import batch_from_rows

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.sim.rollout import Scenario, broadcast_tree
+from twsbr_jax.sim.batching import broadcast_tree
+from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.study.axes import Axis, Grid, LogNormal, LogUniform, Normal, TruncNormal, Uniform, parse_axis
 
 

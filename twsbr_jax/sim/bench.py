@@ -29,7 +29,6 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from twsbr_jax.control import get_controller
 from twsbr_jax.model.hardware import Channels, Hardware, noise_keys, program_settings
@@ -38,7 +37,7 @@ from twsbr_jax.sim import sharding
 from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.rollout import Scenario, make_config, rollout
-from twsbr_jax.sim.sharding import local_devices, pad_batch, shard_batch
+from twsbr_jax.sim.sharding import local_devices, pad_batch, replicate, shard_batch
 
 MP_RANGE = (2.0, 10.0)  # body masses of the benchmark batch [kg]: all stable under Table 2 LQR
 
@@ -135,8 +134,7 @@ def prepare_engine(controller: str = "lqr", samples: int = 4096, T: float = 10.0
     g, p, s = (pad_batch(t, samples, k) for t in (g, p, s))
     if k > 1:
         g, p, s = (shard_batch(t, devices) for t in (g, p, s))
-        model = jax.device_put(model, NamedSharding(Mesh(np.asarray(devices), ("sample",)),
-                                                    PartitionSpec()))
+        model = replicate(model, devices)
     else:
         g, p, model, s = jax.device_put((g, p, model, s), devices[0])
     jax.block_until_ready((g, p, s, model))

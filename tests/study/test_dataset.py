@@ -17,6 +17,9 @@ from helpers import run_twsbr
 import twsbr_jax as tj
 from twsbr_jax.io import provenance
 from twsbr_jax.study import sweep as sweep_mod
+from twsbr_jax.study import table as table_mod
+from twsbr_jax.study.axes import draw
+from twsbr_jax.study.planning import prepare
 
 #: a small plan with a grid and a random axis (a normal one, whose draws are range-checked)
 SPACE = tj.Space(plant=tj.PlantParams(Mp=tj.Grid(2.0, 30.0, 5)),
@@ -103,14 +106,14 @@ def test_a_killed_dataset_sweep_resumes_and_a_damaged_part_is_recomputed(tmp_pat
 
 def test_the_driver_builds_no_more_rows_than_a_chunk_at_once(monkeypatch, tmp_path):
     asked = []
-    real = sweep_mod.sample_table
+    real = table_mod.sample_table
 
     def spy(axes, samples, seed, replicate=False, start=0, stop=None):
-        n = sweep_mod.sample_count(axes, samples, replicate)
+        n = table_mod.sample_count(axes, samples, replicate)
         asked.append(min(n, n if stop is None else stop) - start)
         return real(axes, samples, seed, replicate, start, stop)
 
-    monkeypatch.setattr(sweep_mod, "sample_table", spy)
+    monkeypatch.setattr(table_mod, "sample_table", spy)
     ds = tj.sweep(_plan(), out=f"{tmp_path}/s/", execution=EX)
     assert ds.count_rows() == 45 and asked and max(asked) <= EX.chunk
 
@@ -119,11 +122,11 @@ def test_drawn_values_out_of_range_are_found_block_by_block():
     """A normal mass draws non-positive values: the sweep's check draws only that column, a block
     at a time, and finds them wherever they are (here in the last block)."""
     space = tj.Space(plant=tj.PlantParams(Mp=tj.Normal(3.0, 1.0)))
-    layout = sweep_mod.prepare(tj.plan_sweep("lqr", space, samples=1, sim=tj.SimOptions(T=T)),
-                               design=False).layout
+    layout = prepare(tj.plan_sweep("lqr", space, samples=1, sim=tj.SimOptions(T=T)),
+                     design=False).layout
     assert [c for c, _, _ in layout.checks] == ["Mp_kg"]
     n = 4000
-    masses = sweep_mod.draw(tj.Normal(3.0, 1.0), 0, "Mp_kg", np.arange(n))
+    masses = draw(tj.Normal(3.0, 1.0), 0, "Mp_kg", np.arange(n))
     first_bad = int(np.argmax(masses <= 0))
     assert masses[first_bad] <= 0 < first_bad  # the seed's draws: fine at first, then one <= 0
     layout = layout._replace(samples=n)
@@ -217,3 +220,17 @@ def test_a_sample_of_a_dataset_replays_from_its_metadata(tmp_path):
     assert r.matches and r.sample == 21 and int(r.row["sample"]) == 21
     assert sorted(p.name for p in (tmp_path / "rep").iterdir()) == ["r_sample21.csv", "r_sample21.csv.meta.json",
                                                               "r_sample21.png"]
+
+
+@pytest.mark.parametrize("name", ["results.csv", "results.parquet"])
+def test_a_file_name_that_is_a_directory_is_refused(tmp_path, name):
+    """``--out results.csv`` where ``results.csv`` is an existing directory: one line, exit 2,
+    nothing written into it (not a Parquet dataset); ending the name in ``/`` asks for a dataset."""
+    out = tmp_path / name
+    out.mkdir()
+    with pytest.raises(ValueError, match="is an existing directory"):
+        tj.sweep(_plan(), out=out, execution=EX)
+    r = run_twsbr(["sweep", "--controller", "lqr", "--mp", "2", "--T", "0.05", "--out", str(out)])
+    assert r.returncode == 2 and r.stderr.startswith("twsbr: error: ") and r.stderr.count("\n") == 1, r.stderr
+    assert "is an existing directory" in r.stderr and not any(out.iterdir())
+    assert sweep_mod.output_form(f"{out}/", create=False) == ("dataset", out)

@@ -10,7 +10,8 @@ from helpers import run_twsbr
 import twsbr_jax as tj
 from twsbr_jax.study.axes import Grid, Normal, Uniform, Values
 from twsbr_jax.study.estimate import check_fits, size_estimate
-from twsbr_jax.study.sweep import estimate_sweep, sample_count, sample_table
+from twsbr_jax.study.sweep import estimate_sweep
+from twsbr_jax.study.table import sample_count, sample_table
 
 #: a 10^9-sample grid at a short horizon: a plan a cluster could run, not one driver
 BILLION = ["sweep", "--controller", "lqr", "--mp", "1:2:1000", "--disturbance", "0:1:1000",

@@ -208,3 +208,48 @@ def test_robustness_map_is_a_library_function_the_cli_calls(tmp_path):
     from twsbr_jax.io.store import to_csv_bytes
 
     assert mem.files == () and to_csv_bytes(mem.table) == to_csv_bytes(r.table)
+
+
+def _count_calls(monkeypatch, name: str, func) -> list:
+    """Every binding of ``func`` in the package's modules replaced by one that counts its calls."""
+    import sys
+
+    calls = []
+
+    def counting(*a, **k):
+        calls.append(a)
+        return func(*a, **k)
+
+    for mod in list(sys.modules.values()):
+        if getattr(mod, "__name__", "").startswith("twsbr_jax") and getattr(mod, name, None) is func:
+            monkeypatch.setattr(mod, name, counting)
+    return calls
+
+
+def test_a_plan_is_lowered_once_and_its_controller_resolved_once(monkeypatch):
+    """``plan_sweep`` resolves the controller (a built-in name here) and lowers the plan once;
+    ``sweep`` takes the resolved objects and the lowered form the plan carries."""
+    from twsbr_jax.control import resolve_controller
+    from twsbr_jax.study import lowering
+
+    resolved = _count_calls(monkeypatch, "resolve_controller", resolve_controller)
+    lowered = _count_calls(monkeypatch, "lower_plan", lowering.lower_plan)
+    space = tj.Space(plant=tj.PlantParams(Mp=Grid(2.0, 4.0, 2)), gains={"kp1": Uniform(0.9, 1.1)})
+    plan = tj.plan_sweep("pid", space, gains="search", samples=2, sim=tj.SimOptions(T=0.05))
+    rows = tj.sweep(plan, execution=tj.Execution(chunk=4))
+    assert len(rows) == 4 and (rows["gains"] == "search").all()
+    assert len(resolved) == 1 and resolved[0] == ("pid",)
+    assert len(lowered) == 1
+
+
+def test_a_plan_changed_by_replace_is_lowered_again():
+    import dataclasses
+
+    plan = tj.plan_sweep(tj.LQR, tj.Space(plant=tj.PlantParams(Mp=Grid(2.0, 4.0, 3))), sim=tj.SimOptions(T=0.1))
+    assert plan.lowered is not None and len(plan.lowered.columns["Mp_kg"].points()) == 3
+    other = dataclasses.replace(plan, space=tj.Space(plant=tj.PlantParams(Mp=Values(5.0))))
+    assert other.lowered is None  # not carried over: another space
+    from twsbr_jax.study.lowering import plan_axes
+
+    assert list(plan_axes(other)["Mp_kg"].points()) == [5.0]
+    assert tj.SweepPlan.from_json(plan.to_json()) == plan  # the lowered form is no part of the plan

@@ -218,10 +218,10 @@ def space_of(plan) -> Space:
     """The standard-normal space of ``plan``'s random axes; a grid or a set of values is refused."""
     p = parse_plan(plan)
     domain = {"Mp_kg": (0.0, True)}
-    for spec, _ in p["axes"]:
+    for spec, _ in p.axes:
         domain[spec.column] = (spec.lower, spec.strict)
     columns, axes, fixed = [], [], {}
-    for col, ax in p["columns"].items():
+    for col, ax in p.columns.items():
         if ax.random:
             columns.append(col)
             axes.append(ax)
@@ -231,7 +231,7 @@ def space_of(plan) -> Space:
             raise ValueError(f"{col}: {ax.text()!r} is a grid or a set of values; a fall probability "
                              "integrates over random axes only: run one estimate per grid point "
                              "(give it one value)")
-    noisy = any(spec.target[0] == "noise" for spec, _ in p["axes"])
+    noisy = any(spec.target[0] == "noise" for spec, _ in p.axes)
     return Space(columns, axes, fixed, {c: domain.get(c, (-math.inf, False)) for c in columns}, noisy)
 
 

@@ -189,10 +189,10 @@ def plan_inputs(plan) -> tuple[list[Input], dict]:
     without a random axis."""
     p = parse_plan(plan)
     domain = {"Mp_kg": (0.0, True)}
-    for spec, _ in p["axes"]:
+    for spec, _ in p.axes:
         domain[spec.column] = (spec.lower, spec.strict)
     inputs, fixed = [], {}
-    for col, ax in p["columns"].items():
+    for col, ax in p.columns.items():
         if ax.random:
             lower, strict = domain.get(col, (-math.inf, False))
             inputs.append(Input(col, ax, lower, strict))
@@ -482,7 +482,7 @@ def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: 
     if options.dgsm and other:
         raise ValueError(f"DGSM knows the Poincare constants of uniform, log-uniform and normal axes, "
                          f"not of {', '.join(other)}'s distribution")
-    noisy = any(spec.target[0] == "noise" for spec, _ in parse_plan(plan)["axes"])
+    noisy = any(spec.target[0] == "noise" for spec, _ in parse_plan(plan).axes)
     if not noisy and (options.realisations > 1 or options.noise == "grouped"):
         raise ValueError("realisations and grouped noise need sensor noise (--sensor-noise CHANNEL=AXIS)")
     if options.noise == "grouped" and noisy:

@@ -145,10 +145,10 @@ def box_of(plan) -> tuple[list[Dim], dict]:
     """The searched axes of ``plan`` and its fixed columns' values (``{column: value}``)."""
     p = parse_plan(plan)
     domain = {"Mp_kg": (0.0, True, False)}
-    for spec, _ in p["axes"]:
+    for spec, _ in p.axes:
         domain[spec.column] = (spec.lower, spec.strict, spec.integer)
     dims, fixed = [], {}
-    for col, ax in p["columns"].items():
+    for col, ax in p.columns.items():
         lower, strict, integer = domain.get(col, (-math.inf, False, False))
         kw: dict[str, Any] = dict(lower=lower, strict=strict, integer=integer)
         if ax.fixed:
@@ -644,7 +644,7 @@ def fixed_plan(plan, point: dict, requirements=()):
     plant, scen = space.plant, space.scenario
     hw = space.hardware_
     gains = dict(space.gains)
-    targets = {spec.column: spec.target for spec, _ in parse_plan(plan)["axes"]}
+    targets = {spec.column: spec.target for spec, _ in parse_plan(plan).axes}
     for col, v in point.items():
         ax = Values(float(v))
         if col == "Mp_kg":

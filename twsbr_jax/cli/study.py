@@ -708,12 +708,12 @@ def _plan(v: _Values, ctrl, space, gains, model, samples, seed, sim, columns: di
                      samples=samples, seed=seed, sim=sim)
     try:
         p = _sweep.parse_plan(plan)
-        table = _sweep.sample_table(p["columns"], samples, seed,
-                                    replicate=uncertainty.needs_noise_replicates(p["axes"]))
+        table = _sweep.sample_table(p.columns, samples, seed,
+                                    replicate=uncertainty.needs_noise_replicates(p.axes))
     except ValueError:
         raise v.fail(None, str(error)) from None
     for column, (key, entry, spec) in columns.items():
-        ax = p["columns"].get(column)
+        ax = p.columns.get(column)
         if ax is None or not ax.random:
             continue
         drawn = table[column].to_numpy()

@@ -27,8 +27,13 @@ def _base_name(controller: str | Controller) -> str:
 
 
 def gains_from_dict(controller: str | Controller, values: dict, source: str = "gains"):
-    """The default (Table 2) gains of ``controller`` with ``values`` replacing some fields."""
-    ctrl = resolve_controller(controller)
+    """The default (Table 2) gains of ``controller`` (or its built-in name) with ``values``
+    replacing some fields."""
+    return gains_with(resolve_controller(controller), values, source)
+
+
+def gains_with(ctrl: Controller, values: dict, source: str = "gains"):
+    """:func:`gains_from_dict` of a :class:`Controller` (the library's layers pass the object)."""
     controller_name = ctrl.name
     base = ctrl.default_gains()
     fields = base._fields
@@ -74,27 +79,36 @@ def controller_of_file(path) -> str:
 
 def load_gains(path, controller: str | Controller):
     """``(name, gains)`` from a gains file written by ``twsbr tune`` or by hand."""
-    controller_name = _base_name(controller)
+    return read_gains(path, resolve_controller(controller))
+
+
+def read_gains(path, ctrl: Controller):
+    """:func:`load_gains` for a :class:`Controller` (the library's layers pass the object)."""
+    controller_name = _base_name(ctrl)
     p = pathlib.Path(path)
     doc = _read_doc(p)
     if not isinstance(doc, dict) or not isinstance(doc.get("gains"), dict):
         raise ValueError(f"gains file {str(p)!r} must be an object with a 'gains' object")
-    ctrl = doc.get("controller", controller_name)
-    if _base_name(str(ctrl)) != _base_name(controller_name):
-        raise ValueError(f"gains file {str(p)!r} is for controller {ctrl!r}, not {controller_name!r}")
+    named = doc.get("controller", controller_name)
+    if _base_name(str(named)) != _base_name(controller_name):
+        raise ValueError(f"gains file {str(p)!r} is for controller {named!r}, not {controller_name!r}")
     name = str(doc.get("name", p.stem))
-    return name, gains_from_dict(controller, doc["gains"], source=f"gains file {str(p)!r}")
+    return name, gains_with(ctrl, doc["gains"], source=f"gains file {str(p)!r}")
 
 
 def named_gains(controller: str | Controller, set_name: str = "paper"):
     """A built-in gain set: ``paper`` (Table 2, a user controller's defaults) or ``search``."""
-    ctrl = resolve_controller(controller)
+    return builtin_gains(resolve_controller(controller), set_name)
+
+
+def builtin_gains(ctrl: Controller, set_name: str = "paper"):
+    """:func:`named_gains` of a :class:`Controller` (the library's layers pass the object)."""
     if set_name == "paper":
         return ctrl.default_gains()
     path = BUILTIN.get(_base_name(ctrl), {}).get(set_name)
     if path is None:
         raise ValueError(f"no gain set {set_name!r} for {ctrl.name}")
-    return load_gains(path, ctrl)[1]
+    return read_gains(path, ctrl)[1]
 
 
 def gains_to_dict(gains) -> dict:

@@ -11,7 +11,7 @@ import pandas as pd
 
 from twsbr_jax.control import CONTROLLERS, resolve_controller
 from twsbr_jax.control.design import option_gains
-from twsbr_jax.control.gainsets import named_gains
+from twsbr_jax.control.gainsets import builtin_gains
 from twsbr_jax.core import validate
 from twsbr_jax.model.hardware import noise_keys, program_settings
 from twsbr_jax.model.params import PlantParams
@@ -86,7 +86,7 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, sim=None, record_every=10
         if ctrl is CONTROLLERS["lqr"] and gname in ("nominal", "scheduled"):
             g = cast_tree(option_gains(gname, plant, params, nominal=nominal), dtype)
         else:
-            g = extra_gains.get((ctrl_name, gname)) or named_gains(ctrl, gname)
+            g = extra_gains.get((ctrl_name, gname)) or builtin_gains(ctrl, gname)
             g = broadcast_tree(g, n, dtype, template=ctrl.default_gains())  # one set, or one a case
         if gains_used is not None:
             gains_used[f"{ctrl_name}/{gname}"] = jax.device_get(g)

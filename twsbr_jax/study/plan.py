@@ -47,8 +47,8 @@ from typing import Any, NamedTuple, cast
 
 import numpy as np
 
-from twsbr_jax.control import Controller, builtin_name, resolve_controller
-from twsbr_jax.control.gainsets import gains_from_dict, gains_to_dict
+from twsbr_jax.control import Controller, builtin_name, get_controller
+from twsbr_jax.control.gainsets import gains_to_dict, gains_with
 from twsbr_jax.core import validate
 from twsbr_jax.core.types import Executor, Leaf
 from twsbr_jax.model import reference
@@ -72,7 +72,7 @@ _NO_COLUMN = {"disturbance_start", "disturbance_duration", "theta_fall", "diverg
               "kinematic", "noise_key"}
 
 
-def _differs(value, default) -> bool:
+def differs(value, default) -> bool:
     """A leaf given: an axis, or a number other than the default."""
     if is_axis(value):
         return True
@@ -146,7 +146,7 @@ class Space:
                     lambda f: f in HARDWARE_AXES)
         for group in ("noise", "bias", "quantum"):
             _check_tree(f"hardware.{group}", getattr(hw, group), lambda f: True)
-        if is_axis(hw.noise_key) or _differs(hw.noise_key, Hardware().noise_key):
+        if is_axis(hw.noise_key) or differs(hw.noise_key, Hardware().noise_key):
             raise ValueError("hardware.noise_key: each sample's noise key comes from the seed and "
                              "the sample index; it cannot be set or swept")
         for name, value in self.gains.items():
@@ -178,9 +178,9 @@ class Space:
 
 def _hardware_given(hw: Hardware) -> bool:
     default = Hardware()
-    return any(_differs(getattr(hw, f), getattr(default, f)) for f in Hardware._fields
+    return any(differs(getattr(hw, f), getattr(default, f)) for f in Hardware._fields
                if f not in ("noise", "bias", "quantum")) or any(
-        _differs(getattr(getattr(hw, g), ch), 0.0) for g in ("noise", "bias", "quantum") for ch in CHANNELS)
+        differs(getattr(getattr(hw, g), ch), 0.0) for g in ("noise", "bias", "quantum") for ch in CHANNELS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -234,6 +234,16 @@ class Execution:
             object.__setattr__(self, "max_in_flight", validate.count("max_in_flight", self.max_in_flight))
 
 
+def check_samples(samples) -> int:
+    """A plan's Monte-Carlo ``samples`` per grid point (a positive integer, or its text)."""
+    return validate.count("samples", samples)
+
+
+def check_seed(seed) -> int:
+    """A plan's ``seed`` (an integer >= 0, or its text)."""
+    return validate.integer("seed", seed, minimum=0)
+
+
 class GainSet(NamedTuple):
     """A plan's gains: a named set (``values`` None: ``paper``, ``search``, LQR's ``nominal`` or
     ``scheduled``, designed when the sweep runs) or given values under a name."""
@@ -257,6 +267,16 @@ class SweepPlan:
     requirements: tuple[str, ...] = ()  # requirement texts (twsbr_jax.sim.requirements): robustness columns
     metrics: tuple[str, ...] | None = None  # the metric columns kept (None: all; ``fell`` always)
     linear: bool = True  # the linear-stability columns (twsbr_jax.control.linear)
+    #: the plan lowered (:class:`~twsbr_jax.study.lowering.LoweredPlan`): set once, by
+    #: :func:`~twsbr_jax.plan_sweep` or on the first :func:`~twsbr_jax.study.lowering.parse_plan`;
+    #: not a part of the plan (not compared, not serialised, not copied by ``dataclasses.replace``)
+    lowered: Any = dataclasses.field(default=None, init=False, repr=False, compare=False)
+
+    def keep_lowered(self, lowered) -> None:
+        """Keep the plan's lowered form (once: a plan is lowered at most once)."""
+        if self.lowered is not None:
+            raise ValueError("this plan is lowered already")
+        object.__setattr__(self, "lowered", lowered)
 
     def to_dict(self) -> dict:
         name = builtin_name(self.controller)
@@ -290,9 +310,9 @@ class SweepPlan:
             if not d.get("builtin", False):
                 raise ValueError(f"the plan ran a user's own Controller object ({d['controller']!r}), "
                                  "which cannot be rebuilt from a file: pass it as controller=")
-            controller = resolve_controller(d["controller"])
+            controller = get_controller(d["controller"])
         g = d["gains"]
-        values = None if g["values"] is None else gains_from_dict(controller, g["values"], source="plan")
+        values = None if g["values"] is None else gains_with(controller, g["values"], source="plan")
         return cls(controller=controller, space=Space.from_dict(d["space"]),
                    gains=GainSet(g["name"], values), model=_decode(d["model"], PlantParams()),
                    samples=int(d["samples"]), seed=int(d["seed"]), sim=SimOptions(**d["sim"]),

@@ -41,7 +41,7 @@ from twsbr_jax.sim.rollout import simulate_batch
 from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study.batch import LINEAR_COLUMNS, chunk_inputs, run_chunk
 from twsbr_jax.study.plan import SweepPlan
-from twsbr_jax.study.sweep import prepare
+from twsbr_jax.study.planning import prepare
 from twsbr_jax.viz.plots import case_figure
 
 log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
@@ -121,6 +121,39 @@ def _rel(a, b) -> float:
     return abs(a - b) / max(abs(a), abs(b))
 
 
+def _inputs(plan, rows: pd.DataFrame, row: pd.Series, sample: int, data: pathlib.Path) -> pd.DataFrame:
+    """The sweep's own row ``sample`` (a row is a function of its index alone), checked equal to
+    the file's ``row`` in every input column."""
+    if not 0 <= sample < plan.n_samples:
+        raise ValueError(f"sample {sample} is not in the sweep that {str(data)!r} records")
+    mine = plan.rows(sample, sample + 1)
+    for col in mine.columns:
+        a, b = mine[col].iloc[0], row.get(col)
+        if col not in rows or not (a == b if isinstance(a, str) else _same(a, b, 0.0)):
+            raise ValueError(f"{str(data)!r} sample {sample}: column {col} is {b!r} in the file but "
+                             f"{a!r} in the sweep its provenance records (was the file edited?)")
+    return mine
+
+
+def _recording(plan, mine: pd.DataFrame, row: pd.Series, metrics: list, every: int):
+    """``(trajectory, relative difference, mismatches)`` of the recording program run on the same
+    two-sample batch as run_chunk builds (a record every ``every`` periods), its ``metrics``
+    against the file's ``row``."""
+    import jax
+
+    g, params, scen, model = chunk_inputs(plan.job, mine, size=2)
+    m, traj = simulate_batch(plan.ctrl, plan.config._replace(record_every=every), g, params,
+                             model, scen)
+    m, traj = jax.device_get((m, traj))
+    rel = {c: _rel(row[c], np.asarray(getattr(m, c))[0]) for c in metrics}
+    rec_rel = max(rel.values())
+    if rec_rel <= RTOL_RECORDING:
+        return traj, rec_rel, []
+    worst = max(metrics, key=lambda c: rel[c])
+    return traj, rec_rel, [f"recording program {worst}: file {row[worst]!r}, recorded "
+                           f"{np.asarray(getattr(m, worst))[0]!r}"]
+
+
 def replay(file, sample, *, out=None, fmt: str = "csv", decimate=None,
            invocation: dict | None = None) -> ReplayResult:
     """Recompute sample ``sample`` of the sweep output ``file`` (CSV, Parquet or its
@@ -155,14 +188,7 @@ def replay(file, sample, *, out=None, fmt: str = "csv", decimate=None,
         diff = _provenance.environment_diff(prov.get("environment") or {}, env)
         log.info("replay: note: another environment than the sweep's (%s)", "; ".join(diff))
 
-    if not 0 <= sample < plan.n_samples:
-        raise ValueError(f"sample {sample} is not in the sweep that {str(data)!r} records")
-    mine = plan.rows(sample, sample + 1)  # a row is a function of its index alone
-    for col in mine.columns:
-        a, b = mine[col].iloc[0], row.get(col)
-        if col not in rows or not (a == b if isinstance(a, str) else _same(a, b, 0.0)):
-            raise ValueError(f"{str(data)!r} sample {sample}: column {col} is {b!r} in the file but "
-                             f"{a!r} in the sweep its provenance records (was the file edited?)")
+    mine = _inputs(plan, rows, row, sample, data)
     dtype_name = prov["settings"]["dtype"]
     rtol = RTOL[dtype_name]
     dev = local_devices()[:1]
@@ -172,17 +198,8 @@ def replay(file, sample, *, out=None, fmt: str = "csv", decimate=None,
                   if not _same(row[c], got[c], rtol)]
     max_rel = max((_rel(row[c], got[c]) for c in columns), default=0.0)
 
-    # the recording program, on the same two-sample batch as run_chunk builds
-    g, params, scen, model = chunk_inputs(plan.job, mine, size=2)
-    m, traj = simulate_batch(plan.ctrl, plan.config._replace(record_every=every), g, params,
-                             model, scen)
-    m, traj = jax.device_get((m, traj))
-    rec_rel = max(_rel(row[c], np.asarray(getattr(m, c))[0]) for c in METRIC_NAMES if c in rows)
-    if rec_rel > RTOL_RECORDING:
-        worst = max((c for c in METRIC_NAMES if c in rows),
-                    key=lambda c: _rel(row[c], np.asarray(getattr(m, c))[0]))
-        mismatches.append(f"recording program {worst}: file {row[worst]!r}, recorded "
-                          f"{np.asarray(getattr(m, worst))[0]!r}")
+    traj, rec_rel, rec_mismatch = _recording(plan, mine, row, [c for c in METRIC_NAMES if c in rows], every)
+    mismatches += rec_mismatch
     one = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], traj)
 
     stem = f"{data.stem}_sample{sample}"

@@ -24,8 +24,9 @@ from twsbr_jax.model.plant import check_plant
 from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.study import uncertainty
 from twsbr_jax.study.axes import parse_axis
-from twsbr_jax.study.plan import SimOptions, Space, SweepPlan
-from twsbr_jax.study.sweep import gain_axis_names, plan_sweep
+from twsbr_jax.study.lowering import gain_axis_names
+from twsbr_jax.study.plan import SimOptions, Space, SweepPlan, check_samples, check_seed
+from twsbr_jax.study.planning import plan_sweep
 
 _SCENARIO_FLAGS = ("theta0", "heading0", "offset_x", "offset_y")
 _HARDWARE_FLAGS = ("torque_limit", "slew_limit", "motor_tau", "delay_steps")
@@ -63,8 +64,8 @@ CONVERTERS = {
     "disturbance": lambda t: parse_axis("disturbance", t),
     "disturbance_start": lambda t: validate.non_negative("disturbance start", t),
     "disturbance_duration": lambda t: validate.non_negative("disturbance duration", t),
-    "samples": lambda t: validate.count("samples", t),
-    "seed": lambda t: validate.integer("seed", t, minimum=0),
+    "samples": check_samples,
+    "seed": check_seed,
     "T": lambda t: validate.positive("T", t),
     "dt": lambda t: validate.positive("dt", t),
     "dtype": lambda t: validate.dtype_name(validate.dtype(t)),
@@ -137,8 +138,7 @@ def plan_from_text(controller, *, gains=None, samples="1", seed="0", T="150", dt
     rows = dict(rows or {})
     metrics = rows.pop("metrics", None)
     return plan_sweep(controller, space_from_text(**space), gains=gains, model=model_from_text(model),
-                      samples=validate.count("samples", samples),
-                      seed=validate.integer("seed", seed, minimum=0), sim=sim,
+                      samples=samples, seed=seed, sim=sim,
                       requirements=tuple(requirements or ()), linear=rows.pop("linear", True),
                       metrics=None if metrics is None else metric_names("--columns", metrics))
 

@@ -32,7 +32,9 @@ def builtin_name(controller: Controller) -> str | None:
 
 
 def resolve_controller(controller: str | Controller) -> Controller:
-    """A :class:`Controller` given itself or a built-in name."""
+    """A :class:`Controller` given itself or a built-in name: called where a user's value enters
+    the library (``plan_sweep``, ``plan_tuning``, ...), never by the layers below, which take the
+    :class:`Controller` (``tests/study/test_plan.py`` counts its calls for a sweep)."""
     if isinstance(controller, Controller):
         return controller
     return get_controller(controller)

@@ -71,11 +71,11 @@ def certificate_plan(plan: SweepPlan, budget: int) -> SweepPlan:
     if not isinstance(plan, SweepPlan):
         raise ValueError(f"certify takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")
     p = parse_plan(plan)
-    for col, ax in p["columns"].items():
+    for col, ax in p.columns.items():
         if not (ax.random or ax.fixed):
             raise ValueError(f"{col}: {ax.text()!r} is a grid or a set of values; a certificate is "
                              "over random axes only: certify one grid point at a time (give it one value)")
-    if not any(ax.random for ax in p["columns"].values()) and not uncertainty.needs_noise_replicates(p["axes"]):
+    if not any(ax.random for ax in p.columns.values()) and not uncertainty.needs_noise_replicates(p.axes):
         raise ValueError("no random axis: give at least one axis a distribution (e.g. --mp "
                          "normal:3:0.3); a certificate is a probability over the plan's distributions")
     reqs = tuple(plan.requirements) or ("no-fall",)

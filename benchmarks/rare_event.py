@@ -77,7 +77,7 @@ def main(argv=None) -> int:
 
     def run(method, seed, budget, width=a.target_rel_width):
         t = time.perf_counter()
-        res = fall_probability(the_plan, ["no-fall"], RareSearch(method=method, budget=budget, batch=a.batch,
+        res = fall_probability(the_plan, RareSearch(method=method, budget=budget, batch=a.batch,
                                                                  target_rel_width=width, seed=seed))
         wall = time.perf_counter() - t
         rec = dict(method=res.method, seed=seed, p=res.p, ci95=list(res.ci95), simulations=res.simulations,

@@ -43,13 +43,13 @@ def main(argv=None) -> int:
                      scenario=tj.Scenario(theta0=Uniform(-0.05, 0.05)),
                      hardware=tj.Hardware(torque_limit=Uniform(4.0, 6.0),
                                           bias=tj.Channels(theta=Uniform(-0.0087, 0.0087))))
-    plan = tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=a.T))
+    plan = tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=a.T), requirements=[a.require])
     # the compile and one batch, timed apart (a run of the smallest N on the same program)
     t0 = time.perf_counter()
-    sensitivity(plan, "robustness", Sobol(samples=8, batch=a.batch, resamples=10), requirements=[a.require])
+    sensitivity(plan, "robustness", Sobol(samples=8, batch=a.batch, resamples=10))
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    r = sensitivity(plan, "robustness", Sobol(samples=a.samples, batch=a.batch), requirements=[a.require],
+    r = sensitivity(plan, "robustness", Sobol(samples=a.samples, batch=a.batch),
                     progress=True)
     wall = time.perf_counter() - t0
     # the same program's rate in a plain Monte-Carlo sweep of the space (no linear stability, as here)

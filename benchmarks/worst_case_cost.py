@@ -1,6 +1,6 @@
 """What a worst-case search costs (issue 22), same process, compile apart, interleaved rounds:
 
-* one generation of ``--n`` candidates (``twsbr_jax.analysis.worst.Evaluator.evaluate``) against a sweep of
+* one generation of ``--n`` candidates (``twsbr_jax.analysis.search.Objective.evaluate``) against a sweep of
   the same ``--n`` samples (``tj.sweep`` of a plan with ``--n`` Monte-Carlo draws of the box);
 * one step of the gradient method (``value_and_grad`` of the smooth robustness of ``--n``
   candidates, the scan rematerialised in blocks of ``--checkpoint`` steps) against the forward
@@ -40,9 +40,11 @@ def main(argv=None) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from twsbr_jax.analysis.worst import Evaluator, Search, box_of
+    from twsbr_jax.analysis.evaluator import Evaluator, box_bounds
+    from twsbr_jax.analysis.inputs import plan_inputs
+    from twsbr_jax.analysis.search import Objective
+    from twsbr_jax.analysis.worst import Search
     from twsbr_jax.sim import rollout as R
-    from twsbr_jax.sim.requirements import parse_requirements
     from twsbr_jax.sim.sharding import batched_program
     from twsbr_jax.study.axes import Uniform
 
@@ -56,17 +58,18 @@ def main(argv=None) -> int:
 
     n = a.n
     plan = plan_of(a.T)
-    dims, fixed = box_of(plan)
+    inp = plan_inputs(plan)
+    dims, fixed = inp.box(), inp.fixed
     search = Search(population=n, checkpoint=a.checkpoint)
-    reqs = parse_requirements(["no-fall"])
-    ev = Evaluator(plan, reqs, dims, fixed, search)
+    ev = Evaluator(plan, fixed, dims)
+    ob = Objective(ev, dims, search)
     rng = np.random.default_rng(0)
     U = rng.uniform(size=(n, len(dims)))
     sweep_plan = plan_of(a.T, samples=n)
     ex = tj.Execution(chunk=n)
-    grad = ev.gradient_program(n)
+    grad = ev.gradient_program(dims, n, search.temperature, search.checkpoint)
     Uj = jnp.asarray(U)
-    lo, hi = (jnp.asarray(b) for b in ev.bounds())
+    lo, hi = (jnp.asarray(b) for b in box_bounds(dims))
     # the forward scan of the same candidates, the gradient's forward half without the tape
     p = ev.prep
     cfg = ev.config
@@ -74,11 +77,11 @@ def main(argv=None) -> int:
                           ev.devices)
     from twsbr_jax.study.batch import chunk_inputs
 
-    inputs = chunk_inputs(p.job._replace(config=cfg), ev.rows(U), size=n)
+    inputs = chunk_inputs(p.job._replace(config=cfg), ob.rows(U), size=n)
     g_, pp_, s_, m_ = inputs
 
     jobs = {
-        "generation": lambda: ev.evaluate(U),
+        "generation": lambda: ob.evaluate(U),
         "sweep": lambda: tj.sweep(sweep_plan, execution=ex),
         "gradient step": lambda: jax.block_until_ready(grad(Uj, {}, lo, hi)),
         "forward scan": lambda: jax.block_until_ready(fwd(g_, pp_, m_, s_)),
@@ -100,8 +103,8 @@ def main(argv=None) -> int:
     memory = []
     for T in [float(x) for x in a.memory_T.split(",")]:
         for ce in (0, a.checkpoint):
-            evT = Evaluator(plan_of(T), reqs, dims, fixed, Search(population=n, checkpoint=max(ce, 1)))
-            prog = evT.gradient_program(n) if ce else _no_checkpoint(evT, n)
+            evT = Evaluator(plan_of(T), fixed, dims)
+            prog = evT.gradient_program(dims, n, search.temperature, max(ce, 1)) if ce else _no_checkpoint(evT, dims, n)
             mem = prog.lower(Uj, {}, lo, hi).compile().memory_analysis()
             memory.append(dict(T=T, checkpoint=ce, temp_bytes=int(mem.temp_size_in_bytes)))
             print(f"memory T={T:g} s checkpoint={ce}: {mem.temp_size_in_bytes / 2**20:.1f} MiB", flush=True)
@@ -118,12 +121,9 @@ def main(argv=None) -> int:
     return 0
 
 
-def _no_checkpoint(ev, n):
+def _no_checkpoint(ev, dims, n):
     """The gradient program without rematerialised blocks (the tape of every step)."""
-    import dataclasses
-
-    ev.search = dataclasses.replace(ev.search, checkpoint=10**9)
-    return ev._gradient_program(n)
+    return ev.gradient_program(dims, n, 0.01, 10**9)
 
 
 if __name__ == "__main__":

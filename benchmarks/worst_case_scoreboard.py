@@ -3,7 +3,7 @@ each searched by every method of ``twsbr_jax.analysis.worst`` over several seeds
 
 Each instance is a ``tj.plan_sweep`` plan (its axes are the box) and requirement texts, at
 ``--T`` seconds (20 by default). Every (instance, method, seed) is one
-``worst_case(plan, reqs, Search(method, budget, population, seed, stop_at_violation=True))``: a
+``worst_case(plan, Search(method, budget, population, seed, stop_at_violation=True))``: a
 falsification run that stops at the first violation. Per instance and method the script reports
 
 * the falsification rate: the share of seeds that found a violation within ``--budget``;
@@ -144,7 +144,7 @@ def verify(plan, reqs, point: dict, T: float) -> dict:
     import hardware_reference as ref
 
     import twsbr_jax as tj
-    from twsbr_jax.analysis.worst import fixed_plan
+    from twsbr_jax.analysis.inputs import fixed_plan
 
     row = tj.sweep(fixed_plan(plan, point, reqs))
     ctrl = plan.controller.name
@@ -259,8 +259,9 @@ def main(argv=None) -> int:
             runs = []
             for s in range(a.seeds):
                 t0 = time.perf_counter()
-                r = worst_case(plan, reqs, Search(method=m, budget=a.budget, population=a.population,
-                                                  seed=s, stop_at_violation=True))
+                r = worst_case(dataclasses.replace(plan, requirements=tuple(reqs)),
+                               Search(method=m, budget=a.budget, population=a.population, seed=s,
+                                      stop_at_violation=True))
                 runs.append({"seed": s, "violated": r.violated, "robustness": r.robustness,
                              "simulations": r.simulations, "first_violation_at": r.first_violation_at,
                              "sequential": _sequential_first(r.history), "backward": r.backward,

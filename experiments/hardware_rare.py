@@ -109,11 +109,11 @@ def main(argv=None) -> int:
         else:
             plan = plan_of(ctrl, gains, a.T)
             t0 = time.perf_counter()
-            r = fall_probability(plan, ["no-fall"], RareSearch(method=a.method, budget=a.budget, batch=a.batch,
+            r = fall_probability(plan, RareSearch(method=a.method, budget=a.budget, batch=a.batch,
                                                                target_rel_width=a.target_rel_width),
                                  progress=sys.stderr.isatty())
             wall = time.perf_counter() - t0
-            rec = save(r, plan, ["no-fall"], out / label)
+            rec = save(r, plan, out / label)
             rec["wall_s"] = wall
             rate = r.simulations / wall
             need = needed_mc(r.p, a.target_rel_width) if r.converged else math.inf

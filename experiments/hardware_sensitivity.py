@@ -91,7 +91,8 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)
     import pandas as pd
 
-    from twsbr_jax.analysis.sensitivity import Sobol, figure, sensitivity
+    from twsbr_jax.analysis.sensitivity import Sobol, sensitivity
+    from twsbr_jax.viz.analysis import sensitivity_figure
 
     out = pathlib.Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -105,14 +106,15 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         plan = tj.plan_sweep(ctrl, space(mass), gains=gains, sim=tj.SimOptions(T=a.T))
         r = sensitivity(plan, "robustness", Sobol(samples=a.samples, batch=a.batch, noise="grouped"),
-                        requirements=["no-fall"], also=("fell",), progress=True)
+                        also=("fell",), progress=True)
         rec = dict(r.to_json(), run=label, stage=stage, mass_kg=list(mass), controller=ctrl,
                    gains=gains if not gains.endswith(".json") else str(pathlib.Path(gains).relative_to(ROOT)),
                    T=a.T, requirements=["no-fall"], fall_band_kg=fall_band(r.points),
                    argv=["python", *sys.argv])
         path.write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
-        figure(r, f"{label}, Mp {mass[0]:.3g}-{mass[1]:.3g} kg: no-fall robustness, N = {a.samples} "
-                  f"(fell in {100 * r.fell_share:.1f} %)").savefig(out / f"{label}_{stage}.png", dpi=110)
+        sensitivity_figure(list(r.inputs), r.S1, r.ST, r.S1_conf, r.ST_conf, r.dgsm and r.dgsm["bound"],
+                           f"{label}, Mp {mass[0]:.3g}-{mass[1]:.3g} kg: no-fall robustness, N = {a.samples} "
+                           f"(fell in {100 * r.fell_share:.1f} %)").savefig(out / f"{label}_{stage}.png", dpi=110)
         print(f"{label} {stage}: {r.simulations} simulations, fell {100 * r.fell_share:.1f} %, "
               f"{time.perf_counter() - t0:.0f} s", flush=True)
         return rec

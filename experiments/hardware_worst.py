@@ -17,7 +17,7 @@ For each run of the study's ``RUNS``:
    with a ``worst_case`` search of the box at each mass (CEM, ``--budget`` simulations, stopping
    at the first violation of no-fall); beside it the same bisection at the study's own point
    (the envelope, bias +0.5 deg) and at its mirror (bias -0.5 deg), one simulation per mass;
-2. **the margin k\\* of the box at the nominal 3 kg** (``twsbr_jax.analysis.worst.margin``: every axis's
+2. **the margin k\\* of the box at the nominal 3 kg** (``twsbr_jax.analysis.margin.margin``: every axis's
    range about its centre scaled by k), and the per-axis margins (only that axis scaled, the
    others at their centres: bias 0, noise 1.25x, delay 1, torque 5 N m). The joint box at ``k``
    holds every one-axis box at ``k``, so ``k*`` is at most each per-axis margin:
@@ -116,7 +116,7 @@ def bisect_mass(falls, lo: float, hi: float, tol: float, steps: list):
 def replay(ctrl, gains, mass, point: dict, T: float) -> dict:
     """The one-row sweep of ``point`` (at ``mass``) at horizon ``T``."""
     import twsbr_jax as tj
-    from twsbr_jax.analysis.worst import fixed_plan
+    from twsbr_jax.analysis.inputs import fixed_plan
 
     plan = plan_at(ctrl, gains, mass, box_hardware(), T)
     row = tj.sweep(fixed_plan(plan, point, ["no-fall"]))
@@ -127,7 +127,8 @@ def replay(ctrl, gains, mass, point: dict, T: float) -> dict:
 
 def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     import twsbr_jax as tj
-    from twsbr_jax.analysis.worst import Search, margin, worst_case
+    from twsbr_jax.analysis.margin import margin
+    from twsbr_jax.analysis.worst import Search, worst_case
 
     path = out / f"{label}.json"
     if path.exists() and not a.fresh:
@@ -143,7 +144,7 @@ def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     sims = {"n": 0}
 
     def worst_at(mass):
-        r = worst_case(plan_at(ctrl, gains, mass, box_hardware(), a.T), ["no-fall"], search)
+        r = worst_case(plan_at(ctrl, gains, mass, box_hardware(), a.T), search)
         sims["n"] += r.simulations
         return r.violated, {"robustness": r.robustness, "simulations": r.simulations,
                             "first_violation_at": r.first_violation_at, "point": r.point}
@@ -182,7 +183,7 @@ def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     t1 = time.perf_counter()
     nominal = plan_at(ctrl, gains, NOMINAL_MASS, box_hardware(), a.T)
     try:
-        m = margin(nominal, ["no-fall"], search, k_max=a.k_max, tol=a.k_tol, per_axis=False)
+        m = margin(nominal, search, k_max=a.k_max, tol=a.k_tol, per_axis=False)
         joint = {"margin": m.margin, "bounded": m.bounded, "point": m.point, "simulations": m.simulations,
                  "steps": m.steps}
     except ValueError as e:  # the nominal point already violates
@@ -193,7 +194,7 @@ def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     for col in a.margin_axes.split(","):
         p = plan_at(ctrl, gains, NOMINAL_MASS, box_hardware(col, every_axis=False), a.T)
         try:
-            mi = margin(p, ["no-fall"], axis_search, k_max=a.k_max, tol=a.k_tol, per_axis=False)
+            mi = margin(p, axis_search, k_max=a.k_max, tol=a.k_tol, per_axis=False)
             per_axis[col] = {"margin": mi.margin, "bounded": mi.bounded, "point": mi.point,
                              "simulations": mi.simulations}
         except ValueError as e:

@@ -9,6 +9,7 @@ computing anything. The model is described in ``docs/model.md``.
 
 import logging as _logging
 
+from twsbr_jax.analysis.margin import margin as margin
 from twsbr_jax.analysis.rare import FallProbability as FallProbability
 from twsbr_jax.analysis.rare import RareSearch as RareSearch
 from twsbr_jax.analysis.rare import fall_probability as fall_probability
@@ -16,7 +17,6 @@ from twsbr_jax.analysis.sensitivity import Sobol as Sobol
 from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
 from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
 from twsbr_jax.analysis.worst import Search as Search
-from twsbr_jax.analysis.worst import margin as margin
 from twsbr_jax.analysis.worst import worst_case as worst_case
 from twsbr_jax.control import LQR as LQR
 from twsbr_jax.control import PID as PID

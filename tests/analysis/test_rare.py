@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tj
-from twsbr_jax.analysis.rare import RareSearch, fall_probability, needed_mc, to_physical
+from twsbr_jax.analysis.rare import RareSearch, fall_probability, needed_mc
 from twsbr_jax.cli import main
 from twsbr_jax.study.axes import Grid, LogNormal, LogUniform, Normal, TruncNormal, Uniform
 from twsbr_jax.study.maps import wilson_interval
@@ -55,7 +55,7 @@ def _truth(theta_star, mu, s):
 
 def test_plain_monte_carlo_against_the_closed_form_with_a_wilson_interval(theta_star):
     mu, s = 0.2, theta_star / 5.0  # P ~ 0.03 (beta = (theta* - mu) / s ~ 1.9)
-    r = fall_probability(_plan(Normal(mu, s)), ["no-fall"],
+    r = fall_probability(_plan(Normal(mu, s)),
                          RareSearch(method="mc", budget=2000, batch=500, target_rel_width=None))
     assert r.method == "mc" and r.simulations == 2000 and r.converged
     k = round(r.p * r.simulations)
@@ -67,7 +67,7 @@ def test_plain_monte_carlo_against_the_closed_form_with_a_wilson_interval(theta_
 def test_cross_entropy_resolves_a_rare_fall_with_far_fewer_simulations(theta_star):
     mu, s = 0.2, (theta_star - 0.2) / 3.09  # P ~ 1e-3
     truth = _truth(theta_star, mu, s)
-    r = fall_probability(_plan(Normal(mu, s)), ["no-fall"],
+    r = fall_probability(_plan(Normal(mu, s)),
                          RareSearch(method="ce", budget=4000, batch=500, target_rel_width=0.3))
     assert r.method == "ce" and r.converged
     assert r.ci95[0] < truth < r.ci95[1]  # the central-limit 95 % interval
@@ -81,7 +81,7 @@ def test_subset_simulation_on_a_truncated_normal_against_the_closed_form(theta_s
     mu, s = 0.2, (theta_star - 0.2) / 3.0
     ax = TruncNormal(mu, s, 0.0, math.inf)  # P(theta0 > theta* | theta0 > 0)
     truth = float(stats.norm.sf((theta_star - mu) / s) / stats.norm.cdf(mu / s))
-    r = fall_probability(_plan(ax), ["no-fall"],
+    r = fall_probability(_plan(ax),
                          RareSearch(method="subset", budget=3000, batch=500, target_rel_width=None))
     assert r.method == "subset" and r.converged
     levels = r.levels
@@ -108,7 +108,7 @@ def test_the_standard_normal_map_is_each_axis_inverse_cdf(axis, ref):
     # scipy in the tail each z lies in (ppf of the cdf below 0, isf of the sf above): where it
     # keeps its digits; agreement to 1e-8 relative allows the far tails' rounding
     want = np.where(z < 0, d.ppf(stats.norm.cdf(z)), d.isf(stats.norm.sf(z)))
-    np.testing.assert_allclose(to_physical(axis, z), want, rtol=1e-8, atol=1e-12)
+    np.testing.assert_allclose(axis.from_normal(z), want, rtol=1e-8, atol=1e-12)
 
 
 def test_a_run_that_cannot_reach_the_failure_region_stops_with_a_bound():
@@ -117,7 +117,7 @@ def test_a_run_that_cannot_reach_the_failure_region_stops_with_a_bound():
     plan = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(disturbance=Normal(0.0, 1.0), disturbance_start=5.0),
                                          hardware=HW), sim=SIM)
     for method in ("subset", "ce"):
-        r = fall_probability(plan, ["no-fall"], RareSearch(method=method, budget=20000, batch=500))
+        r = fall_probability(plan, RareSearch(method=method, budget=20000, batch=500))
         assert not r.converged and r.p == 0.0
         assert "no progress" in r.statement and "its threshold stopped falling" in r.statement
         # every level ties: the bound is the first level's, Wilson's upper end for 0 of 500
@@ -126,10 +126,10 @@ def test_a_run_that_cannot_reach_the_failure_region_stops_with_a_bound():
 
 
 def test_auto_picks_monte_carlo_for_a_common_fall_and_ce_for_a_rare_one(theta_star):
-    common = fall_probability(_plan(Normal(0.2, theta_star / 3.0)), ["no-fall"],
+    common = fall_probability(_plan(Normal(0.2, theta_star / 3.0)),
                               RareSearch(budget=4000, batch=500, target_rel_width=0.5))
     assert common.method == "mc"
-    rare = fall_probability(_plan(Normal(0.2, (theta_star - 0.2) / 3.09)), ["no-fall"],
+    rare = fall_probability(_plan(Normal(0.2, (theta_star - 0.2) / 3.09)),
                             RareSearch(budget=4000, batch=500, target_rel_width=0.5))
     assert rare.method == "ce" and "auto: a pilot of 500" in rare.statement
 

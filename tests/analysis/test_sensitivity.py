@@ -21,10 +21,9 @@ from twsbr_jax.analysis.sensitivity import (
     Input,
     Sobol,
     hsic_indices,
-    inverse_cdf,
-    plan_inputs,
     saltelli_sample,
     sensitivity,
+    sensitivity_inputs,
     sobol_pipeline,
 )
 from twsbr_jax.cli import main
@@ -79,8 +78,8 @@ def test_pipeline_meets_the_ishigami_closed_form():
     _within(r.ST, {"x1": (V1 + V13) / V, "x2": V2 / V, "x3": V13 / V}, r.ST_conf, 0.01)
 
 
-def test_inverse_cdf_clips_a_normal_and_takes_an_axis_with_ppf():
-    x = inverse_cdf(Normal(0.0, 1.0), np.array([0.0, 0.5, 1.0]))
+def test_an_input_maps_by_its_axis_quantile_function_clipped_for_a_normal():
+    x = Input("x", Normal(0.0, 1.0)).values(np.array([0.0, 0.5, 1.0]))
     assert np.all(np.isfinite(x)) and x[1] == 0.0 and 6 < x[2] < 7
     # 1 - 1e-10 is held to 1e-16 absolute: 1e-6 relative of the tail's 1e-10, a few 1e-9 of x
     assert x[0] == pytest.approx(-x[2], rel=1e-7)
@@ -89,7 +88,7 @@ def test_inverse_cdf_clips_a_normal_and_takes_an_axis_with_ppf():
         def ppf(self, q):
             return np.sqrt(q)
 
-    assert np.allclose(inverse_cdf(Tri(), np.array([0.25, 1.0])), [0.5, 1.0])
+    assert np.allclose(Input("x", Tri()).values(np.array([0.25, 1.0])), [0.5, 1.0])
 
 
 def test_hsic_equals_the_double_sum_formula_and_finds_a_dependence():
@@ -178,9 +177,8 @@ def test_fall_indicator_and_a_metric_of_a_fallen_run():
 def test_dgsm_bounds_the_total_index():
     """The Poincare bound C_i nu_i / Var f >= ST_i (in expectation: an estimate with its
     interval), and the radius's derivative measure is far below the mass's bound."""
-    plan = tj.plan_sweep("lqr", SPACE, sim=SIM)
-    r = sensitivity(plan, "robustness", Sobol(samples=8, batch=32, resamples=100, dgsm=True),
-                    requirements=["max_abs_theta_deg<=5"])
+    plan = tj.plan_sweep("lqr", SPACE, sim=SIM, requirements=["max_abs_theta_deg<=5"])
+    r = sensitivity(plan, "robustness", Sobol(samples=8, batch=32, resamples=100, dgsm=True))
     d = r.dgsm
     assert d["points"] == 8 and d["excluded"] == 0 and set(d["nu"]) == {"Mp_kg", "R_m"}
     assert d["bound"]["Mp_kg"] >= r.ST["Mp_kg"] - r.ST_conf["Mp_kg"]
@@ -212,8 +210,8 @@ def test_bad_input_is_a_value_error_before_any_simulation(space, options, messag
         sensitivity(tj.plan_sweep("lqr", space, sim=SIM), "rms_tracking_error_m", Sobol(**options))
 
 
-def test_plan_inputs_and_the_unit_sample():
-    inputs, fixed = plan_inputs(tj.plan_sweep("smc", SPACE, sim=SIM))
+def test_sensitivity_inputs_and_the_unit_sample():
+    inputs, fixed = sensitivity_inputs(tj.plan_sweep("smc", SPACE, sim=SIM))
     assert [i.column for i in inputs] == ["Mp_kg", "R_m"] and fixed["disturbance_Nm"] == 0.0
     Q = saltelli_sample(2, 8)
     assert Q.shape == (32, 2) and np.all((Q > 0) & (Q < 1))
@@ -259,11 +257,9 @@ def test_truncated_normal_and_log_normal_axes_map_by_their_inverse_cdfs():
     (1e-12: float64 normal CDFs and their inverse, a few ulp each)."""
     import scipy.stats as st
 
-    from twsbr_jax.analysis.sensitivity import inverse_cdf
-
     q = np.array([0.001, 0.2, 0.5, 0.8, 0.999])
     tn = tj.TruncNormal(3.0, 2.0, 0.5, 10.0)
     want = st.truncnorm((0.5 - 3.0) / 2.0, (10.0 - 3.0) / 2.0, loc=3.0, scale=2.0).ppf(q)
-    np.testing.assert_allclose(inverse_cdf(tn, q), want, rtol=1e-12)
-    np.testing.assert_allclose(inverse_cdf(tj.LogNormal(5.0, 0.5), q), st.lognorm(s=0.5, scale=5.0).ppf(q),
+    np.testing.assert_allclose(tn.ppf(q), want, rtol=1e-12)
+    np.testing.assert_allclose(tj.LogNormal(5.0, 0.5).ppf(q), st.lognorm(s=0.5, scale=5.0).ppf(q),
                                rtol=1e-12)

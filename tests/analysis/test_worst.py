@@ -14,7 +14,9 @@ from hardware_reference import simulate_rows
 from helpers import run_twsbr
 
 import twsbr_jax as tj
-from twsbr_jax.analysis.worst import Search, box_of, margin, worst_case
+from twsbr_jax.analysis.inputs import plan_inputs
+from twsbr_jax.analysis.margin import margin
+from twsbr_jax.analysis.worst import Search, worst_case
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.sim.rollout import cast_tree
 from twsbr_jax.study.axes import Grid, Uniform
@@ -42,7 +44,8 @@ def test_a_violation_in_a_corner_is_found_and_confirmed_independently(corner, me
     bound, share = corner
     assert share < 0.02  # random sampling rarely reaches it
     req = f"max_abs_theta_deg<={bound}"
-    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM), [req], Search(method=method, budget=48, population=16))
+    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM, requirements=[req]),
+                   Search(method=method, budget=48, population=16))
     assert r.violated and r.robustness < 0
     assert r.simulations <= 49 and r.first_violation_at is not None
     if method == "gradient":
@@ -61,7 +64,8 @@ def test_a_violation_in_a_corner_is_found_and_confirmed_independently(corner, me
 def test_no_violation_is_claimed_where_none_exists(corner, method):
     bound, _ = corner
     req = f"max_abs_theta_deg<={round(1.2 * bound, 3)}"
-    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM), [req], Search(method=method, budget=32, population=16))
+    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM, requirements=[req]),
+                   Search(method=method, budget=32, population=16))
     assert not r.violated and r.robustness > 0
     assert "no violation found" in r.statement
     if method == "random":
@@ -91,8 +95,9 @@ def test_margin_over_one_axis_equals_the_independent_boundary():
     """The box theta0 in [-0.02, 0.02] rad, a peak tilt of at most 6 deg: k* is the smaller
     boundary |theta0| over 0.02, within 0.5 % of the independent simulator's bisection."""
     bound = 6.0
-    plan = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM)
-    m = margin(plan, [f"max_abs_theta_deg<={bound}"], Search(method="cem", budget=4, population=4),
+    plan = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM,
+                         requirements=[f"max_abs_theta_deg<={bound}"])
+    m = margin(plan, Search(method="cem", budget=4, population=4),
                tol=1e-4)
     want = min(_reference_boundaries(bound)) / 0.02
     assert m.bounded and m.margin > 1
@@ -124,20 +129,21 @@ def test_margin_in_mass_meets_the_eigenvalue_boundary():
         lo, hi = (mid, hi) if max_real(mid) < 0 else (lo, mid)
     m_e = 0.5 * (lo + hi)
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(60.0, 70.0))), sim=tj.SimOptions(T=20.0))
-    m = margin(plan, ["no-fall"], Search(method="cem", budget=4, population=4), tol=1e-2)
+    m = margin(plan, Search(method="cem", budget=4, population=4), tol=1e-2)
     m_star = 65.0 + 5.0 * m.margin
     assert m_e < m_star < 1.1 * m_e
     lam = max_real(m.point["Mp_kg"])
     assert 1.0 < lam * 20.0 < 4.0  # linearly unstable, diverging by e^1-e^4 over the horizon
 
 
-def test_box_of_a_plan():
+def test_the_box_of_a_plan():
     from twsbr_jax.study.axes import LogUniform, Normal, Values
 
     plan = tj.plan_sweep("smc", tj.Space(plant=PlantParams(Mp=LogUniform(1.0, 10.0), R=Normal(0.1, 0.01)),
                                          hardware=tj.Hardware(delay_steps=Grid(0, 2, 3), torque_limit=5.0),
                                          scenario=tj.Scenario(disturbance=Values(0.0, 0.5))), sim=SIM)
-    dims, fixed = box_of(plan)
+    inputs = plan_inputs(plan)
+    dims, fixed = inputs.box(), inputs.fixed
     kinds = {d.column: (d.kind, d.lo, d.hi, d.values) for d in dims}
     assert kinds["Mp_kg"] == ("log", 1.0, 10.0, ())
     assert kinds["R_m"][0] == "lin"
@@ -203,8 +209,8 @@ def test_gradient_search_on_a_noisy_plan_reports_the_spread():
     the same keys), and the worst point's spread over realisations is reported."""
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(3.0, 40.0)),
                                          hardware=tj.Hardware(noise=tj.Channels(theta=Uniform(0.0005, 0.002)))),
-                         sim=tj.SimOptions(T=1.0))
-    r = worst_case(plan, ["max_abs_theta_deg<=3"], Search(method="gradient", budget=24, population=8, spread=4))
+                         sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=3"])
+    r = worst_case(plan, Search(method="gradient", budget=24, population=8, spread=4))
     assert r.backward > 0 and r.spread["realisations"] == 4
     assert r.spread["min"] <= r.robustness <= r.spread["max"]  # sample 0 is one of the four
 
@@ -212,20 +218,21 @@ def test_gradient_search_on_a_noisy_plan_reports_the_spread():
 def test_joint_margin_never_exceeds_a_per_axis_margin():
     """The box scaled by k holds each one-axis box scaled by k: k* <= every per-axis k*."""
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(3.0, 20.0)),
-                                         scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM)
-    m = margin(plan, ["max_abs_theta_deg<=6"], Search(method="cem", budget=8, population=8), tol=1e-2)
+                                         scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM,
+                         requirements=["max_abs_theta_deg<=6"])
+    m = margin(plan, Search(method="cem", budget=8, population=8), tol=1e-2)
     assert set(m.per_axis) == {"Mp_kg", "theta0_rad"}
     assert m.bounded and m.margin <= min(m.per_axis.values()) * (1 + 1e-12)
 
 
-def test_box_of_truncated_and_log_normal_axes():
+def test_the_box_of_truncated_and_log_normal_axes():
     from twsbr_jax.study.axes import LogNormal, TruncNormal
 
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=TruncNormal(2.0, 0.5, 0.0, math.inf),
                                                            R=LogNormal(0.1, 0.2),
                                                            L=TruncNormal(0.1, 0.01, 0.2, math.inf))),
                          sim=SIM)
-    d = {x.column: x for x in box_of(plan)[0]}
+    d = {x.column: x for x in plan_inputs(plan).box()}
     # the truncation clipped to mean -/+ 3 std: [max(0, 0.5), 3.5]
     assert (d["Mp_kg"].kind, d["Mp_kg"].lo, d["Mp_kg"].hi) == ("lin", 0.5, 3.5)
     # a log-normal's 0.135 % / 99.865 % quantiles, exp(-/+3 sigma) about the median, in log space

@@ -119,3 +119,42 @@ def test_a_sweep_draws_a_truncated_mass_and_a_lognormal_radius(tmp_path):
 
     cli = pd.read_csv(tmp_path / "s.csv")
     np.testing.assert_allclose(cli["Mp_kg"], df["Mp_kg"], rtol=1e-15)  # CSV's 17 digits
+
+
+# -- what the analyses ask of an axis (twsbr_jax.analysis): its quantile function, its map from
+# standard-normal space, its search box, each over its column's one declared domain
+
+@pytest.mark.parametrize("axis, ref", [
+    (tj.Uniform(-1.0, 3.0), lambda: stats.uniform(-1.0, 4.0)),
+    (tj.LogUniform(0.1, 10.0), lambda: stats.loguniform(0.1, 10.0)),
+    (tj.Normal(1.0, 2.0), lambda: stats.norm(1.0, 2.0)),
+    (TruncNormal(3.0, 2.0, 0.5, 10.0), lambda: stats.truncnorm(-1.25, 3.5, loc=3.0, scale=2.0)),
+    (LogNormal(5.0, 0.5), lambda: stats.lognorm(s=0.5, scale=5.0)),
+])
+def test_every_random_axis_has_its_quantile_function_and_normal_map(axis, ref):
+    q = np.array([0.001, 0.2, 0.5, 0.8, 0.999])
+    np.testing.assert_allclose(axis.ppf(q), ref().ppf(q), rtol=1e-10)
+    z = stats.norm.ppf(q)
+    np.testing.assert_allclose(axis.from_normal(z), ref().ppf(q), rtol=1e-8)
+
+
+def test_a_deterministic_axis_has_no_quantile_function_and_its_box_is_its_points():
+    from twsbr_jax.study.box import Domain
+
+    with pytest.raises(ValueError, match="not a distribution"):
+        tj.Values(1.0, 2.0).ppf(np.array([0.5]))
+    (d,) = tj.Values(2.0, 1.0, 2.0).dims("x", Domain())
+    assert (d.kind, d.values) == ("set", (1.0, 2.0))
+    (g,) = axes.Grid(0.0, 2.0, 3).dims("delay_steps", Domain(0.0, False, True))
+    assert (g.kind, g.values) == ("set", (0.0, 1.0, 2.0))  # an integer column: a set
+    (g,) = axes.Grid(0.0, 2.0, 3).dims("x", Domain())
+    assert (g.kind, g.lo, g.hi) == ("lin", 0.0, 2.0)
+
+
+def test_the_mass_column_has_one_declared_domain_and_a_normal_box_is_clipped_to_it():
+    from twsbr_jax.study import uncertainty
+
+    domains = uncertainty.column_domains([])
+    assert domains["Mp_kg"] == uncertainty.MASS.domain and domains["Mp_kg"].strict
+    (d,) = tj.Normal(1.0, 1.0).dims("Mp_kg", domains["Mp_kg"])
+    assert d.lo == pytest.approx(1e-9) and d.hi == 4.0

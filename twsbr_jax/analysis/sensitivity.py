@@ -5,10 +5,10 @@ gradients through the closed loop (docs/sensitivity.md).
 **Inputs.** Every random axis of the plan (``Uniform``, ``LogUniform``, ``Normal``; a result
 column each, ``Mp_kg``, ``R_m``, ``noise_theta_rad``, ...) is one input; a fixed value stays
 fixed; a grid or a set of several values is refused (run one analysis per grid point). A point
-of the unit cube ``q`` is mapped to each axis by its inverse CDF (:func:`inverse_cdf`; a
-normal's unit sample is clipped to ``[Q_CLIP, 1 - Q_CLIP]``, about ``+-6.4`` standard
-deviations). An axis type with a ``ppf(q)`` method is mapped by it: that is the extension point
-for further distributions (truncated-normal, log-normal).
+of the unit cube ``q`` is mapped to each axis by its own quantile function (``axis.ppf``,
+``twsbr_jax.study.axes``; a normal's unit sample clipped to ``[Q_CLIP, 1 - Q_CLIP]``, about
+``+-6.4`` standard deviations): an axis type with a ``ppf(q)`` method is the extension point
+for further distributions.
 
 **Design and estimator.** Saltelli's scheme on a scrambled Sobol' sequence (SALib's
 ``sample.sobol``) without second-order indices: ``N (D + 2)`` simulations for ``N`` base samples
@@ -31,7 +31,7 @@ index drawn from the unit sample (``floor(q 2**31)``), so its indices are the no
 
 **DGSM** (``dgsm=True``, the robustness output only): at the ``N`` base points, the exact
 gradient of the smooth robustness (soft minima at ``temperature``; docs/model.md §13) by reverse
-mode through the scan (:meth:`~twsbr_jax.analysis.worst.Evaluator.gradient_program`, realisation
+mode through the scan (:meth:`~twsbr_jax.analysis.evaluator.Evaluator.gradient_program`, realisation
 0), ``nu_i = E[(df/dx_i)^2]`` in the axis's unit, and the Poincare bound on the total index
 ``ST_i <= C_i nu_i / Var f``: ``C_i = (b - a)^2 / pi^2`` for a uniform axis, the same in log
 coordinates for a log-uniform one (``nu`` taken in ``log x``), ``sigma^2`` for a normal one.
@@ -48,32 +48,31 @@ import math
 import pathlib
 import time
 from collections.abc import Callable, Mapping
-from typing import Any, NamedTuple, cast
+from typing import NamedTuple, cast
 
 import numpy as np
 import pandas as pd
 
-from twsbr_jax.analysis.rare import to_physical
-from twsbr_jax.analysis.worst import Dim, Evaluator, Search
+from twsbr_jax.analysis.evaluator import Evaluator, box_bounds, plan_requirements
+from twsbr_jax.analysis.inputs import Input, plan_inputs
 from twsbr_jax.core import validate
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.sim.metrics import METRIC_NAMES
-from twsbr_jax.sim.requirements import Requirements, parse_requirements
-from twsbr_jax.study.axes import LogNormal, LogUniform, Normal, TruncNormal, Uniform
-from twsbr_jax.study.batch import run_chunk
+from twsbr_jax.study.axes import Q_CLIP
 from twsbr_jax.study.plan import SweepPlan
-from twsbr_jax.study.sweep import parse_plan
+from twsbr_jax.viz.analysis import sensitivity_figure
+
+__all__ = ["Sobol", "SobolResult", "Input", "sensitivity", "sensitivity_inputs", "sobol_pipeline",
+           "sobol_estimate", "saltelli_sample", "hsic_indices", "check_output", "save", "OUTPUTS",
+           "FALL_SAFE", "Q_CLIP", "NOISE_INPUT", "NOISE_MODES"]
 
 #: The outputs: every metric column, and ``robustness`` (the requirements' conjunction).
 OUTPUTS: tuple[str, ...] = (*METRIC_NAMES, "robustness")
 #: Metrics that stay meaningful when a sample falls (the others are refused then).
 FALL_SAFE = ("fell", "alive_s", "robustness")
-#: A normal axis's unit sample is clipped to ``[Q_CLIP, 1 - Q_CLIP]`` (its inverse CDF is infinite at 0, 1).
-Q_CLIP = 1e-10
 #: The column of the grouped noise input.
 NOISE_INPUT = "noise_key"
 NOISE_MODES = ("averaged", "grouped")
-_KEY_RANGE = 2**31
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,86 +124,15 @@ class Sobol:
         object.__setattr__(self, "permutations", validate.count("permutations", self.permutations))
 
 
-class Input(NamedTuple):
-    """One input of the analysis: a random axis under its result column (``axis`` None: the
-    grouped noise key)."""
-
-    column: str
-    axis: Any
-    lower: float = -math.inf  # the physical domain: value > lower (strict) or >= lower
-    strict: bool = False
-
-    def values(self, q: np.ndarray) -> np.ndarray:
-        """The input's values at unit samples ``q`` (:func:`inverse_cdf`; the noise key's
-        ``sample`` index)."""
-        if self.axis is None:
-            return np.minimum(np.floor(np.asarray(q) * _KEY_RANGE), _KEY_RANGE - 1).astype(np.int64)
-        return inverse_cdf(self.axis, q)
-
-
-def _uniform(ax, q):
-    return ax.lo + q * (ax.hi - ax.lo)
-
-
-def _loguniform(ax, q):
-    return np.exp(math.log(ax.lo) + q * (math.log(ax.hi) - math.log(ax.lo)))
-
-
-def _normal(ax, q):
-    from scipy.special import ndtri  # SALib's own dependency
-
-    return ax.mean + ax.std * ndtri(np.clip(q, Q_CLIP, 1.0 - Q_CLIP))
-
-
-def _shaped(ax, q):
-    """A truncated-normal or log-normal axis: the fall-probability analysis's map from
-    standard-normal coordinates (exact in either tail), at ``Phi^-1(q)``."""
-    from scipy.special import ndtri
-
-    return to_physical(ax, ndtri(np.clip(q, Q_CLIP, 1.0 - Q_CLIP)))
-
-
-#: The inverse CDF of each axis type, ``f(axis, q) -> values`` (an axis with ``ppf`` needs none).
-INVERSE_CDF: dict[type, Callable[[Any, np.ndarray], np.ndarray]] = {
-    Uniform: _uniform, LogUniform: _loguniform, Normal: _normal, TruncNormal: _shaped, LogNormal: _shaped}
-
-
-def inverse_cdf(axis, q) -> np.ndarray:
-    """The values of a random ``axis`` at unit samples ``q`` in ``[0, 1]``: its own ``ppf(q)``
-    where it has one, else :data:`INVERSE_CDF`'s entry for its type."""
-    q = np.asarray(q, np.float64)
-    ppf = getattr(axis, "ppf", None)
-    if ppf is not None:
-        return np.asarray(ppf(q), np.float64)
-    f = INVERSE_CDF.get(type(axis))
-    if f is None:
-        raise ValueError(f"no inverse CDF for the axis {axis!r}: a sensitivity analysis maps "
-                         f"{', '.join(t.__name__ for t in INVERSE_CDF)} axes (or an axis with ppf(q))")
-    return np.asarray(f(axis, q), np.float64)
-
-
-def plan_inputs(plan) -> tuple[list[Input], dict]:
+def sensitivity_inputs(plan) -> tuple[list[Input], dict]:
     """The inputs of ``plan`` (its random axes, in the table's column order) and its fixed
     columns' values; a grid or a set of several values is a ``ValueError``, and so is a plan
     without a random axis."""
-    p = parse_plan(plan)
-    domain = {"Mp_kg": (0.0, True)}
-    for spec, _ in p["axes"]:
-        domain[spec.column] = (spec.lower, spec.strict)
-    inputs, fixed = [], {}
-    for col, ax in p["columns"].items():
-        if ax.random:
-            lower, strict = domain.get(col, (-math.inf, False))
-            inputs.append(Input(col, ax, lower, strict))
-        elif ax.fixed:
-            fixed[col] = float(ax.points()[0])
-        else:
-            raise ValueError(f"{col}: {ax.text()!r} is a grid; a sensitivity analysis is over random "
-                             "axes only: run one analysis per grid point (give the axis one value)")
-    if not inputs:
+    p = plan_inputs(plan, random_only="a sensitivity analysis")
+    if not p.inputs:
         raise ValueError("no random axis: give at least one axis a distribution (uniform:LO:HI, "
                          "loguniform:LO:HI, normal:MEAN:STD) to analyse")
-    return inputs, fixed
+    return list(p.inputs), p.fixed
 
 
 def check_output(output: str) -> str:
@@ -314,32 +242,24 @@ def sobol_pipeline(inputs: list[Input], model: Model, options: Sobol | None = No
 class Simulator:
     """The sweep's simulator as a :data:`Model`: the points as rows of the plan's table, run in
     batches of ``options.batch`` (one compiled program), the ``output`` column of each (the
-    mean over the noise realisations)."""
+    mean over the noise realisations). ``plan``'s requirements give the robustness."""
 
-    def __init__(self, plan: SweepPlan, output: str, requirements: Requirements, inputs: list[Input],
-                 fixed: dict, options: Sobol, progress: bool = False, also: tuple[str, ...] = ()):
+    def __init__(self, plan: SweepPlan, output: str, inputs: list[Input], fixed: dict, options: Sobol,
+                 progress: bool = False, also: tuple[str, ...] = ()):
         self.output, self.options, self.inputs, self.progress = output, options, inputs, progress
         self.outputs = (output, *[a for a in also if a != output])
-        self.reqs = parse_requirements(requirements, plan.sim.T) if "robustness" in self.outputs else ()
         self.values: dict[str, np.ndarray] = {}  # each output at the points of the last call
-        plan1 = dataclasses.replace(plan, samples=1, requirements=tuple(r.text for r in self.reqs))
-        self.dims = [_dim(i) for i in inputs if i.axis is not None]
-        search = Search(population=options.batch, temperature=options.temperature,
-                        checkpoint=options.checkpoint)
-        self.ev = Evaluator(plan1, self.reqs, self.dims, fixed, search)
-        self.noisy = any(spec.target[0] == "noise" for spec, _ in self.ev.prep.axes)
-        self.job = self.ev.prep.job._replace(config=self.ev.config)
+        plan1 = dataclasses.replace(plan, samples=1, requirements=plan.requirements
+                                    if "robustness" in self.outputs else ())
+        self.dims = [d for i in inputs if i.axis is not None for d in i.gradient_dims()]
+        self.ev = Evaluator(plan1, fixed, self.dims)
         self.simulations = 0
         self.fell = 0
 
     def rows(self, values: Mapping[str, np.ndarray], sample) -> pd.DataFrame:
         """The table rows of the points ``values`` (``{column: values}``) on noise ``sample``."""
         n = len(next(iter(values.values())))
-        rows = self.ev.rows(np.zeros((n, len(self.dims))), sample)
-        for col, v in values.items():
-            if col != NOISE_INPUT:
-                rows[col] = np.asarray(v, np.float64)
-        return rows
+        return self.ev.rows(n, {c: v for c, v in values.items() if c != NOISE_INPUT}, sample)
 
     def check(self, values: Mapping[str, np.ndarray]) -> None:
         """Every value inside its axis's physical domain (a normal axis's tails), before any run."""
@@ -347,12 +267,11 @@ class Simulator:
             if i.axis is None:
                 continue
             v = np.asarray(values[i.column])
-            bad = v <= i.lower if i.strict else v < i.lower
+            bad = i.domain.outside(v)
             if np.any(bad):
-                rel = ">" if i.strict else ">="
                 raise ValueError(f"{i.column}: {i.axis.text()!r} maps {int(np.sum(bad))} of the {len(v)} "
-                                 f"points to values not {rel} {i.lower:g} (its tails reach "
-                                 f"{v.min():.4g}); use a narrower or a positive distribution")
+                                 f"points to values not {i.domain.relation} {i.domain.lower:g} (its tails "
+                                 f"reach {v.min():.4g}); use a narrower or a positive distribution")
 
     def __call__(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
         from tqdm.auto import tqdm
@@ -365,39 +284,52 @@ class Simulator:
         else:
             frames = [self.rows(values, k) for k in range(o.realisations)]
         rows = pd.concat(frames, ignore_index=True)
-        out = {k: np.empty(len(rows)) for k in self.outputs}
         unsafe = [k for k in self.outputs if k not in FALL_SAFE]
         bar = tqdm(total=len(rows), unit="sim", desc=f"sensitivity ({self.output})", disable=not self.progress)
-        for i in range(0, len(rows), o.batch):
-            df = run_chunk(self.job, rows.iloc[i:i + o.batch], chunk=o.batch, devices=self.ev.devices,
-                           with_linear=False)
-            fell = df["fell"].to_numpy()
-            self.fell += int(fell.sum())
+
+        def counted(df: pd.DataFrame, start: int) -> None:
+            self.fell += int(df["fell"].to_numpy().sum())
             if self.fell and unsafe:
-                raise ValueError(f"{self.fell} of the first {i + len(df)} simulations fell: their "
+                raise ValueError(f"{self.fell} of the first {start + len(df)} simulations fell: their "
                                  f"{unsafe[0]} covers a truncated run; ask for the fall indicator "
                                  "(--metric fell) or a requirement's robustness (--require "
                                  f"'{unsafe[0]}<=VALUE') instead")
-            for k in self.outputs:
-                out[k][i:i + len(df)] = df[k].to_numpy(np.float64)
             self.simulations += len(df)
             bar.update(len(df))
+
+        df = self.ev.run(rows, o.batch, counted)
         bar.close()
-        self.values = {k: v.reshape(len(frames), n).mean(axis=0) for k, v in out.items()}
+        self.values = {k: df[k].to_numpy(np.float64).reshape(len(frames), n).mean(axis=0) for k in self.outputs}
         return self.values[self.output]
 
     def dgsm(self, values: Mapping[str, np.ndarray]) -> dict:
         """The derivative-based indices at the points ``values`` (module docstring)."""
+        o = self.options
+        G, F = self._gradients(np.column_stack([d.to_unit(np.asarray(values[d.column])) for d in self.dims]))
+        ok = np.all(np.isfinite(G), axis=1) & np.isfinite(F)
+        G, F = G[ok], F[ok]
+        var = float(F.var())
+        nu, bound = {}, {}
+        axes = [i for i in self.inputs if i.axis is not None]
+        for j, (d, inp) in enumerate(zip(self.dims, axes)):
+            gq = G[:, j]  # d f / d U, U the box coordinate (log x for a log axis)
+            nu[d.column] = float(np.mean((gq / d.span) ** 2))  # in x, or in log x
+            c_nu = inp.axis.poincare_term(gq, d)
+            bound[d.column] = c_nu / var if var > 0 else None
+        return dict(nu=nu, bound=bound, points=int(ok.sum()), excluded=int((~ok).sum()),
+                    temperature=o.temperature, variance=var)
+
+    def _gradients(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The gradient and the exact robustness at the points ``U`` (box coordinates), in
+        batches of one program (the last padded with copies of its last point)."""
         import jax.numpy as jnp
         from tqdm.auto import tqdm
 
-        o = self.options
-        n = len(next(iter(values.values())))
+        o, n = self.options, len(U)
         k = max(1, len(self.ev.devices))
         size = -(-min(o.batch, n) // k) * k
-        program = self.ev.gradient_program(size)
-        lo, hi = self.ev.bounds()
-        U = np.column_stack([_to_box(d, np.asarray(values[d.column])) for d in self.dims])
+        program = self.ev.gradient_program(self.dims, size, o.temperature, o.checkpoint)
+        lo, hi = box_bounds(self.dims)
         grads, exact = [], []
         bar = tqdm(total=n, unit="gradient", desc="sensitivity (DGSM)", disable=not self.progress)
         for i in range(0, n, size):
@@ -410,120 +342,84 @@ class Simulator:
             exact.append(np.asarray(ex)[:m])
             bar.update(m)
         bar.close()
-        G, F = np.vstack(grads), np.concatenate(exact)
-        ok = np.all(np.isfinite(G), axis=1) & np.isfinite(F)
-        G, F = G[ok], F[ok]
-        var = float(F.var())
-        nu, bound = {}, {}
-        axes = [i for i in self.inputs if i.axis is not None]
-        for j, (d, inp) in enumerate(zip(self.dims, axes)):
-            gq = G[:, j]  # d f / d U, U the box coordinate (log x for a log axis)
-            if isinstance(inp.axis, Normal):
-                gx = gq / (d.hi - d.lo)
-                nu[d.column] = float(np.mean(gx ** 2))
-                c_nu = inp.axis.std ** 2 * nu[d.column]
-            else:  # uniform in U: the Poincare constant of [0, 1] is 1 / pi^2
-                span = d.hi - d.lo if d.kind == "lin" else math.log(d.hi) - math.log(d.lo)
-                nu[d.column] = float(np.mean((gq / span) ** 2))  # in x, or in log x
-                c_nu = float(np.mean(gq ** 2)) / math.pi ** 2
-            bound[d.column] = c_nu / var if var > 0 else None
-        return dict(nu=nu, bound=bound, points=int(ok.sum()), excluded=int((~ok).sum()),
-                    temperature=o.temperature, variance=var)
+        return np.vstack(grads), np.concatenate(exact)
 
 
-def _dim(i: Input) -> Dim:
-    """The gradient program's box coordinate of an input: linear in ``x`` (a normal's over
-    ``mean +- 3 std``; the map is not clipped, its tails lie outside ``[0, 1]``), or in ``log x``."""
-    ax = i.axis
-    if isinstance(ax, Uniform):
-        return Dim(i.column, "lin", ax.lo, ax.hi, lower=i.lower, strict=i.strict)
-    if isinstance(ax, LogUniform):
-        return Dim(i.column, "log", ax.lo, ax.hi, lower=i.lower, strict=i.strict)
-    if isinstance(ax, Normal):
-        if ax.std == 0:
-            raise ValueError(f"{i.column}: {ax.text()!r} has no spread")
-        return Dim(i.column, "lin", ax.mean - 3 * ax.std, ax.mean + 3 * ax.std, lower=i.lower, strict=i.strict)
-    lo, hi = inverse_cdf(ax, np.asarray([Q_CLIP, 1 - Q_CLIP]))  # an extension axis: its (clipped) support
-    return Dim(i.column, "lin", float(lo), float(hi), lower=i.lower, strict=i.strict)
-
-
-def _to_box(d: Dim, x: np.ndarray) -> np.ndarray:
-    if d.kind == "log":
-        return (np.log(x) - math.log(d.lo)) / (math.log(d.hi) - math.log(d.lo))
-    return (x - d.lo) / (d.hi - d.lo)
-
-
-def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: Sobol | None = None, *,
-                requirements: Requirements = (), also: tuple[str, ...] = (),
-                progress: bool = False) -> SobolResult:
-    """Sobol' indices (and with ``options.dgsm`` the DGSM) of ``output`` over the random axes of
-    ``plan`` (:func:`~twsbr_jax.plan_sweep` of a :class:`~twsbr_jax.Space`; its ``samples`` are
-    not used: ``options.samples`` are the base samples). ``output``: a metric column, ``fell``
-    or ``robustness``, the conjunction of ``requirements`` (texts of
-    :mod:`twsbr_jax.sim.requirements`; default the plan's, else ``no-fall``). Everything is
-    checked before anything is compiled (module docstring). ``also``: further outputs whose
-    indices are estimated from the same simulations (:attr:`SobolResult.also`; e.g. ``fell``
-    beside ``robustness``; an output without variance is recorded with its reason)."""
-    options = Sobol() if options is None else options
+def _checked(plan, output: str, options: Sobol, also: tuple[str, ...]) -> None:
     check_output(output)
     for a in also:
         check_output(a)
     if not isinstance(plan, SweepPlan):
         raise ValueError(f"sensitivity takes a SweepPlan (twsbr_jax.plan_sweep), got {type(plan).__name__}")
-    if requirements and "robustness" not in (output, *also):
-        raise ValueError(f"requirements are given but the output is {output!r}: ask for robustness")
     if options.dgsm and output != "robustness":
         raise ValueError("DGSM follows the gradient of the requirements' robustness: the output must be "
                          "robustness (--require REQ)")
-    reqs = tuple(r.text for r in parse_requirements(requirements or plan.requirements or ("no-fall",),
-                                                    plan.sim.T))
-    inputs, fixed = plan_inputs(plan)
-    other = [i.column for i in inputs if type(i.axis) not in (Uniform, LogUniform, Normal)]
+
+
+def sensitivity(plan: SweepPlan, output: str = "rms_tracking_error_m", options: Sobol | None = None, *,
+                also: tuple[str, ...] = (), progress: bool = False) -> SobolResult:
+    """Sobol' indices (and with ``options.dgsm`` the DGSM) of ``output`` over the random axes of
+    ``plan`` (:func:`~twsbr_jax.plan_sweep` of a :class:`~twsbr_jax.Space`; its ``samples`` are
+    not used: ``options.samples`` are the base samples). ``output``: a metric column, ``fell``
+    or ``robustness``, the conjunction of the plan's requirements (``plan.requirements``, texts of
+    :mod:`twsbr_jax.sim.requirements`; ``no-fall`` where it has none). Everything is checked
+    before anything is compiled (module docstring). ``also``: further outputs whose indices are
+    estimated from the same simulations (:attr:`SobolResult.also`; e.g. ``fell`` beside
+    ``robustness``; an output without variance is recorded with its reason)."""
+    options = Sobol() if options is None else options
+    _checked(plan, output, options, also)
+    plan, _ = plan_requirements(plan)
+    inputs, fixed = sensitivity_inputs(plan)
+    other = [i.column for i in inputs if not getattr(i.axis, "poincare", False)]
     if options.dgsm and other:
         raise ValueError(f"DGSM knows the Poincare constants of uniform, log-uniform and normal axes, "
                          f"not of {', '.join(other)}'s distribution")
-    noisy = any(spec.target[0] == "noise" for spec, _ in parse_plan(plan)["axes"])
+    noisy = plan_inputs(plan).noisy
     if not noisy and (options.realisations > 1 or options.noise == "grouped"):
         raise ValueError("realisations and grouped noise need sensor noise (--sensor-noise CHANNEL=AXIS)")
     if options.noise == "grouped" and noisy:
         inputs = [*inputs, Input(NOISE_INPUT, None)]
-    sim = Simulator(plan, output, reqs, inputs, fixed, options, progress, tuple(also))
+    sim = Simulator(plan, output, inputs, fixed, options, progress, tuple(also))
     t0 = time.perf_counter()
     r = sobol_pipeline(inputs, sim, options)
+    points = cast(pd.DataFrame, r.points)
     dg = None
     if options.dgsm:
-        base = cast(pd.DataFrame, r.points).iloc[::len(inputs) + 2]  # the A rows of Saltelli's matrix
+        base = points.iloc[::len(inputs) + 2]  # the A rows of Saltelli's matrix
         dg = sim.dgsm({i.column: base[i.column].to_numpy() for i in inputs if i.axis is not None})
     others: dict[str, dict] = {}
     for a in sim.outputs[1:]:
         y = sim.values[a]
-        cast(pd.DataFrame, r.points)[a] = y
+        points[a] = y
         try:
             others[a] = sobol_estimate(list(r.inputs), y, options.resamples, options.seed)
         except ValueError as e:  # a constant output (nothing fell): its reason instead
             others[a] = {"error": str(e)}
         others[a].update(mean=float(y.mean()), variance=float(y.var()))
-    hs = None
-    if options.hsic:
-        pts = cast(pd.DataFrame, r.points)
-        d = len(inputs) + 2
-        ab = pts[(np.arange(len(pts)) % d == 0) | (np.arange(len(pts)) % d == d - 1)].iloc[:options.hsic_points]
-        y = ab["output"].to_numpy()
-        target, what = None, output
-        if output == "robustness":
-            target, what = y < 0, "robustness < 0 (a requirement violated)"
-        elif output == "fell":
-            what = "fell (the fall indicator)"
-        try:
-            hs = hsic_indices({i.column: ab[i.column].to_numpy(np.float64) for i in inputs}, y,
-                              target=target, permutations=options.permutations, seed=options.seed)
-        except ValueError as e:  # nothing in the target region: its reason instead
-            hs = {"error": str(e)}
-        hs.update(target=what, points=len(ab))
+    hs = _hsic(points, inputs, output, options) if options.hsic else None
     noise = (options.noise if noisy else None)
     return r._replace(hsic=hs, output=output, simulations=sim.simulations, wall_s=time.perf_counter() - t0,
                       noise=noise, realisations=options.realisations if noise == "averaged" else 1,
                       fell_share=sim.fell / max(sim.simulations, 1), dgsm=dg, also=others or None)
+
+
+def _hsic(pts: pd.DataFrame, inputs: list[Input], output: str, options: Sobol) -> dict:
+    """:func:`hsic_indices` on the ``A`` and ``B`` points (of robustness and fell: the target version)."""
+    d = len(inputs) + 2
+    ab = pts[(np.arange(len(pts)) % d == 0) | (np.arange(len(pts)) % d == d - 1)].iloc[:options.hsic_points]
+    y = ab["output"].to_numpy()
+    target, what = None, output
+    if output == "robustness":
+        target, what = y < 0, "robustness < 0 (a requirement violated)"
+    elif output == "fell":
+        what = "fell (the fall indicator)"
+    try:
+        hs = hsic_indices({i.column: ab[i.column].to_numpy(np.float64) for i in inputs}, y,
+                          target=target, permutations=options.permutations, seed=options.seed)
+    except ValueError as e:  # nothing in the target region: its reason instead
+        hs = {"error": str(e)}
+    hs.update(target=what, points=len(ab))
+    return hs
 
 
 def hsic_indices(values: Mapping[str, np.ndarray], y: np.ndarray, *, target: np.ndarray | None = None,
@@ -571,33 +467,6 @@ def _centred_gram(v: np.ndarray) -> np.ndarray:
     return K - K.mean(axis=0, keepdims=True) - K.mean(axis=1, keepdims=True) + K.mean()
 
 
-def figure(result: SobolResult, title: str = ""):
-    """Bars of ``S1`` and ``ST`` per input with their 95 % intervals (and the DGSM bound on
-    ``ST`` as a marker where computed): a matplotlib ``Figure``, drawn without pyplot."""
-    from matplotlib.figure import Figure
-
-    names = list(result.inputs)
-    x = np.arange(len(names))
-    fig = Figure(figsize=(max(4.8, 1.1 * len(names) + 2.0), 3.8))
-    ax = fig.subplots()
-    w = 0.38
-    ax.bar(x - w / 2, [result.S1[n] for n in names], w, yerr=[result.S1_conf[n] for n in names],
-           capsize=3, color="tab:blue", label="first order S1")
-    ax.bar(x + w / 2, [result.ST[n] for n in names], w, yerr=[result.ST_conf[n] for n in names],
-           capsize=3, color="tab:orange", label="total ST")
-    if result.dgsm is not None:
-        b = [min(result.dgsm["bound"].get(n, np.nan), 1.5) for n in names]
-        ax.plot(x + w / 2, b, "kv", ms=6, ls="none", label="DGSM bound on ST (capped at 1.5)")
-    ax.axhline(0.0, color="k", lw=0.6)
-    ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("Sobol' index (95 % interval)")
-    ax.set_title(title or f"{result.output}: N = {result.samples}, {result.evaluations} points", fontsize=9)
-    ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    return fig
-
-
 def save(result: SobolResult, out, *, title: str = "", extra: dict | None = None) -> list:
     """Write ``sensitivity.json`` (the result and ``extra``), ``sensitivity.csv`` (a row per
     input), ``points.csv`` (every point: unit samples, values, output) and ``sensitivity.png``
@@ -616,5 +485,7 @@ def save(result: SobolResult, out, *, title: str = "", extra: dict | None = None
     atomic_write(files[1], table.to_csv(index=False).encode())
     if result.points is not None:
         atomic_write(files[2], result.points.to_csv(index=False).encode())
-    figure(result, title).savefig(files[3], dpi=120)
+    title = title or f"{result.output}: N = {result.samples}, {result.evaluations} points"
+    sensitivity_figure(list(result.inputs), result.S1, result.ST, result.S1_conf, result.ST_conf,
+                       None if result.dgsm is None else result.dgsm["bound"], title).savefig(files[3], dpi=120)
     return [str(f) for f in files]

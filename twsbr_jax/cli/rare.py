@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import sys
 
-from twsbr_jax.analysis.rare import RareSearch, fall_probability, save, space_of
+from twsbr_jax.analysis.rare import RareSearch, fall_inputs, fall_probability, save
 from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.cli.sweep import add_sweep_args, sweep_plan
 from twsbr_jax.core import validate
@@ -43,27 +43,27 @@ def register(sub) -> None:
 
 
 def _checked(args):
-    """The plan, requirements and estimator, every value checked before anything is compiled."""
+    """The plan (its requirements those of ``--require``) and estimator, every value checked
+    before anything is compiled."""
     plan = sweep_plan(args)
-    reqs = args.require or ["no-fall"]
-    parse_requirements(reqs, plan.sim.T)
+    parse_requirements(args.require or ["no-fall"], plan.sim.T)
     width = None if str(args.target_rel_width).strip().lower() == "none" else args.target_rel_width
     search = RareSearch(method=args.method, budget=args.budget, target_rel_width=width,
                         batch=args.batch, p0=args.p0, seed=args.search_seed, max_levels=args.max_levels)
-    space_of(plan)
+    fall_inputs(plan)
     if args.out is not None:
         validate.writable_file(args.out, create=False)
-    return plan, reqs, search
+    return plan, search
 
 
 def run_fall_probability(args, check_only: bool = False) -> None:
-    plan, reqs, search = _checked(args)
+    plan, search = _checked(args)
     if args.out is not None:
         validate.writable_dir(args.out, create=not check_only)
     if check_only:
         return
-    r = fall_probability(plan, reqs, search, progress=_progress())
-    rec = save(r, plan, reqs, args.out) if args.out is not None else r.to_json()
+    r = fall_probability(plan, search, progress=_progress())
+    rec = save(r, plan, args.out) if args.out is not None else r.to_json()
     if args.json:
         print(json.dumps({k: rec[k] for k in ("p", "ci95", "simulations", "method", "converged",
                                                "statement", "rel_width", "cov", "wall_s")},

@@ -8,7 +8,15 @@ from __future__ import annotations
 import json
 import sys
 
-from twsbr_jax.analysis.sensitivity import NOISE_MODES, OUTPUTS, Sobol, check_output, plan_inputs, save, sensitivity
+from twsbr_jax.analysis.sensitivity import (
+    NOISE_MODES,
+    OUTPUTS,
+    Sobol,
+    check_output,
+    save,
+    sensitivity,
+    sensitivity_inputs,
+)
 from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.cli.sweep import add_sweep_args, sweep_plan
 from twsbr_jax.core import validate
@@ -79,7 +87,7 @@ def _checked(args):
                     permutations=args.permutations)
     if options.dgsm and output != "robustness":
         raise ValueError("--dgsm follows the gradient of a requirement's robustness: give --require REQ")
-    plan_inputs(plan)
+    sensitivity_inputs(plan)
     if args.out is not None:
         validate.writable_file(args.out, create=False)
     return plan, output, reqs, options
@@ -91,7 +99,7 @@ def run_sensitivity(args, check_only: bool = False) -> None:
         validate.writable_dir(args.out, create=not check_only)
     if check_only:
         return
-    r = sensitivity(plan, output, options, requirements=reqs, progress=_progress())
+    r = sensitivity(plan, output, options, progress=_progress())
     rec = r.to_json()
     rec["requirements"] = reqs
     if args.out is not None:

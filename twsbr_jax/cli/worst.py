@@ -6,7 +6,9 @@ from __future__ import annotations
 import json
 import sys
 
-from twsbr_jax.analysis.worst import Search, box_of, margin, save, worst_case
+from twsbr_jax.analysis.inputs import plan_inputs
+from twsbr_jax.analysis.margin import margin
+from twsbr_jax.analysis.worst import Search, save, worst_case
 from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.cli.sweep import add_sweep_args, sweep_plan
 from twsbr_jax.core import validate
@@ -57,32 +59,32 @@ def _search(args, **kw):
 
 
 def _checked(args):
-    """The plan, requirements and search, every value checked before anything is compiled."""
+    """The plan (its requirements those of ``--require``) and search, every value checked before
+    anything is compiled."""
     plan = sweep_plan(args)
-    reqs = args.require or ["no-fall"]
-    parse_requirements(reqs, plan.sim.T)
+    parse_requirements(args.require or ["no-fall"], plan.sim.T)
     search = _search(args)
-    box_of(plan)
+    plan_inputs(plan).box()
     if args.out is not None:
         validate.writable_file(args.out, create=False)
-    return plan, reqs, search
+    return plan, search
 
 
 def run_worst_case(args, check_only: bool = False) -> None:
     import dataclasses
 
-    plan, reqs, search = _checked(args)
+    plan, search = _checked(args)
     if args.out is not None:
         validate.writable_dir(args.out, create=not check_only)
     if check_only:
         return
-    r = worst_case(plan, reqs, search, progress=_progress())
+    r = worst_case(plan, search, progress=_progress())
     base = None
     if not args.no_baseline and r.method != "random":
-        base = worst_case(plan, reqs, dataclasses.replace(search, method="random"), progress=_progress())
+        base = worst_case(plan, dataclasses.replace(search, method="random"), progress=_progress())
     rec = r.to_json()
     if args.out is not None:
-        rec = save(r, plan, reqs, args.out, baseline=base, invocation=getattr(args, "invocation", None))
+        rec = save(r, plan, args.out, baseline=base, invocation=getattr(args, "invocation", None))
     elif base is not None:
         rec["baseline"] = {k: base.to_json()[k] for k in ("robustness", "simulations", "first_violation_at")}
     if args.json:
@@ -108,13 +110,13 @@ def run_worst_case(args, check_only: bool = False) -> None:
 def run_margin(args, check_only: bool = False) -> None:
     import pathlib
 
-    plan, reqs, search = _checked(args)
+    plan, search = _checked(args)
     k_max, tol = validate.positive("k-max", args.k_max), validate.positive("tol", args.tol)
     if k_max < 1:
         raise ValueError(f"--k-max must be at least 1, got {args.k_max!r}")
     if check_only:
         return
-    m = margin(plan, reqs, search, k_max=k_max, tol=tol, per_axis=not args.no_per_axis)
+    m = margin(plan, search, k_max=k_max, tol=tol, per_axis=not args.no_per_axis)
     rec = m.to_json()
     if args.out is not None:
         pathlib.Path(args.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")

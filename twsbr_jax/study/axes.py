@@ -32,9 +32,34 @@ from typing import Any, ClassVar, Union, cast
 import numpy as np
 
 from twsbr_jax.core import validate
+from twsbr_jax.study.box import Dim, Domain
 
 __all__ = ["Values", "Grid", "Uniform", "LogUniform", "Normal", "TruncNormal", "LogNormal", "AxisLike",
-           "is_axis", "as_axis", "parse_axis", "axis_from_json"]
+           "is_axis", "as_axis", "parse_axis", "axis_from_json", "Q_CLIP"]
+
+#: A quantile function's ``q`` is taken in ``[Q_CLIP, 1 - Q_CLIP]`` where the axis's tails are
+#: unbounded (a normal's inverse CDF is infinite at 0 and 1): about ``+-6.4`` standard deviations.
+Q_CLIP = 1e-10
+
+
+def _phi(z):
+    """The standard-normal CDF, float64 (jax's ``ndtr``: exact in the lower tail)."""
+    from jax.scipy.special import ndtr
+
+    return np.asarray(ndtr(np.asarray(z, np.float64)), np.float64)
+
+
+def _phi_inv(p):
+    from jax.scipy.special import ndtri
+
+    return np.asarray(ndtri(np.asarray(p, np.float64)), np.float64)
+
+
+def _normal_of_unit(q):
+    """``Phi^-1(q)`` of unit samples clipped to ``[Q_CLIP, 1 - Q_CLIP]`` (scipy's ``ndtri``)."""
+    from scipy.special import ndtri
+
+    return ndtri(np.clip(np.asarray(q, np.float64), Q_CLIP, 1.0 - Q_CLIP))
 
 
 def _g(x: float) -> str:
@@ -57,6 +82,9 @@ class _Axis:
     random: ClassVar[bool] = False
     kind: ClassVar[str] = ""
 
+    def text(self) -> str:
+        raise NotImplementedError
+
     def points(self) -> np.ndarray:
         raise TypeError(f"{self!r} is random: it has no grid points")
 
@@ -77,6 +105,36 @@ class _Axis:
     def to_json(self) -> dict:
         fields = dataclasses.fields(cast(Any, self))  # each axis (a subclass) is a dataclass
         return {"axis": self.kind, **{f.name: getattr(self, f.name) for f in fields}}
+
+    # -- what the analyses ask of an axis (twsbr_jax.analysis): one Dim, value or coordinate per
+    # column the axis owns (every axis here owns one column)
+
+    def dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """The worst-case search's box over the axis's column(s): here the set of its points."""
+        return (Dim.over(column, "set", 0.0, 0.0, domain, tuple(float(v) for v in np.unique(self.points()))),)
+
+    def ppf(self, q) -> np.ndarray:
+        """The values at unit samples ``q`` in ``(0, 1)``: the quantile function (inverse CDF)."""
+        raise ValueError(f"{self.text()!r} is not a distribution: it has no quantile function")
+
+    def from_normal(self, z) -> np.ndarray:
+        """The values at standard-normal coordinates ``z``: ``F^-1(Phi(z))``, computed in
+        whichever tail keeps its digits."""
+        raise ValueError(f"{self.text()!r} is not a distribution: it has no map from standard-normal space")
+
+    def gradient_dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """The gradient program's coordinate(s) of the axis: here linear over its support at the
+        ``Q_CLIP`` quantiles."""
+        lo, hi = self.ppf(np.asarray([Q_CLIP, 1 - Q_CLIP]))
+        return (Dim.over(column, "lin", float(lo), float(hi), domain),)
+
+    #: Whether :meth:`poincare_term` is known (DGSM's bound on the total index).
+    poincare: ClassVar[bool] = False
+
+    def poincare_term(self, grad: np.ndarray, dim: Dim) -> float:
+        """``C nu``: the Poincare constant times the mean squared derivative, from the derivatives
+        ``grad`` in the unit coordinate of ``dim`` (:meth:`gradient_dims`)."""
+        raise ValueError(f"no Poincare constant for {self.text()!r}")
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -128,6 +186,10 @@ class Grid(_Axis):
     def points(self) -> np.ndarray:
         return np.linspace(self.lo, self.hi, self.n)
 
+    def dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """``[lo, hi]``; on an integer column the set of its points."""
+        return super().dims(column, domain) if domain.integer else (Dim.over(column, "lin", self.lo, self.hi, domain),)
+
     def text(self) -> str:
         return f"{_g(self.lo)}:{_g(self.hi)}:{self.n}"
 
@@ -155,12 +217,33 @@ class _Range(_Axis):
     def text(self) -> str:
         return f"{self.kind}:{_g(self.lo)}:{_g(self.hi)}"
 
+    #: the box's coordinate: ``lin`` or ``log``
+    coordinate: ClassVar[str] = "lin"
+    poincare: ClassVar[bool] = True
+
+    def dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """``[lo, hi]`` (log-uniform: in log space)."""
+        return (Dim.over(column, self.coordinate, self.lo, self.hi, domain),)
+
+    def gradient_dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        return self.dims(column, domain)
+
+    def poincare_term(self, grad: np.ndarray, dim: Dim) -> float:
+        """Uniform in the unit coordinate: the Poincare constant of ``[0, 1]`` is ``1 / pi^2``."""
+        return float(np.mean(grad ** 2)) / math.pi ** 2
+
 
 @dataclasses.dataclass(frozen=True)
 class Uniform(_Range):
     """Uniform on ``[lo, hi)``."""
 
     kind: ClassVar[str] = "uniform"
+
+    def ppf(self, q) -> np.ndarray:
+        return np.asarray(self.lo + np.asarray(q, np.float64) * (self.hi - self.lo), np.float64)
+
+    def from_normal(self, z) -> np.ndarray:
+        return self.lo + (self.hi - self.lo) * _phi(z)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -169,6 +252,14 @@ class LogUniform(_Range):
 
     kind: ClassVar[str] = "loguniform"
     positive: ClassVar[bool] = True
+    coordinate: ClassVar[str] = "log"
+
+    def ppf(self, q) -> np.ndarray:
+        q = np.asarray(q, np.float64)
+        return np.asarray(np.exp(math.log(self.lo) + q * (math.log(self.hi) - math.log(self.lo))), np.float64)
+
+    def from_normal(self, z) -> np.ndarray:
+        return np.exp(math.log(self.lo) + (math.log(self.hi) - math.log(self.lo)) * _phi(z))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,6 +284,28 @@ class Normal(_Axis):
 
     def text(self) -> str:
         return f"normal:{_g(self.mean)}:{_g(self.std)}"
+
+    def ppf(self, q) -> np.ndarray:
+        return np.asarray(self.mean + self.std * _normal_of_unit(q), np.float64)
+
+    def from_normal(self, z) -> np.ndarray:
+        return self.mean + self.std * np.asarray(z, np.float64)
+
+    def dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """``mean +- 3 std``, clipped to the domain."""
+        return (Dim.over(column, "lin", self.mean - 3 * self.std, self.mean + 3 * self.std, domain).clipped(),)
+
+    def gradient_dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """``mean +- 3 std``, not clipped (the map's tails lie outside ``[0, 1]``)."""
+        if self.std == 0:
+            raise ValueError(f"{column}: {self.text()!r} has no spread")
+        return (Dim.over(column, "lin", self.mean - 3 * self.std, self.mean + 3 * self.std, domain),)
+
+    poincare: ClassVar[bool] = True
+
+    def poincare_term(self, grad: np.ndarray, dim: Dim) -> float:
+        """``std^2 nu``, ``nu`` the mean squared derivative in ``x``."""
+        return self.std ** 2 * float(np.mean((grad / (dim.hi - dim.lo)) ** 2))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,6 +355,27 @@ class TruncNormal(_Axis):
     def text(self) -> str:
         return f"truncnormal:{_g(self.mean)}:{_g(self.std)}:{_g(self.lo)}:{_g(self.hi)}"
 
+    def from_normal(self, z) -> np.ndarray:
+        z = np.asarray(z, np.float64)
+        a, b = (self.lo - self.mean) / self.std, (self.hi - self.mean) / self.std
+        pa, pb, qa, qb = _phi([a, b, -a, -b])
+        mass = qa - qb if a > 0 else pb - pa  # Phi(b) - Phi(a), from the tail it is small in
+        lower = _phi_inv(pa + _phi(z) * mass)  # from below: exact as z -> -inf
+        upper = -_phi_inv(qb + _phi(-z) * mass)  # from above: exact as z -> inf
+        t = np.where(z < 0, lower, upper)
+        return self.mean + self.std * np.clip(t, a, b)
+
+    def ppf(self, q) -> np.ndarray:
+        return np.asarray(self.from_normal(_normal_of_unit(q)), np.float64)
+
+    def dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """Its truncation clipped to ``mean +- 3 std`` (where the two do not overlap, its 0.135 %
+        to 99.865 % quantiles), clipped to the domain."""
+        lo, hi = max(self.lo, self.mean - 3 * self.std), min(self.hi, self.mean + 3 * self.std)
+        if not lo < hi:  # the truncation lies beyond 3 std of the mean
+            lo, hi = self.quantile(0.00135), self.quantile(0.99865)
+        return (Dim.over(column, "lin", lo, hi, domain).clipped(),)
+
     def to_json(self) -> dict:
         """Infinite bounds as the strings ``"-inf"``, ``"inf"`` (strict JSON has no infinity)."""
         def b(x: float):
@@ -276,6 +410,17 @@ class LogNormal(_Axis):
 
     def text(self) -> str:
         return f"lognormal:{_g(self.median)}:{_g(self.sigma)}"
+
+    def from_normal(self, z) -> np.ndarray:
+        return self.median * np.exp(self.sigma * np.asarray(z, np.float64))
+
+    def ppf(self, q) -> np.ndarray:
+        return np.asarray(self.from_normal(_normal_of_unit(q)), np.float64)
+
+    def dims(self, column: str, domain: Domain) -> tuple[Dim, ...]:
+        """The 0.135 % and 99.865 % quantiles (a normal's mean -/+ 3 std, in log space)."""
+        return (Dim.over(column, "log", self.median * math.exp(-3 * self.sigma),
+                         self.median * math.exp(3 * self.sigma), domain),)
 
 
 def _bound(what: str, x) -> float:

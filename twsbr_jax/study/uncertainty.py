@@ -22,6 +22,7 @@ from twsbr_jax.model.hardware import program_settings as _fixed_settings
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import Figure8, path_from_name
 from twsbr_jax.study.axes import Axis, LogNormal, Normal, TruncNormal, parse_axis
+from twsbr_jax.study.box import ANY, Domain
 
 #: Result column of each physical parameter.
 PARAM_COLUMNS = {"Mp": "Mp_kg", "Mw": "Mw_kg", "R": "R_m", "L": "L_m", "d": "d_m", "g": "g_m_s2"}
@@ -38,12 +39,20 @@ class Spec(NamedTuple):
     hardware: bool  # needs SimConfig.hardware
     integer: bool = False
 
+    @property
+    def domain(self) -> Domain:
+        """The column's physical domain (its meaningful values)."""
+        return Domain(self.lower, self.strict, self.integer)
+
 
 def _param_spec(field: str) -> Spec:
     # a wheel mass of 0 is a plant (massless wheels); a radius, track, height, gravity or body
     # mass of 0 is not (eq. 7 divides by each)
     return Spec(field, PARAM_COLUMNS[field], ("params", field), 0.0, field != "Mw", False)
 
+
+#: The body mass, the sweeps' own ``mp`` axis (column ``Mp_kg``): its spec, the domain of its column.
+MASS = _param_spec("Mp")
 
 _SCALARS = {
     "torque_limit": Spec("torque_limit", "torque_limit_Nm", ("hardware", "torque_limit"), 0.0, True, True),
@@ -85,11 +94,22 @@ def _parse(spec: Spec, text) -> Axis:
 
 
 def check_lower(spec: Spec, values: np.ndarray, text: str) -> None:
-    bad = values <= spec.lower if spec.strict else values < spec.lower
+    bad = spec.domain.outside(values)
     if np.any(bad):
-        rel = ">" if spec.strict else ">="
-        raise ValueError(f"{spec.name}: {text!r} gives {int(np.sum(bad))} value(s) not {rel} "
+        raise ValueError(f"{spec.name}: {text!r} gives {int(np.sum(bad))} value(s) not {spec.domain.relation} "
                          f"{spec.lower:g}")
+
+
+def column_domains(axes) -> dict[str, Domain]:
+    """The physical domain of each column of a sweep with the uncertainty ``axes`` that declares
+    one (the body mass's and each axis's spec); :func:`domain_of` reads it."""
+    return {MASS.column: MASS.domain, **{spec.column: spec.domain for spec, _ in axes}}
+
+
+def domain_of(domains: dict[str, Domain], column: str) -> Domain:
+    """``column``'s domain in :func:`column_domains`'s table (every value where none is declared:
+    the disturbance, the gains)."""
+    return domains.get(column, ANY)
 
 
 def _named(what: str, mapping, allowed) -> dict:
@@ -234,7 +254,7 @@ def apply_rows(axes, rows: pd.DataFrame, params: PlantParams, scenario, dtype, s
         v = jnp.asarray(column(rows, spec.column), dtype)
         params, scenario = _place(spec, v, params, scenario, groups)
     scenario = _with_groups(scenario, groups)
-    if any(spec.target[0] == "noise" for spec, _ in axes):
+    if needs_noise_replicates(axes):
         keys = jnp.asarray(noise_keys(seed, np.asarray(column(rows, "sample"))))
         scenario = scenario._replace(hardware=scenario.hardware._replace(noise_key=keys))
     return params, scenario

@@ -1,0 +1,134 @@
+"""``ce``: importance sampling with a cross-entropy-adapted Gaussian proposal ``N(mu, diag
+sigma^2)`` in standard-normal space, levelled towards the failure region, then frozen."""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, cast
+
+import numpy as np
+import pandas as pd
+
+from twsbr_jax.analysis.estimators.options import Estimate, RareSearch, narrow
+from twsbr_jax.analysis.estimators.sampler import NormalSampler
+from twsbr_jax.study.maps import Z95, wilson_interval
+
+#: CE's bounds on the proposal's standard deviations (standard-normal units).
+CE_SIGMA = (0.75, 3.0)
+
+
+def _log_ratio(Z, mu, sd):
+    """``log phi(z) - log q(z)`` of the prior over the proposal ``N(mu, diag sd^2)``."""
+    u = (Z - mu) / sd
+    return np.sum(-0.5 * Z * Z + 0.5 * u * u + np.log(sd), axis=1)
+
+
+class _Adapted(NamedTuple):
+    """The proposal after the levels: ``mu``, ``sd``, the levels' ``rows``, ``frozen`` (the
+    level that reached the failure region: its estimate and standard error; None if none did),
+    why the levels stopped short, the last level's standard error and the first, plain level's
+    Wilson bound."""
+
+    mu: np.ndarray
+    sd: np.ndarray
+    rows: list
+    frozen: tuple[float, float] | None
+    why: str
+    se: float
+    plain: float
+
+
+def _levels(sim: NormalSampler, d: int, search: RareSearch, rng) -> _Adapted:
+    """Levels of ``batch`` samples, each refitting the proposal to the likelihood-ratio-weighted
+    samples below its threshold (the ``p0``-quantile of robustness, or 0), until one reaches 0."""
+    M = search.batch
+    mu, sd = np.zeros(d), np.ones(d)
+    rows: list[dict] = []
+    scale, stalls, prev, plain, se, why = None, 0, math.inf, 1.0, math.nan, ""
+    for level in range(search.max_levels + 1):
+        if search.budget - sim.simulations < M:
+            why = "the budget"
+            break
+        Z = mu + sd * rng.standard_normal((M, d))
+        G = sim(Z)
+        lw = _log_ratio(Z, mu, sd)
+        if scale is None:  # the first level: the prior itself, plain Monte-Carlo
+            scale = 1e-3 * max(abs(float(np.median(G))), 1e-9)
+            plain = wilson_interval(int(np.sum(G < 0)), M)[1]
+        gam = max(float(np.quantile(G, search.p0)), 0.0)
+        elite = G < 0 if gam == 0 else G <= gam
+        w = np.exp(lw) * elite
+        est = float(np.mean(w))  # the probability of robustness <= gam under the prior
+        rows.append(dict(level=level, threshold=gam, p_level=est, simulations=sim.simulations,
+                         **{f"mean_{j}": float(mu[j]) for j in range(d)},
+                         **{f"std_{j}": float(sd[j]) for j in range(d)}))
+        if w.sum() > 0:
+            wn = w / w.sum()
+            mu = wn @ Z
+            sd = np.clip(np.sqrt(wn @ (Z - mu) ** 2), *CE_SIGMA)
+        se = float(np.std(w, ddof=1)) / math.sqrt(M)
+        if gam == 0:
+            return _Adapted(mu.copy(), sd.copy(), rows, (est, se), why, se, plain)
+        stalls = stalls + 1 if gam > prev - scale else 0
+        prev = gam
+        if stalls >= 2 or level == search.max_levels:
+            why = "its threshold stopped falling" if stalls >= 2 else f"{search.max_levels} levels"
+            break
+    return _Adapted(mu, sd, rows, None, why, se, plain)
+
+
+def _stalled(a: _Adapted, search: RareSearch) -> Estimate:
+    """No level reached the failure region: a bound, not an estimate."""
+    if not a.rows:
+        raise ValueError(f"the budget {search.budget} is too small for one level of {search.batch} simulations")
+    last = a.rows[-1]
+    bound = min(last["p_level"] + Z95 * a.se, a.plain)
+    last["stop"] = a.why
+    return Estimate(p=0.0, ci95=(0.0, bound), converged=False, levels=pd.DataFrame(a.rows),
+                    proposal=dict(mean=a.mu.tolist(), std=a.sd.tolist()), cov=None,
+                    statement=f"no progress towards the failure region after {len(a.rows)} levels ({a.why}; "
+                              f"last threshold: robustness <= {last['threshold']:.4g}): p < {bound:.3g} "
+                              "at 95 %, a bound (the smaller of that level's event's probability and "
+                              "the first, plain level's Wilson bound)")
+
+
+def _estimate(sim: NormalSampler, d: int, search: RareSearch, rng, a: _Adapted) -> Estimate:
+    """Batches from the frozen proposal until the interval is narrow enough or the budget spent."""
+    M, mu, sd, rows = search.batch, a.mu, a.sd, a.rows
+    ys: list[np.ndarray] = []
+    while search.budget - sim.simulations > 0:
+        m = min(M, search.budget - sim.simulations)
+        Z = mu + sd * rng.standard_normal((m, d))
+        G = sim(Z)
+        ys.append(np.exp(_log_ratio(Z, mu, sd)) * (G < 0))
+        y = np.concatenate(ys)
+        p = float(y.mean())
+        se = float(y.std(ddof=1)) / math.sqrt(len(y)) if len(y) > 1 else math.inf
+        ci = (max(0.0, p - Z95 * se), p + Z95 * se)
+        rows.append(dict(level=len(rows), threshold=0.0, p_level=p, simulations=sim.simulations,
+                         stage="estimate", ci_lo=ci[0], ci_hi=ci[1]))
+        if search.target_rel_width is None and search.budget - sim.simulations <= 0:
+            break
+        if narrow(ci, p, search):
+            break
+    if not ys or float(np.concatenate(ys).sum()) == 0:  # no estimation batch (or no hit in it)
+        p, se = cast(tuple, a.frozen)
+        note = "from the level that reached the failure region (the budget left no estimation batch)"
+    else:
+        y = np.concatenate(ys)
+        p = float(y.mean())
+        se = float(y.std(ddof=1)) / math.sqrt(len(y))
+        hits = int(np.count_nonzero(y))
+        note = f"{len(y)} samples from the frozen proposal, {hits} of them violations"
+        if hits < 30:  # the weighted mean's spread rests on a few weights
+            note += " (few: the central-limit interval is rough)"
+    ci = (max(0.0, p - Z95 * se), p + Z95 * se)
+    return Estimate(p=p, ci95=ci, converged=True, levels=pd.DataFrame(rows),
+                    proposal=dict(mean=mu.tolist(), std=sd.tolist()), cov=se / p if p > 0 else None,
+                    statement=f"cross-entropy importance sampling, {note}; central-limit 95 % interval")
+
+
+def cross_entropy(sim: NormalSampler, d: int, search: RareSearch, rng) -> Estimate:
+    """The cross-entropy method: the levels adapt the proposal, then batches from it estimate."""
+    a = _levels(sim, d, search, rng)
+    return _stalled(a, search) if a.frozen is None else _estimate(sim, d, search, rng, a)

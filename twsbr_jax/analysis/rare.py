@@ -61,6 +61,7 @@ import numpy as np
 import pandas as pd
 
 from twsbr_jax.analysis.estimators.ce import cross_entropy
+from twsbr_jax.analysis.estimators.loop import estimate
 from twsbr_jax.analysis.estimators.mc import monte_carlo
 from twsbr_jax.analysis.estimators.options import Estimate, RareSearch, lognormal_interval, needed_mc
 from twsbr_jax.analysis.estimators.sampler import NormalSampler
@@ -122,23 +123,29 @@ def fall_inputs(plan) -> PlanInputs:
     return plan_inputs(plan, random_only="a fall probability")
 
 
-def _pilot(sim: NormalSampler, d: int, search: RareSearch, rng) -> tuple[str, Estimate]:
-    """``auto``: a plain Monte-Carlo pilot of ``batch``; Monte-Carlo goes on where it can reach the
-    target width in the budget, else ``ce`` (at most :data:`CE_MAX_AXES` axes) or ``subset``."""
+def _pilot(d: int, search: RareSearch, rng):
+    """``auto``'s plain Monte-Carlo pilot of ``batch``: ``(m, k)``, its simulations and violations."""
     m = min(search.batch, search.budget)
-    g = sim(rng.standard_normal((m, d)))
-    k = int(np.sum(g < 0))
+    g = yield rng.standard_normal((m, d))
+    return m, int(np.sum(g < 0))
+
+
+def _auto(sim: NormalSampler, d: int, search: RareSearch, rng) -> tuple[str, Estimate]:
+    """``auto``: the pilot; Monte-Carlo goes on where it can reach the target width in the
+    budget, else ``ce`` (at most :data:`CE_MAX_AXES` axes) or ``subset``."""
+    m, k = estimate(_pilot(d, search, rng), sim)
+    spent = sim.spent
     need = needed_mc(k / m, search.target_rel_width or 0.3)
     if need <= search.budget or d == 0 or search.budget - m < search.batch:
         lo, hi = wilson_interval(k, m)
         rows = [dict(level=0, simulations=m, violations=k, p=k / m, ci_lo=lo, ci_hi=hi)]
-        return "mc", monte_carlo(sim, d, search, rng, k, m, rows)
+        return "mc", estimate(monte_carlo(spent, d, search, rng, k, m, rows), sim)
     if d <= CE_MAX_AXES:
-        rec = cross_entropy(sim, d, search, rng)
+        method, rec = "ce", estimate(cross_entropy(spent, d, search, rng), sim)
     else:
         sim.batch = search.chains
-        rec = subset_simulation(sim, d, dataclasses.replace(search, method="subset"), rng)
-    method = "ce" if d <= CE_MAX_AXES else "subset"
+        method = "subset"
+        rec = estimate(subset_simulation(spent, d, dataclasses.replace(search, method="subset"), rng), sim)
     return method, rec._replace(statement=rec.statement + f" (auto: a pilot of {m} saw {k} violation(s); "
                                                           "its simulations counted)")
 
@@ -174,9 +181,9 @@ def fall_probability(plan: SweepPlan, search: RareSearch | None = None, *,
     bar = tqdm(total=search.budget, unit="sim", desc="fall probability", disable=not progress)
     sim.tick = bar.update
     if method == "auto":
-        method, rec = _pilot(sim, d, search, rng)
+        method, rec = _auto(sim, d, search, rng)
     else:
-        rec = _ESTIMATORS[method](sim, d, search, rng)
+        rec = estimate(_ESTIMATORS[method](sim.spent, d, search, rng), sim)
     bar.close()
     lo, hi = rec.ci95
     w = search.target_rel_width

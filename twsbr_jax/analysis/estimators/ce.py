@@ -4,13 +4,14 @@ sigma^2)`` in standard-normal space, levelled towards the failure region, then f
 from __future__ import annotations
 
 import math
+from collections.abc import Generator
 from typing import NamedTuple, cast
 
 import numpy as np
 import pandas as pd
 
+from twsbr_jax.analysis.estimators.loop import Draws, Spent
 from twsbr_jax.analysis.estimators.options import Estimate, RareSearch, narrow
-from twsbr_jax.analysis.estimators.sampler import NormalSampler
 from twsbr_jax.study.maps import Z95, wilson_interval
 
 #: CE's bounds on the proposal's standard deviations (standard-normal units).
@@ -38,7 +39,7 @@ class _Adapted(NamedTuple):
     plain: float
 
 
-def _levels(sim: NormalSampler, d: int, search: RareSearch, rng) -> _Adapted:
+def _levels(spent: Spent, d: int, search: RareSearch, rng) -> Generator[np.ndarray, np.ndarray, _Adapted]:
     """Levels of ``batch`` samples, each refitting the proposal to the likelihood-ratio-weighted
     samples below its threshold (the ``p0``-quantile of robustness, or 0), until one reaches 0."""
     M = search.batch
@@ -46,11 +47,11 @@ def _levels(sim: NormalSampler, d: int, search: RareSearch, rng) -> _Adapted:
     rows: list[dict] = []
     scale, stalls, prev, plain, se, why = None, 0, math.inf, 1.0, math.nan, ""
     for level in range(search.max_levels + 1):
-        if search.budget - sim.simulations < M:
+        if search.budget - spent() < M:
             why = "the budget"
             break
         Z = mu + sd * rng.standard_normal((M, d))
-        G = sim(Z)
+        G = yield Z
         lw = _log_ratio(Z, mu, sd)
         if scale is None:  # the first level: the prior itself, plain Monte-Carlo
             scale = 1e-3 * max(abs(float(np.median(G))), 1e-9)
@@ -59,7 +60,7 @@ def _levels(sim: NormalSampler, d: int, search: RareSearch, rng) -> _Adapted:
         elite = G < 0 if gam == 0 else G <= gam
         w = np.exp(lw) * elite
         est = float(np.mean(w))  # the probability of robustness <= gam under the prior
-        rows.append(dict(level=level, threshold=gam, p_level=est, simulations=sim.simulations,
+        rows.append(dict(level=level, threshold=gam, p_level=est, simulations=spent(),
                          **{f"mean_{j}": float(mu[j]) for j in range(d)},
                          **{f"std_{j}": float(sd[j]) for j in range(d)}))
         if w.sum() > 0:
@@ -92,22 +93,22 @@ def _stalled(a: _Adapted, search: RareSearch) -> Estimate:
                               "the first, plain level's Wilson bound)")
 
 
-def _estimate(sim: NormalSampler, d: int, search: RareSearch, rng, a: _Adapted) -> Estimate:
+def _estimate(spent: Spent, d: int, search: RareSearch, rng, a: _Adapted) -> Draws:
     """Batches from the frozen proposal until the interval is narrow enough or the budget spent."""
     M, mu, sd, rows = search.batch, a.mu, a.sd, a.rows
     ys: list[np.ndarray] = []
-    while search.budget - sim.simulations > 0:
-        m = min(M, search.budget - sim.simulations)
+    while search.budget - spent() > 0:
+        m = min(M, search.budget - spent())
         Z = mu + sd * rng.standard_normal((m, d))
-        G = sim(Z)
+        G = yield Z
         ys.append(np.exp(_log_ratio(Z, mu, sd)) * (G < 0))
         y = np.concatenate(ys)
         p = float(y.mean())
         se = float(y.std(ddof=1)) / math.sqrt(len(y)) if len(y) > 1 else math.inf
         ci = (max(0.0, p - Z95 * se), p + Z95 * se)
-        rows.append(dict(level=len(rows), threshold=0.0, p_level=p, simulations=sim.simulations,
+        rows.append(dict(level=len(rows), threshold=0.0, p_level=p, simulations=spent(),
                          stage="estimate", ci_lo=ci[0], ci_hi=ci[1]))
-        if search.target_rel_width is None and search.budget - sim.simulations <= 0:
+        if search.target_rel_width is None and search.budget - spent() <= 0:
             break
         if narrow(ci, p, search):
             break
@@ -128,7 +129,9 @@ def _estimate(sim: NormalSampler, d: int, search: RareSearch, rng, a: _Adapted) 
                     statement=f"cross-entropy importance sampling, {note}; central-limit 95 % interval")
 
 
-def cross_entropy(sim: NormalSampler, d: int, search: RareSearch, rng) -> Estimate:
+def cross_entropy(spent: Spent, d: int, search: RareSearch, rng) -> Draws:
     """The cross-entropy method: the levels adapt the proposal, then batches from it estimate."""
-    a = _levels(sim, d, search, rng)
-    return _stalled(a, search) if a.frozen is None else _estimate(sim, d, search, rng, a)
+    a = yield from _levels(spent, d, search, rng)
+    if a.frozen is None:
+        return _stalled(a, search)
+    return (yield from _estimate(spent, d, search, rng, a))

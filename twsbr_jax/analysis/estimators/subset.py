@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from twsbr_jax.analysis.estimators.loop import Draws, Spent
 from twsbr_jax.analysis.estimators.options import Estimate, RareSearch, lognormal_interval, narrow
-from twsbr_jax.analysis.estimators.sampler import NormalSampler
 from twsbr_jax.study.maps import wilson_interval
 
 
@@ -29,14 +29,14 @@ def _gamma(ind: np.ndarray) -> float:
     return max(g, 0.0)
 
 
-def _subset_run(sim: NormalSampler, d: int, search: RareSearch, rng, budget: int, run: int):
+def _subset_run(spent: Spent, d: int, search: RareSearch, rng, budget: int, run: int):
     """One subset-simulation run: ``(p, cov, converged, bound, rows)``."""
     N, nc = search.batch, search.chains
     ns = N // nc
     sigma = 0.6  # of the conditional-sampling step; rho = sqrt(1 - sigma^2)
-    start = sim.simulations
+    start = spent()
     Z = rng.standard_normal((N, d))
-    G = sim(Z)
+    G = yield Z
     plain = wilson_interval(int(np.sum(G < 0)), N)[1]  # level 0 is plain Monte-Carlo
     chains_ind = None  # the previous level's chain states, (steps, chains) of G
     prob, delta2 = 1.0, 0.0
@@ -54,7 +54,7 @@ def _subset_run(sim: NormalSampler, d: int, search: RareSearch, rng, budget: int
         delta2 += (1 - p_i) / (N * p_i) * (1 + gam) if p_i > 0 else math.inf
         prob *= p_i
         rows.append(dict(run=run, level=level, threshold=thr, p=prob, p_level=p_i, gamma=gam,
-                         simulations=sim.simulations, sigma=sigma if level else None))
+                         simulations=spent(), sigma=sigma if level else None))
         if final:
             return prob, math.sqrt(delta2), True, None, rows
         stalls = stalls + 1 if b > prev - scale else 0
@@ -63,7 +63,7 @@ def _subset_run(sim: NormalSampler, d: int, search: RareSearch, rng, budget: int
         # the first level's plain Monte-Carlo (Wilson); the smaller bound is kept
         bound = min(lognormal_interval(prob, math.sqrt(delta2))[1], plain)
         cost = N - nc
-        if stalls >= 2 or level == search.max_levels or sim.simulations - start + cost > budget:
+        if stalls >= 2 or level == search.max_levels or spent() - start + cost > budget:
             why = ("its threshold stopped falling" if stalls >= 2 else
                    f"{search.max_levels} levels" if level == search.max_levels else "the budget")
             rows[-1]["stop"] = why
@@ -75,7 +75,7 @@ def _subset_run(sim: NormalSampler, d: int, search: RareSearch, rng, budget: int
         rho = math.sqrt(1 - sigma * sigma)
         for _ in range(ns - 1):
             cand = rho * zc + sigma * rng.standard_normal(zc.shape)
-            gn = sim(cand)
+            gn = yield cand
             ok = gn <= b
             acc += int(ok.sum())
             zc[ok], gc[ok] = cand[ok], gn[ok]
@@ -89,25 +89,26 @@ def _subset_run(sim: NormalSampler, d: int, search: RareSearch, rng, budget: int
     raise AssertionError("unreachable")  # pragma: no cover - the loop returns at its last level
 
 
-def subset_simulation(sim: NormalSampler, d: int, search: RareSearch, rng):
+def subset_simulation(spent: Spent, d: int, search: RareSearch, rng) -> Draws:
+    """Independent runs of subset simulation, pooled until the interval is narrow enough."""
     runs: list[tuple[float, float]] = []
     rows: list[dict[str, Any]] = []
     while True:
-        left = search.budget - sim.simulations
+        left = search.budget - spent()
         if runs and left < search.batch:
             break
-        p, cov, ok, bound, r = _subset_run(sim, d, search, rng, left, len(runs))
+        p, cov, ok, bound, r = yield from _subset_run(spent, d, search, rng, left, len(runs))
         rows += r
         if not ok:
             if runs:  # a later run fell short: the earlier ones stand
                 break
             bnd, b, levels, why = bound
             return Estimate(p=0.0, ci95=(0.0, bnd), converged=False, levels=pd.DataFrame(rows),
-                        proposal=None, cov=None,
-                        statement=f"no progress towards the failure region after {levels} levels "
-                                  f"({why}; last threshold: robustness <= {b:.4g}): p < {bnd:.3g} "
-                                  "at 95 %, a bound (the smaller of that level's event's probability "
-                                  "and the first, plain level's Wilson bound)")
+                            proposal=None, cov=None,
+                            statement=f"no progress towards the failure region after {levels} levels "
+                                      f"({why}; last threshold: robustness <= {b:.4g}): p < {bnd:.3g} "
+                                      "at 95 %, a bound (the smaller of that level's event's probability "
+                                      "and the first, plain level's Wilson bound)")
         runs.append((p, cov))
         pm = float(np.mean([q for q, _ in runs]))
         var = sum((q * c) ** 2 for q, c in runs) / len(runs) ** 2
@@ -120,5 +121,5 @@ def subset_simulation(sim: NormalSampler, d: int, search: RareSearch, rng):
     cov_m = math.sqrt(var) / pm
     ci = lognormal_interval(pm, cov_m)
     return Estimate(p=pm, ci95=ci, converged=True, levels=pd.DataFrame(rows), proposal=None, cov=cov_m,
-                statement=f"subset simulation, {len(runs)} run(s) of {search.batch} samples a level "
-                          f"(p0 {search.p0:g}); interval from Au & Beck's c.o.v. {cov_m:.3g}")
+                    statement=f"subset simulation, {len(runs)} run(s) of {search.batch} samples a level "
+                              f"(p0 {search.p0:g}); interval from Au & Beck's c.o.v. {cov_m:.3g}")

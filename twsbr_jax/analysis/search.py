@@ -6,6 +6,7 @@ counts the simulations against the budget, the strategy takes the values (``tell
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable
@@ -15,7 +16,44 @@ import numpy as np
 import pandas as pd
 
 from twsbr_jax.analysis.evaluator import Evaluator, box_bounds, unit_values
+from twsbr_jax.core import validate
 from twsbr_jax.study.box import Dim
+
+METHODS = ("auto", "gradient", "cem", "random")
+
+
+@dataclasses.dataclass(frozen=True)
+class Search:
+    """How a worst case is searched (``twsbr_jax.analysis.worst``). Checked when built."""
+
+    method: str = "auto"
+    budget: int = 1500  # forward simulations of one candidate
+    population: int = 64  # candidates per generation (gradient: starts)
+    temperature: float = 0.01  # of the smooth robustness the gradient follows
+    lr: float = 0.05  # Adam's step in unit coordinates
+    realisations: int = 1  # noise realisations per candidate
+    quantile: float | None = None  # with realisations > 1: the chance-constrained value
+    spread: int = 16  # realisations at the worst point (with sensor noise)
+    seed: int = 0  # of the search's own draws
+    stop_at_violation: bool = False
+    checkpoint: int = 500  # steps per rematerialised block of the gradient
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        object.__setattr__(self, "budget", validate.count("budget", self.budget))
+        object.__setattr__(self, "population", validate.count("population", self.population))
+        object.__setattr__(self, "realisations", validate.count("realisations", self.realisations))
+        object.__setattr__(self, "spread", validate.count("spread", self.spread))
+        object.__setattr__(self, "seed", validate.integer("seed", self.seed, minimum=0))
+        object.__setattr__(self, "checkpoint", validate.count("checkpoint", self.checkpoint))
+        object.__setattr__(self, "temperature", validate.positive("temperature", self.temperature))
+        object.__setattr__(self, "lr", validate.positive("lr", self.lr))
+        if self.quantile is not None:
+            q = validate.finite("quantile", self.quantile)
+            if not 0.0 <= q <= 1.0:
+                raise ValueError(f"quantile must be in [0, 1], got {self.quantile!r}")
+            object.__setattr__(self, "quantile", q)
 
 
 class Generation(NamedTuple):
@@ -42,7 +80,7 @@ class Objective:
     the ``quantile`` of it over ``realisations`` (each counted as a simulation); gradient steps
     on the gradient program. Counts ``simulations`` and ``backward`` passes."""
 
-    def __init__(self, ev: Evaluator, dims: list[Dim], search):
+    def __init__(self, ev: Evaluator, dims: list[Dim], search: Search):
         self.ev, self.dims, self.search = ev, dims, search
         self.simulations = 0
         self.backward = 0

@@ -210,10 +210,8 @@ def test_negative_axis_in_both_flag_forms(controller, flag, value, column, value
 
 def test_negative_values_are_joined_only_to_flags_that_take_one():
     from twsbr_jax.cli import build_parser
-    from twsbr_jax.cli import study as _study
 
-    sweep = _study.subparsers(build_parser())["sweep"]
-    join = sweep.join_negative_values
+    join = build_parser().commands.declared["sweep"].parser.join_negative_values
     assert join(["--disturbance", "-0.5:0.5:3", "--theta0", "-.1", "--mp", "-3"]) == \
         ["--disturbance=-0.5:0.5:3", "--theta0=-.1", "--mp=-3"]
     assert join(["--gain", "c1=-1:1:3", "--disturbance=-1:1:3"]) == \

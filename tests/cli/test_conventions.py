@@ -4,7 +4,6 @@ line prints as ``twsbr: ...`` and ``--quiet`` silences; importing the package co
 logging; the XLA options of ``configure_cpu`` are CPU-only and work under ``JAX_PLATFORMS=cpu``;
 the packaging metadata."""
 
-import argparse
 import logging
 import os
 import re
@@ -40,9 +39,8 @@ def _help(capsys, monkeypatch, *argv) -> str:
 
 def _helps(command) -> dict:
     """``{option: help text}`` of a subcommand, as ``--help`` prints them."""
-    parser = build_parser()
-    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {s: a.help or "" for a in sub.choices[command]._actions for s in a.option_strings}
+    options = build_parser().commands.declared[command].options.values()
+    return {s: o.help or "" for o in options for s in o.flags}
 
 
 def _gain_axis_words(controller):

@@ -1,13 +1,17 @@
 """Study files (issue 13): ``twsbr run STUDY.toml`` gives the bytes of the same command lines,
 ``--print-study`` round-trips, and a bad study is one line, exit 2, before anything runs."""
 
+import dataclasses
 import pathlib
+import re
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from twsbr_jax.cli import build_parser, main
 from twsbr_jax.cli import study as _study
+from twsbr_jax.cli.options import ArgValues, Commands, Parser
 from twsbr_jax.study import batch as batch_mod
 
 STUDY = """\
@@ -87,31 +91,38 @@ PRINTED = [
 
 @pytest.mark.parametrize("argv", PRINTED, ids=[a[0] for a in PRINTED])
 def test_print_study_builds_the_same_objects_as_the_command_line(argv, tmp_path, capsys):
-    """A sweep's or a map's study job is the plan and execution its flags give; another kind's
-    is the namespace its parser gives."""
-    from twsbr_jax.cli import sweep as cli_sweep
-
+    """A study job is the objects its command line's builder makes of its flags."""
     argv = [a.replace("{t}", str(tmp_path)) for a in argv]
     assert main(argv + ["--print-study"]) == 0
     text = capsys.readouterr().out
     assert not list(tmp_path.iterdir())  # printed, nothing run
     path = tmp_path / "printed.toml"
     path.write_text(text)
-    job, = _study.Study(path, build_parser()).build()
+    job, = _study.Study(path, build_parser().commands).build()
     direct = build_parser().parse_args(argv)
     assert job.invocation["study"] == text and job.invocation["job"] == job.label
-    if job.typed:
-        assert job.args is None
-        assert job.plan == cli_sweep.sweep_plan(direct)
-        assert job.execution == cli_sweep.execution(direct)
-        names = ["out", "fresh", "scheduler", "scheduler_file"] + \
-            (["metric", "x", "y"] if job.kind == "map" else [])
-        assert job.options == {k: getattr(direct, k) for k in names}
-        return
-    strip = ("invocation", "func")
-    got = {k: v for k, v in vars(job.args).items() if k not in strip}
-    assert got == {k: v for k, v in vars(direct).items() if k not in strip}
-    assert job.args.func is direct.func and job.args.invocation == job.invocation
+    assert same(job.obj, built(direct))
+
+
+def built(args):
+    """The objects the command line ``args`` is made into."""
+    declared = build_parser().commands.declared[args.command]
+    return declared.build(ArgValues(args, declared.options))
+
+
+def same(a, b) -> bool:
+    """Equal objects, field by field (a gains pytree's arrays compared by value)."""
+    if type(a) is not type(b):
+        return False
+    if dataclasses.is_dataclass(a):
+        return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if hasattr(a, "shape"):
+        return bool(np.array_equal(a, b))
+    return bool(a == b)
 
 
 def test_printed_study_runs_as_the_command_line(tmp_path, capsys):
@@ -240,15 +251,16 @@ def test_missing_study_file_and_defaults_no_job_takes(tmp_path, capsys):
     assert lines == [f"twsbr: error: {study}:2: metric: no job of this study accepts it"]
 
 
-def test_keys_come_from_the_parser():
-    """Every long flag of every subcommand but run is a key, spelled either way."""
-    parser = build_parser()
-    for kind, sub in _study.subparsers(parser).items():
-        keys = _study.job_keys(sub)
-        for a in sub._actions:
-            longs = [o for o in a.option_strings if o.startswith("--")]
-            if longs and longs[0] not in ("--help", "--print-study") and a.help != "==SUPPRESS==":
-                assert longs[0][2:] in keys, (kind, longs[0])
+def test_keys_are_the_declared_options():
+    """Every long flag that a subcommand's help shows (but run's, --help, --print-study and
+    --quiet) is a key of its jobs, spelled either way, and every key is such a flag."""
+    for kind, declared in build_parser().commands.declared.items():
+        if kind == "run":
+            continue
+        shown = set(re.findall(r"^  (?:-\w, )?(--[\w-]+)", declared.parser.format_help(), re.M))
+        shown -= {"--help", "--print-study", "--quiet"}
+        keys = _study.job_keys(declared)
+        assert {f"--{k}" for k, o in keys.items() if o.kind != "positional"} == shown, kind
     assert _study._norm("torque_limit") == "torque-limit"
 
 
@@ -258,28 +270,28 @@ def test_jobs_run_in_file_order_with_kind_defaults(tmp_path):
             "[map.b]\ncontroller = 'lqr'\nout = 'b'\n"
             "[sweep.c]\ncontroller = 'smc'\nT = 3\nout = 'c.csv'\n")
     (tmp_path / "s.toml").write_text(text)
-    jobs = _study.Study(tmp_path / "s.toml", build_parser()).build()
-    assert [(j.kind, j.name, j.plan.sim.T) for j in jobs] == [("sweep", "a", 2.0), ("map", "b", 1.0),
-                                                               ("sweep", "c", 3.0)]
-    assert pathlib.Path(jobs[0].options["out"]) == pathlib.Path("a.csv")  # relative to the cwd
+    jobs = _study.Study(tmp_path / "s.toml", build_parser().commands).build()
+    assert [(j.kind, j.name, j.obj.plan.sim.T) for j in jobs] == [("sweep", "a", 2.0), ("map", "b", 1.0),
+                                                                   ("sweep", "c", 3.0)]
+    assert pathlib.Path(jobs[0].obj.out) == pathlib.Path("a.csv")  # relative to the cwd
 
 
 def test_a_new_subcommand_gets_its_keys_and_positional_arrays(tmp_path):
     """The dispatcher knows no list of kinds: a subcommand with a positional FILE... works."""
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="t")
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("summary")
-    p.add_argument("files", nargs="+", metavar="FILE")
-    p.add_argument("--by", default=None)
-    p.add_argument("--sensor-noise", action="append", default=[], metavar="CHANNEL=AXIS")
-    p.set_defaults(func=lambda args: None)
+    parser = Parser(prog="t")
+    commands = Commands(parser.add_subparsers(dest="command", required=True, parser_class=Parser))
+    p = commands.add("summary", help="")
+    p.add("files", nargs="+", metavar="FILE")
+    p.add("--by", default=None)
+    p.add("--sensor-noise", action="append", default=[], metavar="CHANNEL=AXIS")
+    p.job(lambda v: (v.items("files"), v.text("by"), v.entries("sensor-noise")),
+          lambda job, **kw: None)
     (tmp_path / "s.toml").write_text("[summary.all]\nfiles = ['a.csv', '-b.csv']\nby = 'gains'\n"
                                      "[summary.all.sensor-noise]\ntheta = 0.01\n")
-    job, = _study.Study(tmp_path / "s.toml", parser).build()
-    assert job.args.files == ["a.csv", "-b.csv"] and job.args.by == "gains"
-    assert job.args.sensor_noise == ["theta=0.01"]
+    job, = _study.Study(tmp_path / "s.toml", commands).build()
+    assert job.obj == (["a.csv", "-b.csv"], "gains", {"theta": "0.01"})
+    args = parser.parse_args(["summary", "a.csv", "--by", "gains", "--sensor-noise", "theta=0.01"])
+    assert p.build(ArgValues(args, p.options)) == (["a.csv"], "gains", {"theta": "0.01"})
 
 
 BY_KEY = [  # (study text, the line named, what the message says): the line is the key's

@@ -104,12 +104,24 @@ def test_the_cycle_finder_finds_a_cycle():
     assert _cycles({"a": {"b"}, "b": {"a", "c"}, "c": set()}) == [["a", "b"]]
 
 
+#: Entry points: ``python -m twsbr_jax`` runs the command line; no module imports them.
+ENTRY_POINTS = {"twsbr_jax.__main__", "twsbr_jax.cli.__main__"}
+
+
 def test_no_library_module_imports_the_command_line():
     edges, _ = _graph()
     cli = "twsbr_jax.cli"
     bad = [f"{a} -> {b}" for a, targets in edges.items() for b in targets
-           if (b == cli or b.startswith(cli + ".")) and not (a == cli or a.startswith(cli + "."))]
+           if (b == cli or b.startswith(cli + ".")) and not (a == cli or a.startswith(cli + "."))
+           and a not in ENTRY_POINTS]
     assert bad == []
+
+
+def test_no_module_imports_an_entry_point():
+    """``python -m twsbr_jax`` is the command line's entry point, not a library module."""
+    edges, _ = _graph()
+    assert "twsbr_jax.__main__" in edges
+    assert [f"{a} -> {b}" for a, targets in edges.items() for b in targets if b in ENTRY_POINTS] == []
 
 
 def test_no_import_of_the_package_inside_a_function():

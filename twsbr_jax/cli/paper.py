@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
-from typing import cast
+from typing import Any, cast
 
 from twsbr_jax.cli.common import add_simulation_args, add_uncertainty_args, uncertainty_kwargs
 from twsbr_jax.cli.common import progress as _progress
@@ -20,30 +21,55 @@ from twsbr_jax.study.plan import SimOptions
 from twsbr_jax.viz.plots import case_figure
 
 
-def register(sub) -> None:
-    p = sub.add_parser("paper", help="the paper's five cases x three controllers: CSV and figures")
-    p.add_argument("--out", default="results", help="output directory (default results/)")
-    p.add_argument("--gains", action="append", default=[], metavar="FILE.json",
+def register(commands) -> None:
+    p = commands.add("paper", help="the paper's five cases x three controllers: CSV and figures")
+    p.add("--out", default="results", help="output directory (default results/)")
+    p.add("--gains", action="append", default=[], metavar="FILE.json",
                    help="an extra gain set to run beside Table 2's (repeatable)")
-    p.add_argument("--seed", default="0", help="seed of the sensor noise (default 0)")
-    p.add_argument("--mp", default=None, help=argparse.SUPPRESS)  # the cases fix the mass
+    p.add("--seed", default="0", help="seed of the sensor noise (default 0)")
+    p.add("--mp", default=None, help=argparse.SUPPRESS)  # the cases fix the mass
     add_simulation_args(p)
     add_uncertainty_args(p)
-    p.set_defaults(func=run)
+    p.job(build, run)
 
 
-def run(args, check_only: bool = False) -> None:
-    T, dt = validate.horizon(args.T, args.dt)
-    dtype, plant = validate.dtype(args.dtype), check_plant(args.plant)
-    seed = validate.integer("seed", args.seed, minimum=0)
-    kw = uncertainty_kwargs(args, "3")
-    if kw.pop("mp") != "3":
-        raise ValueError("the paper's cases fix the body mass; --param Mp is not for paper")
-    path, _, axes, nominal = uncertainty.parse(**kw)
-    plant_params, scenario = uncertainty.fixed_values(axes, Scenario(trajectory=path))
-    out = validate.writable_dir(args.out, create=not check_only)
+@dataclasses.dataclass(frozen=True)
+class PaperJob:
+    """``twsbr paper``: the simulation, the noise seed, the cases' setting (the scenario, the
+    plant's fixed values, the controllers' nominal model), the extra gain files and the output."""
+
+    sim: SimOptions
+    seed: int
+    scenario: Scenario
+    plant_params: dict
+    model: Any
+    out: str
+    gains: tuple[str, ...] = ()
+
+
+def build(v) -> PaperJob:
+    """The paper's run from its values (the flags' or a study job's), every value checked."""
+    T, dt = v.check(None, validate.horizon, v.text("T"), v.text("dt"))
+    dtype = v.one("dtype", lambda t: validate.dtype_name(validate.dtype(t)))
+    plant = v.one("plant", check_plant)
+    seed = v.one("seed", lambda t: validate.integer("seed", t, minimum=0))
+    kw = uncertainty_kwargs(v)
+    if kw["mp"] is not None and v.text("mp") is not None:
+        raise v.fail("param", "give the body mass once: --mp or --param Mp=..., not both", entry="Mp")
+    if (kw.pop("mp") or v.text("mp") or "3") != "3":
+        raise v.fail("param", "the paper's cases fix the body mass; --param Mp is not for paper")
+    path, _, axes, nominal = v.check(None, lambda: uncertainty.parse(**kw))
+    plant_params, scenario = v.check(None, uncertainty.fixed_values, axes, Scenario(trajectory=path))
+    out = v.one("out", lambda t: (validate.writable_dir(t, create=False), t)[1])
+    return PaperJob(SimOptions(T=T, dt=dt, dtype=dtype, plant=plant), seed, scenario, plant_params,
+                    nominal, out, tuple(v.items("gains")))
+
+
+def run(job: PaperJob, *, invocation=None, check_only: bool = False) -> None:
+    sim = job.sim
+    out = validate.writable_dir(job.out, create=not check_only)
     runs, extra = list(DEFAULT_RUNS), {}
-    for f in args.gains:
+    for f in job.gains:
         ctrl = controller_of_file(f)
         name, g = load_gains(f, ctrl)
         runs.append((ctrl, name))
@@ -51,9 +77,9 @@ def run(args, check_only: bool = False) -> None:
     if check_only:  # twsbr run: every argument checked, nothing compiled or written
         return
     with output_lock(out):  # one writer per output directory, from start to end
-        _run(out, runs, extra, T, dt, dtype, plant, guard_writes,
-             dict(scenario=scenario, plant_params=plant_params, model=nominal, seed=seed),
-             getattr(args, "invocation", None))
+        _run(out, runs, extra, sim.T, sim.dt, validate.dtype(sim.dtype), sim.plant, guard_writes,
+             dict(scenario=job.scenario, plant_params=job.plant_params, model=job.model,
+                  seed=job.seed), invocation)
 
 
 def _run(out, runs, extra, T, dt, dtype, plant, guard_writes, setting, invocation=None) -> None:

@@ -12,18 +12,19 @@ import sys
 from twsbr_jax.cli import study as _study
 
 
-def register(sub, build_parser) -> None:
-    """``build_parser``: the whole command line's parser, whose subcommands a study's jobs are."""
-    p = sub.add_parser("run", help="run a study file: jobs [KIND.NAME] of paper, sweep, map, "
-                                   "tune, ... in file order (docs/study-files.md)")
-    p.add_argument("study", metavar="STUDY.toml", help="the study file")
-    p.add_argument("--check", action="store_true",
-                   help="only check every job (build and validate it), run none")
-    p.set_defaults(func=functools.partial(run, build_parser=build_parser))
+def register(commands, declared) -> None:
+    """``declared``: a function giving the whole command line's subcommands, whose kinds a
+    study's jobs are."""
+    p = commands.add("run", help="run a study file: jobs [KIND.NAME] of paper, sweep, map, "
+                                 "tune, ... in file order (docs/study-files.md)")
+    p.parser.add_argument("study", metavar="STUDY.toml", help="the study file")
+    p.parser.add_argument("--check", action="store_true",
+                          help="only check every job (build and validate it), run none")
+    p.parser.set_defaults(func=functools.partial(run, declared=declared))
 
 
-def run(args, build_parser) -> None:
-    study = _study.Study(args.study, build_parser())
+def run(args, declared) -> None:
+    study = _study.Study(args.study, declared())
     jobs = study.build()
     study.check()
     if args.check:

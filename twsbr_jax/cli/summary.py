@@ -3,6 +3,7 @@ or partitioned Parquet dataset directories, which are streamed in bounded memory
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import pathlib
 import sys
@@ -18,25 +19,25 @@ from twsbr_jax.study.maps import SUMMARY_METRICS, mc_summary, read_sweep_tables
 from twsbr_jax.study.summaries import open_sources, plan_samples, summarise
 
 
-def register(sub) -> None:
-    p = sub.add_parser("summary", help="fall probability (Wilson 95 %% interval) and survivor "
+def register(commands) -> None:
+    p = commands.add("summary", help="fall probability (Wilson 95 %% interval) and survivor "
                                        "statistics of sweep tables")
-    p.add_argument("files", nargs="+", metavar="FILE|DIR", help="sweep tables, .csv or .parquet "
+    p.add("files", nargs="+", metavar="FILE|DIR", help="sweep tables, .csv or .parquet "
                    "files or partitioned Parquet dataset directories (several are concatenated; "
                    "with a directory among them all are streamed in bounded memory)")
-    p.add_argument("--by", default="controller,gains", metavar="COLUMNS",
+    p.add("--by", default="controller,gains", metavar="COLUMNS",
                    help="columns to group by, comma-separated (default controller,gains)")
-    p.add_argument("--metrics", default=None, metavar="NAMES",
+    p.add("--metrics", default=None, metavar="NAMES",
                    help="metrics to summarise, comma-separated (default rms_tracking_error_m,"
                         "max_abs_theta_deg)")
-    p.add_argument("--out", default=None, metavar="FILE.csv", help="also write the table here")
-    p.add_argument("--target-width", default=None, metavar="W",
+    p.add("--out", default=None, metavar="FILE.csv", help="also write the table here")
+    p.add("--target-width", default=None, metavar="W",
                    help="add samples_needed: the samples each group needs for its fall "
                         "probability's Wilson 95 %% interval to be at most W wide (e.g. 0.02)")
-    p.add_argument("--target-rel-width", default=None, metavar="R",
+    p.add("--target-rel-width", default=None, metavar="R",
                    help="the same with the width R times the group's fall probability "
                         "(e.g. 0.5); with --target-width too, the larger count")
-    p.set_defaults(func=run)
+    p.job(build, run)
 
 
 def _names(flag: str, text: str) -> list[str]:
@@ -59,28 +60,50 @@ def default_metrics(files) -> tuple[str, ...]:
             or tuple(m for m in METRIC_NAMES if m in have and m != "fell"))
 
 
-def run(args) -> None:
-    by = _names("--by", args.by)
-    metrics = default_metrics(args.files) if args.metrics is None else tuple(_names("--metrics", args.metrics))
+@dataclasses.dataclass(frozen=True)
+class SummaryJob:
+    """``twsbr summary``: the tables, the grouping, the metrics (None: :func:`default_metrics`
+    of the tables, read when it runs), the output and the target widths."""
+
+    files: tuple[str, ...]
+    by: tuple[str, ...]
+    metrics: tuple[str, ...] | None
+    out: str | None = None
+    width: float | None = None
+    rel: float | None = None
+
+
+def build(v) -> SummaryJob:
+    """The summary's objects from its values (the flags' or a study job's)."""
+    by = tuple(v.one("by", lambda t: _names("--by", t)))
+    metrics = v.one("metrics", lambda t: tuple(_names("--metrics", t)))
+    width, rel = (v.one(key, lambda t, flag=f"--{key}": validate.text_number(flag, t))
+                  for key in ("target-width", "target-rel-width"))
+    return SummaryJob(tuple(v.items("files")), by, metrics, v.text("out"), width, rel)
+
+
+def run(job: SummaryJob, *, invocation=None, check_only: bool = False) -> None:
+    if check_only:  # the tables may be written by an earlier job
+        return
+    by, width, rel = list(job.by), job.width, job.rel
+    metrics = default_metrics(job.files) if job.metrics is None else job.metrics
     out = None
-    if args.out is not None:
-        out = validate.writable_file(args.out)
+    if job.out is not None:
+        out = validate.writable_file(job.out)
         if out.suffix != ".csv":
             raise ValueError(f"output file {str(out)!r} must end in .csv")
-    width, rel = (None if t is None else validate.text_number(flag, t) for flag, t in
-                  (("--target-width", getattr(args, "target_width", None)),
-                   ("--target-rel-width", getattr(args, "target_rel_width", None))))
     if width is not None or rel is not None:
         plan_samples(pd.DataFrame({"fall_probability": [0.5]}), width, rel)  # checked first
-    if any(pathlib.Path(f).is_dir() for f in args.files):  # a dataset: streamed
+    files = list(job.files)
+    if any(pathlib.Path(f).is_dir() for f in files):  # a dataset: streamed
         from tqdm.auto import tqdm
 
         with tqdm(desc="rows read (about 3 passes)", unit="row", unit_scale=True,
                   disable=not common.progress()) as bar:
-            summary = summarise(args.files, by=by, ci=True, metrics=metrics,
+            summary = summarise(files, by=by, ci=True, metrics=metrics,
                                 progress=lambda n: bar.update(n - bar.n))
     else:
-        summary = mc_summary(read_sweep_tables(args.files, by=by, metrics=metrics), by=by, ci=True,
+        summary = mc_summary(read_sweep_tables(files, by=by, metrics=metrics), by=by, ci=True,
                              metrics=metrics)
     if width is not None or rel is not None:
         summary = plan_samples(summary, width, rel)
@@ -92,12 +115,12 @@ def run(args) -> None:
               + ("none for a relative width (<NA>)" if rel is not None else ""),
               file=sys.stderr)
     if out is not None:
-        inputs = [_input(f) for f in args.files]  # the tables summarised (each with its own provenance)
+        inputs = [_input(f) for f in files]  # the tables summarised (each with its own provenance)
         settings = {"inputs": inputs, "by": by, "metrics": list(metrics),
                     "interval": "Wilson score, 95 %"}
         if "samples_needed" in summary:
             settings["target_width"], settings["target_rel_width"] = width, rel
-        rec = _provenance.collect("summary", settings, invocation=getattr(args, "invocation", None))
+        rec = _provenance.collect("summary", settings, invocation=invocation)
         with output_lock(out), guard_writes(out):
             _provenance.write_csv(summary, out, rec, "%.6g")
         print(f"twsbr summary: {int(summary['samples'].sum())} samples in {len(summary)} groups -> {out}",

@@ -3,89 +3,122 @@ and the largest scale of the box that still meets them (``twsbr_jax.analysis.wor
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import pathlib
 import sys
 
 from twsbr_jax.analysis.worst import Search, box_of, margin, save, worst_case
+from twsbr_jax.cli import plans
 from twsbr_jax.cli.common import progress as _progress
-from twsbr_jax.cli.sweep import add_sweep_args, sweep_plan
+from twsbr_jax.cli.sweep import add_sweep_args
 from twsbr_jax.core import validate
 from twsbr_jax.sim.requirements import parse_requirements
+from twsbr_jax.study.plan import SweepPlan
 
 
-def register(sub) -> None:
-    p = sub.add_parser("worst-case", help="search the box of a sweep's axes for its worst case")
+def register(commands) -> None:
+    p = commands.add("worst-case", help="search the box of a sweep's axes for its worst case")
     add_sweep_args(p)
     _add_search_args(p)
-    p.add_argument("--out", default=None, metavar="DIR",
+    p.add("--out", default=None, metavar="DIR",
                    help="write worst_point.csv (a one-row sweep, replayable), history.csv, "
                         "convergence.png and worst_case.json here")
-    p.add_argument("--no-baseline", action="store_true",
+    p.add("--no-baseline", action="store_true",
                    help="skip the random search of the same budget drawn beside the method's curve")
-    p.set_defaults(func=run_worst_case)
-    p = sub.add_parser("margin", help="how far the box of a sweep's axes can grow before a "
+    p.job(build_worst_case, run_worst_case)
+    p = commands.add("margin", help="how far the box of a sweep's axes can grow before a "
                                       "requirement is violated")
     add_sweep_args(p)
     _add_search_args(p, budget="200")
-    p.add_argument("--k-max", default="100", help="largest scale tried (default 100)")
-    p.add_argument("--tol", default="0.001", help="relative tolerance of the bisection (default 0.001)")
-    p.add_argument("--no-per-axis", action="store_true", help="skip the per-axis margins")
-    p.add_argument("--out", default=None, metavar="FILE.json", help="also write the result here")
-    p.set_defaults(func=run_margin)
+    p.add("--k-max", default="100", help="largest scale tried (default 100)")
+    p.add("--tol", default="0.001", help="relative tolerance of the bisection (default 0.001)")
+    p.add("--no-per-axis", action="store_true", help="skip the per-axis margins")
+    p.add("--out", default=None, metavar="FILE.json", help="also write the result here")
+    p.job(build_margin, run_margin)
 
 
 def _add_search_args(p, budget: str = "1500") -> None:
-    g = p.add_argument_group("search (docs/model.md §13)")
-    g.add_argument("--method", default="auto", help="gradient, cem, random or auto (default auto)")
-    g.add_argument("--budget", default=budget, help=f"forward simulations (default {budget})")
-    g.add_argument("--population", default="64", help="candidates per generation (default 64)")
-    g.add_argument("--temperature", default="0.01",
+    g = p.group("search (docs/model.md §13)")
+    g.add("--method", default="auto", help="gradient, cem, random or auto (default auto)")
+    g.add("--budget", default=budget, help=f"forward simulations (default {budget})")
+    g.add("--population", default="64", help="candidates per generation (default 64)")
+    g.add("--temperature", default="0.01",
                    help="of the smooth robustness the gradient follows (default 0.01)")
-    g.add_argument("--lr", default="0.05", help="gradient step in unit coordinates (default 0.05)")
-    g.add_argument("--realisations", default="1", help="noise realisations per candidate (default 1)")
-    g.add_argument("--quantile", default=None,
+    g.add("--lr", default="0.05", help="gradient step in unit coordinates (default 0.05)")
+    g.add("--realisations", default="1", help="noise realisations per candidate (default 1)")
+    g.add("--quantile", default=None,
                    help="value a candidate by this quantile of its robustness over the realisations")
-    g.add_argument("--spread", default="16", help="realisations at the worst point (default 16)")
-    g.add_argument("--search-seed", default="0", help="seed of the search's own draws (default 0)")
-    g.add_argument("--json", action="store_true", help="print the result as JSON")
+    g.add("--spread", default="16", help="realisations at the worst point (default 16)")
+    g.add("--search-seed", default="0", help="seed of the search's own draws (default 0)")
+    g.add("--json", action="store_true", help="print the result as JSON")
 
 
-def _search(args, **kw):
-    return Search(method=args.method, budget=args.budget, population=args.population,
-                  temperature=args.temperature, lr=args.lr, realisations=args.realisations,
-                  quantile=args.quantile, spread=args.spread, seed=args.search_seed, **kw)
+@dataclasses.dataclass(frozen=True)
+class WorstJob:
+    """A ``twsbr worst-case`` or ``twsbr margin``: the plan, its requirements (default no-fall),
+    the search and what is written and printed (``k_max``, ``tol``, ``per_axis``: a margin's)."""
+
+    plan: SweepPlan
+    requirements: tuple[str, ...]
+    search: Search
+    out: str | None = None
+    json: bool = False
+    baseline: bool = True
+    k_max: float | None = None
+    tol: float | None = None
+    per_axis: bool = True
 
 
-def _checked(args):
+def _search(v) -> Search:
+    return v.check(None, lambda: Search(
+        method=v.text("method"), budget=v.text("budget"), population=v.text("population"),
+        temperature=v.text("temperature"), lr=v.text("lr"), realisations=v.text("realisations"),
+        quantile=v.text("quantile"), spread=v.text("spread"), seed=v.text("search-seed")))
+
+
+def _checked(v) -> WorstJob:
     """The plan, requirements and search, every value checked before anything is compiled."""
-    plan = sweep_plan(args)
-    reqs = args.require or ["no-fall"]
-    parse_requirements(reqs, plan.sim.T)
-    search = _search(args)
-    box_of(plan)
-    if args.out is not None:
-        validate.writable_file(args.out, create=False)
-    return plan, reqs, search
+    plan = plans.sweep_plan(v)
+    reqs = tuple(v.items("require")) or ("no-fall",)
+    parse_requirements(list(reqs), plan.sim.T)
+    search = _search(v)
+    v.check(None, box_of, plan)
+    out = v.one("out", lambda t: (validate.writable_file(t, create=False), t)[1])
+    return WorstJob(plan, reqs, search, out, v.flag("json"))
 
 
-def run_worst_case(args, check_only: bool = False) -> None:
-    import dataclasses
+def build_worst_case(v) -> WorstJob:
+    """A worst-case search's objects from its values (the flags' or a study job's)."""
+    return dataclasses.replace(_checked(v), baseline=not v.flag("no-baseline"))
 
-    plan, reqs, search = _checked(args)
-    if args.out is not None:
-        validate.writable_dir(args.out, create=not check_only)
+
+def build_margin(v) -> WorstJob:
+    """A margin's objects from its values (the flags' or a study job's)."""
+    job = _checked(v)
+    k_max = v.one("k-max", lambda t: validate.positive("k-max", t))
+    tol = v.one("tol", lambda t: validate.positive("tol", t))
+    if k_max < 1:
+        raise v.fail("k-max", f"--k-max must be at least 1, got {v.text('k-max')!r}")
+    return dataclasses.replace(job, k_max=k_max, tol=tol, per_axis=not v.flag("no-per-axis"))
+
+
+def run_worst_case(job: WorstJob, *, invocation=None, check_only: bool = False) -> None:
+    plan, reqs, search = job.plan, list(job.requirements), job.search
+    if job.out is not None:
+        validate.writable_dir(job.out, create=not check_only)
     if check_only:
         return
     r = worst_case(plan, reqs, search, progress=_progress())
     base = None
-    if not args.no_baseline and r.method != "random":
+    if job.baseline and r.method != "random":
         base = worst_case(plan, reqs, dataclasses.replace(search, method="random"), progress=_progress())
     rec = r.to_json()
-    if args.out is not None:
-        rec = save(r, plan, reqs, args.out, baseline=base, invocation=getattr(args, "invocation", None))
+    if job.out is not None:
+        rec = save(r, plan, reqs, job.out, baseline=base, invocation=invocation)
     elif base is not None:
         rec["baseline"] = {k: base.to_json()[k] for k in ("robustness", "simulations", "first_violation_at")}
-    if args.json:
+    if job.json:
         print(json.dumps(rec, allow_nan=False))
     else:
         point = ", ".join(f"{k}={v:.6g}" for k, v in rec["point"].items())
@@ -101,24 +134,20 @@ def run_worst_case(args, check_only: bool = False) -> None:
                   f"after {b['first_violation_at']} simulations")
         print(f"{rec['simulations']} simulations, {rec['backward_passes']} backward passes, "
               f"{rec['wall_s']:.1f} s ({rec['simulations'] / max(rec['wall_s'], 1e-9):.0f} sim/s)")
-    if args.out is not None:
+    if job.out is not None:
         print(f"twsbr worst-case: wrote {', '.join(rec['files'])}", file=sys.stderr)
 
 
-def run_margin(args, check_only: bool = False) -> None:
-    import pathlib
-
-    plan, reqs, search = _checked(args)
-    k_max, tol = validate.positive("k-max", args.k_max), validate.positive("tol", args.tol)
-    if k_max < 1:
-        raise ValueError(f"--k-max must be at least 1, got {args.k_max!r}")
+def run_margin(job: WorstJob, *, invocation=None, check_only: bool = False) -> None:
     if check_only:
         return
-    m = margin(plan, reqs, search, k_max=k_max, tol=tol, per_axis=not args.no_per_axis)
+    assert job.k_max is not None and job.tol is not None  # a margin's job
+    m = margin(job.plan, list(job.requirements), job.search, k_max=job.k_max, tol=job.tol,
+               per_axis=job.per_axis)
     rec = m.to_json()
-    if args.out is not None:
-        pathlib.Path(args.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
-    if args.json:
+    if job.out is not None:
+        pathlib.Path(job.out).write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
+    if job.json:
         print(json.dumps(rec, allow_nan=False))
         return
     at_least = "" if m.bounded else "at least "

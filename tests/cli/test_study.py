@@ -96,6 +96,7 @@ def test_print_study_builds_the_same_objects_as_the_command_line(argv, tmp_path,
     assert main(argv + ["--print-study"]) == 0
     text = capsys.readouterr().out
     assert not list(tmp_path.iterdir())  # printed, nothing run
+    assert "quiet" not in text  # --quiet acts on the command line (it printed quiet = false once)
     path = tmp_path / "printed.toml"
     path.write_text(text)
     job, = _study.Study(path, build_parser().commands).build()

@@ -1,9 +1,11 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
 ``info``, ``replay``, ``worst-case``, ``margin``, ``fall-probability`` and ``run``.
 
-Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
-passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax.study.text``),
-whose one validation layer (``twsbr_jax.core.validate``) checks them before anything is compiled.
+Each subcommand is a module of this package with ``register(commands)``: it declares its
+options once (``twsbr_jax.cli.options``), from which its parser and a study job's keys are made,
+and one builder that turns their values (the parsed flags, or a study job's) into the library's
+objects, by the converters of ``twsbr_jax.study.text`` and the library's one validation layer
+(``twsbr_jax.core.validate``), before anything is compiled.
 Study files (``twsbr run``, :mod:`twsbr_jax.cli.study`) live here too: the library imports
 nothing of this package.
 Errors on bad input are one line ``twsbr: error: ...`` and exit status 2, before anything is

@@ -147,7 +147,8 @@ class Declared:
             nargs=None) -> None:
         """Declare an argument (the keywords of ``add_argument`` that these commands use)."""
         hidden = help == argparse.SUPPRESS
-        option = Option(tuple(flags), _kind(flags, action, metavar), default, help, metavar,
+        kind = _kind(flags, action, metavar)
+        option = Option(tuple(flags), kind, False if kind == "flag" else default, help, metavar,
                         required, nargs, hidden)
         help = self.helps.get(option.dest, help)
         kw: dict[str, Any] = dict(help=help)

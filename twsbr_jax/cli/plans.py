@@ -164,11 +164,10 @@ def _located(v: Values, plan: SweepPlan, columns: dict, error: ValueError) -> Ex
 
 def scheduler(v: Values) -> tuple[str | None, str | None]:
     """``(scheduler, scheduler_file)``, checked (at most one)."""
-    s = v.one("scheduler", lambda t: parse_scheduler(t, None) and t)
-    f = v.one("scheduler-file", lambda t: parse_scheduler(None, t) and t)
-    if s is not None and f is not None:
+    if v.text("scheduler") is not None and v.text("scheduler-file") is not None:
         raise v.fail("scheduler-file", "give --scheduler or --scheduler-file, not both")
-    return s, f
+    return (v.one("scheduler", lambda t: parse_scheduler(t, None) and t),
+            v.one("scheduler-file", lambda t: parse_scheduler(None, t) and t))
 
 
 def execution(v: Values, local: bool) -> Execution:

@@ -21,16 +21,16 @@ def register(commands) -> None:
     p.add("--controller", default="lqr", help="lqr, smc or pid (default lqr)")
     p.add("--samples", default="4096", help="batch size (default 4096)")
     p.add("--devices", default=None,
-                   help="how many local devices to shard over (default all: one per CPU core)")
+          help="how many local devices to shard over (default all: one per CPU core)")
     p.add("--repeat", default="5", help="timed runs after the warm-up; the median is "
-                   "reported (default 5)")
+          "reported (default 5)")
     p.add("--json", action="store_true", help="print one JSON object instead of a table")
     p.add("--hardware", action="store_true",
-                   help="with the hardware model on: a torque limit, noise on every channel and a "
-                        "one-period delay (docs/model.md §12)")
+          help="with the hardware model on: a torque limit, noise on every channel and a "
+               "one-period delay (docs/model.md §12)")
     p.add("--baselines", action="store_true",
-                   help="also time the python / numpy / numba baselines of benchmarks/baselines.py "
-                        "on the same LQR loop and check their metrics against the engine's")
+          help="also time the python / numpy / numba baselines of benchmarks/baselines.py "
+               "on the same LQR loop and check their metrics against the engine's")
     add_simulation_args(p, T_default=BENCH_T)
     p.job(build, run)
 

@@ -25,7 +25,7 @@ def register(commands) -> None:
     p = commands.add("paper", help="the paper's five cases x three controllers: CSV and figures")
     p.add("--out", default="results", help="output directory (default results/)")
     p.add("--gains", action="append", default=[], metavar="FILE.json",
-                   help="an extra gain set to run beside Table 2's (repeatable)")
+          help="an extra gain set to run beside Table 2's (repeatable)")
     p.add("--seed", default="0", help="seed of the sensor noise (default 0)")
     p.add("--mp", default=None, help=argparse.SUPPRESS)  # the cases fix the mass
     add_simulation_args(p)

@@ -23,25 +23,25 @@ def register(commands) -> None:
     add_sweep_args(p)
     g = p.group("estimator (docs/rare-events.md)")
     g.add("--method", default="auto",
-                   help="mc (plain Monte-Carlo), subset (subset simulation), ce (cross-entropy "
-                        "importance sampling) or auto: a Monte-Carlo pilot of --batch, then "
-                        "Monte-Carlo where it can reach the width in the budget, else ce with at "
-                        "most 5 random axes, subset with more (default auto)")
+          help="mc (plain Monte-Carlo), subset (subset simulation), ce (cross-entropy "
+               "importance sampling) or auto: a Monte-Carlo pilot of --batch, then "
+               "Monte-Carlo where it can reach the width in the budget, else ce with at "
+               "most 5 random axes, subset with more (default auto)")
     g.add("--target-rel-width", default="0.3", metavar="W",
-                   help="stop once the 95 %% interval's (hi - lo) / p is below W (default 0.3; "
-                        "'none': spend the whole budget)")
+          help="stop once the 95 %% interval's (hi - lo) / p is below W (default 0.3; "
+               "'none': spend the whole budget)")
     g.add("--budget", default="20000", help="simulations at most (default 20000)")
     g.add("--batch", default="1000",
-                   help="simulations per batch (mc, ce) or samples per level (subset) (default 1000)")
+          help="simulations per batch (mc, ce) or samples per level (subset) (default 1000)")
     g.add("--p0", default="0.1",
-                   help="conditional probability of a subset level, elite share of a ce level (default 0.1)")
+          help="conditional probability of a subset level, elite share of a ce level (default 0.1)")
     g.add("--max-levels", default="12", help="levels at most (subset, ce; default 12)")
     g.add("--search-seed", default="0",
-                   help="seed of the estimator's draws and offset of its noise samples (default 0)")
+          help="seed of the estimator's draws and offset of its noise samples (default 0)")
     g.add("--json", action="store_true",
-                   help='print {"p", "ci95": [lo, hi], "simulations", "method", ...} as JSON')
+          help='print {"p", "ci95": [lo, hi], "simulations", "method", ...} as JSON')
     p.add("--out", default=None, metavar="DIR",
-                   help="write fall_probability.json and fall_probability.png here")
+          help="write fall_probability.json and fall_probability.png here")
     p.job(build, run_fall_probability)
 
 

@@ -16,7 +16,7 @@ def register(commands) -> None:
     p.add("--out", default=None, metavar="DIR", help="output directory (default: FILE's)")
     p.add("--format", default="csv", help="trajectory file: csv (default) or parquet")
     p.add("--decimate", default=None, metavar="N",
-                   help="record every N control periods (default: every 0.05 s)")
+          help="record every N control periods (default: every 0.05 s)")
     p.job(build, run)
 
 

@@ -33,33 +33,33 @@ def register(commands) -> None:
     p.job(build, run_sensitivity)
     g = p.group("sensitivity (docs/sensitivity.md)")
     g.add("--metric", default=None,
-                   help="the output: a metric column, fell (the fall indicator) or robustness (of the "
-                        "--require requirements); default robustness with --require, else "
-                        f"rms_tracking_error_m. Choices: {', '.join(OUTPUTS)}")
+          help="the output: a metric column, fell (the fall indicator) or robustness (of the "
+               "--require requirements); default robustness with --require, else "
+               f"rms_tracking_error_m. Choices: {', '.join(OUTPUTS)}")
     g.add("--realisations", default="1",
-                   help="sensor noise: average each point over R noise realisations (sample indices "
-                        "0..R-1, the same for every point; default 1)")
+          help="sensor noise: average each point over R noise realisations (sample indices "
+               "0..R-1, the same for every point; default 1)")
     g.add("--noise", default="averaged",
-                   help=f"sensor noise as {' or '.join(NOISE_MODES)}: averaged over --realisations, or "
-                        "one grouped input noise_key drawn per point (default averaged)")
+          help=f"sensor noise as {' or '.join(NOISE_MODES)}: averaged over --realisations, or "
+               "one grouped input noise_key drawn per point (default averaged)")
     g.add("--resamples", default="1000", help="bootstrap resamples of the intervals (default 1000)")
     g.add("--sobol-seed", default="0",
-                   help="seed of the Sobol' sequence's scrambling and of the bootstrap (default 0)")
+          help="seed of the Sobol' sequence's scrambling and of the bootstrap (default 0)")
     g.add("--dgsm", action="store_true",
-                   help="also the derivative-based indices (DGSM) from exact gradients of the smooth "
-                        "robustness, and their bound on the total indices")
+          help="also the derivative-based indices (DGSM) from exact gradients of the smooth "
+               "robustness, and their bound on the total indices")
     g.add("--temperature", default="0.01",
-                   help="of the smooth robustness the DGSM's gradients follow (default 0.01)")
+          help="of the smooth robustness the DGSM's gradients follow (default 0.01)")
     g.add("--hsic", action="store_true",
-                   help="also HSIC dependence indices (R2HSIC, permutation p-values) on the A and B points; "
-                        "of robustness: the target version, the indicator of a violated requirement")
+          help="also HSIC dependence indices (R2HSIC, permutation p-values) on the A and B points; "
+               "of robustness: the target version, the indicator of a violated requirement")
     g.add("--hsic-points", default="1024", help="points of the HSIC estimate (default 1024)")
     g.add("--permutations", default="200", help="permutations of the HSIC p-values (default 200)")
     g.add("--json", action="store_true",
-                   help='print the result as JSON: {"S1", "ST", "S1_conf", "ST_conf", ...}, each keyed '
-                        "by the axis's column")
+          help='print the result as JSON: {"S1", "ST", "S1_conf", "ST_conf", ...}, each keyed '
+               "by the axis's column")
     g.add("--out", default=None, metavar="DIR",
-                   help="write sensitivity.json, sensitivity.csv, points.csv and sensitivity.png here")
+          help="write sensitivity.json, sensitivity.csv, points.csv and sensitivity.png here")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -23,20 +23,20 @@ def register(commands) -> None:
     p = commands.add("summary", help="fall probability (Wilson 95 %% interval) and survivor "
                                        "statistics of sweep tables")
     p.add("files", nargs="+", metavar="FILE|DIR", help="sweep tables, .csv or .parquet "
-                   "files or partitioned Parquet dataset directories (several are concatenated; "
-                   "with a directory among them all are streamed in bounded memory)")
+          "files or partitioned Parquet dataset directories (several are concatenated; "
+          "with a directory among them all are streamed in bounded memory)")
     p.add("--by", default="controller,gains", metavar="COLUMNS",
-                   help="columns to group by, comma-separated (default controller,gains)")
+          help="columns to group by, comma-separated (default controller,gains)")
     p.add("--metrics", default=None, metavar="NAMES",
-                   help="metrics to summarise, comma-separated (default rms_tracking_error_m,"
-                        "max_abs_theta_deg)")
+          help="metrics to summarise, comma-separated (default rms_tracking_error_m,"
+               "max_abs_theta_deg)")
     p.add("--out", default=None, metavar="FILE.csv", help="also write the table here")
     p.add("--target-width", default=None, metavar="W",
-                   help="add samples_needed: the samples each group needs for its fall "
-                        "probability's Wilson 95 %% interval to be at most W wide (e.g. 0.02)")
+          help="add samples_needed: the samples each group needs for its fall "
+               "probability's Wilson 95 %% interval to be at most W wide (e.g. 0.02)")
     p.add("--target-rel-width", default=None, metavar="R",
-                   help="the same with the width R times the group's fall probability "
-                        "(e.g. 0.5); with --target-width too, the larger count")
+          help="the same with the width R times the group's fall probability "
+               "(e.g. 0.5); with --target-width too, the larger count")
     p.job(build, run)
 
 

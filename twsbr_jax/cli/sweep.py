@@ -61,16 +61,16 @@ def register(commands) -> None:
 
 def _add_output_args(p) -> None:
     p.add("--columns", default=None, metavar="METRICS",
-                   help="keep only these metric columns, comma-separated (fell is always kept; "
-                        f"default all): {choices.metrics()}")
+          help="keep only these metric columns, comma-separated (fell is always kept; "
+               f"default all): {choices.metrics()}")
     p.add("--no-linear", action="store_true",
-                   help="skip the linear-stability columns (their eigenvalues are not computed)")
+          help="skip the linear-stability columns (their eigenvalues are not computed)")
 
 
 def _add_dry_run(p) -> None:
     p.add("--dry-run", action="store_true",
-                   help="print the number of samples, the driver's memory, the output's size on disk and the "
-                        "wall time (calibrated on one chunk here), and exit")
+          help="print the number of samples, the driver's memory, the output's size on disk and the "
+               "wall time (calibrated on one chunk here), and exit")
 
 
 def dry_run(plan, ex, out) -> None:
@@ -88,19 +88,19 @@ def dry_run(plan, ex, out) -> None:
 def add_sweep_args(p) -> None:
     p.add("--controller", required=True, help="lqr, smc, smc-sign or pid")
     p.add("--gains", default=None,
-                   help="gain-set name (paper; search for pid; nominal or scheduled for lqr) "
-                        "or FILE.json")
+          help="gain-set name (paper; search for pid; nominal or scheduled for lqr) "
+               "or FILE.json")
     p.add("--mp", default=None, help="body mass AXIS [kg] (default 3)")
     p.add("--disturbance", default="0", help="pulse amplitude AXIS [N m] (default 0)")
     p.add("--disturbance-start", default="10", help="pulse start [s] (default 10)")
     p.add("--disturbance-duration", default="1", help="pulse length [s] (default 1)")
     p.add("--gain", action="append", default=[], metavar="NAME=AXIS",
-                   help="sweep a gain too, e.g. c1=0.5:2:4, eta2=uniform:5:20, k_scale=0.5:1.5:11 "
-                        f"(repeatable). Names: {choices.gain_axes()}")
+          help="sweep a gain too, e.g. c1=0.5:2:4, eta2=uniform:5:20, k_scale=0.5:1.5:11 "
+               f"(repeatable). Names: {choices.gain_axes()}")
     p.add("--require", action="append", default=[], metavar="REQUIREMENT",
-                   help="a requirement whose robustness joins the rows (repeatable): no-fall, "
-                        "METRIC<=VALUE, always[T0,T1] SIGNAL<=VALUE, settle[T1] SIGNAL<=VALUE "
-                        "(docs/model.md §13)")
+          help="a requirement whose robustness joins the rows (repeatable): no-fall, "
+               "METRIC<=VALUE, always[T0,T1] SIGNAL<=VALUE, settle[T1] SIGNAL<=VALUE "
+               "(docs/model.md §13)")
     p.add("--samples", default="1", help="Monte-Carlo draws (when an axis is random)")
     p.add("--seed", default="0", help="random seed (default 0)")
     p.add("--chunk", default="1024", help="samples per compiled chunk (default 1024)")

@@ -28,33 +28,33 @@ def register(commands) -> None:
     p = commands.add("tune", help="tune SMC / PID gains by gradient descent through the simulation")
     p.add("--controller", required=True, help="smc or pid (or lqr, smc-sign)")
     p.add("--mp", default=None, metavar="AXIS",
-                   help="body mass of the training plants [kg] (default uniform:3:50)")
+          help="body mass of the training plants [kg] (default uniform:3:50)")
     p.add("--disturbance", default="0", metavar="AXIS",
-                   help="pulse amplitude u_d [N m], 1 s from 10 s (default 0)")
+          help="pulse amplitude u_d [N m], 1 s from 10 s (default 0)")
     p.add("--samples", default="32", help="training plants per step (default 32)")
     p.add("--seed", default="0", help="seed of the training draw (default 0; held-out: seed+1)")
     p.add("--steps", default="50", help="optimisation steps (default 50)")
     p.add("--lr", default="0.1", help="Adam learning rate in log-gain units (default 0.1)")
     p.add("--schedule", default="constant",
-                   help="learning rate: constant (default) or cosine (decayed to lr/100 over the steps)")
+          help="learning rate: constant (default) or cosine (decayed to lr/100 over the steps)")
     p.add("--clip", default="1.0", help="global gradient-norm clip (default 1)")
     p.add("--objective", default="mean", help="mean or cvar:ALPHA (default mean)")
     p.add("--fields", default=None,
-                   help=f"comma-separated gains to tune: {choices.tunable_fields()}")
+          help=f"comma-separated gains to tune: {choices.tunable_fields()}")
     p.add("--init", default=None, metavar="NAME|FILE.json",
-                   help="starting gains (default: paper for smc, search for pid): a gain set, "
-                        f"{choices.gain_sets(lqr_designs=False)}; or FILE.json")
+          help="starting gains (default: paper for smc, search for pid): a gain set, "
+               f"{choices.gain_sets(lqr_designs=False)}; or FILE.json")
     p.add("--grad", default="forward",
-                   help="forward (jacfwd, default: fastest for a few gains) or reverse "
-                        "(checkpointed value_and_grad)")
+          help="forward (jacfwd, default: fastest for a few gains) or reverse "
+               "(checkpointed value_and_grad)")
     p.add("--checkpoint-every", default=None,
-                   help="steps per rematerialised block in reverse mode (default ~sqrt(n); 0: none)")
+          help="steps per rematerialised block in reverse mode (default ~sqrt(n); 0: none)")
     p.add("--eval-T", default=None, help="horizon of the held-out evaluation [s] (default --T)")
     p.add("--eval-samples", default=None, help="held-out plants (default --samples)")
     p.add("--no-eval", action="store_true", help="skip the held-out evaluation")
     p.add("--seeds", default="1", metavar="K",
-                   help="multi-start: K tunings from training seeds SEED..SEED+K-1, the best on one "
-                        "held-out set (seed SEED+K) reported; one task each with --scheduler")
+          help="multi-start: K tunings from training seeds SEED..SEED+K-1, the best on one "
+               "held-out set (seed SEED+K) reported; one task each with --scheduler")
     p.add("--out", required=True, metavar="DIR", help="output directory")
     add_scheduler_args(p)
     add_simulation_args(p)

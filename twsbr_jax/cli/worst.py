@@ -22,10 +22,10 @@ def register(commands) -> None:
     add_sweep_args(p)
     _add_search_args(p)
     p.add("--out", default=None, metavar="DIR",
-                   help="write worst_point.csv (a one-row sweep, replayable), history.csv, "
-                        "convergence.png and worst_case.json here")
+          help="write worst_point.csv (a one-row sweep, replayable), history.csv, "
+               "convergence.png and worst_case.json here")
     p.add("--no-baseline", action="store_true",
-                   help="skip the random search of the same budget drawn beside the method's curve")
+          help="skip the random search of the same budget drawn beside the method's curve")
     p.job(build_worst_case, run_worst_case)
     p = commands.add("margin", help="how far the box of a sweep's axes can grow before a "
                                       "requirement is violated")
@@ -44,11 +44,11 @@ def _add_search_args(p, budget: str = "1500") -> None:
     g.add("--budget", default=budget, help=f"forward simulations (default {budget})")
     g.add("--population", default="64", help="candidates per generation (default 64)")
     g.add("--temperature", default="0.01",
-                   help="of the smooth robustness the gradient follows (default 0.01)")
+          help="of the smooth robustness the gradient follows (default 0.01)")
     g.add("--lr", default="0.05", help="gradient step in unit coordinates (default 0.05)")
     g.add("--realisations", default="1", help="noise realisations per candidate (default 1)")
     g.add("--quantile", default=None,
-                   help="value a candidate by this quantile of its robustness over the realisations")
+          help="value a candidate by this quantile of its robustness over the realisations")
     g.add("--spread", default="16", help="realisations at the worst point (default 16)")
     g.add("--search-seed", default="0", help="seed of the search's own draws (default 0)")
     g.add("--json", action="store_true", help="print the result as JSON")

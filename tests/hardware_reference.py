@@ -1,16 +1,23 @@
 """An independent NumPy float64 reference of the closed loop with the hardware and uncertainty
-model (docs/model.md §5, §8, §12), used by ``tests/model/test_hardware.py`` to check the engine.
+model (docs/model.md §5, §8, §12), used by ``tests/model/test_hardware.py`` and
+``tests/model/test_reference_gains.py`` to check the engine.
 
 Written from ``docs/model.md`` alone, without importing ``twsbr_jax``. The one thing taken from
 JAX is the sample's noise key, because §12.2 defines it by ``jax.random``:
 ``K_i = fold_in(fold_in(PRNGKey(seed), 24158), i)``; the draws ``n_k`` are §12.2's
-counter-based hash and float32 Box-Muller, written here in NumPy.
+counter-based hash and float32 Box-Muller, written here in NumPy. The PID's ``search`` set is
+read from its JSON file (``twsbr_jax/data/pid_search.json``, data, not code; §6.3 names it but
+prints no numbers).
 
 What it simulates (a Python loop over the periods, NumPy arrays over a small batch of samples):
 
-* controllers: the LQR with Table 2's ``K`` (§6.1) and the SMC with Table 2's gains, ``sigma =
-  +1``, ``tanh(s / eps)`` with ``eps = 1`` (§6.2), whose internal model is eq. 7 at the ``model``
-  parameters (Table 1, ``Mp = 3 kg``, unless told otherwise);
+* controllers, each with any gains, per sample if wanted (``gains=``, :func:`gains_of`):
+  the LQR ``[C_theta, C_phi] = -K e`` with any ``2 x 6`` ``K`` (§6.1; Table 2's by default); the
+  SMC with any ``c, eta`` (3 each), ``k_v, k_w, eps, sigma`` (§6.2; ``tanh(s / eps)``), whose
+  internal model is eq. 7 at the ``model`` parameters (Table 1, ``Mp = 3 kg``, unless told
+  otherwise); the PID of §6.3 with any ``kp, ki, kd`` (3 each) and filter ``n_filter`` (Table
+  2's, or :func:`pid_search_gains`), its tilt and heading integrals and three filter states
+  advanced by forward Euler (§5 step 5) and part of the fall/divergence check (§5);
 * plant: eq. 5 with eq. 7's coefficients from each sample's own ``R, L, d, g, Mp, Mw``, one
   classical RK4 step per period computed stage by stage (not the engine's closed form), inputs
   held;
@@ -21,16 +28,35 @@ What it simulates (a Python loop over the periods, NumPy arrays over a small bat
   sensor bias, white noise and quantisation on the 8 channels (§12.2); a delay of ``D`` periods
   through a buffer, zero before the first command (§12.3); per-wheel slew limit, first-order lag,
   and torque limit with the disturbance included (§12.4);
+* the disturbance ``u_d``: the paper's pulse (§5 step 3: amplitude, start, duration), or any
+  signal ``ud=`` (issue 34's signal axes, not in the engine yet): a callable ``u(t)`` sampled at
+  ``t_k = k dt``, or control points, :class:`PiecewiseConstant` / :class:`PiecewiseLinear` over
+  ``[t0, t1]`` with K points (per sample if wanted), zero outside. Their timing is on step
+  indices like the pulse's (see the classes), so the K = 1 piecewise-constant signal over
+  ``[start, start + duration]`` *is* the pulse, bit for bit;
 * metrics of §8 plus ``saturated_fraction`` (§12.4); the fall at ``|theta| > theta_fall`` or on a
   non-finite / out-of-bound step (§5), after which the sample is frozen and nothing accumulates.
 
 ``hardware=False`` runs the plain loop of §5 (``C_theta + u_d`` straight into the plant), the
 path of the engine without any §12.2-12.4 option.
+
+Where ``docs/model.md`` was silent and the engine's code was read (doc gaps):
+
+* the PID filter's start ``x_f(0) = e(0)`` (§6.3) is the error of the first *measurement*
+  (with §12.2's bias, noise of period 0 and quantisation), not of the true state: read from
+  ``sim/rollout.py`` (``initial_carry`` measures ``state0`` at ``k = 0``);
+* the gains' field names and shapes (``K``; ``c, eta, k_v, k_w, eps, sigma``; ``kp, ki, kd,
+  n_filter``) are the engine's ``LQRGains``/``SMCGains``/``PIDGains`` (``control/*.py``); §6
+  gives the symbols, not the names, and not that ``N`` is a gain;
+* the timing of a signal's control points on the step grid is this module's choice: issue 34
+  has not fixed it and the engine has no signal axes yet.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import pathlib
 
 import numpy as np
 
@@ -44,6 +70,18 @@ LQR_K = np.array([[-27.0, -51.0, -334.0, -23.0, 0.0, 0.0],
                   [0.0, 0.0, 0.0, 0.0, 10.0, 1.0]])
 SMC_GAINS = {"c": (1.0, 10.0, 5.0), "eta": (3.5, 11.0, 1.0), "k_v": 50.0, "k_w": 1.0,
              "eps": 1.0, "sigma": 1.0}
+#: §6.3: Table 2's PID, every loop Kp = -2, Ki = -4, Kd = -4, and the filter N = 100 1/s
+PID_GAINS = {"kp": (-2.0, -2.0, -2.0), "ki": (-4.0, -4.0, -4.0), "kd": (-4.0, -4.0, -4.0),
+             "n_filter": 100.0}
+#: the PID ``search`` set's file (§6.3: "stored in twsbr_jax/data/pid_search.json")
+PID_SEARCH_FILE = pathlib.Path(__file__).resolve().parents[1] / "twsbr_jax" / "data" / "pid_search.json"
+#: each controller's gain fields and the shape of one sample's value
+GAIN_SHAPES = {
+    "lqr": {"K": (2, 6)},
+    "smc": {"c": (3,), "eta": (3,), "k_v": (), "k_w": (), "eps": (), "sigma": ()},
+    "pid": {"kp": (3,), "ki": (3,), "kd": (3,), "n_filter": ()},
+}
+DEFAULT_GAINS = {"lqr": {"K": LQR_K}, "smc": SMC_GAINS, "pid": PID_GAINS}
 # --- §12.2 sensor channels, in the order of the noise vector, and their column units ---------
 CHANNELS = ("theta", "theta_dot", "v", "s", "phi", "phi_dot", "X", "Y")
 UNITS = {"theta": "rad", "theta_dot": "rad_s", "v": "m_s", "s": "m", "phi": "rad",
@@ -160,13 +198,138 @@ def _channels(x, N):
     return np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), (N, 8)))
 
 
+def load_gains_file(path):
+    """``(controller, gains)`` of a gains file (``{"controller": ..., "gains": {...}}``, the format
+    of ``--gains`` and of ``twsbr tune``'s output), ``controller`` as this module names it
+    (``smc-sign`` is not simulated here). Keys other than the gain fields are refused."""
+    doc = json.loads(pathlib.Path(path).read_text())
+    controller = doc["controller"]
+    gains = {k: np.asarray(v, dtype=np.float64) for k, v in doc["gains"].items()}
+    gains_of(controller, gains, 1)  # checks the names and shapes
+    return controller, gains
+
+
+def pid_search_gains():
+    """The PID's ``search`` set (§6.3) as a gains dict, read from its JSON file."""
+    return load_gains_file(PID_SEARCH_FILE)[1]
+
+
+def gains_batch(controller, gains):
+    """The batch size a gains dict implies (1 when every field is one sample's)."""
+    sizes = [1]
+    for name, shape in GAIN_SHAPES[controller].items():
+        if gains is not None and name in gains:
+            x = np.asarray(gains[name], dtype=np.float64)
+            if x.ndim == len(shape) + 1:
+                sizes.append(x.shape[0])
+    return max(sizes)
+
+
+def gains_of(controller, gains, N):
+    """``controller``'s gains as ``{field: (N,) + shape}`` arrays: ``gains`` (a dict, fields left
+    out keep Table 2's; each value one sample's or a batch of ``N``) over the defaults."""
+    shapes = GAIN_SHAPES[controller]
+    unknown = set(gains or {}) - set(shapes)
+    if unknown:
+        raise ValueError(f"unknown {controller} gains {sorted(unknown)}")
+    out = {}
+    for name, shape in shapes.items():
+        x = np.asarray((gains or {}).get(name, DEFAULT_GAINS[controller][name]), dtype=np.float64)
+        if x.shape == shape:
+            x = np.broadcast_to(x, (N,) + shape)
+        elif x.shape != (N,) + shape:
+            raise ValueError(f"{controller} gain {name}: shape {x.shape}, want {shape} or "
+                             f"{(N,) + shape}")
+        out[name] = np.array(x)
+    return out
+
+
+def _points(values):
+    """Control points as ``(N or 1, K)`` float64."""
+    v = np.asarray(values, dtype=np.float64)
+    return v[None, :] if v.ndim == 1 else v
+
+
+class PiecewiseConstant:
+    """``u_d`` piecewise constant over ``[t0, t1]`` with K control points ``values`` (``(K,)``, or
+    ``(N, K)`` per sample), zero outside. On the step grid: with ``k0 = round(t0/dt)`` and
+    ``b_j = k0 + round(j (t1 - t0) / (K dt))``, point ``j`` holds for ``b_j <= k < b_{j+1}``
+    (``j = 0 .. K-1``), so K = 1 is the pulse of §5 step 3 (``t0 = start``, ``t1 = start +
+    duration``) exactly."""
+
+    def __init__(self, t0, t1, values):
+        self.t0, self.t1, self.values = float(t0), float(t1), _points(values)
+        if self.t1 <= self.t0 or self.values.shape[1] < 1:
+            raise ValueError("need t1 > t0 and K >= 1")
+
+    def batch(self):
+        return self.values.shape[0]
+
+    def sampler(self, dt):
+        """``u(k) -> (N or 1,)``, the signal at step ``k``."""
+        K = self.values.shape[1]
+        k0 = int(round(self.t0 / dt))
+        b = np.array([k0 + int(round(j * (self.t1 - self.t0) / (K * dt))) for j in range(K + 1)])
+        zero = np.zeros(self.values.shape[0])
+
+        def u(k):
+            if k < b[0] or k >= b[-1]:
+                return zero
+            return self.values[:, int(np.searchsorted(b, k, side="right")) - 1]
+
+        return u
+
+
+class PiecewiseLinear(PiecewiseConstant):
+    """``u_d`` piecewise linear over ``[t0, t1]`` through K >= 2 control points ``values`` at
+    ``tau_j = t0 + j (t1 - t0) / (K - 1)``, zero outside: at the steps ``round(t0/dt) <= k <=
+    round(t1/dt)`` it is the linear interpolation at ``t_k = k dt`` (clamped to the end points)."""
+
+    def __init__(self, t0, t1, values):
+        super().__init__(t0, t1, values)
+        if self.values.shape[1] < 2:
+            raise ValueError("a piecewise-linear signal needs K >= 2 points")
+
+    def sampler(self, dt):
+        K = self.values.shape[1]
+        k0, k1 = int(round(self.t0 / dt)), int(round(self.t1 / dt))
+        h = (self.t1 - self.t0) / (K - 1)
+        zero = np.zeros(self.values.shape[0])
+
+        def u(k):
+            if k < k0 or k > k1:
+                return zero
+            x = min(max((k * dt - self.t0) / h, 0.0), K - 1.0)
+            j = min(int(math.floor(x)), K - 2)
+            w = x - j
+            a, b = self.values[:, j], self.values[:, j + 1]
+            return a + w * (b - a)  # exact where a segment is flat
+
+        return u
+
+
+def disturbance_sampler(ud, amp, k_start, k_stop, dt):
+    """``u(k)``, the disturbance at step ``k``: the pulse (``ud`` None), a control-point signal, or
+    a callable of ``t_k = k dt``."""
+    if ud is None:
+        return lambda k: np.where(k_start <= k < k_stop, amp, 0.0)
+    if isinstance(ud, PiecewiseConstant):
+        return ud.sampler(dt)
+    return lambda k: np.asarray(ud(k * dt), dtype=np.float64)
+
+
 def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=None, g=None,
              Mw=None, model=None, T=5.0, dt=1e-3, disturbance_start=10.0,
              disturbance_duration=1.0, theta_fall=math.pi / 2, divergence_bound=1e6,
              hardware=True, torque_limit=math.inf, slew_limit=math.inf, motor_tau=0.0,
              noise=None, bias=None, quantum=None, seed=0, sample=None, delay=0, theta0=0.0,
-             heading0=0.0, offset_x=0.0, offset_y=0.0):
+             heading0=0.0, offset_x=0.0, offset_y=0.0, gains=None, ud=None):
     """Simulate a batch of samples; returns a dict of ``(N,)`` arrays, one per :data:`METRICS`.
+
+    ``controller`` is ``lqr``, ``smc`` or ``pid``; ``gains`` a dict of its fields
+    (:data:`GAIN_SHAPES`; left out: Table 2's), each one sample's value or a batch of ``N``.
+    ``ud``: the disturbance as a signal (a :class:`PiecewiseConstant` / :class:`PiecewiseLinear`
+    or a callable ``u(t) -> scalar or (N,)``) instead of the pulse (``disturbance`` must then be 0).
 
     Every per-sample argument is a scalar or an ``(N,)`` array (``N`` from the largest).
     ``noise``, ``bias``, ``quantum``: dict channel -> value(s) or an ``(N, 8)`` array in the order
@@ -174,8 +337,10 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
     key. ``model``: dict overriding Table 1 for the SMC's internal model. ``hardware=False``: the
     §5 loop (the §12.2-12.4 arguments must then be neutral).
     """
-    if controller not in ("lqr", "smc"):
+    if controller not in GAIN_SHAPES:
         raise ValueError(controller)
+    if ud is not None and np.any(np.asarray(disturbance) != 0):
+        raise ValueError("give the pulse's amplitude or a signal ud, not both")
     per = dict(Mp=Mp, disturbance=disturbance, R=R, L=L, d=d, g=g, Mw=Mw,
                torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
                delay=delay, theta0=theta0, heading0=heading0, offset_x=offset_x,
@@ -184,7 +349,11 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
             + [np.shape(np.asarray(x))[0] for x in (noise, bias, quantum)
                if x is not None and not isinstance(x, dict) and np.ndim(x) == 2]
             + [np.size(v) for x in (noise, bias, quantum) if isinstance(x, dict)
-               for v in x.values()])
+               for v in x.values()]
+            + [gains_batch(controller, gains)]
+            + [ud.batch() if isinstance(ud, PiecewiseConstant)
+               else 1 if ud is None else np.size(ud(0.0))])
+    G = gains_of(controller, gains, N)
     P = {k: _per_sample(NOMINAL[k] if v is None else v, N)
          for k, v in dict(R=R, L=L, d=d, g=g, Mp=Mp, Mw=Mw).items()}
     A23, A43, B2, B4, B6 = coefficients(P["R"], P["L"], P["d"], P["g"], P["Mp"], P["Mw"])
@@ -206,6 +375,7 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
     n = int(round(T / dt))
     k_start = int(round(disturbance_start / dt))
     k_stop = k_start + int(round(disturbance_duration / dt))
+    ud_at = disturbance_sampler(ud, amp, k_start, k_stop, dt)
     sample = np.arange(N) if sample is None else _per_sample(sample, N, np.int64)
     noisy = hardware and np.any(sig != 0)
     # (n, 8, N): period, channel, sample (skipped when every sigma is 0: x + b + 0 n = x + b)
@@ -229,7 +399,10 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
     tau_l, tau_r = np.zeros(N), np.zeros(N)
     hist = np.zeros((n, 2, N))  # the controllers' outputs, for the delay buffer (§12.3)
     cols = np.arange(N)
-    K0, K1 = [float(x) for x in LQR_K[0]], [float(x) for x in LQR_K[1]]
+    if controller == "lqr":
+        K0, K1 = [G["K"][:, 0, j] for j in range(6)], [G["K"][:, 1, j] for j in range(6)]
+    # PID internal state (§6.3): tilt and heading integrals, the three filter states
+    pid_int, pid_filt = np.zeros((2, N)), None
     step_max = S * dt
     slew_off = np.isinf(S)  # S = inf skips the slew limit (m' = m)
     any_lag, all_lag = bool(np.any(Tm > 0)), bool(np.all(Tm > 0))
@@ -266,7 +439,7 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
                 break
             t = k * dt
             xd, yd, xdd, ydd, xddd, yddd = reference_point(t)
-            ud = np.where(k_start <= k < k_stop, amp, 0.0)
+            ud = ud_at(k)
             # (1) tracking error of the TRUE tracked point (metrics never see the measurement)
             ex_t = xd - (X + a * np.cos(ph))
             ey_t = yd - (Y + a * np.sin(ph))
@@ -298,6 +471,18 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
                 err = (ms - s_d, mv - vd, mth, mthd, mph - ph_d, mphd - wd)
                 Cth = -sum(K0[j] * err[j] for j in range(6))
                 Cph = -sum(K1[j] * err[j] for j in range(6))
+            elif controller == "pid":
+                # §6.3: e = reference - measurement; the speed loop's integral is s_d - s
+                pe = np.stack(np.broadcast_arrays(vd - mv, -mth, ph_d - mph))
+                if pid_filt is None:  # x_f(0) = e(0), the first measurement's error
+                    pid_filt = pe.copy()
+                integ = np.stack(np.broadcast_arrays(s_d - ms, pid_int[0], pid_int[1]))
+                kp, ki, kd, nf = G["kp"].T, G["ki"].T, G["kd"].T, G["n_filter"]
+                u = kp * pe + ki * integ + kd * (nf * (pe - pid_filt))
+                Cth, Cph = u[0] + u[1], u[2]
+                # forward-Euler rates at t_k (§5 step 5), applied below if the sample moves
+                new_int = pid_int + dt * pe[1:]
+                new_filt = pid_filt + dt * (nf * (pe - pid_filt))
             else:
                 # d/dt along the motion: X' = v cos phi, Y' = v sin phi, phi' = phi_dot (measured)
                 dhx = mv * cp - a * sp * mphd
@@ -306,8 +491,8 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
                 duy = yddd + ky * (1.0 - ty * ty) * (ydd - dhy)
                 vd_dot = cp * dux + sp * duy + mphd * (-sp * ux + cp * uy)
                 wd_dot = (-sp * dux + cp * duy - mphd * (cp * ux + sp * uy)) / a
-                (c1, c2, c3), (e1, e2, e3) = SMC_GAINS["c"], SMC_GAINS["eta"]
-                eps, sg = SMC_GAINS["eps"], SMC_GAINS["sigma"]
+                (c1, c2, c3), (e1, e2, e3) = G["c"].T, G["eta"].T
+                eps, sg = G["eps"], G["sigma"]
                 ev, ew = mv - vd, mphd - wd
                 s1 = c1 * (ms - s_d) + ev
                 s2 = c2 * mth + mthd
@@ -315,8 +500,8 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
                 tv1 = (vd_dot - c1 * ev - e1 * np.tanh(s1 / eps) - mA23 * mth) / mB2
                 tv2 = (-c2 * mthd - e2 * np.tanh(s2 / eps) - mA43 * mth) / mB4
                 tw = (wd_dot - c3 * ew - e3 * np.tanh(s3 / eps)) / mB6
-                Cth = SMC_GAINS["k_v"] * (tv2 + sg * tv1)
-                Cph = SMC_GAINS["k_w"] * tw
+                Cth = G["k_v"] * (tv2 + sg * tv1)
+                Cph = G["k_w"] * tw
             Cth, Cph = np.broadcast_to(Cth, (N,)), np.broadcast_to(Cph, (N,))
             if hardware:
                 # (§12.3) delay buffer: the command of period k - D, zero before the first one
@@ -364,6 +549,9 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
             ok = (np.all(np.abs(x1) <= divergence_bound, axis=0)
                   & (np.abs(Cth) <= divergence_bound) & (np.abs(Cph) <= divergence_bound)
                   & (np.abs(ntau_l) <= divergence_bound) & (np.abs(ntau_r) <= divergence_bound))
+            if controller == "pid":  # the controller state too (§5)
+                ok = ok & np.all(np.abs(new_int) <= divergence_bound, axis=0) \
+                    & np.all(np.abs(new_filt) <= divergence_bound, axis=0)
             th1 = x1[4]
             fall = alive & (~ok | (np.abs(th1) > theta_fall))
             # metrics (§8) over the steps alive at their start, the fall step included
@@ -392,6 +580,9 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
             ph_d = np.where(move, ph_d + wd * dt, ph_d)
             tau_l = np.where(move, ntau_l, tau_l)
             tau_r = np.where(move, ntau_r, tau_r)
+            if controller == "pid":
+                pid_int = np.where(move, new_int, pid_int)
+                pid_filt = np.where(move, new_filt, pid_filt)
             fell_at = np.where(fall, (k + 1) * dt, fell_at)
             alive = alive & ~fall
 

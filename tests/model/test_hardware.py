@@ -1,7 +1,8 @@
 """The hardware and uncertainty model (docs/model.md §12) against an independent reference.
 
 ``tests/hardware_reference.py`` is a NumPy float64 implementation of §5 + §8 + §12 written from
-the document without importing ``twsbr_jax`` (LQR with Table 2's ``K``, and the SMC); its only
+the document without importing ``twsbr_jax`` (the LQR, SMC and PID with any gains, Table 2's
+here; random gains and the PID in ``test_reference_gains.py``); its only
 borrowing from JAX is the sample's noise key ``K_i`` (§12.2 defines it by ``jax.random``); the
 draws themselves are §12.2's integer hash and float32 Box-Muller, written in NumPy. The
 reference reads every per-sample value back from the sweep's own columns

@@ -106,12 +106,16 @@ def envelope_hardware():
 @pytest.mark.parametrize("controller", ["lqr", "smc", "pid"])
 def test_random_gains_ideal_hardware_match_engine(controller):
     """Four random gain sets per family on the plain loop of §5 (no hardware option), a 0.5 N m
-    pulse at 1 s and a 0.03 rad initial tilt (so the start is not at rest). rtol 1e-9 (module
-    docstring)."""
+    pulse at 1 s and a 0.03 rad initial tilt (so the start is not at rest); the PID's batch also
+    holds Table 2's gains, which fall. rtol 1e-9 (module docstring)."""
     gains = random_gains(controller, np.random.default_rng({"lqr": 1, "smc": 2, "pid": 3}[controller]))
+    if controller == "pid":  # and Table 2's PID, which does not balance (§6.3): a fall, frozen
+        gains = {k: np.concatenate([v, np.asarray(hr.PID_GAINS[k])[None]]) for k, v in gains.items()}
     got = engine(controller, gains, theta0=0.03)
     want = hr.simulate(controller, gains=gains, T=T, hardware=False, theta0=0.03, **PULSE)
     assert_same(got, want, RTOL)
+    if controller == "pid":
+        assert want["fell"].tolist() == [False] * N + [True]
     # the gains matter: the samples differ from each other by far more than the tolerance
     assert np.ptp(want["rms_c_theta_Nm"]) > 1e-3 * np.max(want["rms_c_theta_Nm"])
 

@@ -8,10 +8,12 @@ enough that every field matters and some samples differ by far more than the tol
 
 Tolerances, as in ``tests/model/test_hardware.py`` (its module docstring): two float64
 implementations of the same loop differ by round-off, which a closed loop over T = 2 s carries
-forward by far less than ``RTOL = 1e-9`` (seen: about 1e-13 noiseless), while any semantic
-difference (a gain applied to the wrong error, a sign, a filter started one period late, one
-period of delay) moves the metrics by far more. With sensor noise the float32 draws of §12.2
-differ by float32 libm round-off between the two, hence ``RTOL_NOISE = 1e-6`` (seen: ~1e-8).
+forward by far less than ``RTOL = 1e-9`` (seen on ideal hardware: 3e-15 LQR and PID, 8e-14
+SMC), while any semantic difference (a gain applied to the wrong error, a sign, a filter started
+at zero instead of at the first error: 1e-2, one period of delay) moves the metrics by far more.
+With sensor noise the float32 draws of §12.2 differ by float32 libm round-off between the two,
+hence ``RTOL_NOISE = 1e-6`` (seen under the envelope: 2e-8 LQR and PID, 3e-7 the SMC, which
+rides its 5 N m limit for 85-90 % of the periods and so amplifies the draws' round-off most).
 The counts (``fell``, ``fell_at_s``, ``saturated_fraction``) agree exactly because no sample
 here lies within round-off of a threshold.
 

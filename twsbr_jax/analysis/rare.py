@@ -30,9 +30,12 @@ fresh noise realisation from its prior; only the parameters are levelled or tilt
 * ``ce``: importance sampling with a cross-entropy-adapted Gaussian proposal ``N(mu, diag
   sigma^2)`` in standard-normal space: each level draws ``batch`` samples, its threshold the
   ``p0``-quantile of robustness (or 0), and refits ``mu, sigma`` to the likelihood-ratio-weighted
-  samples below it; ``sigma`` is kept in ``[0.75, 3]`` (below ``1/sqrt(2)`` the weights' variance
-  is infinite). Once a level reaches 0 the proposal is frozen and batches are drawn from it
-  until the interval is narrow enough. Its interval: the central-limit one of the weighted mean,
+  samples below it; ``sigma`` is kept in ``[1, 3]``, never narrower than the prior (narrower, the
+  log weight grows like ``z^2 (1/sigma^2 - 1) / 2`` where failures extend: heavy-tailed weights,
+  a low estimate and too narrow an interval). Once a level reaches 0 the proposal is frozen and
+  a sample of a size set in advance is drawn from it: what the target width needs at that level's
+  coefficient of variation (the whole budget without a target); stopping once its own interval
+  is narrow would read low, a low estimate's standard error being low too. Its interval: the central-limit one of the weighted mean,
   ``p +- 1.96 s / sqrt(n)`` (``s`` the weighted indicators' sample standard deviation), clipped
   at 0. A single Gaussian finds one failure region: where falls lie on both sides of the
   nominal (too light and too heavy), use ``subset`` or ``mc``.
@@ -70,8 +73,10 @@ from twsbr_jax.study.plan import SweepPlan
 from twsbr_jax.study.sweep import parse_plan
 
 METHODS = ("auto", "mc", "subset", "ce")
-#: CE's bounds on the proposal's standard deviations (standard-normal units).
-CE_SIGMA = (0.75, 3.0)
+#: CE's bounds on the proposal's standard deviations (standard-normal units): never narrower than
+#: the prior, so ``log(phi / q)`` grows at most linearly and every moment of the weights is finite
+#: (at ``sigma < 1`` it grows like ``z^2 (1 / sigma^2 - 1) / 2``: issue 33).
+CE_SIGMA = (1.0, 3.0)
 #: auto: the most random axes for which it picks the cross-entropy method.
 CE_MAX_AXES = 5
 
@@ -424,6 +429,21 @@ def _log_ratio(Z, mu, sd):
     return np.sum(-0.5 * Z * Z + 0.5 * u * u + np.log(sd), axis=1)
 
 
+def _ce_sample(sim: Simulator, d: int, mu, sd, n: int, rng, rows: list, M: int) -> np.ndarray:
+    """``n`` weighted indicators ``w 1{violation}`` drawn from the frozen proposal in batches of
+    ``M``, a row per batch with its running interval."""
+    ys: list[np.ndarray] = []
+    for i in range(0, n, M):
+        Z = mu + sd * rng.standard_normal((min(M, n - i), d))
+        ys.append(np.exp(_log_ratio(Z, mu, sd)) * (sim(Z) < 0))
+        y = np.concatenate(ys)
+        p = float(y.mean())
+        se = float(y.std(ddof=1)) / math.sqrt(len(y)) if len(y) > 1 else math.inf
+        rows.append(dict(level=len(rows), threshold=0.0, p_level=p, simulations=sim.simulations,
+                         stage="estimate", ci_lo=max(0.0, p - Z95 * se), ci_hi=p + Z95 * se))
+    return np.concatenate(ys) if ys else np.zeros(0)
+
+
 def _ce(sim: Simulator, d: int, search: RareSearch, rng):
     M = search.batch
     mu, sd = np.zeros(d), np.ones(d)
@@ -474,27 +494,16 @@ def _ce(sim: Simulator, d: int, search: RareSearch, rng):
                               "at 95 %, a bound (the smaller of that level's event's probability and "
                               "the first, plain level's Wilson bound)")
     mu, sd, est0, se0 = frozen
-    ys: list[np.ndarray] = []
-    while search.budget - sim.simulations > 0:
-        m = min(M, search.budget - sim.simulations)
-        Z = mu + sd * rng.standard_normal((m, d))
-        G = sim(Z)
-        ys.append(np.exp(_log_ratio(Z, mu, sd)) * (G < 0))
-        y = np.concatenate(ys)
-        p = float(y.mean())
-        se = float(y.std(ddof=1)) / math.sqrt(len(y)) if len(y) > 1 else math.inf
-        ci = (max(0.0, p - Z95 * se), p + Z95 * se)
-        rows.append(dict(level=len(rows), threshold=0.0, p_level=p, simulations=sim.simulations,
-                         stage="estimate", ci_lo=ci[0], ci_hi=ci[1]))
-        if search.target_rel_width is None and search.budget - sim.simulations <= 0:
-            break
-        if _narrow(ci, p, search):
-            break
-    if not ys or float(np.concatenate(ys).sum()) == 0:  # no estimation batch (or no hit in it)
+    n = search.budget - sim.simulations
+    if search.target_rel_width is not None and est0 > 0:
+        # the size set in advance from the last level's own draws: stopping once the estimation
+        # sample's own interval is narrow would stop on low estimates (their se is low too)
+        n = min(n, M * max(1, math.ceil((2 * Z95 * se0 / est0 / search.target_rel_width) ** 2)))
+    y = _ce_sample(sim, d, mu, sd, n, rng, rows, M)
+    if not len(y) or float(y.sum()) == 0:  # no estimation batch (or no hit in it)
         p, se = est0, se0
         note = "from the level that reached the failure region (the budget left no estimation batch)"
     else:
-        y = np.concatenate(ys)
         p = float(y.mean())
         se = float(y.std(ddof=1)) / math.sqrt(len(y))
         hits = int(np.count_nonzero(y))
@@ -505,6 +514,12 @@ def _ce(sim: Simulator, d: int, search: RareSearch, rng):
     return dict(p=p, ci95=ci, converged=True, levels=pd.DataFrame(rows),
                 proposal=dict(mean=mu.tolist(), std=sd.tolist()), cov=se / p if p > 0 else None,
                 statement=f"cross-entropy importance sampling, {note}; central-limit 95 % interval")
+
+
+#: The estimators by name, each ``(sim, d, search, rng) -> record``; ``sim`` maps rows of ``d``
+#: standard-normal coordinates to robustness and counts its ``simulations`` (a :class:`Simulator`,
+#: or a plain limit-state function: benchmarks/ce_bias.py, tests/analysis/test_rare_coverage.py).
+ESTIMATORS = {"mc": _mc, "subset": _subset, "ce": _ce}
 
 
 def fall_probability(plan: SweepPlan, requirements: Requirements = ("no-fall",),
@@ -553,7 +568,7 @@ def fall_probability(plan: SweepPlan, requirements: Requirements = ("no-fall",),
             rec = (_ce if method == "ce" else _subset)(sim, d, search, rng)
             rec["statement"] += f" (auto: a pilot of {m} saw {k} violation(s); its simulations counted)"
     else:
-        rec = {"mc": _mc, "subset": _subset, "ce": _ce}[method](sim, d, search, rng)
+        rec = ESTIMATORS[method](sim, d, search, rng)
     bar.close()
     lo, hi = rec["ci95"]
     w = search.target_rel_width

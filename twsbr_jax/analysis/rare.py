@@ -35,10 +35,11 @@ fresh noise realisation from its prior; only the parameters are levelled or tilt
   a low estimate and too narrow an interval). Once a level reaches 0 the proposal is frozen and
   a sample of a size set in advance is drawn from it: what the target width needs at that level's
   coefficient of variation (the whole budget without a target); stopping once its own interval
-  is narrow would read low, a low estimate's standard error being low too. Its interval: the central-limit one of the weighted mean,
-  ``p +- 1.96 s / sqrt(n)`` (``s`` the weighted indicators' sample standard deviation), clipped
-  at 0. A single Gaussian finds one failure region: where falls lie on both sides of the
-  nominal (too light and too heavy), use ``subset`` or ``mc``.
+  is narrow would read low, a low estimate's standard error being low too. Its interval: the
+  central-limit one of the weighted mean, ``p +- 1.96 s / sqrt(n)`` (``s`` the weighted
+  indicators' sample standard deviation), clipped at 0. A single Gaussian finds one failure
+  region: where falls lie on both sides of the nominal (too light and too heavy), use
+  ``subset`` or ``mc``.
 * ``auto``: a plain Monte-Carlo pilot of ``batch`` simulations; if plain Monte-Carlo's need for
   the target width at the pilot's share, ``(2 * 1.96 / W)^2 (1 - p) / p``, fits the budget,
   Monte-Carlo goes on (the pilot counted), else ``ce`` with at most 5 random axes, ``subset``

@@ -30,12 +30,16 @@ fresh noise realisation from its prior; only the parameters are levelled or tilt
 * ``ce``: importance sampling with a cross-entropy-adapted Gaussian proposal ``N(mu, diag
   sigma^2)`` in standard-normal space: each level draws ``batch`` samples, its threshold the
   ``p0``-quantile of robustness (or 0), and refits ``mu, sigma`` to the likelihood-ratio-weighted
-  samples below it; ``sigma`` is kept in ``[0.75, 3]`` (below ``1/sqrt(2)`` the weights' variance
-  is infinite). Once a level reaches 0 the proposal is frozen and batches are drawn from it
-  until the interval is narrow enough. Its interval: the central-limit one of the weighted mean,
-  ``p +- 1.96 s / sqrt(n)`` (``s`` the weighted indicators' sample standard deviation), clipped
-  at 0. A single Gaussian finds one failure region: where falls lie on both sides of the
-  nominal (too light and too heavy), use ``subset`` or ``mc``.
+  samples below it; ``sigma`` is kept in ``[1, 3]``, never narrower than the prior (narrower, the
+  log weight grows like ``z^2 (1/sigma^2 - 1) / 2`` where failures extend: heavy-tailed weights,
+  a low estimate and too narrow an interval). Once a level reaches 0 the proposal is frozen and
+  a sample of a size set in advance is drawn from it: what the target width needs at that level's
+  coefficient of variation (the whole budget without a target); stopping once its own interval
+  is narrow would read low, a low estimate's standard error being low too. Its interval: the
+  central-limit one of the weighted mean, ``p +- 1.96 s / sqrt(n)`` (``s`` the weighted
+  indicators' sample standard deviation), clipped at 0. A single Gaussian finds one failure
+  region: where falls lie on both sides of the nominal (too light and too heavy), use
+  ``subset`` or ``mc``.
 * ``auto``: a plain Monte-Carlo pilot of ``batch`` simulations; if plain Monte-Carlo's need for
   the target width at the pilot's share, ``(2 * 1.96 / W)^2 (1 - p) / p``, fits the budget,
   Monte-Carlo goes on (the pilot counted), else ``ce`` with at most 5 random axes, ``subset``
@@ -53,6 +57,7 @@ the failure region) and the Wilson upper end of the first level, plain Monte-Car
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 from typing import NamedTuple
@@ -151,6 +156,19 @@ def _auto(sim: NormalSampler, d: int, search: RareSearch, rng) -> tuple[str, Est
 
 
 _ESTIMATORS = {"mc": monte_carlo, "subset": subset_simulation, "ce": cross_entropy}
+
+
+def _run_estimator(method: str, sim, d: int, search: RareSearch, rng) -> dict:
+    """``method``'s estimate as a record, its batches valued by ``sim`` (rows of ``d``
+    standard-normal coordinates to robustness, counting its ``simulations``)."""
+    return estimate(_ESTIMATORS[method](lambda: sim.simulations, d, search, rng), sim)._asdict()
+
+
+#: The estimators by name, each ``(sim, d, search, rng) -> record``: ``sim`` maps rows of ``d``
+#: standard-normal coordinates to robustness and counts its ``simulations`` (a
+#: :class:`~twsbr_jax.analysis.estimators.sampler.NormalSampler`, or a plain limit-state
+#: function: benchmarks/ce_bias.py, tests/analysis/test_rare_coverage.py).
+ESTIMATORS = {m: functools.partial(_run_estimator, m) for m in _ESTIMATORS}
 
 
 def fall_probability(plan: SweepPlan, search: RareSearch | None = None, *,

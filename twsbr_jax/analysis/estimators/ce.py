@@ -11,11 +11,13 @@ import numpy as np
 import pandas as pd
 
 from twsbr_jax.analysis.estimators.loop import Draws, Spent
-from twsbr_jax.analysis.estimators.options import Estimate, RareSearch, narrow
+from twsbr_jax.analysis.estimators.options import Estimate, RareSearch
 from twsbr_jax.study.maps import Z95, wilson_interval
 
-#: CE's bounds on the proposal's standard deviations (standard-normal units).
-CE_SIGMA = (0.75, 3.0)
+#: CE's bounds on the proposal's standard deviations (standard-normal units): never narrower than
+#: the prior, so ``log(phi / q)`` grows at most linearly and every moment of the weights is finite
+#: (at ``sigma < 1`` it grows like ``z^2 (1 / sigma^2 - 1) / 2`` where failures extend).
+CE_SIGMA = (1.0, 3.0)
 
 
 def _log_ratio(Z, mu, sd):
@@ -93,25 +95,34 @@ def _stalled(a: _Adapted, search: RareSearch) -> Estimate:
                               "the first, plain level's Wilson bound)")
 
 
-def _estimate(spent: Spent, d: int, search: RareSearch, rng, a: _Adapted) -> Draws:
-    """Batches from the frozen proposal until the interval is narrow enough or the budget spent."""
-    M, mu, sd, rows = search.batch, a.mu, a.sd, a.rows
+def _sample(spent: Spent, d: int, n: int, rng, a: _Adapted, M: int) -> Generator[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` weighted indicators ``w 1{violation}`` drawn from the frozen proposal in batches of
+    ``M``, a row per batch with its running interval."""
     ys: list[np.ndarray] = []
-    while search.budget - spent() > 0:
-        m = min(M, search.budget - spent())
-        Z = mu + sd * rng.standard_normal((m, d))
+    for i in range(0, n, M):
+        Z = a.mu + a.sd * rng.standard_normal((min(M, n - i), d))
         G = yield Z
-        ys.append(np.exp(_log_ratio(Z, mu, sd)) * (G < 0))
+        ys.append(np.exp(_log_ratio(Z, a.mu, a.sd)) * (G < 0))
         y = np.concatenate(ys)
         p = float(y.mean())
         se = float(y.std(ddof=1)) / math.sqrt(len(y)) if len(y) > 1 else math.inf
-        ci = (max(0.0, p - Z95 * se), p + Z95 * se)
-        rows.append(dict(level=len(rows), threshold=0.0, p_level=p, simulations=spent(),
-                         stage="estimate", ci_lo=ci[0], ci_hi=ci[1]))
-        if search.target_rel_width is None and search.budget - spent() <= 0:
-            break
-        if narrow(ci, p, search):
-            break
+        a.rows.append(dict(level=len(a.rows), threshold=0.0, p_level=p, simulations=spent(),
+                           stage="estimate", ci_lo=max(0.0, p - Z95 * se), ci_hi=p + Z95 * se))
+    return np.concatenate(ys) if ys else np.zeros(0)
+
+
+def _estimate(spent: Spent, d: int, search: RareSearch, rng, a: _Adapted) -> Draws:
+    """A sample from the frozen proposal of a size set in advance: what the target width needs at
+    the last level's coefficient of variation (the whole budget without a target). Stopping once
+    the sample's own interval is narrow would read low: a low estimate's standard error is low
+    too."""
+    M, mu, sd, rows = search.batch, a.mu, a.sd, a.rows
+    n = search.budget - spent()
+    est0, se0 = cast(tuple, a.frozen)
+    if search.target_rel_width is not None and est0 > 0:
+        n = min(n, M * max(1, math.ceil((2 * Z95 * se0 / est0 / search.target_rel_width) ** 2)))
+    y = yield from _sample(spent, d, n, rng, a, M)
+    ys = [y] if len(y) else []
     if not ys or float(np.concatenate(ys).sum()) == 0:  # no estimation batch (or no hit in it)
         p, se = cast(tuple, a.frozen)
         note = "from the level that reached the failure region (the budget left no estimation batch)"

@@ -7,7 +7,12 @@ bad input.
 The closed-form case is tests/analysis/test_rare.py's: LQR with a 1 N m torque limit and an
 initial tilt theta0 over T = 1 s falls exactly when theta0 exceeds a threshold theta* (found by
 bisection with the deterministic simulator); with theta0 ~ Normal(mu, s), P(fall) =
-Phi(-(theta* - mu) / s) (the lower tail, below about -theta*, more than 7 s from the mean)."""
+Phi(-(theta* - mu) / s) (the lower tail, below about -theta*, more than 7 s from the mean).
+
+Covers: twsbr_jax.analysis.bounds, twsbr_jax.analysis.certify, twsbr_jax.cli.certify,
+    twsbr_jax.cli.replay, twsbr_jax.model.hardware, twsbr_jax.sim.rollout, twsbr_jax.study.axes,
+    twsbr_jax.study.plan, twsbr_jax.study.planning, twsbr_jax.study.stats, twsbr_jax.study.sweep
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,10 @@
 """The fall-probability estimators (twsbr_jax.analysis.estimators) in their ask/tell shape on a
-closed form instead of the simulator: robustness ``2.5 - z_0``, so ``p = 1 - Phi(2.5)``."""
+closed form instead of the simulator: robustness ``2.5 - z_0``, so ``p = 1 - Phi(2.5)``.
+
+Covers: twsbr_jax.analysis.estimators.ce, twsbr_jax.analysis.estimators.loop,
+    twsbr_jax.analysis.estimators.mc, twsbr_jax.analysis.estimators.options,
+    twsbr_jax.analysis.estimators.subset
+"""
 
 from __future__ import annotations
 

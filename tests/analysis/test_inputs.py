@@ -1,5 +1,9 @@
 """The inputs of a plan (twsbr_jax.analysis.inputs): every varying axis with its column's one
-declared domain, the fixed columns, grids refused in one wording where distributions are needed."""
+declared domain, the fixed columns, grids refused in one wording where distributions are needed.
+
+Covers: twsbr_jax.analysis.inputs, twsbr_jax.model.params, twsbr_jax.sim.rollout,
+    twsbr_jax.study.axes, twsbr_jax.study.plan, twsbr_jax.study.planning
+"""
 
 from __future__ import annotations
 

@@ -1,7 +1,12 @@
 """python-control interop (twsbr_jax.analysis.interop): the project's LQR design against ``control.lqr``,
 the closed loop's poles against the project's own eigenvalues (linear.py), and the digital
 loop's stability against the sweep's ``stable_digital`` column. python-control is part of the
-``test`` extra (pyproject.toml), so these run wherever the suite does."""
+``test`` extra (pyproject.toml), so these run wherever the suite does.
+
+Covers: twsbr_jax.analysis.interop, twsbr_jax.control.design, twsbr_jax.control.gainsets,
+    twsbr_jax.control.linear, twsbr_jax.control.lqr, twsbr_jax.control.riccati,
+    twsbr_jax.control.smc, twsbr_jax.model.nonlinear, twsbr_jax.model.params, twsbr_jax.model.plant
+"""
 
 import subprocess
 import sys

@@ -7,7 +7,12 @@ The case: LQR with a 1 N m torque limit and an initial tilt theta0; over T = 1 s
 exactly when theta0 exceeds a threshold theta* (found here by bisection with the deterministic
 simulator: no sensor noise). With theta0 ~ Normal(mu, s), P(fall) = Phi(-(theta* - mu) / s); the
 lower tail (theta0 below about -theta*) is more than 7 s below the mean in every case here, a
-probability under 1e-12, far below the intervals' widths."""
+probability under 1e-12, far below the intervals' widths.
+
+Covers: twsbr_jax.analysis.estimators.options, twsbr_jax.analysis.rare, twsbr_jax.cli.rare,
+    twsbr_jax.model.hardware, twsbr_jax.sim.rollout, twsbr_jax.study.axes, twsbr_jax.study.plan,
+    twsbr_jax.study.planning, twsbr_jax.study.stats, twsbr_jax.study.sweep
+"""
 
 from __future__ import annotations
 

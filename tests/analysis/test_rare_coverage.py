@@ -9,7 +9,10 @@ hardware study's tilt bias and noise nearly are); ``g = b - z0 - 0.5 |z2|`` (fal
 for a bias of either sign; p by quadrature); ``g = b - z0 - 0.5 e``, ``e`` drawn afresh at each
 call (a soft boundary, as a fresh noise realisation per simulation makes it: ``p = Phi(-b /
 sqrt(1.25))``). Before issue 33 the CE estimate of the last case read 2-3 % low over 200 seeds (it
-stopped once its own interval was narrow) with 85 % coverage."""
+stopped once its own interval was narrow) with 85 % coverage.
+
+Covers: twsbr_jax.analysis.estimators.options, twsbr_jax.analysis.rare, twsbr_jax.study.stats
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,9 @@
 """The worst-case search's loop and strategies (twsbr_jax.analysis.search, .searches) on a closed
-form instead of the simulator: ask/tell, the budget, the history's best and first violation."""
+form instead of the simulator: ask/tell, the budget, the history's best and first violation.
+
+Covers: twsbr_jax.analysis.search, twsbr_jax.analysis.searches.cem,
+    twsbr_jax.analysis.searches.random
+"""
 
 from __future__ import annotations
 

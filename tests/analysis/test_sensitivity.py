@@ -2,7 +2,12 @@
 closed forms (a linear model over uniform, log-uniform and normal axes; Ishigami), the
 simulator's indices against SALib's estimator applied to the independent NumPy simulator's
 outputs at the same points, a physically dominant axis, the fall indicator, DGSM's bound, and
-the command line's JSON and bad input."""
+the command line's JSON and bad input.
+
+Covers: twsbr_jax.analysis.inputs, twsbr_jax.analysis.sensitivity, twsbr_jax.cli.sensitivity,
+    twsbr_jax.model.hardware, twsbr_jax.model.params, twsbr_jax.sim.rollout, twsbr_jax.study.axes,
+    twsbr_jax.study.plan, twsbr_jax.study.planning
+"""
 
 from __future__ import annotations
 

@@ -1,7 +1,14 @@
 """Worst cases and margins (twsbr_jax.analysis.worst): a violation hidden in a corner of the box is found
 and confirmed by the independent NumPy simulator, none is claimed where none exists, a margin
 over one axis equals the boundary the independent simulator gives by bisection, the margin in
-mass meets the eigenvalue boundary, and the command line's outputs replay."""
+mass meets the eigenvalue boundary, and the command line's outputs replay.
+
+Covers: twsbr_jax.analysis.inputs, twsbr_jax.analysis.margin, twsbr_jax.analysis.search,
+    twsbr_jax.analysis.worst, twsbr_jax.cli.replay, twsbr_jax.cli.worst, twsbr_jax.control.linear,
+    twsbr_jax.control.lqr, twsbr_jax.model.hardware, twsbr_jax.model.params, twsbr_jax.sim.batching,
+    twsbr_jax.sim.rollout, twsbr_jax.study.axes, twsbr_jax.study.plan, twsbr_jax.study.planning,
+    twsbr_jax.study.sweep
+"""
 
 from __future__ import annotations
 

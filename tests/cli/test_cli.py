@@ -1,5 +1,9 @@
 """Bad input at the boundary (issue 7): one line ``twsbr: error: ...``, exit status 2, no
-traceback, nothing compiled."""
+traceback, nothing compiled.
+
+Covers: twsbr_jax.cli.paper, twsbr_jax.cli.sweep, twsbr_jax.cli.tune, twsbr_jax.control.lqr,
+    twsbr_jax.model.reference, twsbr_jax.sim.rollout
+"""
 
 import json
 import subprocess

@@ -2,7 +2,11 @@
 choices of every enumerated option; library messages are ``logging`` records that the command
 line prints as ``twsbr: ...`` and ``--quiet`` silences; importing the package configures no
 logging; the XLA options of ``configure_cpu`` are CPU-only and work under ``JAX_PLATFORMS=cpu``;
-the packaging metadata."""
+the packaging metadata.
+
+Covers: twsbr_jax.cli.bench, twsbr_jax.cli.common, twsbr_jax.cli.messages, twsbr_jax.cli.paper,
+    twsbr_jax.cli.sweep, twsbr_jax.model.params, twsbr_jax.runtime.config, twsbr_jax.study.lowering
+"""
 
 import logging
 import os

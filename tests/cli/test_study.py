@@ -1,5 +1,10 @@
 """Study files (issue 13): ``twsbr run STUDY.toml`` gives the bytes of the same command lines,
-``--print-study`` round-trips, and a bad study is one line, exit 2, before anything runs."""
+``--print-study`` round-trips, and a bad study is one line, exit 2, before anything runs.
+
+Covers: twsbr_jax.cli.bench, twsbr_jax.cli.options, twsbr_jax.cli.paper, twsbr_jax.cli.plans,
+    twsbr_jax.cli.run, twsbr_jax.cli.study, twsbr_jax.cli.summary, twsbr_jax.cli.sweep,
+    twsbr_jax.cli.tomltext, twsbr_jax.cli.tune, twsbr_jax.sim.programs, twsbr_jax.study.text
+"""
 
 import dataclasses
 import pathlib

@@ -1,6 +1,12 @@
 """Every study-file kind's round trip: a ``[KIND.NAME]`` job of a study file and the same
 command line build equal objects (``twsbr_jax.cli.options``: one builder per subcommand, fed by
-the parsed flags or by the job's TOML values); and ``python -m twsbr_jax`` is the command line."""
+the parsed flags or by the job's TOML values); and ``python -m twsbr_jax`` is the command line.
+
+Covers: twsbr_jax.cli.bench, twsbr_jax.cli.certify, twsbr_jax.cli.info, twsbr_jax.cli.options,
+    twsbr_jax.cli.paper, twsbr_jax.cli.rare, twsbr_jax.cli.replay, twsbr_jax.cli.sensitivity,
+    twsbr_jax.cli.study, twsbr_jax.cli.summary, twsbr_jax.cli.sweep, twsbr_jax.cli.tomltext,
+    twsbr_jax.cli.tune, twsbr_jax.cli.worst
+"""
 
 import dataclasses
 import subprocess

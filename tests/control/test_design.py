@@ -1,5 +1,9 @@
 """Designed LQR gains: against scipy's CARE, stabilising over Mp on both plants, vmap vs loop,
-gradients, and the three options."""
+gradients, and the three options.
+
+Covers: twsbr_jax.control.design, twsbr_jax.control.linear, twsbr_jax.control.lqr,
+    twsbr_jax.model.nonlinear, twsbr_jax.model.params, twsbr_jax.sim.batching
+"""
 
 import jax
 import jax.numpy as jnp

@@ -1,4 +1,7 @@
-"""CARE / LQR solver against scipy, its own residual, vmap, and central-difference gradients."""
+"""CARE / LQR solver against scipy, its own residual, vmap, and central-difference gradients.
+
+Covers: twsbr_jax.control.riccati, twsbr_jax.model.params
+"""
 
 import jax
 import jax.numpy as jnp

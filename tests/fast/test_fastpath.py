@@ -1,6 +1,12 @@
 """The fast forms of ``twsbr_jax.fast`` against the readable model functions they replace:
 vectorisable sin/cos, the reference with them, gain splitting, the written-out RK4 and LQR
-product; and the XLA:CPU options that ``configure_cpu`` sets."""
+product; and the XLA:CPU options that ``configure_cpu`` sets.
+
+Covers: twsbr_jax.control.base, twsbr_jax.control.lqr, twsbr_jax.core.integrators,
+    twsbr_jax.core.trig, twsbr_jax.fast.loop, twsbr_jax.fast.rk4, twsbr_jax.model.params,
+    twsbr_jax.model.plant, twsbr_jax.model.reference, twsbr_jax.model.state,
+    twsbr_jax.runtime.config
+"""
 
 import os
 

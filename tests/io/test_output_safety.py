@@ -2,7 +2,10 @@
 failures reported as ``WriteError`` with the chunks kept for a resume, no stale lock after a
 kill. Full disks and read-only file systems are real tmpfs mounts where the machine allows it;
 the fault plugin's full disk (``enospc:<chunk>``, tests/faults) and a directory removed under the
-sweep always run."""
+sweep always run.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.io.store
+"""
 
 import errno
 import hashlib

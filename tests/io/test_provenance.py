@@ -1,5 +1,10 @@
 """Provenance of result files, ``twsbr info`` and ``twsbr replay`` (twsbr_jax.io.provenance,
-twsbr_jax.study.replay)."""
+twsbr_jax.study.replay).
+
+Covers: twsbr_jax.cli.info, twsbr_jax.cli.paper, twsbr_jax.cli.replay, twsbr_jax.cli.sweep,
+    twsbr_jax.control.base, twsbr_jax.core.version, twsbr_jax.io.provenance, twsbr_jax.io.store,
+    twsbr_jax.model.params, twsbr_jax.sim.rollout, twsbr_jax.study.plan, twsbr_jax.study.replay
+"""
 
 from __future__ import annotations
 

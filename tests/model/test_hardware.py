@@ -30,6 +30,9 @@ rates from the true speed, ...) moves some metric by far more than 1e-4.
 
 Every sweep runs T = 5 s with ``chunk=8`` so that the tests share compiled programs; the
 disturbance pulse is moved to 2 s (its default start, 10 s, lies beyond T).
+
+Covers: twsbr_jax.model.hardware, twsbr_jax.model.params, twsbr_jax.sim.batching,
+    twsbr_jax.sim.rollout
 """
 
 from __future__ import annotations

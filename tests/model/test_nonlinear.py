@@ -1,4 +1,8 @@
-"""Nonlinear plant: independent constrained-Lagrangian check, energy, symmetries, linearisation."""
+"""Nonlinear plant: independent constrained-Lagrangian check, energy, symmetries, linearisation.
+
+Covers: twsbr_jax.core.integrators, twsbr_jax.model.nonlinear, twsbr_jax.model.params,
+    twsbr_jax.model.plant, twsbr_jax.model.state
+"""
 
 import jax
 import jax.numpy as jnp

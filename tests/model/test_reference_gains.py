@@ -20,6 +20,9 @@ here lies within round-off of a threshold.
 The signals cannot be checked against the engine yet (it has no signal axes, issue 34): they are
 checked against the pulse, which the engine tests cover; a piecewise-constant signal equal to the
 pulse gives the pulse's metrics bit for bit.
+
+Covers: twsbr_jax.control.gainsets, twsbr_jax.model.hardware, twsbr_jax.model.params,
+    twsbr_jax.sim.batching, twsbr_jax.sim.rollout
 """
 
 from __future__ import annotations

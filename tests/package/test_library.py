@@ -1,6 +1,11 @@
 """The package as a library: no global state changed at import, a user's own controller swept,
 linearised and tuned like the built-in ones, ``broadcast_tree``'s batching rule, and a
-repository that explains itself."""
+repository that explains itself.
+
+Covers: twsbr_jax.control.base, twsbr_jax.control.lqr, twsbr_jax.control.smc,
+    twsbr_jax.model.params, twsbr_jax.sim.batching, twsbr_jax.study.axes, twsbr_jax.study.plan,
+    twsbr_jax.tuning.loop, twsbr_jax.tuning.plan
+"""
 
 from __future__ import annotations
 

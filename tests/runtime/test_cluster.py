@@ -2,7 +2,13 @@
 processes (``--scheduler local:2``): the same bytes as in-process, a worker SIGKILLed while it
 computes a chunk loses nothing, a killed driver resumes, backends are not mixed, and bad
 scheduler input is one line and exit 2. The tests that start a cluster are marked ``cluster``
-(``pytest -m "not cluster"`` leaves them out; the default suite and ``.ci/run`` run them)."""
+(``pytest -m "not cluster"`` leaves them out; the default suite and ``.ci/run`` run them).
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.core.version, twsbr_jax.io.provenance, twsbr_jax.io.store,
+    twsbr_jax.model.params, twsbr_jax.runtime.cluster, twsbr_jax.runtime.dask_worker,
+    twsbr_jax.study.axes, twsbr_jax.study.chunks, twsbr_jax.study.plan, twsbr_jax.tuning.loop,
+    twsbr_jax.tuning.multistart, twsbr_jax.tuning.plan
+"""
 
 import concurrent.futures as cf
 import logging

@@ -1,5 +1,8 @@
 """``twsbr bench`` (issue 5): the JSON's keys and arithmetic, the table, the baseline check, bad
-input. Tiny batches and horizons; no assertion on any wall-clock time."""
+input. Tiny batches and horizons; no assertion on any wall-clock time.
+
+Covers: twsbr_jax.cli.bench
+"""
 
 import json
 import statistics

@@ -1,5 +1,11 @@
 """Reference tests of the engine (issue 2): coefficients, RK4 order, kinematic law, vmap vs
-loop, float32 vs float64, LQR eigenvalues vs simulated decay, the SMC's sigma."""
+loop, float32 vs float64, LQR eigenvalues vs simulated decay, the SMC's sigma.
+
+Covers: twsbr_jax.control.linear, twsbr_jax.control.lqr, twsbr_jax.control.pid,
+    twsbr_jax.control.smc, twsbr_jax.core.integrators, twsbr_jax.model.kinematic,
+    twsbr_jax.model.params, twsbr_jax.model.plant, twsbr_jax.model.reference, twsbr_jax.model.state,
+    twsbr_jax.sim.batching, twsbr_jax.sim.metrics, twsbr_jax.sim.rollout
+"""
 
 import math
 

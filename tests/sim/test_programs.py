@@ -1,6 +1,9 @@
 """The one program cache (``twsbr_jax.sim.programs``): a program built once per key, the least
 recently used dropped beyond the bound, and its compilations counted through ``jax.monitoring``
-(the count the sweep tests read: tests/study/test_sweep.py)."""
+(the count the sweep tests read: tests/study/test_sweep.py).
+
+Covers: twsbr_jax.sim.programs
+"""
 
 from __future__ import annotations
 

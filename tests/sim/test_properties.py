@@ -1,5 +1,9 @@
 """Property tests (issue 7): random valid parameters and gains give finite metrics or a flagged
-fall, never a NaN in a summary; a vmapped batch equals the loop of single samples."""
+fall, never a NaN in a summary; a vmapped batch equals the loop of single samples.
+
+Covers: twsbr_jax.control.linear, twsbr_jax.control.smc, twsbr_jax.model.params,
+    twsbr_jax.sim.batching, twsbr_jax.sim.rollout, twsbr_jax.study.maps
+"""
 
 import jax
 import jax.numpy as jnp

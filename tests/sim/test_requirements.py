@@ -1,7 +1,13 @@
 """Requirements with a robustness value (twsbr_jax.sim.requirements, docs/model.md §13): the values
 accumulated inside the scan against the same quantities computed from a recorded trajectory, the
 smooth values against the exact ones, their gradient against central differences, falls, and the
-sweep's columns."""
+sweep's columns.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.control.lqr, twsbr_jax.control.pid, twsbr_jax.model.params,
+    twsbr_jax.model.reference, twsbr_jax.sim.batching, twsbr_jax.sim.metrics,
+    twsbr_jax.sim.requirements, twsbr_jax.sim.rollout, twsbr_jax.study.axes, twsbr_jax.study.plan,
+    twsbr_jax.study.planning, twsbr_jax.study.sweep
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,10 @@
 """The forward engine's scheduling (``slots.run_slots``): early exit of fallen samples, lanes
-refilled with the next sample, and a sample's bits independent of how the work is split."""
+refilled with the next sample, and a sample's bits independent of how the work is split.
+
+Covers: twsbr_jax.control.lqr, twsbr_jax.control.pid, twsbr_jax.io.store, twsbr_jax.model.params,
+    twsbr_jax.sim.batching, twsbr_jax.sim.metrics, twsbr_jax.sim.rollout, twsbr_jax.sim.slots,
+    twsbr_jax.study.plan
+"""
 
 from __future__ import annotations
 

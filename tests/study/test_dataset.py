@@ -1,7 +1,12 @@
 """Sweeps of any size (issue 24, items 1 and 2): samples generated chunk by chunk, never as one
 table; a partitioned Parquet dataset as output (resumable, checksummed, its provenance in its
 metadata, read as one table by pandas, pyarrow and dask.dataframe); fewer columns on request;
-one file refused beyond its limit."""
+one file refused beyond its limit.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.io.provenance, twsbr_jax.model.params, twsbr_jax.sim.rollout,
+    twsbr_jax.study.axes, twsbr_jax.study.maps, twsbr_jax.study.outputs, twsbr_jax.study.plan,
+    twsbr_jax.study.planning, twsbr_jax.study.replay, twsbr_jax.study.sweep, twsbr_jax.study.table
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,10 @@
 """A sweep's size before it runs (issue 24, item 4): the rows of any part of a sample table are the
 whole table's rows, the count is exact without the table, and a plan that cannot finish on this
-machine is refused in one line (its estimate printed by ``--dry-run``) instead of being killed."""
+machine is refused in one line (its estimate printed by ``--dry-run``) instead of being killed.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.model.params, twsbr_jax.study.axes, twsbr_jax.study.estimate,
+    twsbr_jax.study.plan, twsbr_jax.study.planning, twsbr_jax.study.sweep, twsbr_jax.study.table
+"""
 
 from __future__ import annotations
 

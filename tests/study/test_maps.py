@@ -1,5 +1,10 @@
 """Maps over any two axes, their colour scale and overlays, ``twsbr summary`` and the case
-figures' disturbance window (issue 13, parts 4-6)."""
+figures' disturbance window (issue 13, parts 4-6).
+
+Covers: twsbr_jax.cli.paper, twsbr_jax.cli.summary, twsbr_jax.cli.sweep, twsbr_jax.io.provenance,
+    twsbr_jax.study.cases, twsbr_jax.study.maps, twsbr_jax.study.plan, twsbr_jax.study.stats,
+    twsbr_jax.viz.plots
+"""
 
 import json
 import pathlib

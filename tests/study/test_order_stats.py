@@ -1,5 +1,8 @@
 """Order statistics by 64-bit keys (study/order_stats.py): the keys keep the floats' order, and
-NumPy's ``linear`` percentile from its two order statistics is NumPy's bit for bit."""
+NumPy's ``linear`` percentile from its two order statistics is NumPy's bit for bit.
+
+Covers: twsbr_jax.study.order_stats
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,11 @@
 """The typed library API: axis objects, the sample space of the model's pytrees, the plan and its
-JSON, the same rows as the command line, and the width of the public signatures."""
+JSON, the same rows as the command line, and the width of the public signatures.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.control.lqr, twsbr_jax.control.pid, twsbr_jax.control.smc,
+    twsbr_jax.io.store, twsbr_jax.model.hardware, twsbr_jax.model.kinematic, twsbr_jax.model.params,
+    twsbr_jax.sim.rollout, twsbr_jax.study.axes, twsbr_jax.study.lowering, twsbr_jax.study.maps,
+    twsbr_jax.study.plan, twsbr_jax.study.planning, twsbr_jax.study.sweep
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,11 @@
 """Truncated-normal and log-normal axes (issue 25, item 3): construction checks, the text grammar
 and JSON round trips, the draws against scipy's distributions, per-index determinism, and a
-sweep that draws them."""
+sweep that draws them.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.model.params, twsbr_jax.study.axes, twsbr_jax.study.box,
+    twsbr_jax.study.plan, twsbr_jax.study.planning, twsbr_jax.study.sweep,
+    twsbr_jax.study.uncertainty
+"""
 
 from __future__ import annotations
 

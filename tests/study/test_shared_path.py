@@ -1,6 +1,12 @@
 """A waypoint path is shared by the samples of a batch (``batching.is_shared``), not copied per
 sample: the sweep's inputs carry the path's own arrays, the compiled programs take it once, and
-every row is the bits of the run on per-sample copies (the rule switched off)."""
+every row is the bits of the run on per-sample copies (the rule switched off).
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.control.lqr, twsbr_jax.io.provenance,
+    twsbr_jax.model.reference, twsbr_jax.sim.batching, twsbr_jax.sim.rollout,
+    twsbr_jax.sim.sharding, twsbr_jax.sim.slots, twsbr_jax.study.axes, twsbr_jax.study.batch,
+    twsbr_jax.study.plan, twsbr_jax.study.planning, twsbr_jax.study.replay, twsbr_jax.study.sweep
+"""
 
 import hashlib
 

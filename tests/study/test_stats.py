@@ -1,5 +1,8 @@
 """The statistics of summaries (study/stats.py): the Wilson interval against SciPy and the
-formula, and sample-size planning against a brute-force search."""
+formula, and sample-size planning against a brute-force search.
+
+Covers: twsbr_jax.study.stats
+"""
 
 from __future__ import annotations
 

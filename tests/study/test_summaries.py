@@ -1,7 +1,12 @@
 """Streamed summaries of sweep tables and partitioned Parquet datasets (study/summaries.py, with
 its sources.py, groups.py, order_stats.py, stats.py, cells.py and subsample.py): equal to the
 in-memory ``mc_summary`` on the same rows, exact quantiles, maps from datasets, sample-size
-planning, ``twsbr summary DIR/`` and its one-line errors."""
+planning, ``twsbr summary DIR/`` and its one-line errors.
+
+Covers: twsbr_jax.cli.summary, twsbr_jax.io.provenance, twsbr_jax.study.maps,
+    twsbr_jax.study.sources, twsbr_jax.study.stats, twsbr_jax.study.subsample,
+    twsbr_jax.study.summaries
+"""
 
 from __future__ import annotations
 

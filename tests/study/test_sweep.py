@@ -1,5 +1,9 @@
 """Sweeps (issue 3) and their reliability (issue 7): the LQR fall boundary vs eigenvalues,
-sharded vs one device, resumable output under SIGKILL, damaged chunks, byte-identical reruns."""
+sharded vs one device, resumable output under SIGKILL, damaged chunks, byte-identical reruns.
+
+Covers: twsbr_jax.cli.sweep, twsbr_jax.sim.programs, twsbr_jax.study.axes, twsbr_jax.study.maps,
+    twsbr_jax.study.stats
+"""
 
 
 import jax

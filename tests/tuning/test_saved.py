@@ -1,6 +1,11 @@
 """A finished tuning on disk as data (tuning/saved.py): ``result.npz`` reads back equal, and a
 crafted pickle, in place of it or as an earlier version's ``result.pickle``, is never unpickled
-(tuning/multistart.py refuses the one in one line, reruns the other with a warning)."""
+(tuning/multistart.py refuses the one in one line, reruns the other with a warning).
+
+Covers: twsbr_jax.control.lqr, twsbr_jax.control.pid, twsbr_jax.model.params, twsbr_jax.study.axes,
+    twsbr_jax.study.plan, twsbr_jax.tuning.loop, twsbr_jax.tuning.multistart, twsbr_jax.tuning.plan,
+    twsbr_jax.tuning.saved
+"""
 
 from __future__ import annotations
 

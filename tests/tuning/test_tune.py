@@ -1,4 +1,10 @@
-"""Tests of twsbr_jax/tuning and ``twsbr tune``: short horizons and few samples (fast)."""
+"""Tests of twsbr_jax/tuning and ``twsbr tune``: short horizons and few samples (fast).
+
+Covers: twsbr_jax.cli.tune, twsbr_jax.control.gainsets, twsbr_jax.model.hardware,
+    twsbr_jax.model.params, twsbr_jax.sim.batching, twsbr_jax.sim.rollout, twsbr_jax.study.axes,
+    twsbr_jax.study.plan, twsbr_jax.tuning.cost, twsbr_jax.tuning.loop,
+    twsbr_jax.tuning.parametrisation, twsbr_jax.tuning.plan, twsbr_jax.tuning.samples
+"""
 
 import json
 

@@ -106,7 +106,8 @@ def test_a_study_job_builds_the_objects_of_its_command_line(argv, table, tmp_pat
 
 
 def _required(argv) -> list:
-    """The arguments of ``argv`` its subcommand needs (positionals, --controller, the box, a certificate's --epsilon)."""
+    """The arguments of ``argv`` its subcommand needs (positionals, --controller, the box, a
+    certificate's --epsilon)."""
     keep, out, i = {"--controller", "--out", "--sample", "--mp", "--disturbance", "--epsilon"}, [], 1
     while i < len(argv):
         if argv[i] in keep:

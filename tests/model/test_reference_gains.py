@@ -37,7 +37,7 @@ import pytest
 import twsbr_jax as tj
 from twsbr_jax.control.gainsets import gains_from_dict, named_gains, save_gains
 from twsbr_jax.model.hardware import noise_keys, program_settings
-from twsbr_jax.sim.rollout import broadcast_tree, cast_tree
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 
 T = 2.0
 N = 4  # gain sets per family and case

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pathlib
 import subprocess
@@ -118,3 +119,19 @@ def text_sweep(controller, **kw):
     execution = tj.Execution(**{k: kw.pop(k) for k in _EXECUTION if k in kw})
     run = {k: kw.pop(k) for k in _RUN if k in kw}
     return tj.sweep(text_plan(controller, **kw), execution=execution, **run)
+
+
+def same(a, b) -> bool:
+    """Equal objects, field by field (a gains pytree's arrays compared by value): what a study
+    job and its command line build, what a command line and the library build."""
+    if type(a) is not type(b):
+        return False
+    if dataclasses.is_dataclass(a):
+        return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
+    if isinstance(a, (tuple, list)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    if isinstance(a, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if hasattr(a, "shape"):
+        return bool(np.array_equal(a, b))
+    return bool(a == b)

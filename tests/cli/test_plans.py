@@ -5,10 +5,9 @@ build their plans so; the CLI's tests need only this translation).
 Covers: twsbr_jax.cli.plans
 """
 
-import dataclasses
 
-import numpy as np
 import pytest
+from helpers import same
 
 import twsbr_jax as tj
 from twsbr_jax.cli import build_parser, plans
@@ -23,20 +22,6 @@ def _values(argv):
     return ArgValues(args, parser.commands.declared[args.command].options)
 
 
-def _same(a, b) -> bool:
-    if type(a) is not type(b):
-        return False
-    if dataclasses.is_dataclass(a):
-        return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
-    if isinstance(a, (tuple, list)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
-    if hasattr(a, "shape"):
-        return bool(np.array_equal(a, b))
-    return bool(a == b)
-
-
 def test_a_sweep_command_line_is_the_librarys_plan():
     v = _values(["sweep", "--controller", "lqr", "--mp", "1:4:2", "--disturbance", "uniform:0:2",
                  "--T", "1", "--samples", "4", "--seed", "3", "--out", "s.csv"])
@@ -45,7 +30,7 @@ def test_a_sweep_command_line_is_the_librarys_plan():
                                         scenario=tj.Scenario(disturbance=Uniform(0.0, 2.0)),
                                         hardware=tj.Hardware()),  # the CLI's: the default, given
                         samples=4, seed=3, sim=tj.SimOptions(T=1.0))
-    assert _same(plan, lib)
+    assert same(plan, lib)
     assert plans.sim_options(v) == tj.SimOptions(T=1.0)
 
 

@@ -6,13 +6,12 @@ Covers: twsbr_jax.cli.bench, twsbr_jax.cli.options, twsbr_jax.cli.paper, twsbr_j
     twsbr_jax.cli.tomltext, twsbr_jax.cli.tune, twsbr_jax.sim.programs, twsbr_jax.study.text
 """
 
-import dataclasses
 import pathlib
 import re
 
-import numpy as np
 import pandas as pd
 import pytest
+from helpers import same
 
 from twsbr_jax.cli import build_parser, main
 from twsbr_jax.cli import study as _study
@@ -114,21 +113,6 @@ def built(args):
     """The objects the command line ``args`` is made into."""
     declared = build_parser().commands.declared[args.command]
     return declared.build(ArgValues(args, declared.options))
-
-
-def same(a, b) -> bool:
-    """Equal objects, field by field (a gains pytree's arrays compared by value)."""
-    if type(a) is not type(b):
-        return False
-    if dataclasses.is_dataclass(a):
-        return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
-    if isinstance(a, (tuple, list)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    if hasattr(a, "shape"):
-        return bool(np.array_equal(a, b))
-    return bool(a == b)
 
 
 def test_printed_study_runs_as_the_command_line(tmp_path, capsys):

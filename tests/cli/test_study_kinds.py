@@ -8,12 +8,11 @@ Covers: twsbr_jax.cli.bench, twsbr_jax.cli.certify, twsbr_jax.cli.info, twsbr_ja
     twsbr_jax.cli.tune, twsbr_jax.cli.worst
 """
 
-import dataclasses
 import subprocess
 import sys
 
-import numpy as np
 import pytest
+from helpers import same
 
 from twsbr_jax.cli import build_parser
 from twsbr_jax.cli import study as _study
@@ -67,21 +66,6 @@ KINDS = [  # (argv, the same job as a study file's table)
      'controller = "lqr"\nmp = "uniform:1:5"\ndisturbance = "uniform:0:1"\nsamples = 16\n'
      'require = ["no-fall"]\ndgsm = true\nresamples = 10\n'),
 ]
-
-
-def same(a, b) -> bool:
-    """Equal objects, field by field (a gains pytree's arrays compared by value)."""
-    if type(a) is not type(b):
-        return False
-    if dataclasses.is_dataclass(a):
-        return all(same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
-    if isinstance(a, (tuple, list)):
-        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
-    if isinstance(a, dict):
-        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
-    if hasattr(a, "shape"):
-        return bool(np.array_equal(a, b))
-    return bool(a == b)
 
 
 def test_every_kind_has_its_round_trip():

@@ -1,9 +1,29 @@
 """Settings of the test session, made once before JAX starts (as an entry point does): two JAX
-host devices, so the sharded paths run on any CPU; the package's XLA:CPU options; float64."""
+host devices, so the sharded paths run on any CPU; the package's XLA:CPU options; float64; and
+one persistent compilation cache for the whole session.
 
-import jax
+The cache: most of the suite's time is compiling, and many tests start ``twsbr`` or Python
+subprocesses (killed runs, locks, clusters) that would each compile the same programs again.
+``JAX_COMPILATION_CACHE_DIR`` names a folder made for this session (removed at its end); the two
+test processes of ``pytest -n 2`` and every subprocess they start inherit it from the
+environment, so a program compiled once is loaded, not compiled, by the others. A loaded program
+is the one compiled (XLA's key holds the program, its options and ``XLA_FLAGS``): rows stay
+bit-identical. A folder already named in the environment is used as it is."""
 
-import twsbr_jax
+import atexit
+import os
+import shutil
+import tempfile
+
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="twsbr-tests-jax-cache-")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # every program
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+import jax  # noqa: E402
+
+import twsbr_jax  # noqa: E402
 
 twsbr_jax.configure_cpu(devices=2)
 jax.config.update("jax_enable_x64", True)

@@ -34,10 +34,11 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="session")
 def reference_csv(tmp_path_factory):
-    """The bytes of ``twsbr sweep SWEEP_ARGS`` run in one process, uninterrupted."""
-    from helpers import SWEEP_ARGS, run_twsbr
+    """The bytes of ``twsbr sweep SWEEP_ARGS`` run uninterrupted, in this process (the runs
+    compared with it share its compiled programs)."""
+    from helpers import SWEEP_ARGS, twsbr_here
 
     out = tmp_path_factory.mktemp("ref") / "ref.csv"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)])
+    r = twsbr_here(["sweep", *SWEEP_ARGS, "--out", str(out)])
     assert r.returncode == 0, r.stderr
     return out.read_bytes()

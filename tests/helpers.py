@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import pathlib
 import subprocess
@@ -9,6 +11,7 @@ import sys
 
 import numpy as np
 
+from twsbr_jax.cli import main as cli_main
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
 
 TESTS = pathlib.Path(__file__).resolve().parent  # this folder: helpers, hardware_reference
@@ -87,6 +90,17 @@ def run_twsbr(args, env_extra=None, pre="", timeout=600, fault=None):
 def start_twsbr(args, env_extra=None, pre="", fault=None, **popen) -> subprocess.Popen:
     """``twsbr ARGS`` started, as :func:`run_twsbr` runs it."""
     return start_python(_cli(pre), args, env_extra, fault, **popen)
+
+
+def twsbr_here(args) -> subprocess.CompletedProcess:
+    """``twsbr ARGS`` run in this process (``twsbr_jax.cli.main``, its stdout and stderr
+    captured), as :func:`run_twsbr` reports it: for a run whose test is about what it writes or
+    refuses, not about its process (a kill, a fault, a fresh interpreter); it shares this
+    process's compiled programs instead of importing JAX and compiling again."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli_main([str(a) for a in args])
+    return subprocess.CompletedProcess(["twsbr", *map(str, args)], code, out.getvalue(), err.getvalue())
 
 
 #: ``with fault_injected(SPEC):`` the fault SPEC (``twsbr_test_faults``) in this process

@@ -5,7 +5,7 @@ sharded vs one device, resumable output under SIGKILL, damaged chunks, byte-iden
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import SWEEP_ARGS, run_twsbr, text_sweep
+from helpers import SWEEP_ARGS, run_twsbr, text_sweep, twsbr_here
 
 from twsbr_jax.study.axes import parse_axis
 from twsbr_jax.study.maps import cvar, mc_summary
@@ -103,6 +103,7 @@ def test_axis_parsing_errors():
 
 
 def test_rerun_is_byte_identical(tmp_path, reference_csv):
+    # a fresh process (the reference was made in this one)
     out = tmp_path / "again.csv"
     assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)]).returncode == 0
     assert out.read_bytes() == reference_csv
@@ -117,7 +118,7 @@ def test_killed_sweep_resumes_to_the_same_rows(tmp_path, reference_csv, fault):
     assert not out.exists()
     parts = sorted(p.name for p in (tmp_path / "s.csv.parts").iterdir())
     assert "manifest.json" in parts
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)])
+    r = twsbr_here(["sweep", *SWEEP_ARGS, "--out", str(out)])  # the resume: in this process
     assert r.returncode == 0, r.stderr
     assert "resuming" in r.stderr
     assert out.read_bytes() == reference_csv
@@ -133,7 +134,7 @@ def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
     d1 = bytearray(part1.read_bytes())
     d1[-30] = ord("7") if d1[-30] != ord("7") else ord("8")  # one digit changed
     part1.write_bytes(bytes(d1))
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)])
+    r = twsbr_here(["sweep", *SWEEP_ARGS, "--out", str(out)])
     assert r.returncode == 0, r.stderr
     assert r.stderr.count("is damaged; recomputing") == 2, r.stderr
     assert out.read_bytes() == reference_csv
@@ -142,15 +143,15 @@ def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
 def test_resume_with_other_arguments_is_refused(tmp_path):
     out = tmp_path / "s.csv"
     assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:0").returncode == -9
-    r = run_twsbr(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out)])
+    r = twsbr_here(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out)])
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error:") and "--fresh" in r.stderr
-    r = run_twsbr(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out), "--fresh"])
+    r = twsbr_here(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out), "--fresh"])
     assert r.returncode == 0
 
 
 def test_parquet_output(tmp_path, reference_csv):
     out = tmp_path / "s.parquet"
-    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)]).returncode == 0
+    assert twsbr_here(["sweep", *SWEEP_ARGS, "--out", str(out)]).returncode == 0
     import io
 
     a = pd.read_parquet(out)

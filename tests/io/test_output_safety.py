@@ -16,7 +16,7 @@ import threading
 import time
 
 import pytest
-from helpers import TESTS, fault_injected, leftovers, run_python, run_twsbr, start_python, start_twsbr, text_sweep
+from helpers import TESTS, fault_injected, leftovers, run_python, start_python, start_twsbr, text_sweep, twsbr_here
 
 from twsbr_jax.io import store as _store
 from twsbr_jax.io.store import WriteError, guard_writes, output_lock
@@ -101,7 +101,7 @@ def test_second_process_is_refused_and_changes_nothing(tmp_path, reference):
     assert sorted(os.listdir(tmp_path)) == ["a.csv", "a.csv.meta.json"]  # no parts, no lock file left
 
 
-def test_refused_run_leaves_partial_work_alone(tmp_path, reference):
+def test_refused_run_leaves_partial_work_alone(tmp_path, reference, caplog):
     """With a killed run's manifest and chunks on disk and the lock held (here by the test
     process), a rerun -- even with --fresh -- is refused and touches nothing; once the lock is
     free, the rerun resumes."""
@@ -115,9 +115,7 @@ def test_refused_run_leaves_partial_work_alone(tmp_path, reference):
             assert r.stderr.strip().splitlines()[-1] == _refusal(out, os.getpid())
             assert _snapshot(tmp_path) == before
     assert not (tmp_path / "a.csv.lock").exists()
-    r = _run(out)
-    assert r.returncode == 0, r.stderr
-    assert "resuming" in r.stderr and out.read_bytes() == reference
+    _resume(out, reference, caplog, 3)  # in this process: the refusals above are other processes'
 
 
 def test_lock_within_one_process(tmp_path):
@@ -153,15 +151,14 @@ def test_sweep_inside_a_lock_on_its_directory(tmp_path, reference):
     assert out.read_bytes() == reference and leftovers(tmp_path) == []
 
 
-def test_killed_run_leaves_no_stale_lock(tmp_path, reference):
+def test_killed_run_leaves_no_stale_lock(tmp_path, reference, caplog):
     out = tmp_path / "a.csv"
     r = _run(out, fault="after_save:1")
     assert r.returncode == -9  # SIGKILL while holding the lock
     assert (tmp_path / "a.csv.lock").exists()  # the file stays, the lock died with its holder
-    r = _run(out)
-    assert r.returncode == 0, r.stderr
-    assert "resuming" in r.stderr and "being written" not in r.stderr
-    assert out.read_bytes() == reference and leftovers(tmp_path) == []
+    _resume(out, reference, caplog, 2)  # in this process, which takes the dead holder's lock
+    assert not any("being written" in m for m in caplog.messages)
+    assert leftovers(tmp_path) == []
 
 
 # ---- write failures ----------------------------------------------------------------------
@@ -303,13 +300,14 @@ def _error_lines(stderr: str) -> list[str]:
 
 def test_cli_full_disk_is_one_line_exit_1_then_resumes(tmp_path, reference):
     out = tmp_path / "a.csv"
-    r = run_twsbr([*_CLI_ARGS, "--out", str(out)], fault="enospc:3", timeout=300)
+    with fault_injected("enospc:3"):  # cli.main in this process: its exit status and stderr
+        r = twsbr_here([*_CLI_ARGS, "--out", str(out)])
     assert r.returncode == 1
     assert _error_lines(r.stderr) == [
         f"twsbr: error: cannot write {out}: No space left on device; 3 of 5 chunks are kept, "
         "rerun the same command to resume"]
     assert leftovers(tmp_path) == []
-    r = run_twsbr([*_CLI_ARGS, "--out", str(out)], timeout=300)
+    r = twsbr_here([*_CLI_ARGS, "--out", str(out)])
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == reference
 
@@ -325,7 +323,7 @@ def test_cli_second_run_on_one_output_refuses_exit_2(tmp_path, reference):
         while not (lock.exists() and lock.read_text().strip()) and time.monotonic() < deadline:
             time.sleep(0.05)
         before = _snapshot(tmp_path)
-        second = run_twsbr([*_CLI_ARGS, "--out", str(out)], timeout=300)
+        second = twsbr_here([*_CLI_ARGS, "--out", str(out)])  # refused: another process holds it
         assert second.returncode == 2
         assert _error_lines(second.stderr) == [_refusal(out, first.pid)]
         assert _snapshot(tmp_path) == before

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.dataset as pads
 import pytest
-from helpers import run_twsbr
+from helpers import run_twsbr, twsbr_here
 
 import twsbr_jax as tj
 from twsbr_jax.io import provenance
@@ -95,7 +95,7 @@ def test_a_killed_dataset_sweep_resumes_and_a_damaged_part_is_recomputed(tmp_pat
     assert sorted(p.name for p in out.glob("part-*")) == ["part-000000.parquet", "part-000001.parquet"]
     assert not (out / provenance.DATASET_METADATA).exists()  # unfinished: no metadata yet
     (out / ".part-000000.parquet.sha256").write_text("sha256=0 rows=16\n")  # a damaged checksum
-    r = run_twsbr(args, timeout=300)
+    r = twsbr_here(args)  # the resume: in this process
     assert r.returncode == 0, r.stderr
     assert "part-000000.parquet is damaged or unfinished; recomputing it" in r.stderr
     pd.testing.assert_frame_equal(_rows(pads.dataset(str(out), format="parquet")), in_memory)
@@ -142,7 +142,7 @@ def test_columns_and_no_linear_keep_only_what_is_asked(tmp_path, in_memory):
     axes = ["sample", "seed", "controller", "gains", "Mp_kg", "disturbance_Nm", "k_scale"]
     assert list(got.columns) == [*axes, "rms_tracking_error_m", "fell", "peak_torque_Nm"]
     pd.testing.assert_frame_equal(got, in_memory[list(got.columns)])
-    r = run_twsbr(["sweep", "--controller", "lqr", "--T", "0.1", "--columns", "rms,fell",
+    r = twsbr_here(["sweep", "--controller", "lqr", "--T", "0.1", "--columns", "rms,fell",
                    "--out", str(tmp_path / "x.csv")])
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error: unknown metric rms;")
     with pytest.raises(ValueError, match="twice"):
@@ -171,8 +171,8 @@ def test_one_file_beyond_ten_million_samples_is_refused_naming_the_dataset_form(
 
 
 def test_a_billion_sample_dataset_is_refused_for_the_disk_in_one_line(tmp_path):
-    r = run_twsbr(["sweep", "--controller", "lqr", "--mp", "1:2:1000", "--disturbance", "0:1:1000",
-                   "--gain", "k_scale=0.5:1.5:1000", "--T", "0.01", "--out", f"{tmp_path}/big/"], timeout=120)
+    r = twsbr_here(["sweep", "--controller", "lqr", "--mp", "1:2:1000", "--disturbance", "0:1:1000",
+                    "--gain", "k_scale=0.5:1.5:1000", "--T", "0.01", "--out", f"{tmp_path}/big/"])
     assert r.returncode == 2, r.stderr
     line, = r.stderr.strip().splitlines()
     # its driver would fit (it holds two chunks), its 26 columns of 10^9 rows would not fit here

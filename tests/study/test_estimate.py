@@ -5,7 +5,7 @@ machine is refused in one line (its estimate printed by ``--dry-run``) instead o
 from __future__ import annotations
 
 import pytest
-from helpers import run_twsbr
+from helpers import twsbr_here
 
 import twsbr_jax as tj
 from twsbr_jax.study.axes import Grid, Normal, Uniform, Values
@@ -71,7 +71,7 @@ def test_an_output_that_would_not_fit_on_the_disk_is_refused(tmp_path):
 
 
 def test_a_billion_sample_grid_is_refused_in_one_line_before_anything_runs(tmp_path):
-    r = run_twsbr([*BILLION, "--out", str(tmp_path / "big.csv")], timeout=120)
+    r = twsbr_here([*BILLION, "--out", str(tmp_path / "big.csv")])
     assert r.returncode == 2, r.stderr
     line, = r.stderr.strip().splitlines()
     # one file is assembled in memory: the message names the dataset form, which is not
@@ -81,7 +81,7 @@ def test_a_billion_sample_grid_is_refused_in_one_line_before_anything_runs(tmp_p
 
 
 def test_dry_run_prints_the_estimate_calibrated_here(tmp_path):
-    r = run_twsbr([*BILLION, "--out", str(tmp_path / "big.csv"), "--dry-run", "--chunk", "256"], timeout=300)
+    r = twsbr_here([*BILLION, "--out", str(tmp_path / "big.csv"), "--dry-run", "--chunk", "256"])
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert "samples: 1,000,000,000 (10 steps each" in out
@@ -95,12 +95,12 @@ def test_dry_run_of_a_small_sweep_matches_its_size(tmp_path):
     """The estimate's output size, calibrated on one chunk, against the file the sweep writes."""
     args = ["sweep", "--controller", "lqr", "--mp", "2:20:64", "--T", "0.05", "--chunk", "64"]
     out = tmp_path / "s.csv"
-    r = run_twsbr([*args, "--out", str(out), "--dry-run"], timeout=300)
+    r = twsbr_here([*args, "--out", str(out), "--dry-run"])
     assert r.returncode == 0, r.stderr
     line = next(x for x in r.stdout.splitlines() if x.startswith("output on disk:"))
     number, unit = line.split(":")[1].split()[:2]
     size = float(number) * {"B": 1, "KB": 1e3, "MB": 1e6}[unit]
-    assert run_twsbr([*args, "--out", str(out)], timeout=300).returncode == 0
+    assert twsbr_here([*args, "--out", str(out)]).returncode == 0
     # the calibration chunk is the whole sweep here: the same rows, formatted the same way, less
     # the header (within a few per cent; the estimate prints 3 significant digits)
     assert size == pytest.approx(out.stat().st_size, rel=0.05)

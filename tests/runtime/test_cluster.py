@@ -10,7 +10,7 @@ import subprocess
 import sys
 
 import pytest
-from helpers import SWEEP_ARGS, leftovers, run_twsbr, text_sweep
+from helpers import SWEEP_ARGS, leftovers, run_twsbr, text_sweep, twsbr_here
 
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io import store as _store
@@ -71,7 +71,7 @@ def test_chunk_header_records_backend_and_mixing_is_refused(tmp_path):
     assert fields["twsbr"] == twsbr_jax.__version__
     # the same chunk as if a GPU had computed it (its checksum covers the body only, still valid)
     part.write_bytes(head.replace(b"backend=cpu", b"backend=gpu") + b"\n" + body)
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)])
+    r = twsbr_here(["sweep", *SWEEP_ARGS, "--out", str(out)])  # the resume: in this process
     assert r.returncode == 2, r.stderr
     notes, error = r.stderr.splitlines()  # the resume note, then the one error line
     assert notes.startswith("twsbr: resuming") and error.startswith("twsbr: error:")
@@ -103,7 +103,7 @@ def test_store_refuses_a_second_backend(tmp_path):
 def test_bad_scheduler_input(tmp_path, cmd, args, message):
     out = tmp_path / ("s.csv" if cmd == "sweep" else "m")
     base = ["--controller", "smc", "--T", "0.3"] if cmd == "tune" else SWEEP_ARGS
-    r = run_twsbr([cmd, *base, *args, "--out", str(out)])
+    r = twsbr_here([cmd, *base, *args, "--out", str(out)])  # refused before any cluster starts
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error:"), r.stderr
     assert r.stderr.count("\n") == 1 and message in r.stderr, r.stderr
     assert not out.exists()
@@ -147,7 +147,7 @@ def test_one_device_workers_give_the_two_device_bytes_and_record_their_devices(t
     write the bytes of the in-process run on two devices, and the sidecar lists each worker's
     address, platform, device kind and count and CPU as the worker saw them."""
     ref, out = tmp_path / "two.csv", tmp_path / "one.csv"
-    r = run_twsbr(["sweep", *NOISY_ARGS, "--devices", "2", "--out", str(ref)])
+    r = twsbr_here(["sweep", *NOISY_ARGS, "--devices", "2", "--out", str(ref)])  # this process's two devices
     assert r.returncode == 0, r.stderr
     r = run_twsbr(["sweep", *NOISY_ARGS, "--scheduler", "local:2", "--out", str(out)],
                   {"TWSBR_WORKER_DEVICES": "1"})

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from helpers import run_twsbr
+from helpers import run_twsbr, twsbr_here
 
 import twsbr_jax as tj
 from twsbr_jax.model.kinematic import KinematicGains
@@ -153,18 +153,18 @@ tj.sweep(plan, out={str(tmp_path / "lib.csv")!r}, execution=tj.Execution(chunk=1
 
 
 def test_finished_output_is_never_overwritten_by_accident(tmp_path):
-    out = tmp_path / "x.csv"
+    out = tmp_path / "x.csv"  # every run in this process (cli.main): the test is about the file
     base = ["sweep", "--mp", "2:4:2", "--T", "0.05", "--out", str(out)]
-    assert run_twsbr([*base, "--controller", "lqr"]).returncode == 0
+    assert twsbr_here([*base, "--controller", "lqr"]).returncode == 0
     first, stamp = out.read_bytes(), out.stat().st_mtime_ns
-    again = run_twsbr([*base, "--controller", "lqr"])  # the same plan: complete, nothing rewritten
+    again = twsbr_here([*base, "--controller", "lqr"])  # the same plan: complete, nothing rewritten
     assert again.returncode == 0 and "is complete" in again.stderr, again.stderr
     assert out.stat().st_mtime_ns == stamp
-    other = run_twsbr([*base, "--controller", "smc"])
+    other = twsbr_here([*base, "--controller", "smc"])
     assert other.returncode == 2 and other.stderr.count("\n") == 1, other.stderr
     assert "holds a finished sweep of another plan" in other.stderr and "--fresh" in other.stderr
     assert out.read_bytes() == first
-    assert run_twsbr([*base, "--controller", "smc", "--fresh"]).returncode == 0
+    assert twsbr_here([*base, "--controller", "smc", "--fresh"]).returncode == 0
     assert pd.read_csv(out)["controller"].eq("smc").all()
 
 
@@ -194,8 +194,8 @@ def test_robustness_map_is_a_library_function_the_cli_calls(tmp_path):
     r = tj.robustness_map(plan, "max_abs_theta_deg", out=tmp_path / "lib")
     assert (r.x, r.y) == ("Mp_kg", "disturbance_Nm") and len(r.table) == 8
     assert r.figure.axes and set(r.summary["controller"]) == {"lqr"}
-    cli = run_twsbr(["map", "--controller", "lqr", "--mp", "2:80:4", "--disturbance", "0,0.5", "--T", "0.3",
-                     "--metric", "max_abs_theta_deg", "--out", str(tmp_path / "cli")])
+    cli = twsbr_here(["map", "--controller", "lqr", "--mp", "2:80:4", "--disturbance", "0,0.5", "--T", "0.3",
+                      "--metric", "max_abs_theta_deg", "--out", str(tmp_path / "cli")])
     assert cli.returncode == 0, cli.stderr
     for f in r.files:
         if f.suffix == ".csv":

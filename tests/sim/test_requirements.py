@@ -162,15 +162,15 @@ def test_columns_are_distinct():
 
 def test_command_line_sweep_requirements(tmp_path):
     import pandas as pd
-    from helpers import run_twsbr
+    from helpers import twsbr_here  # the command line in this process
 
     out = tmp_path / "s.csv"
-    r = run_twsbr(["sweep", "--controller", "pid", "--gains", "search", "--mp", "2:20:3", "--T", "1",
-                   "--require", "rms_tracking_error_m<=0.05", "--require", "always[0.5,end] abs_theta_deg<=3",
-                   "--out", str(out)])
+    r = twsbr_here(["sweep", "--controller", "pid", "--gains", "search", "--mp", "2:20:3", "--T", "1",
+                    "--require", "rms_tracking_error_m<=0.05", "--require", "always[0.5,end] abs_theta_deg<=3",
+                    "--out", str(out)])
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
     assert {"robustness", "rob_rms_tracking_error_m_le_0.05", "rob_always_0.5_end_abs_theta_deg_le_3"} <= set(df)
-    r = run_twsbr(["sweep", "--controller", "pid", "--mp", "3", "--T", "1", "--require", "settle[2] v<=1",
-                   "--out", str(tmp_path / "t.csv")])
+    r = twsbr_here(["sweep", "--controller", "pid", "--mp", "3", "--T", "1", "--require", "settle[2] v<=1",
+                    "--out", str(tmp_path / "t.csv")])
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error: requirement 'settle[2] v<=1'")

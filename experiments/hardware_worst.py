@@ -13,10 +13,13 @@ body mass that falls. Here the envelope is a box, searched for its worst case
 
 For each run of the study's ``RUNS``:
 
-1. **the worst-case first falling mass**: bisection over Mp in [0.5, 100] kg (to ``--mass-tol``)
-   with a ``worst_case`` search of the box at each mass (CEM, ``--budget`` simulations, stopping
-   at the first violation of no-fall); beside it the same bisection at the study's own point
-   (the envelope, bias +0.5 deg) and at its mirror (bias -0.5 deg), one simulation per mass;
+1. **the worst-case first falling mass** (``twsbr_jax.first_fall``, as ``twsbr first-fall``):
+   bisection over Mp in [0.5, 100] kg (to ``--mass-tol``), at each mass the box's corners (at
+   most ``--corners``) and a CEM search of the box (``--ff-budget`` simulations, stopping at the
+   first violation of no-fall), each candidate the ``--quantile`` (0.5: the median) of its
+   robustness over ``--realisations`` (16) noise realisations; beside it the same bisection at
+   the study's own point (the envelope, bias +0.5 deg) and at its mirror (bias -0.5 deg), one
+   simulation per mass;
 2. **the margin k\\* of the box at the nominal 3 kg** (``twsbr_jax.analysis.worst.margin``: every axis's
    range about its centre scaled by k), and the per-axis margins (only that axis scaled, the
    others at their centres: bias 0, noise 1.25x, delay 1, torque 5 N m). The joint box at ``k``
@@ -35,7 +38,8 @@ one) are replayed at 150 s, and the replay's verdicts are written beside them
 Writes ``results/hardware_worst/``: ``<run>.json`` per run (every bisection step with its worst
 point and simulations, resumable: a run whose file exists is skipped unless ``--fresh``),
 ``verdicts.csv`` and ``margins.csv``. Run: ``python experiments/hardware_worst.py [--runs
-lqr_paper,...] [--T 10] [--budget 256] [--axis-budget 32] [--k-tol 0.02] [--fresh]``.
+lqr_paper,...] [--T 10] [--ff-budget 4096] [--realisations 16] [--quantile 0.5]
+[--corners 64] [--budget 256] [--axis-budget 32] [--k-tol 0.02] [--fresh]``.
 """
 
 from __future__ import annotations
@@ -90,44 +94,27 @@ def plan_at(ctrl, gains, mass: float, hardware, T: float):
                          sim=tj.SimOptions(T=T))
 
 
-def bisect_mass(falls, lo: float, hi: float, tol: float, steps: list):
-    """The first falling mass in [lo, hi] of a predicate ``falls(mass) -> (bool, info)``,
-    assumed monotone: ``None`` if ``hi`` does not fall (and ``lo`` if ``lo`` does)."""
-    f_hi, info_hi = falls(hi)
-    steps.append({"Mp_kg": hi, "falls": f_hi, **info_hi})
-    if not f_hi:
-        return None, None, info_hi
-    f_lo, info_lo = falls(lo)
-    steps.append({"Mp_kg": lo, "falls": f_lo, **info_lo})
-    if f_lo:
-        return lo, info_lo, None
-    bad, safe = info_hi, info_lo
-    while hi - lo > tol:
-        mid = 0.5 * (lo + hi)
-        f, info = falls(mid)
-        steps.append({"Mp_kg": mid, "falls": f, **info})
-        if f:
-            hi, bad = mid, info
-        else:
-            lo, safe = mid, info
-    return hi, bad, safe
+def replay(ctrl, gains, mass, point: dict, T: float, a) -> dict:
+    """The sweep of ``point`` (at ``mass``) at horizon ``T`` over the verdict's realisations:
+    their ``--quantile`` of the robustness decides, as in the bisection."""
+    import numpy as np
 
-
-def replay(ctrl, gains, mass, point: dict, T: float) -> dict:
-    """The one-row sweep of ``point`` (at ``mass``) at horizon ``T``."""
     import twsbr_jax as tj
-    from twsbr_jax.analysis.worst import fixed_plan
+    from twsbr_jax.analysis.first_fall import point_plan, quantile_value
 
     plan = plan_at(ctrl, gains, mass, box_hardware(), T)
-    row = tj.sweep(fixed_plan(plan, point, ["no-fall"]))
-    fa = float(row["fell_at_s"].iloc[0])
-    return {"Mp_kg": mass, "T": T, "fell": bool(row["fell"].iloc[0]), "fell_at_s": fa if math.isfinite(fa) else None,
-            "robustness": float(row["robustness"].iloc[0])}
+    rows = tj.sweep(point_plan(plan, mass, point, ["no-fall"], a.realisations))
+    fa = rows["fell_at_s"].to_numpy(float)
+    value = quantile_value(rows, a.quantile)
+    return {"Mp_kg": mass, "T": T, "fell": bool(value < 0), "robustness": value,
+            "fell_share": float(np.mean(rows["fell"].to_numpy(bool))),
+            "first_fell_at_s": float(np.nanmin(fa)) if np.isfinite(fa).any() else None}
 
 
 def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     import twsbr_jax as tj
-    from twsbr_jax.analysis.worst import Search, margin, worst_case
+    from twsbr_jax.analysis.first_fall import bisect_mass, first_fall
+    from twsbr_jax.analysis.worst import Search, margin
 
     path = out / f"{label}.json"
     if path.exists() and not a.fresh:
@@ -137,16 +124,14 @@ def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
     rec = {"run": label, "controller": ctrl, "gains": gains if not gains.endswith(".json") else
            str(pathlib.Path(gains).relative_to(ROOT)), "T": a.T, "budget": a.budget,
            "axis_budget": a.axis_budget, "method": "cem", "population": a.population,
-           "mass_tol_kg": a.mass_tol, "k_max": a.k_max, "k_tol": a.k_tol, "argv": ["python", *sys.argv]}
+           "mass_tol_kg": a.mass_tol, "first_fall_budget": a.ff_budget, "realisations": a.realisations,
+           "quantile": a.quantile, "corners": a.corners, "k_max": a.k_max, "k_tol": a.k_tol,
+           "argv": ["python", *sys.argv]}
     search = Search(method="cem", budget=a.budget, population=a.population, seed=0, stop_at_violation=True,
                     spread=4)
+    ff_search = Search(method="cem", budget=a.ff_budget, population=a.population, seed=0,
+                       stop_at_violation=True, realisations=a.realisations, quantile=a.quantile)
     sims = {"n": 0}
-
-    def worst_at(mass):
-        r = worst_case(plan_at(ctrl, gains, mass, box_hardware(), a.T), ["no-fall"], search)
-        sims["n"] += r.simulations
-        return r.violated, {"robustness": r.robustness, "simulations": r.simulations,
-                            "first_violation_at": r.first_violation_at, "point": r.point}
 
     def point_at(bias):
         hw = tj.Hardware(torque_limit=5.0, delay_steps=1.0, noise=tj.Channels(**NOISE),
@@ -159,23 +144,29 @@ def one_run(ctrl, gains, label, a, out: pathlib.Path) -> dict:
         return falls
 
     verdicts = {}
-    for name, falls in (("study_point_plus", point_at(+BIAS)), ("study_point_minus", point_at(-BIAS)),
-                        ("worst_case", worst_at)):
-        steps = []
+    for name, bias in (("study_point_plus", +BIAS), ("study_point_minus", -BIAS)):
         t1 = time.perf_counter()
-        first, bad, safe = bisect_mass(falls, *MASS_RANGE, a.mass_tol, steps)
+        first, bad, _, safe, raw = bisect_mass(point_at(bias), *MASS_RANGE, a.mass_tol)
         verdicts[name] = {"first_falling_mass_kg": first, "at_first": bad, "last_safe": safe,
-                          "steps": steps, "wall_s": time.perf_counter() - t1}
+                          "steps": [{"Mp_kg": m, "falls": f, **info} for m, f, info in raw],
+                          "wall_s": time.perf_counter() - t1}
         print(f"{label} {name}: first falling mass {first} ({time.perf_counter() - t1:.0f} s)", flush=True)
+    t1 = time.perf_counter()
+    r = first_fall(plan_at(ctrl, gains, NOMINAL_MASS, box_hardware(), a.T), MASS_RANGE, tol=a.mass_tol,
+                   search=ff_search, corners=a.corners,
+                   progress=lambda s: print(f"  {s.Mp_kg:.6g} kg: {'falls' if s.falls else 'safe'} "
+                                            f"({s.found_by}, {s.wall_s:.0f} s)", flush=True))
+    sims["n"] += r.simulations
+    verdicts["worst_case"] = {**r.to_json(), "wall_s": time.perf_counter() - t1}
+    print(f"{label} worst_case: {r.statement} ({time.perf_counter() - t1:.0f} s)", flush=True)
     w = verdicts["worst_case"]
     checks = {}
     if w["first_falling_mass_kg"] is not None:
-        checks["at_first"] = replay(ctrl, gains, w["first_falling_mass_kg"], w["at_first"]["point"], 150.0)
-        last_safe_mass = max([s["Mp_kg"] for s in w["steps"] if not s["falls"]], default=None)
-        if last_safe_mass is not None:
-            checks["last_safe"] = replay(ctrl, gains, last_safe_mass, w["last_safe"]["point"], 150.0)
+        checks["at_first"] = replay(ctrl, gains, w["first_falling_mass_kg"], w["at_first"]["point"], 150.0, a)
+        if w["last_safe_mass_kg"] is not None:
+            checks["last_safe"] = replay(ctrl, gains, w["last_safe_mass_kg"], w["last_safe"]["point"], 150.0, a)
     else:  # nothing falls: the worst point at 100 kg, replayed
-        checks["at_100kg"] = replay(ctrl, gains, MASS_RANGE[1], w["last_safe"]["point"], 150.0)
+        checks["at_100kg"] = replay(ctrl, gains, MASS_RANGE[1], w["last_safe"]["point"], 150.0, a)
     w["check_T150"] = checks
     rec["mass"] = verdicts
 
@@ -257,7 +248,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default=",".join(r[2] for r in RUNS))
     ap.add_argument("--T", type=float, default=10.0)
-    ap.add_argument("--budget", type=int, default=256, help="simulations per worst-case search of the box")
+    ap.add_argument("--budget", type=int, default=256, help="simulations per worst-case search of a margin")
+    ap.add_argument("--ff-budget", type=int, default=4096,
+                    help="simulations of the search at each mass of the first-fall bisection")
+    ap.add_argument("--realisations", type=int, default=16, help="noise realisations per candidate (first fall)")
+    ap.add_argument("--quantile", type=float, default=0.5, help="of the robustness over them (first fall)")
+    ap.add_argument("--corners", type=int, default=64, help="corners of the box tried at each mass, at most")
     ap.add_argument("--axis-budget", type=int, default=32, help="per worst-case search of one axis")
     ap.add_argument("--population", type=int, default=64)
     ap.add_argument("--margin-axes", default=",".join(MARGIN_AXES),

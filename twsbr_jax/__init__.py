@@ -9,6 +9,8 @@ computing anything. The model is described in ``docs/model.md``.
 
 import logging as _logging
 
+from twsbr_jax.analysis.first_fall import FirstFall as FirstFall
+from twsbr_jax.analysis.first_fall import first_fall as first_fall
 from twsbr_jax.analysis.rare import FallProbability as FallProbability
 from twsbr_jax.analysis.rare import RareSearch as RareSearch
 from twsbr_jax.analysis.rare import fall_probability as fall_probability

@@ -1,5 +1,5 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
-``info``, ``replay``, ``worst-case``, ``margin``, ``fall-probability`` and ``run``.
+``info``, ``replay``, ``worst-case``, ``margin``, ``first-fall``, ``fall-probability`` and ``run``.
 
 Each subcommand is a module of this package with ``register(subparsers)``; its arguments are
 passed on as text to the library (a sweep's made into its typed objects by ``twsbr_jax.study.text``),
@@ -20,7 +20,7 @@ import logging
 import re
 import sys
 
-from twsbr_jax.cli import bench, info, paper, rare, replay, sensitivity, summary, sweep, tune, worst
+from twsbr_jax.cli import bench, first_fall, info, paper, rare, replay, sensitivity, summary, sweep, tune, worst
 from twsbr_jax.cli import run as run_study
 from twsbr_jax.cli.messages import cli_logging
 from twsbr_jax.cli.study import print_study
@@ -87,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
     parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (paper, sweep, summary, tune, bench, info, replay, worst, rare, sensitivity):
+    for module in (paper, sweep, summary, tune, bench, info, replay, worst, first_fall, rare, sensitivity):
         module.register(sub)
     run_study.register(sub, build_parser)
     for name, p in sub.choices.items():  # every subcommand but run: its command line as a study

@@ -1,0 +1,275 @@
+"""The worst-case first falling mass under a box (docs/worst-cases.md): the lightest body mass
+``Mp`` at which some point of a sweep's box makes the robot fall (or violate the requirements).
+
+**Bisection** over ``Mp`` in ``[lo, hi]`` to ``tol`` kg, the verdict assumed monotone in the mass:
+``hi`` is tried first (nothing falls there: no first falling mass), then ``lo`` (it falls: ``lo``
+is the answer), then the midpoints. At each mass the plan's other axes form the box and the mass
+*falls* when
+
+1. **a corner** of the box falls: every axis at one of its extremes (a range's ends, a set's
+   smallest and largest value), all ``2^d`` corners where ``2^d <= corners`` (default 64, i.e.
+   six axes), else ``corners`` distinct corners drawn with the search's seed (the record says how
+   many of how many were tried); or
+2. **a worst-case search** of the box (:func:`~twsbr_jax.worst_case`, CEM by default, within its
+   budget) finds a violation. With ``stop_at_violation`` (the default) the search is skipped at a
+   mass where a corner already falls, and the corners stop at the first that falls.
+
+**The value of a candidate** is the ``q``-quantile of its robustness over ``R`` sensor-noise
+realisations (samples ``0 .. R-1`` of the plan's seed; the search's ``realisations`` and
+``quantile``; a corner is valued the same way). The default is ``R = 16``, ``q = 0.5``: the
+median. On one realisation a verdict is decided by a single draw: at Table 2's SMC's worst point
+(77.46 kg on one draw) the fall came from that draw, and with every noise std at 2x the envelope's
+the robot's 50 % fall mass is 76.0-76.2 kg (in the engine and in an independent simulator), about
+1 kg lighter. The median over 16 draws is that 50 % point: a mass falls when at least half its
+realisations fall (the sampling error of a share from 16 draws is about 0.12 at one half), so
+no one unlucky draw moves the verdict, and the verdict is the one a replay of the point reproduces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from twsbr_jax.analysis.worst import Search, box_of, fixed_plan, worst_case
+from twsbr_jax.core import validate
+from twsbr_jax.sim.requirements import Requirements, parse_requirements
+from twsbr_jax.study.plan import SweepPlan
+from twsbr_jax.study.sweep import sweep
+
+REALISATIONS = 16  # noise realisations per candidate (module docstring)
+QUANTILE = 0.5  # the median over them
+CORNERS = 64  # at most this many corners per mass (all of them up to six axes)
+BUDGET = 4096  # simulations of the search at each mass (256 candidates of 16 realisations)
+
+
+def default_search(budget: int = BUDGET, *, method: str = "cem", seed: int = 0) -> Search:
+    """The search :func:`first_fall` uses by default: ``method`` within ``budget`` simulations,
+    each candidate the median of 16 realisations, stopping at the first violation."""
+    return Search(method=method, budget=budget, population=64, realisations=REALISATIONS,
+                  quantile=QUANTILE, seed=seed, stop_at_violation=True)
+
+
+class MassStep(NamedTuple):
+    """One mass of the bisection: its verdict, the worst point found and what it cost."""
+
+    Mp_kg: float
+    falls: bool
+    robustness: float  # the worst value found (corners and search), the q-quantile
+    point: dict  # {column: value} of the box's axes where it was found
+    found_by: str  # "corner" or "search"
+    corners: int  # corners tried
+    corner_robustness: float  # the worst corner's value
+    search_robustness: float | None  # None where the search was skipped
+    simulations: int
+    wall_s: float
+
+    def to_json(self) -> dict:
+        return {k: _finite(v) for k, v in self._asdict().items()}
+
+
+class FirstFall(NamedTuple):
+    """The result of :func:`first_fall`."""
+
+    first_falling_mass_kg: float | None  # None: nothing falls up to the range's top
+    last_safe_mass_kg: float | None  # None: the range's bottom falls
+    at_first: MassStep | None
+    last_safe: MassStep | None
+    steps: tuple[MassStep, ...]  # in the order they were computed
+    mass_range: tuple[float, float]
+    tol_kg: float
+    realisations: int
+    quantile: float | None
+    method: str
+    budget: int
+    corners_total: int  # 2^d
+    corners_tried: int  # per mass, at most
+    simulations: int
+    wall_s: float
+    statement: str
+
+    def to_json(self) -> dict:
+        rec = {k: v for k, v in self._asdict().items() if k not in ("at_first", "last_safe", "steps")}
+        rec["mass_range"] = list(self.mass_range)
+        for k in ("at_first", "last_safe"):
+            step = getattr(self, k)
+            rec[k] = None if step is None else step.to_json()
+        rec["steps"] = [s.to_json() for s in self.steps]
+        return rec
+
+
+def _finite(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def bisect_mass(falls: Callable[[float], tuple[bool, object]], lo: float, hi: float, tol: float):
+    """The first falling mass in ``[lo, hi]`` to ``tol`` of a predicate ``falls(mass) -> (bool,
+    info)``, assumed monotone. Returns ``(first, info at first, last safe, its info, steps)``,
+    ``steps`` a list of ``(mass, falls, info)``: ``first`` is ``None`` where ``hi`` does not fall,
+    ``lo`` where ``lo`` falls (then no last safe mass)."""
+    steps = []
+
+    def at(m):
+        f, info = falls(m)
+        steps.append((m, f, info))
+        return f, info
+
+    f_hi, info_hi = at(hi)
+    if not f_hi:
+        return None, None, hi, info_hi, steps
+    f_lo, info_lo = at(lo)
+    if f_lo:
+        return lo, info_lo, None, None, steps
+    bad, safe = info_hi, info_lo
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        f, info = at(mid)
+        if f:
+            hi, bad = mid, info
+        else:
+            lo, safe = mid, info
+    return hi, bad, lo, safe, steps
+
+
+def at_mass(plan: SweepPlan, mass: float) -> SweepPlan:
+    """``plan`` with the body mass ``Mp`` fixed at ``mass``."""
+    space = plan.space
+    return dataclasses.replace(plan, space=dataclasses.replace(space, plant=space.plant._replace(Mp=float(mass))))
+
+
+def point_plan(plan: SweepPlan, mass: float, point: dict, requirements: Requirements = ("no-fall",),
+               realisations: int = REALISATIONS) -> SweepPlan:
+    """The sweep of ``point`` of the box at ``mass``: one grid point, ``realisations`` samples
+    (noise realisations ``0 .. R-1``, those the verdict was valued on), replayable."""
+    p = fixed_plan(at_mass(plan, mass), point, requirements)
+    return dataclasses.replace(p, samples=validate.count("realisations", realisations))
+
+
+def _extremes(plan: SweepPlan) -> list[tuple[str, tuple[float, float]]]:
+    """Each searched axis's column and its two extremes (a range's ends, a set's min and max)."""
+    dims, _ = box_of(plan)
+    return [(d.column, (min(d.values), max(d.values)) if d.kind == "set" else (d.lo, d.hi)) for d in dims]
+
+
+def corner_points(plan: SweepPlan, limit: int = CORNERS, seed: int = 0) -> tuple[list[dict], int]:
+    """The corners of ``plan``'s box tried at each mass (all where ``2^d <= limit``, else
+    ``limit`` distinct ones drawn with ``seed``) and how many it has."""
+    ext = _extremes(plan)
+    d = len(ext)
+    total = 2 ** d
+    if total <= limit:
+        codes = list(range(total))
+    else:
+        rng = np.random.default_rng(seed)
+        codes = sorted(int(c) for c in rng.choice(total, size=limit, replace=False)) if d < 63 else \
+            sorted({int(x) for x in rng.integers(0, 2 ** 62, size=limit)})
+    pts = [{col: ends[(c >> j) & 1] for j, (col, ends) in enumerate(ext)} for c in codes]
+    return pts, total
+
+
+def quantile_value(rows, q: float | None) -> float:
+    """A point's value from its sweep rows: the ``q``-quantile of their robustness (sample 0's
+    where ``q`` is None)."""
+    r = rows["robustness"].to_numpy(float)
+    if q is None:
+        return float(r[0])
+    return float(np.quantile(r, q))
+
+
+def _corners_at(plan, mass, reqs, search: Search, corners: list[dict]) -> tuple[float, dict, int, int]:
+    """The worst corner at ``mass``: its value and point, the corners tried and simulations."""
+    per = search.realisations if search.quantile is not None else 1
+    worst, where, tried = math.inf, corners[0], 0
+    for pt in corners:
+        rows = sweep(point_plan(plan, mass, pt, reqs, per))
+        v = quantile_value(rows, search.quantile)
+        tried += 1
+        if v < worst:
+            worst, where = v, pt
+        if worst < 0 and search.stop_at_violation:
+            break
+    return worst, where, tried, tried * per
+
+
+def mass_step(plan: SweepPlan, mass: float, requirements: Requirements, search: Search,
+              corners: list[dict]) -> MassStep:
+    """The verdict at ``mass``: the corners, then (unless a corner fell and the search stops at
+    a violation) the search of the box."""
+    t0 = time.perf_counter()
+    c_val, c_pt, tried, sims = _corners_at(plan, mass, requirements, search, corners)
+    s_val = None
+    value, point, by = c_val, c_pt, "corner"
+    if not (c_val < 0 and search.stop_at_violation):
+        r = worst_case(at_mass(plan, mass), requirements, search)
+        sims += r.simulations
+        s_val = r.robustness
+        if r.robustness < c_val:
+            value, point, by = r.robustness, r.point, "search"
+    return MassStep(float(mass), bool(value < 0), float(value), dict(point), by, tried, float(c_val),
+                    None if s_val is None else float(s_val), sims, time.perf_counter() - t0)
+
+
+def check(plan: SweepPlan, mass_range, tol, search: Search, corners) -> tuple[float, float, float, int]:
+    """Every value of :func:`first_fall` checked before anything is computed."""
+    if not isinstance(plan, SweepPlan):
+        raise ValueError(f"plan must be a twsbr_jax.SweepPlan, got {type(plan).__name__}")
+    if not isinstance(search, Search):
+        raise ValueError(f"search must be a twsbr_jax.Search, got {type(search).__name__}")
+    try:
+        lo, hi = (validate.positive("mass", m) for m in mass_range)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"the mass range must be two positive masses LO, HI [kg]: {e}") from None
+    if not lo < hi:
+        raise ValueError(f"the mass range [{lo:g}, {hi:g}] kg is empty or reversed")
+    tol = validate.positive("mass tolerance", tol)
+    corners = validate.count("corners", corners)
+    if search.method == "gradient" and search.quantile is not None:
+        raise ValueError("the gradient method follows one noise realisation; a quantile over "
+                         "realisations needs method cem or random")
+    if any(col == "Mp_kg" for col, _ in _extremes(plan)):
+        raise ValueError("the body mass is what first-fall bisects (the mass range); do not give "
+                         "it as an axis of the box")
+    return lo, hi, tol, corners
+
+
+def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), *, tol: float = 0.25,
+               search: Search | None = None, requirements: Requirements = ("no-fall",),
+               corners: int = CORNERS, progress: Callable[[MassStep], None] | None = None) -> FirstFall:
+    """The worst-case first falling mass of ``plan``'s box over ``mass_range`` (kg, to ``tol``;
+    module docstring): at each mass the box's corners (at most ``corners``) and ``search``
+    (default :func:`default_search`: CEM, 4,096 simulations, the median of 16 realisations),
+    against ``requirements`` (no-fall by default). ``progress`` is called with each step. Every
+    value is checked before anything is compiled."""
+    search = default_search() if search is None else search
+    lo, hi, tol, limit = check(plan, mass_range, tol, search, corners)
+    reqs = tuple(r.text for r in parse_requirements(requirements or ("no-fall",), plan.sim.T))
+    pts, total = corner_points(plan, limit, search.seed)
+    t0 = time.perf_counter()
+
+    def falls(mass):
+        step = mass_step(plan, mass, reqs, search, pts)
+        if progress is not None:
+            progress(step)
+        return step.falls, step
+
+    first, bad, last, safe, raw = bisect_mass(falls, lo, hi, tol)
+    steps = tuple(s for _, _, s in raw)
+    sims = sum(s.simulations for s in steps)
+    per = f"the {search.quantile:g}-quantile over {search.realisations} realisations" \
+        if search.quantile is not None else "one noise realisation"
+    if first is None:
+        statement = f"nothing falls up to {hi:g} kg ({len(pts)} of {total} corners and {search.method}, {per})"
+    elif last is None:
+        statement = f"the lightest mass, {lo:g} kg, already falls ({per})"
+    else:
+        statement = (f"first falling mass {first:.4g} kg (last safe {last:.4g} kg, to {tol:g} kg): "
+                     f"{len(pts)} of {total} corners and {search.method} at each mass, {per}")
+    return FirstFall(first, last, bad, safe, steps, (lo, hi), tol, search.realisations, search.quantile,
+                     search.method, search.budget, total, len(pts), sims, time.perf_counter() - t0,
+                     statement)

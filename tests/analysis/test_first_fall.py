@@ -117,7 +117,7 @@ def test_a_mass_axis_in_the_box_is_refused():
 
 
 BOX = ["first-fall", "--controller", "lqr", "--T", "3", "--torque-limit", "uniform:4:6",
-       "--sensor-bias", "theta=uniform:-0.0087:0.0087"]
+       "--sensor-bias", "theta=uniform:-0.0087:0.0087", "--sensor-noise", "theta=uniform:0.0005:0.002"]
 
 
 @pytest.mark.parametrize("extra, message", [
@@ -138,7 +138,7 @@ def test_cli_bad_input_one_line_exit_2(extra, message, capsys):
 
 def test_cli_writes_the_record_and_replayable_points(tmp_path, capsys):
     out = tmp_path / "ff"
-    assert main([*BOX, "--delay", "0", "--mass", "5:60", "--mass-tol", "16", "--budget", "64", "--json",
+    assert main([*BOX, "--mass", "5:60", "--mass-tol", "16", "--budget", "64", "--json",
                  "--out", str(out)]) == 0
     rec = json.loads(capsys.readouterr().out)
     assert rec["first_falling_mass_kg"] is not None and rec["last_safe_mass_kg"] is not None

@@ -20,9 +20,11 @@ realisations (samples ``0 .. R-1`` of the plan's seed; the search's ``realisatio
 median. On one realisation a verdict is decided by a single draw: at Table 2's SMC's worst point
 (77.46 kg on one draw) the fall came from that draw, and with every noise std at 2x the envelope's
 the robot's 50 % fall mass is 76.0-76.2 kg (in the engine and in an independent simulator), about
-1 kg lighter. The median over 16 draws is that 50 % point: a mass falls when at least half its
-realisations fall (the sampling error of a share from 16 draws is about 0.12 at one half), so
-no one unlucky draw moves the verdict, and the verdict is the one a replay of the point reproduces.
+1 kg lighter. The median over 16 draws is that 50 % point: a point falls when most of its
+realisations fall (9 of 16 or more: where 8 fall, the mean of the two middle values, one fallen
+near 0 and one standing near 1, is positive; the sampling error of a share from 16 draws is
+about 0.12 at one half), so no one unlucky draw moves the verdict, and a replay of the point's
+16 realisations reproduces it.
 """
 
 from __future__ import annotations

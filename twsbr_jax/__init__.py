@@ -11,6 +11,8 @@ import logging as _logging
 
 from twsbr_jax.analysis.certify import Certificate as Certificate
 from twsbr_jax.analysis.certify import certify as certify
+from twsbr_jax.analysis.first_fall import FirstFall as FirstFall
+from twsbr_jax.analysis.first_fall import first_fall as first_fall
 from twsbr_jax.analysis.margin import margin as margin
 from twsbr_jax.analysis.rare import FallProbability as FallProbability
 from twsbr_jax.analysis.rare import RareSearch as RareSearch

@@ -6,4 +6,5 @@ command line when Python runs it, and no module of the package imports it.
 
 from twsbr_jax.cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # run by Python, not imported (a package walk imports every module)
+    raise SystemExit(main())

@@ -52,6 +52,11 @@ KINDS = [  # (argv, the same job as a study file's table)
     (["margin", "--controller", "lqr", "--mp", "uniform:1:5", "--k-max", "4", "--tol", "0.01",
       "--no-per-axis", "--json"],
      'controller = "lqr"\nmp = "uniform:1:5"\nk-max = 4\ntol = 0.01\nno-per-axis = true\njson = true\n'),
+    (["first-fall", "--controller", "lqr", "--disturbance", "uniform:0:0.5", "--mass", "1:20",
+      "--mass-tol", "2", "--corners", "2", "--method", "random", "--budget", "64", "--realisations",
+      "4", "--quantile", "0.25", "--json"],
+     'controller = "lqr"\ndisturbance = "uniform:0:0.5"\nmass = "1:20"\nmass-tol = 2\ncorners = 2\n'
+     'method = "random"\nbudget = 64\nrealisations = 4\nquantile = 0.25\njson = true\n'),
     (["fall-probability", "--controller", "lqr", "--mp", "uniform:1:5", "--method", "mc",
       "--target-rel-width", "none", "--budget", "500", "--out", "{t}/f"],
      'controller = "lqr"\nmp = "uniform:1:5"\nmethod = "mc"\ntarget-rel-width = "none"\n'

@@ -1,5 +1,5 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
-``info``, ``replay``, ``worst-case``, ``margin``, ``fall-probability``, ``certify`` and ``run``.
+``info``, ``replay``, ``worst-case``, ``margin``, ``first-fall``, ``fall-probability``, ``certify`` and ``run``.
 
 Each subcommand is a module of this package with ``register(commands)``: it declares its
 options once (``twsbr_jax.cli.options``), from which its parser and a study job's keys are made,
@@ -21,7 +21,20 @@ import argparse
 import logging
 import sys
 
-from twsbr_jax.cli import bench, certify, info, paper, rare, replay, sensitivity, summary, sweep, tune, worst
+from twsbr_jax.cli import (
+    bench,
+    certify,
+    first_fall,
+    info,
+    paper,
+    rare,
+    replay,
+    sensitivity,
+    summary,
+    sweep,
+    tune,
+    worst,
+)
 from twsbr_jax.cli import run as run_study
 from twsbr_jax.cli.messages import cli_logging
 from twsbr_jax.cli.options import Commands, Parser
@@ -47,7 +60,8 @@ def build_parser() -> TwsbrParser:
     parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
     parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     commands = Commands(parser.add_subparsers(dest="command", required=True, parser_class=Parser))
-    for module in (paper, sweep, summary, tune, bench, info, replay, worst, rare, certify, sensitivity):
+    for module in (paper, sweep, summary, tune, bench, info, replay, worst, first_fall, rare, certify,
+                   sensitivity):
         module.register(commands)
     jobs = dict(commands.declared)  # every subcommand but run: its command line as a study
     run_study.register(commands, lambda: build_parser().commands)

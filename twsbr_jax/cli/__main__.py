@@ -1,3 +1,4 @@
 from twsbr_jax.cli import main
 
-raise SystemExit(main())
+if __name__ == "__main__":  # run by Python, not imported (a package walk imports every module)
+    raise SystemExit(main())

@@ -56,13 +56,15 @@ def _phi_inv(p):
 
 
 def _normal_of_unit(q):
-    """``Phi^-1(q)`` of unit samples clipped to ``[Q_CLIP, 1 - Q_CLIP]`` (scipy's ``ndtri``)."""
+    """``Phi^-1(q)`` of unit samples clipped to ``[Q_CLIP, 1 - Q_CLIP]`` (scipy's ``ndtri``: only a
+    sensitivity analysis asks an axis for quantiles, and scipy comes with its SALib)."""
     from scipy.special import ndtri
 
     return ndtri(np.clip(np.asarray(q, np.float64), Q_CLIP, 1.0 - Q_CLIP))
 
 
-def _g(x: float) -> str:
+def _shortest(x: float) -> str:
+    """``x`` as an axis's text writes it (``%g``)."""
     return f"{x:g}"
 
 
@@ -155,7 +157,7 @@ class Values(_Axis):
         return np.asarray(self.values, np.float64)
 
     def text(self) -> str:
-        return ",".join(_g(v) for v in self.values)
+        return ",".join(_shortest(v) for v in self.values)
 
     def to_json(self) -> dict:
         return {"axis": "values", "values": list(self.values)}
@@ -191,7 +193,7 @@ class Grid(_Axis):
         return super().dims(column, domain) if domain.integer else (Dim.over(column, "lin", self.lo, self.hi, domain),)
 
     def text(self) -> str:
-        return f"{_g(self.lo)}:{_g(self.hi)}:{self.n}"
+        return f"{_shortest(self.lo)}:{_shortest(self.hi)}:{self.n}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -215,7 +217,7 @@ class _Range(_Axis):
         return self.lo, self.hi
 
     def text(self) -> str:
-        return f"{self.kind}:{_g(self.lo)}:{_g(self.hi)}"
+        return f"{self.kind}:{_shortest(self.lo)}:{_shortest(self.hi)}"
 
     #: the box's coordinate: ``lin`` or ``log``
     coordinate: ClassVar[str] = "lin"
@@ -283,7 +285,7 @@ class Normal(_Axis):
         return (self.mean, self.mean) if self.std == 0 else (-math.inf, math.inf)
 
     def text(self) -> str:
-        return f"normal:{_g(self.mean)}:{_g(self.std)}"
+        return f"normal:{_shortest(self.mean)}:{_shortest(self.std)}"
 
     def ppf(self, q) -> np.ndarray:
         return np.asarray(self.mean + self.std * _normal_of_unit(q), np.float64)
@@ -353,7 +355,7 @@ class TruncNormal(_Axis):
         return self.mean + self.std * min(max(-t if flip else t, a), b)
 
     def text(self) -> str:
-        return f"truncnormal:{_g(self.mean)}:{_g(self.std)}:{_g(self.lo)}:{_g(self.hi)}"
+        return f"truncnormal:{_shortest(self.mean)}:{_shortest(self.std)}:{_shortest(self.lo)}:{_shortest(self.hi)}"
 
     def from_normal(self, z) -> np.ndarray:
         z = np.asarray(z, np.float64)
@@ -409,7 +411,7 @@ class LogNormal(_Axis):
         return (self.median, self.median) if self.sigma == 0 else (0.0, math.inf)
 
     def text(self) -> str:
-        return f"lognormal:{_g(self.median)}:{_g(self.sigma)}"
+        return f"lognormal:{_shortest(self.median)}:{_shortest(self.sigma)}"
 
     def from_normal(self, z) -> np.ndarray:
         return self.median * np.exp(self.sigma * np.asarray(z, np.float64))

@@ -32,6 +32,7 @@ from twsbr_jax.control import PIDGains as PIDGains
 from twsbr_jax.control import SMCGains as SMCGains
 from twsbr_jax.control import get_controller as get_controller
 from twsbr_jax.core.version import __version__ as __version__
+from twsbr_jax.model.disturbance import DisturbanceSignal as DisturbanceSignal
 from twsbr_jax.model.hardware import Channels as Channels
 from twsbr_jax.model.hardware import Hardware as Hardware
 from twsbr_jax.model.params import PlantParams as PlantParams

@@ -40,6 +40,7 @@ from twsbr_jax.core.types import ArrayLeaf, Batch, BoolSeries, LeafT, Series
 from twsbr_jax.fast.loop import reference_and_rate as _fast_reference_and_rate
 from twsbr_jax.fast.loop import split_leaves
 from twsbr_jax.fast.rk4 import paper_rk4
+from twsbr_jax.model.disturbance import DisturbanceSignal, check_window, signal_at
 from twsbr_jax.model.hardware import (
     CHANNEL_UNITS,
     Hardware,
@@ -82,6 +83,9 @@ class Scenario(NamedTuple, Generic[LeafT]):
     offset_x: float | LeafT = 0.0  # initial offset of the tracked point from the reference [m]
     offset_y: float | LeafT = 0.0  # [m]
     hardware: Hardware[LeafT] = Hardware()  # sensors, delay, actuators: used when SimConfig.hardware
+    # u_d as a signal of K control points (docs/model.md §5.1), added to the pulse; None: none
+    # (the program is then the one without signals)
+    disturbance_signal: DisturbanceSignal | None = None
 
 
 class SimConfig(NamedTuple):
@@ -258,6 +262,8 @@ def make_loop(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
     dt = config.dt
     gain_parts, join_gains = split_leaves(gains)
     k_start = jnp.round(scenario.disturbance_start / dt)
+    if scenario.disturbance_signal is not None:
+        check_window(scenario.disturbance_signal, config.n_steps, dt)
     return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), scenario,
                 plant_stepper(config.plant, dt), dt, k_start,
                 k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
@@ -296,7 +302,7 @@ def step(loop: Loop, c: LoopCarry) -> LoopCarry:
     obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
-    u_d = _pulse(loop, c.k)
+    u_d = _disturbance(loop, c.k)
     inputs = Inputs(ct, cp, u_d)
     new_state = loop.plant_step(c.state, inputs, loop.params)
     rates = loop.controller.rates(gains, c.cstate, obs)
@@ -316,10 +322,20 @@ def _update_req(loop: Loop, c: LoopCarry, ok, new_state, e, c_l, c_r, ct):
 
 
 def _pulse(loop: Loop, k):
-    """The disturbance ``u_d`` at period ``k``: the pulse amplitude inside its window, else 0."""
+    """The pulse at period ``k``: its amplitude inside its window, else 0."""
     kf = k.astype(loop.dtype)
     pulse = (kf >= loop.k_start) & (kf < loop.k_stop)
     return jnp.where(pulse, loop.scenario.disturbance, 0.0).astype(loop.dtype)
+
+
+def _disturbance(loop: Loop, k):
+    """The disturbance ``u_d`` at period ``k``: the pulse, plus the signal where there is one
+    (without one the program is the pulse's alone, as before signals existed)."""
+    u_d = _pulse(loop, k)
+    sig = loop.scenario.disturbance_signal
+    if sig is None:
+        return u_d
+    return u_d + signal_at(sig, k, loop.dt, loop.dtype)
 
 
 def _advance_carry(c, ok, new_state, new_cstate, obs, acc, ct, cp, motor, dt, dtype, scenario, req=()):
@@ -352,7 +368,7 @@ def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
     obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
-    u_d = _pulse(loop, c.k)
+    u_d = _disturbance(loop, c.k)
     at, ap = delayed(hw, c.motor, ct, cp)
     tau_l, tau_r, c_l, c_r, saturated = actuate(hw, c.motor, at, ap, u_d, dt, loop.motor_dynamics)
     inputs = Inputs(c_l + c_r, c_l - c_r, jnp.zeros((), dtype))
@@ -467,6 +483,10 @@ def simulate(controller: Controller[Gains], gains: Gains | None = None,
     params = PlantParams() if params is None else params
     model = PlantParams() if model is None else model
     scenario = Scenario() if scenario is None else scenario
+    sig = scenario.disturbance_signal
+    if sig is not None and jnp.ndim(sig.values) != 1:
+        raise ValueError(f"disturbance signal: one sample's control points are (K,), got shape "
+                         f"{jnp.shape(sig.values)}")
     record_every = validate.integer("record_every", record_every, minimum=0)
     config = make_config(T, dt, record_every=record_every, plant=plant,
                          **program_settings(scenario.hardware))

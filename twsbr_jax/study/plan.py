@@ -134,7 +134,11 @@ class Space:
         _check_tree("plant", self.plant, lambda f: True)
         scen = self.scenario
         # the leaves alone: each subtree replaced by a number (checked on its own below)
-        _check_tree("scenario", cast(Any, scen)._replace(trajectory=0.0, kinematic=0.0, hardware=0.0),
+        if scen.disturbance_signal is not None:
+            raise ValueError("scenario.disturbance_signal: a disturbance signal is not yet a leaf "
+                             "of sweeps (simulate and simulate_batch take it)")
+        _check_tree("scenario", cast(Any, scen)._replace(trajectory=0.0, kinematic=0.0, hardware=0.0,
+                                                         disturbance_signal=0.0),
                     lambda f: f in SCENARIO_AXES)
         _check_tree("scenario.kinematic", scen.kinematic, lambda f: False)
         traj = scen.trajectory
@@ -341,7 +345,8 @@ def _encode(x):
     if is_axis(x):
         return x.to_json()
     if _is_path(x):
-        d = {k: _encode(v) for k, v in x._asdict().items()}
+        # a scenario without a disturbance signal encodes as it did before signals existed
+        d = {k: _encode(v) for k, v in x._asdict().items() if not (k == "disturbance_signal" and v is None)}
         if type(x).__module__.endswith("reference"):
             d = {"type": type(x).__name__, **d}
         return d

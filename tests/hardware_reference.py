@@ -29,7 +29,7 @@ What it simulates (a Python loop over the periods, NumPy arrays over a small bat
   through a buffer, zero before the first command (§12.3); per-wheel slew limit, first-order lag,
   and torque limit with the disturbance included (§12.4);
 * the disturbance ``u_d``: the paper's pulse (§5 step 3: amplitude, start, duration), or any
-  signal ``ud=`` (issue 34's signal axes, not in the engine yet): a callable ``u(t)`` sampled at
+  signal ``ud=`` (the engine's ``tj.DisturbanceSignal``, docs/model.md §5.1): a callable ``u(t)`` sampled at
   ``t_k = k dt``, or control points, :class:`PiecewiseConstant` / :class:`PiecewiseLinear` over
   ``[t0, t1]`` with K points (per sample if wanted), zero outside. Their timing is on step
   indices like the pulse's (see the classes), so the K = 1 piecewise-constant signal over

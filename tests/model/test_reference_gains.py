@@ -17,9 +17,9 @@ rides its 5 N m limit for 85-90 % of the periods and so amplifies the draws' rou
 The counts (``fell``, ``fell_at_s``, ``saturated_fraction``) agree exactly because no sample
 here lies within round-off of a threshold.
 
-The signals cannot be checked against the engine yet (it has no signal axes, issue 34): they are
-checked against the pulse, which the engine tests cover; a piecewise-constant signal equal to the
-pulse gives the pulse's metrics bit for bit.
+The signals are checked here against the pulse, which the engine tests cover (a
+piecewise-constant signal equal to the pulse gives the pulse's metrics bit for bit); against the
+engine's ``tj.DisturbanceSignal`` in ``tests/sim/test_disturbance_signal.py``.
 
 Covers: twsbr_jax.control.gainsets, twsbr_jax.model.hardware, twsbr_jax.model.params,
     twsbr_jax.sim.batching, twsbr_jax.sim.rollout

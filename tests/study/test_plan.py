@@ -259,3 +259,13 @@ def test_a_plan_changed_by_replace_is_lowered_again():
 
     assert list(plan_axes(other)["Mp_kg"].points()) == [5.0]
     assert tj.SweepPlan.from_json(plan.to_json()) == plan  # the lowered form is no part of the plan
+
+
+def test_a_space_refuses_a_disturbance_signal_and_encodes_as_before_without_one():
+    """A signal is not yet a leaf of sweeps (issue 34's next step): refused in one line; a space
+    without one encodes as it did before ``Scenario.disturbance_signal`` existed."""
+    sig = tj.DisturbanceSignal(1.0, 2.0, [0.5, -0.5])
+    with pytest.raises(ValueError, match="disturbance_signal") as e:
+        tj.Space(scenario=tj.Scenario(disturbance_signal=sig))
+    assert "\n" not in str(e.value)
+    assert "disturbance_signal" not in tj.Space().to_dict()["scenario"]

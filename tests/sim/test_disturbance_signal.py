@@ -6,7 +6,8 @@ input is refused in one line.
 
 Tolerances, as ``tests/model/test_reference_gains.py`` (its module docstring): two float64
 implementations of the same loop differ by round-off, which a closed loop over T = 2 s carries
-forward by far less than ``RTOL = 1e-9``, while a semantic difference (a control point held one
+forward by far less than ``RTOL = 1e-9`` (seen: 5e-15 to 1e-14 relative, LQR, SMC and PID, ideal
+and under the torque limit), while a semantic difference (a control point held one
 step too long or too short, an interpolation weight off) moves the metrics by far more. There is
 no sensor noise here, so no float32 draws and no looser tolerance. The counts (``fell``,
 ``saturated_fraction``) agree exactly: no sample lies within round-off of a threshold.

@@ -13,7 +13,7 @@ no sensor noise here, so no float32 draws and no looser tolerance. The counts (`
 ``saturated_fraction``) agree exactly: no sample lies within round-off of a threshold.
 
 Covers: twsbr_jax.model.disturbance, twsbr_jax.model.hardware, twsbr_jax.sim.rollout,
-    twsbr_jax.sim.batching, twsbr_jax.sim.programs
+    twsbr_jax.sim.batching, twsbr_jax.sim.programs, twsbr_jax.sim.slots
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from twsbr_jax.model.disturbance import DisturbanceSignal, breakpoints
 from twsbr_jax.model.hardware import program_settings
 from twsbr_jax.sim import programs
 from twsbr_jax.sim.batching import broadcast_tree, cast_tree
+from twsbr_jax.sim.slots import run_slots
 
 T = 2.0
 N = 2  # samples (signals) per program
@@ -189,3 +190,23 @@ def test_a_signal_that_does_not_fit_the_horizon_is_refused(signal, match):
     with pytest.raises(ValueError, match=match) as e:
         tj.simulate(tj.LQR, scenario=tj.Scenario(disturbance_signal=signal), T=2.0)
     assert "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("kind", ["constant", "linear"])
+def test_the_slot_pool_runs_signals_as_the_batch_program(kind):
+    """The sweeps' engine (run_slots) on per-sample signals: a piecewise-constant signal gives
+    the batch program's metrics bit for bit; a piecewise-linear one to round-off (its
+    interpolation ``a + w (b - a)`` may be fused differently in the two programs: 1 ulp seen)."""
+    n, dtype, ctrl, config = 5, np.float64, tj.LQR, tj.make_config(T)
+    values = np.random.default_rng(3).uniform(-1.0, 1.0, (n, 6))
+    scen = cast_tree(broadcast_tree(tj.Scenario(), n, dtype)._replace(
+        disturbance_signal=DisturbanceSignal(T0, T1, values, kind)), dtype)
+    args = (broadcast_tree(ctrl.default_gains(), n, dtype), broadcast_tree(tj.PlantParams(), n, dtype),
+            cast_tree(tj.PlantParams(), dtype), scen)
+    pooled, (batch, _) = run_slots(ctrl, config, *args), tj.simulate_batch(ctrl, config, *args)
+    for name, a, b in zip(batch._fields, pooled, batch):
+        if kind == "constant":
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+        else:
+            np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-13,
+                                       err_msg=name)

@@ -54,7 +54,7 @@ def test_a_violation_in_a_corner_is_found_and_confirmed_independently(corner, me
     r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM, requirements=[req]),
                    Search(method=method, budget=48, population=16))
     assert r.violated and r.robustness < 0
-    assert r.simulations <= 49 and r.first_violation_at is not None
+    assert r.simulations <= 48 and r.first_violation_at is not None
     if method == "gradient":
         assert r.backward > 0
     # the counterexample violates in the independent simulator too (same bound, same point)
@@ -77,6 +77,23 @@ def test_no_violation_is_claimed_where_none_exists(corner, method):
     assert "no violation found" in r.statement
     if method == "random":
         assert "below 0.0938 at 95 %" in r.statement  # 3 / 32
+
+
+@pytest.mark.parametrize("method", ["random", "cem", "gradient"])
+def test_a_budget_is_a_bound(method):
+    """``simulations <= budget`` for every method and small budgets: a first generation larger
+    than the budget, and the gradient's steps filling the budget exactly (3 + 4 + its re-run of
+    the worst point = 8), once spent 1 more; the history holds every simulation but that re-run."""
+    plan = tj.plan_sweep("lqr", BOX, sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=100"])
+    for budget in (1, 2, 5, 8):
+        r = worst_case(plan, Search(method=method, budget=budget, population=4))
+        assert r.simulations == budget, (method, budget)
+        assert len(r.history) == budget - (method == "gradient" and budget > 1)
+    if method == "cem":  # a candidate over 2 realisations costs 2: 4 of 5
+        q = worst_case(plan, Search(method="cem", budget=5, population=4, realisations=2, quantile=0.5))
+        assert q.simulations == 4
+        with pytest.raises(ValueError, match="does not pay for one candidate"):
+            Search(method="cem", budget=1, realisations=2, quantile=0.5)
 
 
 def _reference_boundaries(bound, lo=0.0, hi=0.2, rounds=6, k=15):
@@ -111,6 +128,25 @@ def test_margin_over_one_axis_equals_the_independent_boundary():
     assert m.margin == pytest.approx(want, rel=5e-3)
     assert m.per_axis == {"theta0_rad": m.margin}
     assert abs(abs(m.point["theta0_rad"]) - 0.02 * m.margin) < 0.02 * m.margin * 1e-3
+    g = margin(plan, Search(), tol=1e-4)  # auto: the grid of the axis and bisection
+    assert g.margin == pytest.approx(want, rel=5e-3) and g.simulations < 300
+
+
+def test_a_one_axis_margin_spends_what_its_box_needs():
+    """The issue's ``twsbr margin --controller lqr --gains paper --param Mp=uniform:2:4`` (T = 150
+    s there; the same k* = 2.9434 at the light end from T = 2 s): a search at every scale (the
+    gradient method, what ``auto`` ran before) spends 1,870 simulations, the grid of the axis and
+    bisection 198, for the same k* within ``tol``; the answer is the boundary itself (a light
+    body falls: no-fall's robustness is -1 there)."""
+    plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(2.0, 4.0))), sim=SIM)
+    before = margin(plan, Search(method="gradient"))
+    after = margin(plan, Search())
+    assert before.simulations > 1500 and after.simulations < 250
+    assert after.margin == pytest.approx(before.margin, rel=1e-3)
+    assert after.margin == pytest.approx(2.9434, rel=1e-3) and after.bounded
+    assert after.per_axis == {"Mp_kg": after.margin}
+    assert after.point["Mp_kg"] == pytest.approx(3.0 - after.margin, abs=3e-3 * after.margin)  # light end
+    assert all(k <= after.margin or r < 0 for k, r in after.steps)  # beyond k*: violated
 
 
 def test_margin_in_mass_meets_the_eigenvalue_boundary():
@@ -219,6 +255,7 @@ def test_gradient_search_on_a_noisy_plan_reports_the_spread():
                          sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=3"])
     r = worst_case(plan, Search(method="gradient", budget=24, population=8, spread=4))
     assert r.backward > 0 and r.spread["realisations"] == 4
+    assert r.simulations == 24  # the spread's 4 run after the search, outside its budget
     assert r.spread["min"] <= r.robustness <= r.spread["max"]  # sample 0 is one of the four
 
 

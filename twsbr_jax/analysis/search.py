@@ -54,6 +54,9 @@ class Search:
             if not 0.0 <= q <= 1.0:
                 raise ValueError(f"quantile must be in [0, 1], got {self.quantile!r}")
             object.__setattr__(self, "quantile", q)
+            if self.budget < self.realisations:
+                raise ValueError(f"a budget of {self.budget} does not pay for one candidate valued "
+                                 f"over {self.realisations} realisations")
 
 
 class Generation(NamedTuple):
@@ -103,15 +106,19 @@ class Objective:
 
     def evaluate(self, U: np.ndarray) -> np.ndarray:
         """Each candidate's value (class docstring)."""
+        return self.evaluate_values(len(U), unit_values(self.dims, U))
+
+    def evaluate_values(self, n: int, values: dict[str, np.ndarray]) -> np.ndarray:
+        """The values of ``n`` candidates given by their columns' ``values`` (as :meth:`evaluate`)."""
         K, q = self.search.realisations, self.search.quantile
         if K == 1 or q is None:
-            r = self._run(self.rows(U))
-            self.simulations += len(U)
+            r = self._run(self.ev.rows(n, values, 0))
+            self.simulations += n
             return r
-        rows = pd.concat([self.rows(U, k) for k in range(K)], ignore_index=True)
+        rows = pd.concat([self.ev.rows(n, values, k) for k in range(K)], ignore_index=True)
         r = self._run(rows)
         self.simulations += len(rows)
-        return np.quantile(r.reshape(K, len(U)), q, axis=0)
+        return np.quantile(r.reshape(K, n), q, axis=0)
 
     def gradient(self, U, sets: dict):
         """``(exact robustness, d smooth robustness / dU)`` of the candidates ``U`` (a jax array)."""
@@ -129,7 +136,8 @@ class Objective:
         return np.asarray(exact), grad
 
     def spread(self, u: np.ndarray) -> dict:
-        """The robustness over ``spread`` noise realisations at ``u`` (not counted)."""
+        """The robustness over ``spread`` noise realisations at ``u`` (a report on the chosen point,
+        outside the budget: not counted in ``simulations``)."""
         K = self.search.spread
         r = self._run(self.rows(np.repeat(u[None, :], K, axis=0), np.arange(K)))
         return dict(realisations=K, min=float(r.min()), q10=float(np.quantile(r, 0.1)),

@@ -27,8 +27,12 @@ between generations):
   held at each start's values, which enumerate the sets' product where it fits;
 * ``auto``: ``gradient`` where some axis is continuous and no quantile is asked, else ``cem``.
 
-**Budget** counts forward simulations of one candidate (one realisation); a gradient step of
-``n`` starts costs ``n`` (its backward passes are counted apart).
+**Budget** counts forward simulations of one candidate (one realisation) and bounds them:
+``simulations <= budget`` for every method. A gradient step of ``n`` starts costs ``n`` (its
+backward passes are counted apart); the gradient's last simulation re-runs the worst point on the
+forward program (its steps leave it; :func:`first_size`). The ``spread``'s realisations at the
+worst point (a noisy plan) are a report on the point the search chose, run after it and outside
+the budget: ``spread["realisations"]`` says how many.
 """
 
 from __future__ import annotations
@@ -81,7 +85,18 @@ def _strategy(method: str, dims: list[Dim], search: Search, devices, rng):
         return CrossEntropySearch(len(dims), search.population, rng)
     k = max(1, len(devices))
     n = -(-search.population // k) * k  # the starts: a whole number a device
-    return GradientSearch(dims, n, min(4 * n, max(n, search.budget // 4)), search.lr, rng)
+    return GradientSearch(dims, n, first_size(n, search.budget), search.lr, rng)
+
+
+def first_size(n: int, budget: int) -> int:
+    """The gradient's first generation for ``n`` starts: ``min(4 n, max(n, budget // 4))``
+    candidates, at most ``budget - 1`` and one fewer where that buys its steps (of ``n``, each
+    leaving one simulation) the last one: the budget's last simulation re-runs the worst point.
+    A budget of 1 is the box's centre alone (no step, no re-run)."""
+    f = max(1, min(4 * n, max(n, budget // 4), budget - 1))
+    if f > 1 and budget - f >= n and (budget - f) % n == 0:
+        f -= 1
+    return f
 
 
 def worst_case(plan: SweepPlan, search: Search | None = None, *, dims: list[Dim] | None = None,
@@ -119,7 +134,10 @@ def worst_case(plan: SweepPlan, search: Search | None = None, *, dims: list[Dim]
     best_u = history.best[1]
     if best_u is None:  # every method evaluates some points first
         raise RuntimeError("the worst-case search evaluated no point")
-    value = float(ob.evaluate(best_u[None, :])[0]) if method == "gradient" else history.best[0]
+    # the gradient's values come from its own program: the worst point is re-run on the forward
+    # one, with the simulation its steps left (none left: no step ran, its value is a forward one)
+    rerun = method == "gradient" and ob.simulations < search.budget
+    value = float(ob.evaluate(best_u[None, :])[0]) if rerun else history.best[0]
     spread = ob.spread(best_u) if ob.ev.noisy else None
     wall = time.perf_counter() - t0
     return WorstCase(bool(value < 0), value, ob.point(best_u), ob.simulations, history.first, ob.backward,

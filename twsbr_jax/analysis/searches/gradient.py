@@ -1,7 +1,8 @@
 """``gradient``: multi-start projected Adam in unit coordinates with exact reverse-mode gradients
 of the smooth robustness through the closed loop; the starts are the best of a first generation
 as ``cem``'s; set dims are held at each start's values, which enumerate the sets' product where
-it fits."""
+it fits. A step is asked only while it leaves one simulation of the budget: the worst point's
+forward re-run (``twsbr_jax.analysis.worst``), so the search never spends more than its budget."""
 
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ class GradientSearch:
     def ask(self, affordable: Callable[[int], int]) -> Generation | None:
         if self.U is None:
             return first_generation(len(self.dims), self.rng, affordable(self.first))
-        if affordable(self.n) < self.n:
+        if affordable(self.n + 1) < self.n + 1:  # the step and the worst point's re-run
             return None
         return Generation(self.U, "gradient", self.sets)
 

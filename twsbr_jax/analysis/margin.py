@@ -6,6 +6,7 @@ axis with the ``auto`` method by a grid and bisection of the axis itself (:func:
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -120,9 +121,9 @@ def _one_axis(plan: SweepPlan, search: Search, d: Dim, k_max: float, tol: float)
         return ob.evaluate_values(len(s), {d.column: _ends(d, s)})
 
     m = max(1, search.population // 2)
-    lo, hi = [0.0, 0.0], [None, None]  # each side's (meeting, violating) scales, -: 0, +: 1
+    lo, hi = [0.0, 0.0], [math.inf, math.inf]  # each side's (meeting, violating) scales, -: 0, +: 1
     k_prev, k = 0.0, 1.0
-    while hi == [None, None]:
+    while min(hi) == math.inf:
         k = min(k, k_max)
         grid = np.linspace(k_prev, k, m + 1)[1:]
         r = value(np.concatenate([-grid, grid])).reshape(2, m)
@@ -130,16 +131,14 @@ def _one_axis(plan: SweepPlan, search: Search, d: Dim, k_max: float, tol: float)
         for side in range(2):
             bad = np.nonzero(r[side] < 0)[0]
             lo[side] = float(grid[bad[0] - 1]) if len(bad) and bad[0] > 0 else (k_prev if len(bad) else float(k))
-            hi[side] = float(grid[bad[0]]) if len(bad) else None
-        if hi == [None, None] and k >= k_max:
+            hi[side] = float(grid[bad[0]]) if len(bad) else math.inf
+        if min(hi) == math.inf and k >= k_max:
             return Bisection(k_max, None, None, ob.simulations, steps)
         k_prev, k = k, 2.0 * k
 
-    def top() -> float:
-        return min(h for h in hi if h is not None)
-
     while True:
-        sides = [i for i in range(2) if hi[i] is not None and lo[i] < top() and hi[i] - lo[i] > tol * top()]
+        top = min(hi)
+        sides = [i for i in range(2) if hi[i] < math.inf and lo[i] < top and hi[i] - lo[i] > tol * top]
         if not sides:
             break
         mid = np.asarray([0.5 * (lo[i] + hi[i]) for i in sides])
@@ -147,7 +146,7 @@ def _one_axis(plan: SweepPlan, search: Search, d: Dim, k_max: float, tol: float)
         for j, i in enumerate(sides):
             steps.append((float(mid[j]), float(r[j])))
             lo[i], hi[i] = (lo[i], float(mid[j])) if r[j] < 0 else (float(mid[j]), hi[i])
-    h = top()
+    h = min(hi)
     side = hi.index(h)
     point = {d.column: float(_ends(d, np.asarray([-h if side == 0 else h]))[0])}
     return Bisection(min(lo), h, point, ob.simulations, steps)

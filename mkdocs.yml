@@ -84,6 +84,7 @@ nav:
       - Sensitivity: sensitivity.md
       - Rare events (fall probabilities): rare-events.md
       - Certificates: certify.md
+      - Design reports: report.md
       - Robustness maps: robustness.md
   - Results:
       - Reproduction of the paper: reproduction.md

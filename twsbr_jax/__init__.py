@@ -17,6 +17,10 @@ from twsbr_jax.analysis.margin import margin as margin
 from twsbr_jax.analysis.rare import FallProbability as FallProbability
 from twsbr_jax.analysis.rare import RareSearch as RareSearch
 from twsbr_jax.analysis.rare import fall_probability as fall_probability
+from twsbr_jax.analysis.report import Budgets as Budgets
+from twsbr_jax.analysis.report import Design as Design
+from twsbr_jax.analysis.report import Uncertainty as Uncertainty
+from twsbr_jax.analysis.report import report as report
 from twsbr_jax.analysis.sensitivity import Sobol as Sobol
 from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
 from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity

@@ -1,5 +1,6 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
-``info``, ``replay``, ``worst-case``, ``margin``, ``first-fall``, ``fall-probability``, ``certify`` and ``run``.
+``info``, ``replay``, ``worst-case``, ``margin``, ``first-fall``, ``fall-probability``, ``certify``,
+``run`` and ``report``.
 
 Each subcommand is a module of this package with ``register(commands)``: it declares its
 options once (``twsbr_jax.cli.options``), from which its parser and a study job's keys are made,
@@ -29,6 +30,7 @@ from twsbr_jax.cli import (
     paper,
     rare,
     replay,
+    report,
     sensitivity,
     summary,
     sweep,
@@ -65,6 +67,7 @@ def build_parser() -> TwsbrParser:
         module.register(commands)
     jobs = dict(commands.declared)  # every subcommand but run: its command line as a study
     run_study.register(commands, lambda: build_parser().commands)
+    report.register(commands)  # a study of its own, not a job kind of `twsbr run`
     for d in jobs.values():
         d.parser.add_argument("--print-study", action="store_true",
                               help="print this command line as a study file (twsbr run) and exit")

@@ -1,4 +1,4 @@
-"""One page that compares designs (docs issue 33 item 3): a list of designs (controller + gains)
+"""One page that compares designs (docs/report.md): a list of designs (controller + gains)
 under one stated uncertainty model, the verdict suite in one table.
 
 **The uncertainty model** (:class:`Uncertainty`) is stated once, as the sweep flags' texts

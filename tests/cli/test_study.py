@@ -245,7 +245,7 @@ def test_keys_are_the_declared_options():
     """Every long flag that a subcommand's help shows (but run's, --help, --print-study and
     --quiet) is a key of its jobs, spelled either way, and every key is such a flag."""
     for kind, declared in build_parser().commands.declared.items():
-        if kind == "run":
+        if kind in ("run", "report"):  # study files of their own
             continue
         shown = set(re.findall(r"^  (?:-\w, )?(--[\w-]+)", declared.parser.format_help(), re.M))
         shown -= {"--help", "--print-study", "--quiet"}

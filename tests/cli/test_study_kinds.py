@@ -74,7 +74,7 @@ KINDS = [  # (argv, the same job as a study file's table)
 
 
 def test_every_kind_has_its_round_trip():
-    kinds = set(build_parser().commands.declared) - {"run"}
+    kinds = set(build_parser().commands.declared) - {"run", "report"}  # study files of their own
     assert {argv[0] for argv, _ in KINDS} == kinds
 
 

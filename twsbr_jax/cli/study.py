@@ -152,7 +152,7 @@ class Study:
             where = f":{m.group(1)}" if m else ""
             raise StudyError(f"{self.label}{where}: invalid TOML: {msg}") from None
         self.lines = line_index(self.text)
-        self.subs = {k: d for k, d in commands.declared.items() if k != "run"}
+        self.subs = {k: d for k, d in commands.declared.items() if d.build is not None}  # not run, report
         self.jobs = self._jobs(data)
         if not self.jobs:
             raise StudyError(f"{self.label}: no jobs; a job is a table [KIND.NAME], KIND one of "

@@ -73,6 +73,9 @@ def test_files(done):
         assert rec["command"] == row.command and rec["command"].startswith("twsbr ")
     md = (out / "report.md").read_text()
     assert "truncnormal:3:1:0:inf" in md and "## Budgets" in md  # the model stated, and the budgets
+    r = twsbr_here(["report", done[0], "--out", out, "--dry-run"])
+    assert r.returncode == 0 and f"{len(rows)} jobs, 0 to run" in r.stderr, r.stderr
+    assert r.stdout.count("(reused, at most ~") == len(rows)
 
 
 def test_html_is_self_contained(done):
@@ -155,3 +158,9 @@ def test_bad_input(tmp_path, edit, message):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twsbr: error: ") and message in lines[0], r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_verdict_a_design_has_not_is_said_in_its_cell():
+    # e.g. a margin where the nominal point already falls: recorded as its error, the report goes on
+    assert rp.cell("margin", {"error": "the nominal point already violates"}, rp.Budgets()) == \
+        "n/a: the nominal point already violates"

@@ -32,9 +32,11 @@ from __future__ import annotations
 
 import base64
 import csv
+import dataclasses
 import hashlib
 import html
 import json
+import math
 import pathlib
 import re
 import shlex
@@ -49,6 +51,7 @@ from twsbr_jax.analysis.certify import check as certify_check
 from twsbr_jax.analysis.estimators.options import RareSearch
 from twsbr_jax.analysis.first_fall import CORNERS, default_search, first_fall
 from twsbr_jax.analysis.first_fall import check as first_fall_check
+from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.analysis.margin import margin
 from twsbr_jax.analysis.rare import fall_inputs, fall_probability
 from twsbr_jax.analysis.search import Search
@@ -64,7 +67,7 @@ from twsbr_jax.viz.report import report_figure
 
 __all__ = ["Design", "Uncertainty", "Budgets", "Plans", "VERDICTS", "design_plans", "report",
            "run_verdict", "verdict_command", "check_report", "job_digest", "read_record", "report_jobs",
-           "Report", "Job"]
+           "Report", "Job", "simulations_bound", "seconds_per_simulation"]
 
 
 class Design(NamedTuple):
@@ -356,7 +359,10 @@ def read_record(job: Job) -> dict | None:
 
 def _compute(job: Job, unc: Uncertainty, budgets: Budgets) -> dict:
     t0 = time.perf_counter()
-    summary, result = run_verdict(job.verdict, job.design, unc, budgets)
+    try:
+        summary, result = run_verdict(job.verdict, job.design, unc, budgets)
+    except ValueError as e:  # a verdict the design has not (a nominal point that already falls: no margin)
+        summary, result = {"error": str(e)}, {}
     rec = {"design": job.design.name, "controller": job.design.controller, "gains": job.design.gains,
            "verdict": job.verdict, "digest": job.digest, "command": job.command,
            "summary": jsonable(summary), "wall_s": time.perf_counter() - t0, "version": __version__,
@@ -430,6 +436,8 @@ def _g(x, fmt: str = ".3g") -> str:
 
 def cell(verdict: str, s: Mapping[str, Any], budgets: Budgets) -> str:
     """A verdict's summary in words (one table cell)."""
+    if "error" in s:
+        return f"n/a: {s['error']}"
     if verdict == "tracking":
         return f"{float(s['rms_tracking_error_m']) * 1e3:.2f} mm" + (" (falls)" if s["fell"] else "")
     if verdict == "mc":
@@ -498,10 +506,9 @@ def _figure(designs: Sequence[Design], records: Mapping, verdicts: Sequence[str]
     for v, label in (("mc", "Monte-Carlo"), ("rare", "rare-event"), ("certify", "certificate bounds")):
         if v in verdicts:
             s = [records[(d.name, v)]["summary"] for d in designs]
-            probs[label] = [(x["upper"] if v == "certify" else x["p"],
-                             x["lower"] if v == "certify" else x["lo"],
-                             x["upper"] if v == "certify" else x["hi"]) for x in s]
-    masses = [records[(d.name, "first_fall")]["summary"]["first_falling_mass_kg"] if "first_fall" in verdicts
+            keys = ("upper", "lower", "upper") if v == "certify" else ("p", "lo", "hi")
+            probs[label] = [None if "error" in x else tuple(x[k] for k in keys) for x in s]
+    masses = [records[(d.name, "first_fall")]["summary"].get("first_falling_mass_kg") if "first_fall" in verdicts
               else None for d in designs]
     if not probs and all(m is None for m in masses):
         return False
@@ -583,3 +590,41 @@ def write_report(out: pathlib.Path, designs, unc: Uncertainty, budgets: Budgets,
         w.writerows(rows)
     files = [out / "report.md", out / "report.html", out / "verdicts.csv"]
     return files + ([png_path] if figure else [])
+
+
+def _log2(x: float) -> int:
+    return max(1, int(math.ceil(math.log2(max(x, 2.0)))))
+
+
+def simulations_bound(verdict: str, p: Plans, b: Budgets) -> int:
+    """A rough upper bound of the simulations a verdict spends (what a dry run multiplies by the
+    time of one simulation): the bisections' steps times each step's budget; Sobol's ``N (D + 2)``
+    points times the realisations; the budgets of the rest."""
+    if verdict == "tracking":
+        return p.nominal.samples
+    if verdict == "mc":
+        return p.mc.samples
+    if verdict == "first_fall":
+        d = len(plan_inputs(p.first_fall).box())
+        lo, hi = b.mass_range
+        per = min(b.corners, 2 ** d) * b.first_fall.realisations + b.first_fall.budget
+        return (_log2((hi - lo) / b.mass_tol) + 2) * per
+    if verdict == "margin":
+        d = len(plan_inputs(p.box).box())
+        steps = _log2(b.k_max) + _log2(1.0 / b.margin_tol) + 1
+        return (d + 1) * steps * b.margin.budget
+    if verdict == "sobol":
+        return b.sobol.samples * (len(sensitivity_inputs(p.distributions)[0]) + 2) * b.sobol.realisations
+    if verdict == "rare":
+        return b.rare.budget
+    return b.certify_budget
+
+
+def seconds_per_simulation(p: Plans, samples: int = 256) -> float:
+    """The wall time of one simulation of ``p``'s distributions, ``samples`` of them compiled and
+    run twice (the second timed)."""
+    plan = dataclasses.replace(p.mc, samples=samples)
+    sweep(plan)
+    t0 = time.perf_counter()
+    sweep(plan)
+    return (time.perf_counter() - t0) / samples

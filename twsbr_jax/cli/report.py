@@ -73,7 +73,8 @@ def register(commands) -> None:
                                "their inputs are unchanged)")
     p.parser.add_argument("--dry-run", action="store_true",
                           help="check the study, list the jobs, their commands and which records "
-                               "are reused; run nothing")
+                               "are reused, and estimate the wall time (one simulation timed per "
+                               "design); run nothing else")
     p.parser.set_defaults(func=run)
 
 
@@ -253,15 +254,38 @@ def build(path: str) -> tuple[list[rp.Design], rp.Uncertainty, rp.Budgets, tuple
     return ds, unc, b, verdicts, title
 
 
+#: a dry run's allowance for each job's compilation (seconds; a guess, said with the estimate)
+COMPILE_S = 10.0
+
+
+def dry_run(ds, unc: rp.Uncertainty, b: rp.Budgets, verdicts, out) -> None:
+    """The jobs, their commands, which records are reused, and the wall time of the rest: each
+    verdict's bound of simulations (:func:`~twsbr_jax.analysis.report.simulations_bound`) times
+    one simulation's time, calibrated here on each design's distributions, plus
+    :data:`COMPILE_S` a job."""
+    jobs = rp.report_jobs(ds, unc, b, out, verdicts)
+    plans = {d.name: rp.design_plans(d, unc, b) for d in ds}
+    per = {}
+    total, todo = 0.0, 0
+    for j in jobs:
+        reused = rp.read_record(j) is not None
+        sims = rp.simulations_bound(j.verdict, plans[j.design.name], b)
+        if not reused:
+            if j.design.name not in per:
+                per[j.design.name] = rp.seconds_per_simulation(plans[j.design.name])
+            total += sims * per[j.design.name] + COMPILE_S
+            todo += 1
+        print(f"{j.design.name}/{j.verdict} ({'reused' if reused else 'to run'}, at most ~{sims} "
+              f"simulations): {j.command}")
+    rates = ", ".join(f"{n} {s * 1e3:.2f} ms" for n, s in per.items())
+    print(f"twsbr report: {len(jobs)} jobs, {todo} to run; about {total / 60:.0f} min at most "
+          f"(one simulation: {rates or 'none to run'}; {COMPILE_S:g} s of compilation a job)", file=sys.stderr)
+
+
 def run(args) -> None:
     ds, unc, b, verdicts, title = build(args.study)
     if args.dry_run:
-        jobs = rp.report_jobs(ds, unc, b, args.out, verdicts)
-        for j in jobs:
-            state = "reused" if rp.read_record(j) is not None else "to run"
-            print(f"{j.design.name}/{j.verdict} ({state}): {j.command}")
-        print(f"twsbr report: {len(jobs)} jobs, {sum(rp.read_record(j) is None for j in jobs)} to run",
-              file=sys.stderr)
+        dry_run(ds, unc, b, verdicts, args.out)
         return
     r = rp.report(ds, unc, args.out, b, verdicts=verdicts, title=title, progress=_progress())
     print(f"twsbr report: {len(r.records)} verdicts ({len(r.reused)} read from their records); wrote "

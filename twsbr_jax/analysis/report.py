@@ -279,12 +279,19 @@ def verdict_command(verdict: str, design: Design, unc: Uncertainty, budgets: Bud
     return shlex.join(argv)
 
 
+def _budget_of(verdict: str, b: Budgets) -> tuple:
+    """The part of ``b`` that ``verdict`` reads (its digest's)."""
+    return {"tracking": (), "mc": (b.mc,), "first_fall": (b.mass_range, b.mass_tol, b.first_fall, b.corners),
+            "margin": (b.margin, b.k_max, b.margin_tol), "sobol": (b.sobol, b.sobol_output), "rare": (b.rare,),
+            "certify": (b.epsilon, b.confidence, b.certify_budget, b.certify_method)}[verdict]
+
+
 def job_digest(verdict: str, design: Design, unc: Uncertainty, budgets: Budgets) -> str:
     """The digest of a job's inputs (module docstring)."""
     gains = pathlib.Path(design.gains)
     blob = gains.read_bytes().hex() if gains.is_file() else ""
-    parts = [verdict, repr(tuple(design)), repr(_sorted(unc._asdict())), _verdict_flags(verdict, budgets,
-             pathlib.Path("r.json")), repr(budgets.sobol) if verdict == "sobol" else "", blob, __version__]
+    parts = [verdict, repr(tuple(design)), repr(_sorted(unc._asdict())), repr(_budget_of(verdict, budgets)),
+             blob, __version__]
     return hashlib.sha256(repr(parts).encode()).hexdigest()
 
 

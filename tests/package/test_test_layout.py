@@ -72,3 +72,14 @@ def test_a_grep_for_a_module_finds_its_tests():
         text = p.read_text()
         for m in covers(p) or ():
             assert re.search(rf"\b{re.escape(m)}\b", text), (p, m)
+
+
+def test_test_file_names_are_unique():
+    """Two test files of one name in different folders collide in pytest's rootdir import mode
+    (the tests' folders are not packages): ``tests/analysis/test_report.py`` beside
+    ``tests/tuning/test_report.py`` fails collection."""
+    seen: dict[str, list[str]] = {}
+    for p in TESTS.rglob("test_*.py"):
+        seen.setdefault(p.name, []).append(str(p.relative_to(ROOT)))
+    twice = {name: paths for name, paths in seen.items() if len(paths) > 1}
+    assert not twice, f"test files of one name: {twice}"

@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 
+import twsbr_jax as tj
 from twsbr_jax.cli import main as cli_main
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
 
@@ -149,3 +150,19 @@ def same(a, b) -> bool:
     if hasattr(a, "shape"):
         return bool(np.array_equal(a, b))
     return bool(a == b)
+
+
+def tilt_threshold(plan_of) -> float:
+    """The fall threshold theta* [rad] of ``plan_of(theta0_axis, requirements=...)`` (the
+    rare-event and certificate tests' closed-form case): bisection by grids of 17 points over
+    [0.3, 1] rad (4 rounds: to 1e-5 rad, a relative error of P(fall) below 1e-3 there).
+    Robustness falls monotonically to 0 and every larger tilt falls (a fallen sample's robustness
+    is its small negative margin at the fall)."""
+    lo, hi = 0.3, 1.0
+    for _ in range(4):
+        grid = np.linspace(lo, hi, 17)
+        r = tj.sweep(plan_of(tj.Grid(lo, hi, 17), requirements=("no-fall",)))["robustness"].to_numpy()
+        i = int(np.argmax(r < 0))
+        assert r[0] > 0 and i > 0 and np.all(r[i:] < 0) and np.all(np.diff(r[:i]) < 0)
+        lo, hi = float(grid[i - 1]), float(grid[i])
+    return 0.5 * (lo + hi)

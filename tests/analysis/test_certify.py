@@ -23,12 +23,13 @@ import jax
 import numpy as np
 import pandas as pd
 import pytest
+from helpers import tilt_threshold
 
 import twsbr_jax as tj
 from twsbr_jax.analysis import bounds
 from twsbr_jax.analysis.certify import CERTIFY_TAG, certificate_plan, certificate_seed, dry_run
 from twsbr_jax.cli import main
-from twsbr_jax.study.axes import Grid, Normal
+from twsbr_jax.study.axes import Normal
 from twsbr_jax.study.maps import wilson_interval
 
 stats = pytest.importorskip("scipy.stats")  # scipy is in the test extra
@@ -135,16 +136,8 @@ def _plan(theta0, **kw):
 
 @pytest.fixture(scope="module")
 def theta_star():
-    """The fall threshold theta* [rad] (tests/analysis/test_rare.py's bisection)."""
-    lo, hi = 0.3, 1.0
-    for _ in range(4):
-        grid = np.linspace(lo, hi, 17)
-        df = tj.sweep(_plan(Grid(lo, hi, 17), requirements=("no-fall",)))
-        r = df["robustness"].to_numpy()
-        i = int(np.argmax(r < 0))
-        assert r[0] > 0 and i > 0 and np.all(r[i:] < 0)
-        lo, hi = float(grid[i - 1]), float(grid[i])
-    return 0.5 * (lo + hi)
+    """The fall threshold theta* [rad] (helpers.tilt_threshold)."""
+    return tilt_threshold(_plan)
 
 
 def _normal_with(theta_star, p, s=0.05):

@@ -21,11 +21,12 @@ import math
 
 import numpy as np
 import pytest
+from helpers import tilt_threshold
 
 import twsbr_jax as tj
 from twsbr_jax.analysis.rare import RareSearch, fall_probability, needed_mc
 from twsbr_jax.cli import main
-from twsbr_jax.study.axes import Grid, LogNormal, LogUniform, Normal, TruncNormal, Uniform
+from twsbr_jax.study.axes import LogNormal, LogUniform, Normal, TruncNormal, Uniform
 from twsbr_jax.study.maps import wilson_interval
 
 stats = pytest.importorskip("scipy.stats")  # scipy is in the test extra
@@ -40,18 +41,8 @@ def _plan(theta0, **kw):
 
 @pytest.fixture(scope="module")
 def theta_star():
-    """The fall threshold theta* [rad]: bisection by grids of 17 points (4 rounds: to 1e-5 rad,
-    a relative error of P(fall) below 1e-3 here). Robustness falls monotonically to 0 and every
-    larger tilt falls (a fallen sample's robustness is its small negative margin at the fall)."""
-    lo, hi = 0.3, 1.0
-    for _ in range(4):
-        grid = np.linspace(lo, hi, 17)
-        df = tj.sweep(_plan(Grid(lo, hi, 17), requirements=("no-fall",)))
-        r = df["robustness"].to_numpy()
-        i = int(np.argmax(r < 0))
-        assert r[0] > 0 and i > 0 and np.all(r[i:] < 0) and np.all(np.diff(r[:i]) < 0)
-        lo, hi = float(grid[i - 1]), float(grid[i])
-    return 0.5 * (lo + hi)
+    """The fall threshold theta* [rad] (helpers.tilt_threshold)."""
+    return tilt_threshold(_plan)
 
 
 def _truth(theta_star, mu, s):

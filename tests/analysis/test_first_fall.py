@@ -148,3 +148,14 @@ def test_cli_writes_the_record_and_replayable_points(tmp_path, capsys):
     assert rec["at_first"]["replay_robustness"] < 0 <= rec["last_safe"]["replay_robustness"]
     assert json.loads((out / "first_fall.json").read_text())["steps"] == rec["steps"]
     assert main(["replay", str(out / "at_first.csv"), "--sample", "0"]) == 0
+
+
+@pytest.mark.parametrize("key, value", [("mass", '"60:5"'), ("mass-tol", "-1"), ("corners", "0")])
+def test_a_study_files_bad_value_is_reported_on_its_own_line(key, value, tmp_path, capsys):
+    # The job's other keys come first, so an error reported on the job's first line (the
+    # controller's) would name the wrong key.
+    f = tmp_path / "s.toml"
+    f.write_text(f'[first-fall.a]\ncontroller = "lqr"\nT = 3\n{key} = {value}\n')
+    assert main(["run", str(f)]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1 and f"s.toml:4: [first-fall.a] {key}:" in err[0], err

@@ -219,18 +219,24 @@ def mass_step(plan: SweepPlan, mass: float, search: Search, corners: list[dict])
                     None if s_val is None else float(s_val), sims, time.perf_counter() - t0)
 
 
-def check(plan: SweepPlan, mass_range, tol, search: Search, corners) -> tuple[float, float, float, int]:
-    """Every value of :func:`first_fall` checked before anything is computed."""
-    if not isinstance(plan, SweepPlan):
-        raise ValueError(f"plan must be a twsbr_jax.SweepPlan, got {type(plan).__name__}")
-    if not isinstance(search, Search):
-        raise ValueError(f"search must be a twsbr_jax.Search, got {type(search).__name__}")
+def mass_bounds(mass_range) -> tuple[float, float]:
+    """``(LO, HI)`` checked: two positive masses [kg], ``LO < HI``."""
     try:
         lo, hi = (validate.positive("mass", m) for m in mass_range)
     except (TypeError, ValueError) as e:
         raise ValueError(f"the mass range must be two positive masses LO, HI [kg]: {e}") from None
     if not lo < hi:
         raise ValueError(f"the mass range [{lo:g}, {hi:g}] kg is empty or reversed")
+    return lo, hi
+
+
+def check(plan: SweepPlan, mass_range, tol, search: Search, corners) -> tuple[float, float, float, int]:
+    """Every value of :func:`first_fall` checked before anything is computed."""
+    if not isinstance(plan, SweepPlan):
+        raise ValueError(f"plan must be a twsbr_jax.SweepPlan, got {type(plan).__name__}")
+    if not isinstance(search, Search):
+        raise ValueError(f"search must be a twsbr_jax.Search, got {type(search).__name__}")
+    lo, hi = mass_bounds(mass_range)
     tol = validate.positive("mass tolerance", tol)
     corners = validate.count("corners", corners)
     if search.method == "gradient" and search.quantile is not None:

@@ -82,7 +82,9 @@ def build(v) -> FirstFallJob:
     if search.method not in ("cem", "random"):
         raise v.fail("method", f"--method must be cem or random (a quantile over realisations), "
                                f"got {v.text('method')!r}")
-    masses = v.one("mass", mass_range)
+    masses = v.check("mass", ff.mass_bounds, v.one("mass", mass_range))
+    v.check("mass-tol", validate.positive, "mass tolerance", v.text("mass-tol"))
+    v.check("corners", validate.count, "corners", v.text("corners"))
     _, _, tol, corners = v.check(None, ff.check, plan, masses, v.text("mass-tol"), search, v.text("corners"))
     out = v.one("out", lambda t: (validate.writable_file(t, create=False), t)[1])
     return FirstFallJob(plan, masses, tol, search, corners, out, v.flag("json"))

@@ -24,6 +24,9 @@ from twsbr_jax.analysis.report import report as report
 from twsbr_jax.analysis.sensitivity import Sobol as Sobol
 from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
 from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
+from twsbr_jax.analysis.tracking import HARDWARE_ENVELOPE as HARDWARE_ENVELOPE
+from twsbr_jax.analysis.tracking import EnvelopeTracking as EnvelopeTracking
+from twsbr_jax.analysis.tracking import envelope_tracking as envelope_tracking
 from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import worst_case as worst_case
 from twsbr_jax.control import LQR as LQR

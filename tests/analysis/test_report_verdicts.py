@@ -33,6 +33,9 @@ mp = "truncnormal:3:1:0:inf"
 param = { R = "uniform:0.09:0.11" }
 [uncertainty.nominal]
 mp = "3"
+torque-limit = "5"
+delay-steps = "1"
+sensor-noise = { theta = "0.001", theta_dot = "0.004" }
 
 [budgets]
 mc = 64
@@ -41,6 +44,7 @@ margin = { method = "cem", budget = 32, population = 16, k-max = 4, tol = 0.2 }
 sensitivity = { metric = "robustness", samples = 8, resamples = 50 }
 fall-probability = { method = "mc", budget = 200, batch = 100 }
 certify = { epsilon = 0.2, confidence = 0.9, budget = 200 }
+tracking = { T = 1, realisations = 2 }
 
 [designs.lqr]
 controller = "lqr"
@@ -70,9 +74,13 @@ def test_files(done):
     assert len(rows) == 2 * len(rp.VERDICTS)
     for row in rows.itertuples():
         rec = json.loads((out / row.record).read_text())
-        assert rec["command"] == row.command and rec["command"].startswith("twsbr ")
+        assert rec["command"] == row.command
+        assert rec["command"].startswith("for s in 0 1; do twsbr paper " if row.verdict == "tracking" else "twsbr ")
     md = (out / "report.md").read_text()
     assert "truncnormal:3:1:0:inf" in md and "## Budgets" in md  # the model stated, and the budgets
+    said = "paper cases 1-4 at the envelope point, T = 1 s, 2 realisations"
+    assert said in md and said in (out / "report.html").read_text()
+    assert all(said in t for t in rows[rows.verdict == "tracking"].budget)
     r = twsbr_here(["report", done[0], "--out", out, "--dry-run"])
     assert r.returncode == 0 and f"{len(rows)} jobs, 0 to run" in r.stderr, r.stderr
     assert r.stdout.count("(reused, at most ~") == len(rows)
@@ -125,7 +133,10 @@ def test_verdicts_equal_the_library(done):
     assert (summary("certify")["verdict"], summary("certify")["upper"]) == (c.verdict, c.upper)
     s = tj.sensitivity(p.distributions, "robustness", b.sobol)
     assert {c: st for c, st, _ in summary("sobol")["top"]} == {k: s.ST[k] for k in s.ST}
-    assert summary("tracking")["rms_tracking_error_m"] == float(tj.sweep(p.nominal)["rms_tracking_error_m"][0])
+    hw = tj.Hardware(torque_limit=5.0, delay_steps=1.0, noise=tj.Channels(theta=0.001, theta_dot=0.004))
+    tr = tj.envelope_tracking("lqr", "paper", hw, realisations=2, seed=0, sim=tj.SimOptions(T=1.0))
+    assert summary("tracking")["mean_rms_m"] == list(tr.mean_rms_m)
+    assert summary("tracking")["rms_tracking_error_m"] == tr.mean_m and summary("tracking")["simulations"] == 8
 
 
 def test_commands_reproduce_their_records(done):

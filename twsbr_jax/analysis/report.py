@@ -5,13 +5,17 @@ under one stated uncertainty model, the verdict suite in one table.
 (:func:`~twsbr_jax.study.text.plan_from_text`'s keywords): ``box`` (the worst cases: the margin;
 the first falling mass under the box without its body mass, which it bisects), ``distributions``
 (the probabilities: Monte-Carlo, Sobol', rare event, certificate), ``nominal`` (the envelope's
-point where tracking is measured), the horizon ``T``, ``dt``, the requirements and the seed.
+point where tracking is measured: its hardware and plant values but the body mass, which the
+paper's cases set), the horizon ``T``, ``dt``, the requirements and the seed.
 Each design's plans are made of it and the design's controller and gains alone.
 
 **The verdicts** (:data:`VERDICTS`), each the library function called on those plans with the
 budget of :class:`Budgets`:
 
-* ``tracking``: :func:`~twsbr_jax.sweep` of the nominal plan, the mean RMS tracking error;
+* ``tracking``: :func:`~twsbr_jax.envelope_tracking` at the nominal point's hardware (the
+  envelope's point): the paper's cases 1-4 over ``Budgets.tracking_T`` (150 s) and
+  ``Budgets.tracking_realisations`` (4) noise realisations, the mean RMS tracking error of the
+  cases that stand, the cases that fall named;
 * ``mc``: :func:`~twsbr_jax.sweep` of ``Budgets.mc`` draws of the distributions, the fall share
   with its Wilson 95 % interval;
 * ``first_fall``: :func:`~twsbr_jax.first_fall` of the box (the first falling mass, worst point);
@@ -55,6 +59,7 @@ from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.analysis.margin import margin
 from twsbr_jax.analysis.rare import fall_inputs, fall_probability
 from twsbr_jax.analysis.search import Search
+from twsbr_jax.analysis.tracking import TRACKING_CASES, envelope_tracking, fixed_tree
 from twsbr_jax.analysis.sensitivity import Sobol, check_output, sensitivity, sensitivity_inputs
 from twsbr_jax.core import validate
 from twsbr_jax.core.version import __version__
@@ -120,6 +125,8 @@ class Budgets(NamedTuple):
     confidence: float = 0.999
     certify_budget: int = 10000
     certify_method: str = "cp"
+    tracking_T: float = 150.0  # the tracking verdict's horizon [s] (the paper's)
+    tracking_realisations: int = 4  # its sensor-noise realisations of each case
 
 
 class Plans(NamedTuple):
@@ -153,10 +160,17 @@ def design_plans(design: Design, unc: Uncertainty, budgets: Budgets) -> Plans:
 
 
 def _tracking(p: Plans, b: Budgets) -> tuple[dict, dict]:
-    rows = sweep(p.nominal)
-    rms = float(rows["rms_tracking_error_m"].mean())
-    s = {"rms_tracking_error_m": rms, "fell": bool(rows["fell"].any()), "samples": len(rows)}
-    return s, {"rows": jsonable(rows.to_dict(orient="list"))}
+    plan = p.nominal
+    space = plan.space
+    hardware = space.hardware if space.hardware is not None else space.scenario.hardware
+    gains = plan.gains.name if plan.gains.values is None else plan.gains.values
+    sim = dataclasses.replace(plan.sim, T=b.tracking_T)
+    r = envelope_tracking(plan.controller, gains, fixed_tree(hardware), realisations=b.tracking_realisations,
+                          seed=plan.seed, sim=sim, plant_params=fixed_tree(space.plant), model=plan.model)
+    s = {"rms_tracking_error_m": r.mean_m, "fell": bool(any(r.fell)), "fallen": list(r.fallen),
+         "cases": list(r.cases), "mean_rms_m": list(r.mean_rms_m), "max_rms_m": list(r.max_rms_m),
+         "realisations": r.realisations, "T": r.T, "simulations": r.simulations}
+    return s, jsonable(r.to_json())
 
 
 def _mc(p: Plans, b: Budgets) -> tuple[dict, dict]:
@@ -246,7 +260,6 @@ def _verdict_flags(verdict: str, b: Budgets, record: pathlib.Path) -> tuple[str,
     """(subcommand, which space, its own flags) of a verdict's reproducing command."""
     r, o = b.rare, b.sobol
     table: dict[str, tuple[str, str, list[str]]] = {
-        "tracking": ("sweep", "nominal", ["--samples", "1", "--out", str(record.with_suffix(".csv"))]),
         "mc": ("sweep", "distributions", ["--samples", str(b.mc), "--out", str(record.with_suffix(".csv"))]),
         "first_fall": ("first-fall", "first_fall", ["--mass", f"{b.mass_range[0]:g}:{b.mass_range[1]:g}",
                                              "--mass-tol", _text(b.mass_tol), "--corners", str(b.corners),
@@ -267,10 +280,24 @@ def _verdict_flags(verdict: str, b: Budgets, record: pathlib.Path) -> tuple[str,
     return table[verdict]
 
 
+def _tracking_command(design: Design, unc: Uncertainty, b: Budgets, record: pathlib.Path) -> str:
+    """``twsbr paper`` once a realisation (seed ``SEED + r``, :mod:`~twsbr_jax.analysis.tracking`'s
+    rule): the design's rows of cases 1-4, averaged over the seeds, are the verdict."""
+    seeds = " ".join(str(int(unc.seed) + r) for r in range(b.tracking_realisations))
+    gains = ["--gains", design.gains] if pathlib.Path(design.gains).is_file() else []
+    argv = ["twsbr", "paper", "--T", _text(b.tracking_T), "--dt", unc.dt, "--seed", "$s",
+            *_space_flags(_without_mass(unc.nominal)), *gains, "--out", str(record.with_suffix("")) + "_seed$s"]
+    cmd = " ".join(a if a.startswith("$") or "$s" in a else shlex.quote(a) for a in argv)
+    rows = f"the rows of {design.controller} with gains {design.gains}, cases 1-4"
+    return f"for s in {seeds}; do {cmd}; done  # {rows}: mean RMS over the seeds, a case that falls marked"
+
+
 def verdict_command(verdict: str, design: Design, unc: Uncertainty, budgets: Budgets,
                     record: pathlib.Path = pathlib.Path("record.json")) -> str:
     """The ``twsbr`` command line that reproduces ``verdict`` of ``design`` (``record``: where
     the sweeps' rows go)."""
+    if verdict == "tracking":
+        return _tracking_command(design, unc, budgets, record)
     sub, which, own = _verdict_flags(verdict, budgets, record)
     space = _without_mass(unc.box) if which == "first_fall" else getattr(unc, which)
     argv = ["twsbr", sub, "--controller", design.controller, "--gains", design.gains, "--T", unc.T,
@@ -281,7 +308,7 @@ def verdict_command(verdict: str, design: Design, unc: Uncertainty, budgets: Bud
 
 def _budget_of(verdict: str, b: Budgets) -> tuple:
     """The part of ``b`` that ``verdict`` reads (its digest's)."""
-    return {"tracking": (), "mc": (b.mc,), "first_fall": (b.mass_range, b.mass_tol, b.first_fall, b.corners),
+    return {"tracking": (b.tracking_T, b.tracking_realisations), "mc": (b.mc,), "first_fall": (b.mass_range, b.mass_tol, b.first_fall, b.corners),
             "margin": (b.margin, b.k_max, b.margin_tol), "sobol": (b.sobol, b.sobol_output), "rare": (b.rare,),
             "certify": (b.epsilon, b.confidence, b.certify_budget, b.certify_method)}[verdict]
 
@@ -431,10 +458,17 @@ def report(designs: Sequence[Design], uncertainty: Uncertainty, out, budgets: Bu
 
 
 #: the table's columns: verdict -> its heading
-HEADINGS = {"tracking": "tracking RMS (nominal)", "mc": "P(fall) Monte-Carlo [Wilson 95 %]",
+HEADINGS = {"tracking": "tracking RMS, paper cases 1-4 at the envelope point", "mc": "P(fall) Monte-Carlo [Wilson 95 %]",
             "first_fall": "first falling mass (worst point)", "margin": "margin k* (smallest axis)",
             "sobol": "largest Sobol' total indices (± 95 %)", "rare": "P(fall) rare-event [95 %]",
             "certify": "certificate"}
+
+
+def heading(verdict: str, b: Budgets) -> str:
+    """A verdict's column heading (tracking's states its horizon and realisations)."""
+    if verdict == "tracking":
+        return f"{HEADINGS[verdict]} (T = {b.tracking_T:g} s, {b.tracking_realisations} realisations)"
+    return HEADINGS[verdict]
 
 
 def _g(x, fmt: str = ".3g") -> str:
@@ -446,7 +480,10 @@ def cell(verdict: str, s: Mapping[str, Any], budgets: Budgets) -> str:
     if "error" in s:
         return f"n/a: {s['error']}"
     if verdict == "tracking":
-        return f"{float(s['rms_tracking_error_m']) * 1e3:.2f} mm" + (" (falls)" if s["fell"] else "")
+        if s["rms_tracking_error_m"] is None:
+            return "every case falls"
+        fallen = ", ".join(str(c) for c in s["fallen"])
+        return f"{float(s['rms_tracking_error_m']) * 1e3:.2f} mm" + (f" (falls in case {fallen})" if fallen else "")
     if verdict == "mc":
         return f"{_g(s['p'])} [{_g(s['lo'])}, {_g(s['hi'])}] ({s['falls']}/{s['simulations']})"
     if verdict == "first_fall":
@@ -469,7 +506,9 @@ def cell(verdict: str, s: Mapping[str, Any], budgets: Budgets) -> str:
 def budget_lines(b: Budgets) -> dict[str, str]:
     """Each verdict's budget in words."""
     ff, mg, so, r = b.first_fall, b.margin, b.sobol, b.rare
-    return {"tracking": "one nominal simulation",
+    return {"tracking": f"paper cases {TRACKING_CASES[0].number}-{TRACKING_CASES[-1].number} at the envelope "
+                        f"point, T = {b.tracking_T:g} s, {b.tracking_realisations} realisations (seed + r for "
+                        f"realisation r; a falling case marked, the mean over the cases that stand)",
             "mc": f"{b.mc} draws of the distributions",
             "first_fall": f"bisection over {b.mass_range[0]:g}-{b.mass_range[1]:g} kg to {b.mass_tol:g} kg; at "
                           f"each mass {b.corners} corners at most and {ff.method} of {ff.budget} simulations "
@@ -527,7 +566,7 @@ def _markdown(title, unc, budgets, designs, records, verdicts, figure: bool) -> 
     lines = [f"# {title}", "", "## The uncertainty model", ""] + [f"- {x}" for x in unc.lines()]
     lines += ["", "## Verdicts", "", "Each cell links to its record (the JSON of the verdict, with the "
               "command that reproduces it).", "",
-              "| design | controller | gains | " + " | ".join(HEADINGS[v] for v in verdicts) + " |",
+              "| design | controller | gains | " + " | ".join(heading(v, budgets) for v in verdicts) + " |",
               "|" + "---|" * (3 + len(verdicts))]
     for d in designs:
         cells = [f"[{cell(v, records[(d.name, v)]['summary'], budgets)}]({rec_path(d, v)})" for v in verdicts]
@@ -557,7 +596,7 @@ def _html(title, unc, budgets, designs, records, verdicts, png: bytes | None) ->
          f"<style>{_STYLE}</style></head><body><h1>{e(title)}</h1><h2>The uncertainty model</h2><ul>"]
     h += [f"<li>{e(x)}</li>" for x in unc.lines()]
     h.append("</ul><h2>Verdicts</h2><p>Each cell links to its record; hover for its command.</p><table><tr>"
-             "<th>design</th><th>controller</th><th>gains</th>" + "".join(f"<th>{e(HEADINGS[v])}</th>"
+             "<th>design</th><th>controller</th><th>gains</th>" + "".join(f"<th>{e(heading(v, budgets))}</th>"
                                                                        for v in verdicts) + "</tr>")
     for d in designs:
         row = [f"<td>{e(d.name)}</td><td>{e(d.controller)}</td><td><code>{e(d.gains)}</code></td>"]
@@ -607,8 +646,8 @@ def simulations_bound(verdict: str, p: Plans, b: Budgets) -> int:
     """A rough upper bound of the simulations a verdict spends (what a dry run multiplies by the
     time of one simulation): the bisections' steps times each step's budget; Sobol's ``N (D + 2)``
     points times the realisations; the budgets of the rest."""
-    if verdict == "tracking":
-        return p.nominal.samples
+    if verdict == "tracking":  # in simulations of the report's horizon
+        return len(TRACKING_CASES) * b.tracking_realisations * max(1, math.ceil(b.tracking_T / p.nominal.sim.T))
     if verdict == "mc":
         return p.mc.samples
     if verdict == "first_fall":

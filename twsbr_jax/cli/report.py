@@ -24,6 +24,7 @@ The study file (docs/report.md)::
     sensitivity = { metric = "robustness", samples = 64 }
     fall-probability = { method = "ce", budget = 5000, batch = 500 }
     certify = { epsilon = 1e-3, confidence = 0.999 }
+    tracking = { T = 150, realisations = 4 }                   # paper cases 1-4 at the nominal point
 
     [designs.lqr_paper]           # a design: a controller and --gains (a name or a gains file)
     controller = "lqr"
@@ -184,7 +185,8 @@ def _unit(name, text) -> float:
 def budgets(st: Study) -> rp.Budgets:
     """``[budgets]``: each verdict's budget (module docstring), every value checked."""
     top = dict(st.table(("budgets",)))
-    st.known(("budgets",), top, {"mc", "first-fall", "margin", "sensitivity", "fall-probability", "certify"})
+    st.known(("budgets",), top, {"mc", "first-fall", "margin", "sensitivity", "fall-probability", "certify",
+                                 "tracking"})
     b = rp.Budgets()
     mc = _pop(st, ("budgets",), top, "mc", validate.count, b.mc)
     w = ("budgets", "first-fall")
@@ -204,8 +206,13 @@ def budgets(st: Study) -> rp.Budgets:
     sobol = _options(st, w, so, Sobol(), _SOBOL)
     rare = _options(st, ("budgets", "fall-probability"), st.table(("budgets", "fall-probability")),
                     RareSearch(), _RARE)
+    w = ("budgets", "tracking")
+    tr = dict(st.table(w))
+    st.known(w, tr, {"T", "realisations"})
+    tracking_T = _pop(st, w, tr, "T", validate.positive, b.tracking_T)
+    tracking_r = _pop(st, w, tr, "realisations", validate.count, b.tracking_realisations)
     return rp.Budgets(mc, mass, mass_tol, ff_search, corners, mg_search, k_max, mg_tol, sobol, metric, rare,
-                      *certificate(st))
+                      *certificate(st), tracking_T=tracking_T, tracking_realisations=tracking_r)
 
 
 def certificate(st: Study) -> tuple[float, float, int, str]:

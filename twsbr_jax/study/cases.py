@@ -44,7 +44,7 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, sim=None, record_every=10
               scenario: Scenario | None = None,
               extra_gains: dict | None = None, progress: bool = False,
               plant_params: PlantParams | None = None, model: PlantParams | None = None,
-              seed: int = 0, gains_used: dict | None = None):
+              seed: int = 0, gains_used: dict | None = None, noise: np.ndarray | None = None):
     """Every case for every ``(controller, gain-set)``: returns ``(DataFrame, trajectories)``.
 
     A controller is a built-in name or a :class:`~twsbr_jax.control.Controller`; ``sim`` a
@@ -59,6 +59,8 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, sim=None, record_every=10
     cases' ``Mp`` (default Table 1); ``model``: the controllers' nominal model (default Table 1,
     also the plant the ``nominal`` LQR is designed on). ``gains_used``: a dict that receives
     ``"controller/gains" ->`` the gains each run used, one set per case (for the provenance).
+    ``noise``: the ``(n, 2)`` noise keys, one a case, in place of ``noise_keys(seed, i)`` (several
+    noise realisations of the same cases in one batch).
     """
     sim = SimOptions() if sim is None else sim
     dtype, T, dt, plant = validate.dtype(sim.dtype), sim.T, sim.dt, sim.plant
@@ -75,7 +77,7 @@ def run_cases(runs=DEFAULT_RUNS, cases=PAPER_CASES, *, sim=None, record_every=10
     scen = cast_tree(_stack([scenario._replace(disturbance=c.disturbance) for c in cases]), dtype)
     if hardware:
         scen = scen._replace(hardware=scen.hardware._replace(
-            noise_key=jnp.asarray(noise_keys(seed, np.arange(n)))))
+            noise_key=jnp.asarray(noise_keys(seed, np.arange(n)) if noise is None else noise)))
     nominal = model
     model = cast_tree(model, dtype)
     rows, trajs = [], {}

@@ -53,7 +53,8 @@ def test_gains_by_name_file_or_value(tmp_path):
     g = named_gains("pid", "search")
     by_value = tj.envelope_tracking("pid", g, realisations=1, sim=SIM)
     f = tmp_path / "g.json"
-    f.write_text(json.dumps({"controller": "pid", "gains": {k: np.asarray(v).tolist() for k, v in g._asdict().items()}}))
+    values = {k: np.asarray(v).tolist() for k, v in g._asdict().items()}
+    f.write_text(json.dumps({"controller": "pid", "gains": values}))
     by_file = tj.envelope_tracking("pid", str(f), realisations=1, sim=SIM)
     assert by_name.mean_rms_m == by_value.mean_rms_m == by_file.mean_rms_m
 

@@ -59,8 +59,8 @@ from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.analysis.margin import margin
 from twsbr_jax.analysis.rare import fall_inputs, fall_probability
 from twsbr_jax.analysis.search import Search
-from twsbr_jax.analysis.tracking import TRACKING_CASES, envelope_tracking, fixed_tree
 from twsbr_jax.analysis.sensitivity import Sobol, check_output, sensitivity, sensitivity_inputs
+from twsbr_jax.analysis.tracking import TRACKING_CASES, envelope_tracking, fixed_tree
 from twsbr_jax.core import validate
 from twsbr_jax.core.version import __version__
 from twsbr_jax.io.provenance import jsonable
@@ -308,7 +308,8 @@ def verdict_command(verdict: str, design: Design, unc: Uncertainty, budgets: Bud
 
 def _budget_of(verdict: str, b: Budgets) -> tuple:
     """The part of ``b`` that ``verdict`` reads (its digest's)."""
-    return {"tracking": (b.tracking_T, b.tracking_realisations), "mc": (b.mc,), "first_fall": (b.mass_range, b.mass_tol, b.first_fall, b.corners),
+    return {"tracking": (b.tracking_T, b.tracking_realisations), "mc": (b.mc,),
+            "first_fall": (b.mass_range, b.mass_tol, b.first_fall, b.corners),
             "margin": (b.margin, b.k_max, b.margin_tol), "sobol": (b.sobol, b.sobol_output), "rare": (b.rare,),
             "certify": (b.epsilon, b.confidence, b.certify_budget, b.certify_method)}[verdict]
 
@@ -458,7 +459,8 @@ def report(designs: Sequence[Design], uncertainty: Uncertainty, out, budgets: Bu
 
 
 #: the table's columns: verdict -> its heading
-HEADINGS = {"tracking": "tracking RMS, paper cases 1-4 at the envelope point", "mc": "P(fall) Monte-Carlo [Wilson 95 %]",
+HEADINGS = {"tracking": "tracking RMS, paper cases 1-4 at the envelope point",
+            "mc": "P(fall) Monte-Carlo [Wilson 95 %]",
             "first_fall": "first falling mass (worst point)", "margin": "margin k* (smallest axis)",
             "sobol": "largest Sobol' total indices (± 95 %)", "rare": "P(fall) rare-event [95 %]",
             "certify": "certificate"}

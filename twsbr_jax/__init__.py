@@ -74,12 +74,15 @@ from twsbr_jax.tuning import CostWeights as CostWeights
 from twsbr_jax.tuning import Evaluation as Evaluation
 from twsbr_jax.tuning import Gradient as Gradient
 from twsbr_jax.tuning import Objective as Objective
+from twsbr_jax.tuning import Robust as Robust
+from twsbr_jax.tuning import RobustResult as RobustResult
 from twsbr_jax.tuning import Tunable as Tunable
 from twsbr_jax.tuning import TunePlan as TunePlan
 from twsbr_jax.tuning import TuneResult as TuneResult
 from twsbr_jax.tuning import plan_tuning as plan_tuning
 from twsbr_jax.tuning import tune as tune
 from twsbr_jax.tuning import tune_multistart as tune_multistart
+from twsbr_jax.tuning import tune_robust as tune_robust
 
 # Messages of the library are records of the logger "twsbr_jax" (and its children); how they
 # are shown is the application's business (the `twsbr` command line prints them).

@@ -56,10 +56,12 @@ from twsbr_jax.tuning.plan import (
     Evaluation,
     Gradient,
     Objective,
+    Robust,
     Tunable,
     TunePlan,
 )
 from twsbr_jax.tuning.report import evaluate_gains, flat_gains, write_outputs
+from twsbr_jax.tuning.robust import check_robust
 from twsbr_jax.tuning.samples import draw_table, sample_axis
 
 
@@ -180,13 +182,16 @@ def prepare_tuning(plan, *, seeds: int = 1) -> Prepared:
 def plan_tuning(controller: str | Controller, space: Space | None = None, *, gains: Tunable | None = None,
                 model: PlantParams | None = None, optimizer: Adam | optax.GradientTransformation | None = None,
                 steps: int = 50,
-                objective: Objective | None = None, evaluation: Evaluation | None = Evaluation(),
+                objective: Objective | Robust | None = None, evaluation: Evaluation | None = Evaluation(),
                 sim: SimOptions | None = None, gradient: Gradient | None = None, samples: int = 32,
                 seed: int = 0) -> TunePlan:
     """The plan of a tuning of ``controller``'s gains over the training plants of ``space``
     (default Mp ~ U(3, 50) kg): ``samples`` plants drawn from ``seed``, ``steps`` steps of
     ``optimizer`` on ``objective``, gradients by ``gradient``; ``evaluation`` None skips the
-    held-out evaluation. Everything is checked here, before anything is compiled."""
+    held-out evaluation. ``objective`` a :class:`~twsbr_jax.tuning.plan.Robust`: a robust
+    tuning (its tracking part ``Robust.objective``; run by
+    :func:`~twsbr_jax.tuning.rounds.tune_robust`). Everything is checked here, before anything
+    is compiled."""
     ctrl = resolve_controller(controller)
     space = DEFAULT_SPACE if space is None else space
     if not isinstance(space, Space):
@@ -202,6 +207,8 @@ def plan_tuning(controller: str | Controller, space: Space | None = None, *, gai
     initial = gains.initial if gains.initial is not None else DEFAULT_INITIAL.get(builtin_name(ctrl), "paper")
     init_name, init_gains = _initial(ctrl, initial)
     fields = gains.fields if gains.fields is not None else tuple(default_fields(builtin_name(ctrl), init_gains))
+    robust = objective if isinstance(objective, Robust) else None
+    objective = robust.objective if robust is not None else objective
     plan = TunePlan(controller=ctrl, space=space, initial_name=init_name, initial=init_gains,
                     fields=fields, model=model, optimizer=optimizer,
                     steps=validate.count("steps", steps),
@@ -209,8 +216,9 @@ def plan_tuning(controller: str | Controller, space: Space | None = None, *, gai
                     sim=SimOptions() if sim is None else sim,
                     gradient=Gradient() if gradient is None else gradient,
                     samples=validate.count("samples", samples),
-                    seed=validate.integer("seed", seed, minimum=0))
+                    seed=validate.integer("seed", seed, minimum=0), robust=robust)
     prepare_tuning(plan)  # every check, nothing compiled
+    check_robust(plan)
     return plan
 
 
@@ -237,6 +245,8 @@ def tune(plan: TunePlan, *, out: StrPath | None = None, progress: bool = False,
     the lowest training loss (the initial one included)."""
     if not isinstance(plan, TunePlan):
         raise ValueError(f"tune takes a TunePlan (twsbr_jax.plan_tuning), got {type(plan).__name__}")
+    if plan.robust is not None:
+        raise ValueError("a robust tuning plan runs by twsbr_jax.tune_robust")
     out_dir = None if out is None else validate.writable_dir(out)
     # one writer per output directory, held from here until the files are written
     with output_lock(out_dir) if out_dir is not None else contextlib.nullcontext():

@@ -26,9 +26,11 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING, Any
 
+from twsbr_jax.analysis.search import Search
 from twsbr_jax.control import Controller
 from twsbr_jax.core import validate
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.requirements import parse_requirements
 from twsbr_jax.study.axes import Uniform
 from twsbr_jax.study.plan import SimOptions, Space
 from twsbr_jax.tuning.cost import CostWeights
@@ -112,6 +114,70 @@ class Objective:
         return self.statistic, self.alpha
 
 
+#: The search a robust tuning runs after each round when none is given: a small CEM.
+ROBUST_SEARCH = Search(method="cem", budget=256, population=32)
+
+
+@dataclasses.dataclass(frozen=True)
+class Robust:
+    """A robust tuning (docs/robust-tuning.md): the tracking cost on the tuning's own plants,
+    subject to ``requirements`` holding on every point of the uncertainty ``box`` (a
+    :class:`~twsbr_jax.Space` whose axes are ranges, as :func:`~twsbr_jax.worst_case` searches
+    them; the body mass one of them). ``mass``: ``M``, the box's ``Mp`` axis cut to ``[lo, M]``
+    ("every mass up to M"; ``M`` must lie in the axis). The constraint enters by an exact
+    penalty on the smooth robustness (``temperature``) of a scenario set that grows by search:
+    ``rounds`` rounds of ``round_steps`` optimiser steps, after each the ``search`` at the
+    current gains, its ``top`` worst points (each on ``realisations`` noise realisations)
+    joining the set; the loop stops when the search finds no violation and nothing worse than
+    the set's worst by ``tolerance``. ``penalty`` weighs ``softplus((margin - r) / tau) tau``
+    of the set's soft worst robustness ``r``, multiplied by ``growth`` after a round whose set
+    is still violated."""
+
+    box: Space
+    objective: Objective = Objective()  # the tracking part: its statistic and weights
+    requirements: tuple[str, ...] = ("no-fall",)
+    mass: float | None = None
+    rounds: int = 6
+    round_steps: int = 15
+    search: Search = ROBUST_SEARCH
+    top: int = 2
+    realisations: int = 1
+    tolerance: float = 0.01
+    penalty: float = 10.0
+    margin: float = 0.02
+    temperature: float = 0.01
+    growth: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.box, Space):
+            raise ValueError(f"robust: the box must be a twsbr_jax.Space, got {type(self.box).__name__}")
+        reqs = (self.requirements,) if isinstance(self.requirements, str) else tuple(self.requirements)
+        object.__setattr__(self, "requirements", tuple(str(r).strip() for r in reqs) or ("no-fall",))
+        parse_requirements(self.requirements)
+        if not isinstance(self.objective, Objective):
+            raise ValueError("robust: objective must be a twsbr_jax.Objective (the tracking part)")
+        if not isinstance(self.search, Search):
+            raise ValueError("robust: search must be a twsbr_jax.Search")
+        if self.mass is not None:
+            object.__setattr__(self, "mass", validate.positive("mass", self.mass))
+        for name in ("rounds", "round_steps", "top", "realisations"):
+            object.__setattr__(self, name, validate.count(name, getattr(self, name)))
+        for name in ("tolerance", "margin"):
+            object.__setattr__(self, name, validate.non_negative(name, getattr(self, name)))
+        for name in ("penalty", "temperature"):
+            object.__setattr__(self, name, validate.positive(name, getattr(self, name)))
+        object.__setattr__(self, "growth", validate.positive("growth", self.growth))
+        if self.growth < 1:
+            raise ValueError(f"growth must be at least 1, got {self.growth!r}")
+
+    def to_dict(self) -> dict:
+        """The settings as JSON-able data (the box as :meth:`Space.to_dict` writes it)."""
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("box", "search", "objective")}
+        return dict(d, requirements=list(self.requirements), box=self.box.to_dict(),
+                    search=dataclasses.asdict(self.search),
+                    objective=dict(pair=list(self.objective.pair), weights=self.objective.weights._asdict()))
+
+
 @dataclasses.dataclass(frozen=True)
 class Evaluation:
     """The held-out evaluation: ``samples`` fresh plants (default: the tuning's), drawn from
@@ -165,3 +231,4 @@ class TunePlan:
     gradient: Gradient
     samples: int
     seed: int
+    robust: Robust | None = None  # a robust tuning (:class:`Robust`), else a mean or CVaR one

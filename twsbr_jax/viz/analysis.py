@@ -122,3 +122,30 @@ def sensitivity_figure(inputs: list, S1: Mapping, ST: Mapping, S1_conf: Mapping,
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def rounds_figure(rounds: pd.DataFrame, path, title: str = "", metadata: dict | None = None) -> None:
+    """A robust tuning's rounds (``rounds.csv``): the tracking cost achieved on the scenario set
+    and, beside it, the set's worst robustness and the worst the search found, against the
+    round, the set's size annotated; written to ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.8))
+    r = rounds["round"]
+    ax[0].plot(r, rounds["tracking_cost"], "k.-", label="tracking cost")
+    ax[0].plot(r, rounds["loss"], "b.--", label="penalised loss")
+    ax[0].set_yscale("log")
+    ax[0].set(xlabel="round", title="achieved on the set")
+    ax[1].plot(r, rounds["set_robustness"], "g.-", label="set's worst")
+    ax[1].plot(r, rounds["search_robustness"], "r.-", label="search's worst")
+    for x, y, n in zip(r, rounds["search_robustness"], rounds["set_size"]):
+        ax[1].annotate(str(int(n)), (x, y), fontsize=7, textcoords="offset points", xytext=(2, 4))
+    ax[1].axhline(0.0, color="k", lw=0.8, ls=":")
+    ax[1].set(xlabel="round", title="robustness (set size annotated)")
+    for a in ax:
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110, metadata=metadata)
+    plt.close(fig)

@@ -80,6 +80,7 @@ nav:
       - Scaling out (Dask): scaling-out.md
   - Analyses:
       - Tuning: tuning.md
+      - Robust tuning: robust-tuning.md
       - Worst cases and margins: worst-cases.md
       - Sensitivity: sensitivity.md
       - Rare events (fall probabilities): rare-events.md

@@ -37,6 +37,13 @@ KINDS = [  # (argv, the same job as a study file's table)
       "--sensor-noise", "theta=0.001", "--eval-samples", "4", "--seeds", "2", "--out", "{t}/tu"],
      'controller = "pid"\nobjective = "cvar:0.9"\nsteps = 3\nlr = 0.2\n'
      'sensor-noise = {theta = 0.001}\neval-samples = 4\nseeds = 2\nout = "{t}/tu"\n'),
+    (["tune", "--controller", "smc", "--robust", "--mp", "uniform:0.5:50", "--mass", "40",
+      "--torque-limit", "uniform:4:6", "--require", "max_abs_theta_deg<=10", "--rounds", "2",
+      "--round-steps", "3", "--method", "random", "--budget", "16", "--search-seed", "3", "--no-eval",
+      "--out", "{t}/tr"],
+     'controller = "smc"\nrobust = true\nmp = "uniform:0.5:50"\nmass = 40\ntorque-limit = "uniform:4:6"\n'
+     'require = ["max_abs_theta_deg<=10"]\nrounds = 2\nround-steps = 3\nmethod = "random"\nbudget = 16\n'
+     'search-seed = 3\nno-eval = true\nout = "{t}/tr"\n'),
     (["paper", "--seed", "2", "--T", "5", "--torque-limit", "30", "--reference", "circle",
       "--out", "{t}/p"],
      'seed = 2\nT = 5\ntorque-limit = 30\nreference = "circle"\nout = "{t}/p"\n'),

@@ -3,6 +3,12 @@
 Writes ``DIR/tuned_gains.json`` (loadable with ``--gains``), ``DIR/tuning.csv`` (one row per
 optimisation step), ``DIR/tuning.png`` and ``DIR/tuning_eval.csv`` (held-out samples and the
 paper's five cases, tuned against initial gains).
+
+With ``--robust`` (docs/robust-tuning.md): the uncertainty flags give the box, as ``twsbr
+worst-case`` takes them, and the training plants are drawn from it; the tuning meets the
+``--require`` forms on the box against a scenario set grown by search, writing
+``DIR/tuned_gains.json``, ``DIR/rounds.csv``, ``DIR/rounds.png`` and the state of its rounds, from
+which a rerun continues.
 """
 
 from __future__ import annotations
@@ -18,10 +24,13 @@ from twsbr_jax.core import validate
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.runtime.cluster import open_executor
 from twsbr_jax.study.text import CONVERTERS, model_value
+from twsbr_jax.analysis.search import Search
 from twsbr_jax.tuning import tune, tune_multistart
 from twsbr_jax.tuning.cost import parse_objective
 from twsbr_jax.tuning.loop import plan_tuning
-from twsbr_jax.tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable, TunePlan
+from twsbr_jax.tuning.plan import ROBUST_SEARCH, Adam, Evaluation, Gradient, Objective, Robust, Tunable, TunePlan
+from twsbr_jax.tuning.robust import box_space
+from twsbr_jax.tuning.rounds import tune_robust
 
 
 def register(commands) -> None:
@@ -56,10 +65,58 @@ def register(commands) -> None:
           help="multi-start: K tunings from training seeds SEED..SEED+K-1, the best on one "
                "held-out set (seed SEED+K) reported; one task each with --scheduler")
     p.add("--out", required=True, metavar="DIR", help="output directory")
+    _add_robust_args(p)
     add_scheduler_args(p)
     add_simulation_args(p)
     add_uncertainty_args(p)
     p.job(build, run)
+
+
+def _add_robust_args(p) -> None:
+    d = Robust.__dataclass_fields__
+    g = p.group("robust tuning (docs/robust-tuning.md)")
+    g.add("--robust", action="store_true",
+          help="tune the tracking subject to --require on the box of the uncertainty flags (as "
+               "twsbr worst-case takes them), against a scenario set grown by search")
+    g.add("--require", action="append", default=[], metavar="REQUIREMENT",
+          help="a requirement held on the box (repeatable; default no-fall): no-fall, METRIC<=VALUE, "
+               "always[T0,T1] SIGNAL<=VALUE, settle[T1] SIGNAL<=VALUE")
+    g.add("--mass", default=None, metavar="M", help="the required mass [kg]: the box's Mp cut to [lo, M]")
+    for flag, name, what in (("--rounds", "rounds", "rounds at most"),
+                             ("--round-steps", "round_steps", "optimiser steps a round"),
+                             ("--top", "top", "worst points of a search joining the set"),
+                             ("--set-realisations", "realisations", "noise realisations a set point"),
+                             ("--tolerance", "tolerance", "worse than the set's worst by this: not converged"),
+                             ("--penalty", "penalty", "weight of the requirement's penalty"),
+                             ("--margin", "margin", "robustness aimed for on the set"),
+                             ("--robust-temperature", "temperature", "of the set's smooth robustness"),
+                             ("--growth", "growth", "penalty factor after a round whose set is violated")):
+        g.add(flag, default=str(d[name].default), help=f"{what} (default {d[name].default})")
+    s = ROBUST_SEARCH
+    g.add("--method", default=s.method, help=f"the search after each round: cem, random, gradient or "
+                                             f"auto (default {s.method})")
+    g.add("--budget", default=str(s.budget), help=f"simulations of each search (default {s.budget})")
+    g.add("--population", default=str(s.population), help=f"candidates a generation (default {s.population})")
+    g.add("--realisations", default="1", help="noise realisations a search candidate (default 1)")
+    g.add("--quantile", default=None, help="value a candidate by this quantile over them")
+    g.add("--search-seed", default="0", help="seed of the search's own draws, + the round (default 0)")
+
+
+def _robust(v, sp, T: float) -> Robust | None:
+    """The robust part of a tuning from its values (None without ``--robust``)."""
+    if not v.flag("robust"):
+        return None
+    search = v.check(None, lambda: Search(
+        method=v.text("method"), budget=v.text("budget"), population=v.text("population"),
+        realisations=v.text("realisations"), quantile=v.text("quantile"), seed=v.text("search-seed")))
+    names = dict(rounds="rounds", round_steps="round-steps", top="top", realisations="set-realisations",
+                 tolerance="tolerance", penalty="penalty", margin="margin", temperature="robust-temperature",
+                 growth="growth")
+    kw = {name: v.one(key, lambda t, name=name: getattr(Robust(sp, **{name: t}), name))
+          for name, key in names.items()}
+    reqs = plans.requirements(v, T) or ("no-fall",)
+    mass = v.one("mass", lambda t: validate.positive("--mass", t))
+    return v.check(None, lambda: Robust(sp, requirements=reqs, mass=mass, search=search, **kw))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,17 +145,25 @@ def build(v) -> TuneJob:
                      schedule=v.one("schedule", lambda t: Adam(schedule=t).schedule),
                      clip=v.one("clip", lambda t: Adam(clip=t).clip))
     gains = Tunable(initial=v.text("init"), fields=v.one("fields", lambda t: Tunable(fields=t).fields))
+    sim = plans.sim_options(v)
+    robust = _robust(v, sp, sim.T)
+    objective = v.one("objective", lambda t: Objective(*parse_objective(t)))
+    if robust is not None:
+        robust = v.check(None, lambda: dataclasses.replace(robust, objective=objective))
+        sp = v.check("mass", box_space, robust)
     gradient = v.check(None, lambda: Gradient(v.one("grad", lambda t: Gradient(t).mode),
                                               v.one("checkpoint-every",
                                                     lambda t: Gradient(checkpoint_every=t).checkpoint_every)))
     plan = v.check(None, lambda: plan_tuning(
         ctrl, sp, gains=gains, model=model, optimizer=optimizer,
         steps=v.one("steps", lambda t: validate.count("steps", t)),
-        objective=v.one("objective", lambda t: Objective(*parse_objective(t))), evaluation=evaluation,
-        sim=plans.sim_options(v), gradient=gradient,
+        objective=objective if robust is None else robust, evaluation=evaluation,
+        sim=sim, gradient=gradient,
         samples=v.one("samples", lambda t: validate.count("samples", t)),
         seed=v.one("seed", lambda t: validate.integer("seed", t, minimum=0))))
     seeds = v.one("seeds", lambda t: validate.count("seeds", t))
+    if robust is not None and (seeds > 1 or v.text("scheduler") or v.text("scheduler-file")):
+        raise v.fail("robust", "--robust runs one tuning here: no --seeds, --scheduler or --scheduler-file")
     out = v.one("out", lambda t: (validate.writable_dir(t, create=False), t)[1])
     return TuneJob(plan, seeds, out, v.text("objective"), *plans.scheduler(v))
 
@@ -107,6 +172,9 @@ def run(job: TuneJob, *, invocation=None, check_only: bool = False) -> None:
     if check_only:
         return
     run = dict(out=job.out, progress=_progress(), invocation=invocation)
+    if job.plan.robust is not None:
+        _report_robust(tune_robust(job.plan, **run), job)
+        return
     with open_executor(job.scheduler, job.scheduler_file) as executor:
         if job.seeds > 1 or executor is not None:
             r = tune_multistart(job.plan, seeds=job.seeds, executor=executor, **run)
@@ -133,3 +201,16 @@ def _report(r, job: TuneJob) -> None:
         print(r.summary.to_string(index=False))
     print(f"wrote tuned_gains.json, tuning.csv, tuning.png"
           f"{'' if r.evaluation is None else ', tuning_eval.csv'} to {job.out}/", file=sys.stderr)
+
+
+def _report_robust(r, job: TuneJob) -> None:
+    last = r.rounds.iloc[-1]
+    print(f"twsbr tune --robust {r.controller}: {len(r.rounds) - 1} rounds, "
+          f"{'converged' if r.converged else 'NOT converged (round limit)'}: the search's worst "
+          f"robustness {r.rounds['search_robustness'].iloc[0]:.4g} ({r.initial_name}) -> "
+          f"{last['search_robustness']:.4g}, tracking cost {r.rounds['tracking_cost'].iloc[0]:.6g} -> "
+          f"{last['tracking_cost']:.6g}, set of {int(last['set_size'])}, "
+          f"{int(r.rounds['simulations'].sum())} simulations, {r.seconds:.1f} s", file=sys.stderr)
+    print(r.rounds[["round", "loss", "tracking_cost", "set_robustness", "search_robustness", "set_size",
+                    "simulations", "wall_s"]].to_string(index=False))
+    print(f"wrote tuned_gains.json, rounds.csv, rounds.png to {job.out}/", file=sys.stderr)

@@ -67,7 +67,7 @@ STATE = "robust_state.json"
 #: The columns of ``rounds.csv`` (then one per tuned gain entry).
 ROUND_COLUMNS = ("round", "loss", "tracking_cost", "set_robustness", "search_robustness", "violated",
                  "converged", "set_size", "search_simulations", "tuning_simulations", "simulations",
-                 "penalty", "wall_s")
+                 "penalty", "nonfinite_grads", "wall_s")
 _MASKED = 1e3  # the smooth robustness of a padding row: far above any real one
 
 
@@ -162,11 +162,13 @@ def _build_step(plan: TunePlan, prep: Prepared, box: Box, opt):
     @jax.jit
     def step(z, opt_state, penalty, train, s):
         (value, (cost, worst, fell)), grads = loss_and_grad(loss, plan.gradient.mode)(z, penalty, *train, *s)
+        bad = sum(jnp.sum(~jnp.isfinite(g)) for g in jax.tree_util.tree_leaves(grads))
         grads = jax.tree_util.tree_map(lambda x: jnp.where(jnp.isfinite(x) & jnp.isfinite(value), x, 0.0),
                                        grads)
         updates, new_state = opt.update(grads, opt_state, z)
         return optax.apply_updates(z, updates), new_state, dict(loss=value, tracking_cost=cost,
-                                                                set_robustness=worst, fell=fell)
+                                                                set_robustness=worst, fell=fell,
+                                                                nonfinite_grads=bad)
 
     return step
 
@@ -245,14 +247,17 @@ def _round(plan: TunePlan, par, step, opt, z, penalty: float, train, s_batch):
     assert robust is not None
     opt_state = opt.init(z)
     best: tuple[float, Any, dict] = (math.inf, z, {})
+    bad = 0
     for i in range(robust.round_steps + 1):
         new_z, new_state, info = step(z, opt_state, jnp.asarray(penalty), train, s_batch)
         info = {k: float(v) for k, v in jax.device_get(info).items()}
+        bad += int(info["nonfinite_grads"]) if i < robust.round_steps else 0
         if math.isfinite(info["loss"]) and (info["loss"] < best[0] or not best[2]):
             best = (info["loss"], z, info)
         last = info
         z, opt_state = new_z, new_state
-    return (best[1], best[2]) if best[2] else (z, last)
+    z, info = (best[1], best[2]) if best[2] else (z, last)
+    return z, dict(info, nonfinite_grads=bad)
 
 
 def _line(r: int, info: dict, wc, s: Scenarios, penalty: float, sims: int, wall: float, par, z,
@@ -263,7 +268,8 @@ def _line(r: int, info: dict, wc, s: Scenarios, penalty: float, sims: int, wall:
                 set_robustness=info["set_robustness"], search_robustness=float(wc.robustness),
                 violated=bool(wc.violated), converged=converged, set_size=s.size,
                 search_simulations=int(wc.simulations), tuning_simulations=sims,
-                simulations=int(wc.simulations) + sims, penalty=penalty, wall_s=wall,
+                simulations=int(wc.simulations) + sims, penalty=penalty,
+                nonfinite_grads=int(info.get("nonfinite_grads", 0)), wall_s=wall,
                 **flat_gains(par.to_gains(z)))
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 
+from twsbr_jax.analysis.search import Search
 from twsbr_jax.cli import choices, plans
 from twsbr_jax.cli.common import add_scheduler_args, add_simulation_args, add_uncertainty_args
 from twsbr_jax.cli.common import progress as _progress
@@ -24,7 +25,6 @@ from twsbr_jax.core import validate
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.runtime.cluster import open_executor
 from twsbr_jax.study.text import CONVERTERS, model_value
-from twsbr_jax.analysis.search import Search
 from twsbr_jax.tuning import tune, tune_multistart
 from twsbr_jax.tuning.cost import parse_objective
 from twsbr_jax.tuning.loop import plan_tuning

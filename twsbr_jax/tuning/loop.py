@@ -207,12 +207,15 @@ def plan_tuning(controller: str | Controller, space: Space | None = None, *, gai
     initial = gains.initial if gains.initial is not None else DEFAULT_INITIAL.get(builtin_name(ctrl), "paper")
     init_name, init_gains = _initial(ctrl, initial)
     fields = gains.fields if gains.fields is not None else tuple(default_fields(builtin_name(ctrl), init_gains))
+    if objective is not None and not isinstance(objective, (Objective, Robust)):
+        raise ValueError(f"objective must be a twsbr_jax.Objective or Robust, got {type(objective).__name__}")
     robust = objective if isinstance(objective, Robust) else None
-    objective = robust.objective if robust is not None else objective
+    plain = objective if isinstance(objective, Objective) else Objective()
+    tracking = robust.objective if robust is not None else plain
     plan = TunePlan(controller=ctrl, space=space, initial_name=init_name, initial=init_gains,
                     fields=fields, model=model, optimizer=optimizer,
                     steps=validate.count("steps", steps),
-                    objective=Objective() if objective is None else objective, evaluation=evaluation,
+                    objective=tracking, evaluation=evaluation,
                     sim=SimOptions() if sim is None else sim,
                     gradient=Gradient() if gradient is None else gradient,
                     samples=validate.count("samples", samples),

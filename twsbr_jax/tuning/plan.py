@@ -172,7 +172,8 @@ class Robust:
 
     def to_dict(self) -> dict:
         """The settings as JSON-able data (the box as :meth:`Space.to_dict` writes it)."""
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in ("box", "search", "objective")}
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+             if f.name not in ("box", "search", "objective")}
         return dict(d, requirements=list(self.requirements), box=self.box.to_dict(),
                     search=dataclasses.asdict(self.search),
                     objective=dict(pair=list(self.objective.pair), weights=self.objective.weights._asdict()))

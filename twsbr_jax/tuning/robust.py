@@ -6,7 +6,7 @@ compiled (:func:`check_robust`)."""
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, cast
 
 from twsbr_jax.analysis.evaluator import Evaluator
 from twsbr_jax.analysis.inputs import plan_inputs
@@ -31,7 +31,7 @@ def box_space(robust: Robust):
     if not lo < robust.mass <= hi:
         raise ValueError(f"robust: the required mass M = {robust.mass:g} kg is outside the box's mass "
                          f"axis [{lo:g}, {hi:g}] kg")
-    return dataclasses.replace(box, plant=box.plant._replace(Mp=dataclasses.replace(ax, hi=robust.mass)))
+    return dataclasses.replace(box, plant=box.plant._replace(Mp=dataclasses.replace(cast(Any, ax), hi=robust.mass)))
 
 
 def box_plan(plan: TunePlan, gains: Any) -> SweepPlan:

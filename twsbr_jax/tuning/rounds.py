@@ -136,7 +136,7 @@ def make_robust_loss(plan: TunePlan, prep: Prepared, box: Box):
         cost, (_, metrics) = track(z, params, nominal, scen)
         g = cast_tree(par.to_gains(z), dtype)
         run = lambda p, s: rollout(ctrl, cfg, g, p, model, s)[0].robustness
-        rob = jax.vmap(run, in_axes=(0, sample_axes(s_scen)))(s_params, s_scen)
+        rob: Any = jax.vmap(run, in_axes=(0, sample_axes(s_scen)))(s_params, s_scen)
         soft = -tau * jax.nn.logsumexp(-jnp.where(mask, rob.soft, _MASKED) / tau)
         worst = jnp.min(jnp.where(mask, rob.value, jnp.inf))
         total = cost + penalty * tau * jax.nn.softplus((r.margin - soft) / tau)
@@ -221,11 +221,11 @@ def save_state(out: pathlib.Path | None, plan: TunePlan, state: State) -> None:
     if out is None:
         return
     r = state.rows[-1]["round"]
-    arrays = {f"z_{k}": np.asarray(v, np.float64) for k, v in state.z.items()}
+    arrays: dict[str, Any] = {f"z_{k}": np.asarray(v, np.float64) for k, v in state.z.items()}
     arrays.update({f"set_{c}": state.points[c].to_numpy(np.float64) for c in state.points.columns})
     path = out / f"round_{r:03d}.npz"
     with open(path.with_suffix(".tmp.npz"), "wb") as fh:
-        np.savez(fh, penalty=np.float64(state.penalty), **arrays)
+        np.savez(fh, **{"penalty": np.float64(state.penalty), **arrays})
     path.with_suffix(".tmp.npz").replace(path)
     rec = dict(fingerprint=fingerprint(plan), rounds=state.rows, worst=state.worst)
     atomic_write(out / STATE, (json.dumps(rec, indent=1, allow_nan=False) + "\n").encode())

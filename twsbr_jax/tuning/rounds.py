@@ -227,8 +227,13 @@ def save_state(out: pathlib.Path | None, plan: TunePlan, state: State) -> None:
     with open(path.with_suffix(".tmp.npz"), "wb") as fh:
         np.savez(fh, **{"penalty": np.float64(state.penalty), **arrays})
     path.with_suffix(".tmp.npz").replace(path)
-    rec = dict(fingerprint=fingerprint(plan), rounds=state.rows, worst=state.worst)
+    rec = dict(fingerprint=fingerprint(plan), rounds=[_finite(r) for r in state.rows], worst=_finite(state.worst))
     atomic_write(out / STATE, (json.dumps(rec, indent=1, allow_nan=False) + "\n").encode())
+
+
+def _finite(rec: dict) -> dict:
+    """``rec`` with every non-finite float as None (JSON has no NaN; read back, a NaN)."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in rec.items()}
 
 
 def _search(plan: TunePlan, par, z, r: int, progress: bool):

@@ -51,9 +51,10 @@ def tilt(ctrl, gains, scenario, T):
     return np.asarray(tr.state.theta)
 
 
-@pytest.mark.parametrize("name, D, K, t_end", [("lqr", 0.5, None, 1.5), ("lqr", 0.5, 10, None),
-                                               ("pid", 0.5, None, 1.2), ("smc", 1e-3, None, 1.5)])
-def test_the_engine_reaches_the_closed_form_peak(name, D, K, t_end):
+@pytest.mark.parametrize("name, D, K, t_end, rtol", [
+    ("lqr", 0.5, None, 1.5, RTOL), ("lqr", 0.5, 10, None, RTOL), ("pid", 0.5, None, 1.2, RTOL),
+    ("smc", 1e-3, None, 1.5, RTOL), ("smc", 0.5, None, 1.5, 1e-6)])  # SMC at 0.5 N m: seen 3e-8
+def test_the_engine_reaches_the_closed_form_peak(name, D, K, t_end, rtol):
     ctrl, gains = setup(name)
     w = worst_linf_disturbance(ctrl, gains, P, P, WINDOW, D, K=K, t_end=t_end, horizon=3.0)
     assert w.signal.K == (1000 if K is None else K)
@@ -61,11 +62,24 @@ def test_the_engine_reaches_the_closed_form_peak(name, D, K, t_end):
     assert np.all(np.abs(w.signal.values[acting]) == D) and np.all(w.signal.values[~acting] == 0)
     n = round(w.t_end / 1e-3)  # the engine's horizon must hold the window
     y = tilt(ctrl, gains, HELD._replace(disturbance_signal=w.signal), max(w.t_end, WINDOW[1]))[n]
-    assert y == pytest.approx(w.peak, rel=RTOL)
+    assert y == pytest.approx(w.peak, rel=rtol)
     assert w.peak == pytest.approx(D * w.gain, rel=1e-15)
     assert w.gain <= w.l1_norm * (1 + 1e-12)
     if K is None:
         assert w.gain == pytest.approx(w.l1_norm, rel=1e-12)
+
+
+def test_the_margin_of_a_tilt_bound():
+    """``D* = bound / gain``: the worst waveform just above ``D*`` breaks the bound in the
+    engine, any waveform at ``D*`` (the worst one) reaches it, not beyond."""
+    ctrl, gains = setup("lqr")
+    bound = 1e-3  # [rad]
+    d_star = worst_linf_disturbance(ctrl, gains, P, P, WINDOW, 1.0, t_end=1.5).margin(bound)
+    for scale, breaks in [(1.01, True), (1.0, False)]:
+        w = worst_linf_disturbance(ctrl, gains, P, P, WINDOW, scale * d_star, t_end=1.5)
+        y = tilt(ctrl, gains, HELD._replace(disturbance_signal=w.signal), 1.5)[-1]
+        assert (y > bound * (1 + 1e-9)) == breaks
+    assert worst_linf_disturbance(ctrl, gains, P, P, WINDOW, 0.0, t_end=1.5).margin(bound) == d_star
 
 
 def test_a_waveform_one_step_late_misses_it():

@@ -53,6 +53,12 @@ class LinfWorstCase(NamedTuple):
     t: np.ndarray  # the window's steps k dt [s] (the time grid)
     impulse: np.ndarray  # h[n - k] at those steps (0 at steps from n on) [units of y per N m]
 
+    def margin(self, bound: float) -> float:
+        """The disturbance margin ``D* = bound / gain`` [N m] of the bound ``|y(t_end)| <= bound``
+        (with ``t_end`` the worst time: of ``always[t0, end] |y| <= bound``): every ``|u_d| <= D``
+        in the K-point family meets it for ``D <= D*``, the worst waveform at ``D > D*`` does not."""
+        return float(bound) / self.gain if self.gain > 0 else float("inf")
+
 
 def loop_matrices(controller: Controller, gains, params: PlantParams, model: PlantParams,
                   dt: float, plant: str = "paper") -> tuple[np.ndarray, np.ndarray]:

@@ -20,6 +20,8 @@ Covers: twsbr_jax.control.worst_linf, twsbr_jax.control.linear
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
@@ -88,6 +90,22 @@ def test_a_waveform_one_step_late_misses_it():
     late = DisturbanceSignal(WINDOW[0] + 1e-3, WINDOW[1] + 1e-3, w.signal.values)
     y = tilt(ctrl, gains, HELD._replace(disturbance_signal=late), 1.6)[1500]
     assert abs(y / w.peak - 1) > 1e-4  # seen: 3.8e-4, five orders above RTOL
+
+
+def test_the_pieces_are_the_engine_s_gradient():
+    """``H_j`` is ``d theta(t_end) / d d_j`` through the engine (reverse mode), so one
+    gradient-sign step from any start is the worst waveform."""
+    ctrl, gains = setup("lqr")
+    w = worst_linf_disturbance(ctrl, gains, P, P, WINDOW, 0.5, K=10, t_end=1.5)
+
+    def theta_end(v):
+        sc = HELD._replace(disturbance_signal=DisturbanceSignal(*WINDOW, v))
+        return tj.simulate(ctrl, gains, P, scenario=sc, T=1.5, record_every=1500)[1].state.theta[-1]
+
+    grad = np.asarray(jax.grad(theta_end)(jnp.full(10, 0.3)))
+    np.testing.assert_allclose(grad, w.pieces, rtol=RTOL, atol=1e-15)
+    np.testing.assert_array_equal(0.5 * np.sign(grad), w.signal.values)
+    assert len(set(np.sign(grad))) == 2  # a waveform with a switch, not a constant push
 
 
 def test_superposition_on_the_figure_eight():

@@ -52,6 +52,7 @@ class LinfWorstCase(NamedTuple):
     # point acts only from t_end on)
     t: np.ndarray  # the window's steps k dt [s] (the time grid)
     impulse: np.ndarray  # h[n - k] at those steps (0 at steps from n on) [units of y per N m]
+    pieces: np.ndarray  # H_j (K,): each point's gain, the gradient of y(t_end) [units of y per N m]
 
     def margin(self, bound: float) -> float:
         """The disturbance margin ``D* = bound / gain`` [N m] of the bound ``|y(t_end)| <= bound``
@@ -134,4 +135,4 @@ def worst_linf_disturbance(controller: Controller, gains, params: PlantParams, m
     hk = np.where(ks < n, h[np.clip(n - ks, 0, n_last)], 0.0)
     gain = float(np.sum(np.abs(Hn)))
     return LinfWorstCase(output, float(D), n * dt, float(np.sum(np.abs(hk))), gain, D * gain,
-                         DisturbanceSignal(t0, t1, D * np.sign(Hn)), ks * dt, hk)
+                         DisturbanceSignal(t0, t1, D * np.sign(Hn)), ks * dt, hk, Hn)

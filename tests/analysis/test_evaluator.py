@@ -1,20 +1,29 @@
 """The batched evaluation the analyses share: unit coordinates to column values, the box's bounds
-as the gradient program takes them, a plan's requirements, and a short run of table rows on the
-sweep's slot program.
+as the gradient program takes them, a plan's requirements, a short run of table rows on the
+sweep's slot program, and the gradient program in forward and reverse mode (the same values and
+gradients, against central differences; the rule that picks the mode).
 
 Covers: twsbr_jax.analysis.evaluator
 """
 
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import twsbr_jax as tj
-from twsbr_jax.analysis.evaluator import Evaluator, box_bounds, plan_requirements, unit_values
+from twsbr_jax.analysis.evaluator import (
+    FORWARD_DIMS,
+    Evaluator,
+    box_bounds,
+    gradient_mode,
+    plan_requirements,
+    unit_values,
+)
 from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.study.axes import Uniform
+from twsbr_jax.study.axes import Uniform, Values
 from twsbr_jax.study.box import Dim
 
 DIMS = [Dim("Mp_kg", "lin", 1.0, 5.0), Dim("R_m", "log", 0.05, 0.2),
@@ -49,3 +58,44 @@ def test_rows_run_in_chunks_with_every_metric_and_the_robustness():
     out = ev.run(rows, 2, lambda df, start: seen.append((len(df), start)))
     assert seen == [(2, 0), (1, 2)] and len(out) == 3
     assert np.all(np.isfinite(out["robustness"])) and not out["fell"].any()
+
+
+def test_the_gradient_mode_is_forward_for_a_small_box_and_reverse_beyond():
+    assert gradient_mode(DIMS) == "forward"  # two continuous dims; the set is not differentiated
+    many = [Dim(f"x{i}", "lin", 0.0, 1.0) for i in range(FORWARD_DIMS + 1)]
+    assert gradient_mode(many[:-1] + DIMS[2:]) == "forward" and gradient_mode(many) == "reverse"
+
+
+def test_forward_and_reverse_gradients_agree_and_match_central_differences():
+    """The gradient program in both modes on a tilt bound with a torque limit and the set of
+    delays: the same exact robustness to 1e-12 (measured 3e-16: the two programs fuse the same
+    arithmetic differently), the same gradient to 1e-10 relative (measured 4e-15),
+    zero in the set's column; each continuous column's summed derivative against central
+    differences of the sum of smooth robustness (h = 1e-5 in unit coordinates)."""
+    space = tj.Space(plant=PlantParams(Mp=Uniform(2.0, 30.0)), scenario=tj.Scenario(theta0=Uniform(-0.05, 0.05)),
+                     hardware=tj.Hardware(torque_limit=Uniform(3.0, 6.0), delay_steps=Values(0, 2)))
+    plan = tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=0.5), requirements=["always[0,end] abs_theta_deg<=2.5"])
+    inp = plan_inputs(plan)
+    dims = inp.box()
+    ev = Evaluator(plan, inp.fixed, dims)
+    n = 4
+    U = jnp.asarray(np.random.default_rng(3).uniform(size=(n, len(dims))))
+    sets = {d.column: jnp.asarray(d.to_values(np.asarray(U[:, j]))) for j, d in enumerate(dims) if d.kind == "set"}
+    lo, hi = (jnp.asarray(b) for b in box_bounds(dims))
+    (sf, ef), gf = ev.gradient_program(dims, n, 0.01, 100, mode="forward")(U, sets, lo, hi)
+    rev = ev.gradient_program(dims, n, 0.01, 100, mode="reverse")
+    (sr, er), gr = rev(U, sets, lo, hi)
+    assert np.allclose(ef, er, rtol=0.0, atol=1e-12) and float(sf) == pytest.approx(float(sr), rel=1e-12)
+    gf, gr = np.asarray(gf), np.asarray(gr)
+    assert np.allclose(gf, gr, rtol=1e-10, atol=1e-12 * np.abs(gr).max())
+    h = 1e-5
+    for j, d in enumerate(dims):
+        if d.kind == "set":
+            assert np.all(gf[:, j] == 0.0)
+            continue
+        step = jnp.zeros_like(U).at[:, j].set(h)
+        fd = (float(rev(U + step, sets, lo, hi)[0][0]) - float(rev(U - step, sets, lo, hi)[0][0])) / (2 * h)
+        assert gf[:, j].sum() == pytest.approx(fd, rel=1e-4, abs=1e-7)
+    assert np.abs(gf).max() > 1e-3  # the value depends on the box: a zero gradient would pass nothing
+    with pytest.raises(ValueError, match="gradient mode"):
+        ev.gradient_program(dims, n, 0.01, 100, mode="sideways")

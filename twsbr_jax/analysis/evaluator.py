@@ -26,6 +26,15 @@ from twsbr_jax.study.batch import chunk_inputs, run_chunk
 from twsbr_jax.study.box import Dim
 from twsbr_jax.study.sweep import prepare
 
+#: the most continuous dims for which the gradient program runs in forward mode
+#: (:func:`gradient_mode`). Measured (``benchmarks/worst_case_cost.py``, 256 candidates, T = 20 s,
+#: 2 CPU devices): forward mode with ``d`` tangents costs about ``1.9 + 0.28 d`` forward scans,
+#: reverse mode (blocks of 500 steps rematerialised) about 5.7 whatever ``d``; they meet near
+#: ``d = 13``, and 8 keeps forward mode clear of it.
+FORWARD_DIMS = 8
+
+GRADIENT_MODES = ("forward", "reverse")
+
 
 def plan_requirements(plan, default: tuple[str, ...] = ("no-fall",)):
     """``(plan, texts)``: ``plan`` with its requirements (``plan.requirements``, checked here),
@@ -46,6 +55,14 @@ def box_bounds(dims: Sequence[Dim]) -> tuple[np.ndarray, np.ndarray]:
     lo = [math.log(d.lo) if d.kind == "log" else d.lo for d in dims if d.kind != "set"]
     hi = [math.log(d.hi) if d.kind == "log" else d.hi for d in dims if d.kind != "set"]
     return np.asarray(lo, float), np.asarray(hi, float)
+
+
+def gradient_mode(dims: Sequence[Dim]) -> str:
+    """``"forward"`` (a tangent per continuous dim, no tape) for a box of at most
+    :data:`FORWARD_DIMS` continuous dims, else ``"reverse"`` (one backward pass whatever the
+    dims): the cheaper of the two (:data:`FORWARD_DIMS`). Both give the same gradient up to
+    rounding."""
+    return "forward" if sum(d.kind != "set" for d in dims) <= FORWARD_DIMS else "reverse"
 
 
 class Evaluator:
@@ -103,17 +120,26 @@ class Evaluator:
             out.append(df)
         return pd.concat(out, ignore_index=True) if out else rows.iloc[:0]
 
-    def gradient_program(self, dims: Sequence[Dim], n: int, temperature: float, checkpoint: int):
+    def gradient_program(self, dims: Sequence[Dim], n: int, temperature: float, checkpoint: int,
+                         mode: str = "reverse"):
         """``f(U, sets, lo, hi) -> ((sum of smooth robustness, exact robustness), dU)`` for ``n``
-        points of ``dims`` in unit coordinates: ``jit(value_and_grad)`` through the scan,
-        checkpointed. The continuous dims' bounds (:func:`box_bounds`) and the set dims' values
-        are arguments, so one program serves every scaled box of a margin and every seed."""
+        points of ``dims`` in unit coordinates, jitted through the scan. ``mode``: ``"reverse"``,
+        ``value_and_grad`` with the scan rematerialised in blocks of ``checkpoint`` steps;
+        ``"forward"``, a ``jvp`` per continuous dim (the rows are independent simulations, so one
+        tangent of ones in a dim's column gives every row's derivative in it), no tape
+        (:func:`gradient_mode` picks the cheaper). The continuous dims' bounds
+        (:func:`box_bounds`) and the set dims' values are arguments, so one program serves every
+        scaled box of a margin and every seed."""
+        if mode not in GRADIENT_MODES:
+            raise ValueError(f"gradient mode must be one of {', '.join(GRADIENT_MODES)}, not {mode!r}")
+        checkpoint = checkpoint if mode == "reverse" else 0
         key = (self.prep.ctrl, json.dumps(self.prep.fingerprint, sort_keys=True, default=str),
                tuple((d.column, d.kind) for d in dims), n, self.config, temperature, checkpoint,
-               tuple(self.devices))
-        return cached(key, lambda: self._gradient_program(dims, n, temperature, checkpoint))
+               tuple(self.devices), mode)
+        return cached(key, lambda: self._gradient_program(dims, n, temperature, checkpoint, mode))
 
-    def _gradient_program(self, dims: Sequence[Dim], n: int, temperature: float, checkpoint: int):
+    def _gradient_program(self, dims: Sequence[Dim], n: int, temperature: float, checkpoint: int,
+                          mode: str):
         import jax
         import jax.numpy as jnp
 
@@ -130,7 +156,7 @@ class Evaluator:
             f = jax.vmap(one, in_axes=(0, 0, None, sample_axes(sc)))
             return over_samples(f, devices, (SAMPLE, SAMPLE, SHARED, sample_specs(sc)))(g, pp, m, sc)
 
-        def total(U, sets, lo, hi):
+        def each(U, sets, lo, hi):  # every row's (smooth, exact) robustness
             cols = dict(const)
             for i, (j, col, kind) in enumerate(cont):
                 x = lo[i] + U[:, j] * (hi[i] - lo[i])
@@ -139,9 +165,29 @@ class Evaluator:
                 cols[c] = v
             g, pp, sc, m = chunk_inputs(p.job._replace(config=cfg), _Columns(n, cols), size=n)
             rob = sim(g, pp, m, sc)
-            return jnp.sum(rob.soft), rob.value
+            return rob.soft, rob.value
 
-        return jax.jit(jax.value_and_grad(total, has_aux=True))
+        def total(U, sets, lo, hi):
+            soft, exact = each(U, sets, lo, hi)
+            return jnp.sum(soft), exact
+
+        if mode == "reverse":
+            return jax.jit(jax.value_and_grad(total, has_aux=True))
+        tangents = np.zeros((len(cont), n, len(dims)))
+        for i, (j, _, _) in enumerate(cont):
+            tangents[i, :, j] = 1.0
+
+        def forward(U, sets, lo, hi):
+            f = lambda u: each(u, sets, lo, hi)
+            soft, dsoft, exact = jax.vmap(lambda t: jax.jvp(f, (U,), (t.astype(U.dtype),), has_aux=True)
+                                          )(jnp.asarray(tangents))
+            soft, exact = soft[0], exact[0]  # the primal, the same for every tangent
+            dU = jnp.zeros_like(U)
+            for i, (j, _, _) in enumerate(cont):
+                dU = dU.at[:, j].set(dsoft[i])
+            return (jnp.sum(soft), exact), dU
+
+        return jax.jit(forward)
 
 
 class _Columns(dict):

@@ -15,7 +15,7 @@ from typing import Any, NamedTuple, Protocol
 import numpy as np
 import pandas as pd
 
-from twsbr_jax.analysis.evaluator import Evaluator, box_bounds, unit_values
+from twsbr_jax.analysis.evaluator import Evaluator, box_bounds, gradient_mode, unit_values
 from twsbr_jax.core import validate
 from twsbr_jax.study.box import Dim
 
@@ -121,14 +121,17 @@ class Objective:
         return np.quantile(r.reshape(K, n), q, axis=0)
 
     def gradient(self, U, sets: dict):
-        """``(exact robustness, d smooth robustness / dU)`` of the candidates ``U`` (a jax array)."""
+        """``(exact robustness, d smooth robustness / dU)`` of the candidates ``U`` (a jax array),
+        in the cheaper mode for the box (:func:`~twsbr_jax.analysis.evaluator.gradient_mode`)."""
         import jax.numpy as jnp
 
         n = len(U)
         if n not in self._programs:
             s = self.search
             lo, hi = (jnp.asarray(b) for b in box_bounds(self.dims))
-            self._programs[n] = (self.ev.gradient_program(self.dims, n, s.temperature, s.checkpoint), lo, hi)
+            program = self.ev.gradient_program(self.dims, n, s.temperature, s.checkpoint,
+                                               mode=gradient_mode(self.dims))
+            self._programs[n] = (program, lo, hi)
         program, lo, hi = self._programs[n]
         (_, exact), grad = program(U, sets, lo, hi)
         self.simulations += n

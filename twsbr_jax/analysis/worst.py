@@ -21,9 +21,10 @@ between generations):
 * ``cem``: the cross-entropy method, a Gaussian in unit coordinates (clipped) refitted to the
   best tenth of each generation; the first generation is the box's corners, its centre and
   uniform draws;
-* ``gradient``: multi-start projected Adam in unit coordinates with exact reverse-mode gradients
-  of the smooth robustness through the closed loop (``temperature``; the scan with checkpointed
-  blocks); the starts are the best of a first generation as ``cem``'s; set-valued axes are
+* ``gradient``: multi-start projected Adam in unit coordinates with exact gradients of the
+  smooth robustness through the closed loop (``temperature``; forward mode for a box of at most
+  ``evaluator.FORWARD_DIMS`` continuous dims, else reverse mode through the scan with
+  checkpointed blocks: ``evaluator.gradient_mode``); the starts are the best of a first generation as ``cem``'s; set-valued axes are
   held at each start's values, which enumerate the sets' product where it fits;
 * ``auto``: ``gradient`` where some axis is continuous and no quantile is asked, else ``cem``.
 

@@ -1,5 +1,6 @@
-"""``gradient``: multi-start projected Adam in unit coordinates with exact reverse-mode gradients
-of the smooth robustness through the closed loop; the starts are the best of a first generation
+"""``gradient``: multi-start projected Adam in unit coordinates with exact gradients of the
+smooth robustness through the closed loop (forward or reverse mode, the cheaper for the box:
+``twsbr_jax.analysis.evaluator.gradient_mode``); the starts are the best of a first generation
 as ``cem``'s; set dims are held at each start's values, which enumerate the sets' product where
 it fits. A step is asked only while it leaves one simulation of the budget: the worst point's
 forward re-run (``twsbr_jax.analysis.worst``), so the search never spends more than its budget."""

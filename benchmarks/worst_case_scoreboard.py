@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import pathlib
 import platform
 import subprocess
@@ -52,6 +53,7 @@ METHODS = ("gradient", "cem", "random")
 # instances whose controller and gains the NumPy reference has (Table 2's LQR and SMC)
 # and a no-fall requirement (the reference computes the metrics, not the windowed signals)
 REFERENCE = ("lqr_env_corner", "smc_torque_delay", "smc_env_box")
+INTERIOR_T = 10.0  # the horizon of the interior instances (their bounds are set at it) [s]
 
 
 def instances(T: float) -> dict:
@@ -66,6 +68,12 @@ def instances(T: float) -> dict:
     quantum = tj.Channels(s=0.0006, phi=0.004)
     bias = tj.Channels(theta=Uniform(-0.0087, 0.0087))
     env = tj.Hardware(torque_limit=5.0, delay_steps=1.0, noise=noise, bias=bias, quantum=quantum)
+
+    def heading_plan():
+        return tj.plan_sweep("lqr", tj.Space(plant=tj.PlantParams(Mp=Uniform(1.0, 12.0)),
+                                             scenario=tj.Scenario(heading0=Uniform(math.pi / 2, 3 * math.pi / 2)),
+                                             hardware=tj.Hardware(torque_limit=5.0, delay_steps=1.0)),
+                             gains="paper", sim=tj.SimOptions(T=INTERIOR_T))
 
     def plan(ctrl, gains, hw, mp, extra=None):
         return tj.plan_sweep(ctrl, tj.Space(plant=tj.PlantParams(Mp=mp), hardware=hw, gains=extra or {}),
@@ -116,6 +124,13 @@ def instances(T: float) -> dict:
             "Table 2 LQR over experiments/hardware_worst.py's whole envelope box (bias of either "
             "sign, each noise std 0.5-2x, delay 0-2, torque 4-6 N m: 9 axes), Mp 3-15 kg: its "
             "worst-case first falling mass is ~22 kg, so nothing here should fall"),
+        "lqr_heading_interior": (heading_plan(), ["rms_tracking_error_m<=0.617"], "interior",
+            "Table 2 LQR, 5 N m, 1 ms delay, starting facing backwards (initial heading error "
+            "pi/2 to 3 pi/2 rad), Mp 1-12 kg, T = 10 s whatever --T: the RMS tracking error peaks "
+            "at 0.622 m near 5 kg and 2.7 rad; the box's edges reach 0.612 m at most (dense probe), "
+            "so only an interior region violates the 0.617 m bound"),
+        "lqr_heading_interior_tight": (heading_plan(), ["rms_tracking_error_m<=0.620"], "interior",
+            "the same box with a 0.620 m bound: a smaller interior region around the peak"),
     }
 
 
@@ -136,6 +151,99 @@ def probe(plan, reqs, n: int) -> dict:
     r = df["robustness"].to_numpy()
     return {"samples": n, "violating_share": float((r < 0).mean()), "min_robustness": float(r.min()),
             "wall_s": time.perf_counter() - t0}
+
+
+def interior_probe(plan, reqs, per_edge: int, inner: int) -> dict:
+    """Check that no corner or edge of the box violates: ``per_edge`` evenly spaced points on
+    every edge of the box (its corners included; each pair of continuous axes' faces for more
+    than two axes: every point with all but one axis at an end) and an ``inner`` x ``inner``
+    grid of the interior (every other axis at the box's centre beyond two), simulated as one
+    sweep each. Reports the worst robustness on the edges and inside, and the violating share
+    of each."""
+    import itertools
+
+    import numpy as np
+
+    from twsbr_jax.analysis.inputs import plan_inputs
+
+    t0 = time.perf_counter()
+    plan = dataclasses.replace(plan, requirements=tuple(reqs))
+    inp = plan_inputs(plan)
+    dims = inp.box()
+    k = len(dims)
+    t = np.linspace(0.0, 1.0, per_edge)
+    edge = [np.array(c, float) for c in itertools.product((0.0, 1.0), repeat=k - 1)]
+    U_edge = np.vstack([np.insert(np.tile(c, (per_edge, 1)), j, t, axis=1) for j in range(k) for c in edge])
+    g = (np.arange(inner) + 0.5) / inner
+    U_in = np.full((inner * inner, k), 0.5)
+    U_in[:, 0], U_in[:, min(1, k - 1)] = np.repeat(g, inner), np.tile(g, inner)
+
+    ev_rows = _rows_robustness(plan, inp, dims)
+    r_edge, r_in = ev_rows(U_edge), ev_rows(U_in)
+    return {"per_edge": per_edge, "edge_points": len(U_edge), "inner_grid": inner,
+            "edge_min_robustness": float(r_edge.min()), "edge_violating": int((r_edge < 0).sum()),
+            "inner_min_robustness": float(r_in.min()), "inner_violating_share": float((r_in < 0).mean()),
+            "interior_only": bool((r_edge >= 0).all() and (r_in < 0).any()),
+            "wall_s": time.perf_counter() - t0}
+
+
+def _rows_robustness(plan, inp, dims):
+    """``f(U) -> robustness`` of the points ``U`` (unit coordinates of ``dims``) on the plan's
+    own evaluator, in chunks of 256."""
+    from twsbr_jax.analysis.evaluator import Evaluator, unit_values
+
+    ev = Evaluator(plan, inp.fixed, dims)
+    return lambda U: ev.run(ev.rows(len(U), unit_values(dims, U)), 256)["robustness"].to_numpy()
+
+
+def gradient_cost(plan, reqs, population: int, rounds: int = 3) -> dict:
+    """What one gradient step of ``population`` candidates costs in forward simulations on this
+    instance: the best process CPU time (and wall time) of the step (the mode the search picks)
+    over that of one forward generation of as many candidates (the search's own evaluation),
+    same process, interleaved, after a compile of each."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from twsbr_jax.analysis.evaluator import Evaluator, gradient_mode
+    from twsbr_jax.analysis.inputs import plan_inputs
+    from twsbr_jax.analysis.search import Objective
+    from twsbr_jax.analysis.worst import Search
+
+    plan = dataclasses.replace(plan, requirements=tuple(reqs))
+    inp = plan_inputs(plan)
+    dims = inp.box()
+    ob = Objective(Evaluator(plan, inp.fixed, dims), dims, Search(population=population))
+    U = np.random.default_rng(0).uniform(size=(population, len(dims)))
+    jobs = {"forward": lambda: ob.evaluate(U),
+            "gradient": lambda: jax.block_until_ready(ob.gradient(jnp.asarray(U), {}))}
+    best = {k: [math.inf, math.inf] for k in jobs}
+    for f in jobs.values():
+        f()
+    for _ in range(rounds):
+        for k, f in jobs.items():
+            t, c = time.perf_counter(), time.process_time()
+            f()
+            best[k] = [min(best[k][0], time.perf_counter() - t), min(best[k][1], time.process_time() - c)]
+    return {"mode": gradient_mode(dims), "population": population,
+            "forward_s": best["forward"], "gradient_s": best["gradient"],
+            "cost_cpu": best["gradient"][1] / best["forward"][1], "cost_wall": best["gradient"][0] / best["forward"][0]}
+
+
+def weighted_first(history, cost: float) -> float | None:
+    """Forward simulations to the first violation with each gradient-step candidate before it
+    counted as ``cost`` simulations (the first generation's and re-runs' as one)."""
+    import numpy as np
+
+    if not len(history):
+        return None
+    r = history["robustness"].to_numpy()
+    i = np.flatnonzero(r < 0)
+    if not len(i):
+        return None
+    upto = history.iloc[:i[0] + 1]
+    steps = int((upto["stage"] == "gradient").sum())
+    return float(len(upto) - steps + cost * steps)
 
 
 def verify(plan, reqs, point: dict, T: float) -> dict:
@@ -182,7 +290,32 @@ def summarise(runs: list) -> dict:
         "simulations": sims, "wall_s": wall, "simulations_per_s": sims / wall if wall else None,
         "backward_passes": sum(r["backward"] for r in runs),
         "worst_robustness": min(r["robustness"] for r in runs),
+        # a gradient-step candidate counted at its cost in forward simulations (gradient_cost)
+        "mean_first_violation_sequential": float(np.mean([r["sequential"] for r in hit])) if hit else None,
+        "mean_first_violation_weighted": float(np.mean([r["weighted_first"] for r in hit]))
+        if hit and all(r.get("weighted_first") is not None for r in hit) else None,
+        "falsified_within_budget_weighted": sum(1 for r in hit if (r.get("weighted_first") or math.inf) <= r["budget"])
+        if all("budget" in r for r in runs) else None,
     }
+
+
+def interior_table(rec: dict) -> str:
+    """The interior instances: falsification within the budget with gradient steps at their
+    cost, and the mean simulations to the first violation (weighted, and as the library counts)."""
+    lines = ["| instance | budget | method | falsified (gradient steps at their cost) | mean sims to 1st violation, "
+             "weighted | mean, one a candidate | gradient step cost (forward sims a candidate) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, inst in rec["instances"].items():
+        if inst["kind"] != "interior":
+            continue
+        cost = inst.get("gradient_cost", {}).get("cost_cpu")
+        for m, s in inst["methods"].items():
+            w, q = s.get("mean_first_violation_weighted"), s.get("mean_first_violation_sequential")
+            lines.append(f"| {name} | {inst['settings']['budget']} | {m} | "
+                         f"{s.get('falsified_within_budget_weighted')}/{s['seeds']} | "
+                         f"{'–' if w is None else f'{w:.0f}'} | {'–' if q is None else f'{q:.0f}'} | "
+                         f"{f'{cost:.2f}' if m == 'gradient' and cost else '1'} |")
+    return "\n".join(lines)
 
 
 def table(rec: dict) -> str:
@@ -210,6 +343,8 @@ def main(argv=None) -> int:
     ap.add_argument("--instances", default="all", help="comma-separated names, or all")
     ap.add_argument("--methods", default=",".join(METHODS))
     ap.add_argument("--probe", type=int, default=512, help="uniform samples per box (0: none)")
+    ap.add_argument("--edge-points", type=int, default=64, help="interior instances: probe points per edge")
+    ap.add_argument("--inner-grid", type=int, default=32, help="interior instances: probe grid per axis inside")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench_worst_case.json"))
     ap.add_argument("--merge", action="store_true",
                     help="keep the instances of an existing --out; each named one is replaced when it finishes")
@@ -255,6 +390,14 @@ def main(argv=None) -> int:
         if a.probe:
             inst["probe"] = probe(plan, reqs, a.probe)
             print(f"{name}: probe {inst['probe']}", flush=True)
+        if kind == "interior":
+            inst["interior_probe"] = interior_probe(plan, reqs, a.edge_points, a.inner_grid)
+            print(f"{name}: interior probe {inst['interior_probe']}", flush=True)
+        cost = 1.0
+        if "gradient" in methods:
+            inst["gradient_cost"] = gradient_cost(plan, reqs, a.population)
+            cost = inst["gradient_cost"]["cost_cpu"]
+            print(f"{name}: gradient cost {inst['gradient_cost']}", flush=True)
         for m in methods:
             runs = []
             for s in range(a.seeds):
@@ -265,6 +408,8 @@ def main(argv=None) -> int:
                 runs.append({"seed": s, "violated": r.violated, "robustness": r.robustness,
                              "simulations": r.simulations, "first_violation_at": r.first_violation_at,
                              "sequential": _sequential_first(r.history), "backward": r.backward,
+                             "weighted_first": weighted_first(r.history, cost if m == "gradient" else 1.0),
+                             "budget": a.budget,
                              "wall_s": time.perf_counter() - t0, "point": r.point})
                 print(f"{name} {m} seed {s}: {r.violated} {r.robustness:.4g} sims {r.simulations} "
                       f"first {r.first_violation_at} wall {runs[-1]['wall_s']:.1f}s", flush=True)
@@ -284,6 +429,7 @@ def main(argv=None) -> int:
     rec["wall_s"] = time.perf_counter() - t_start
     _write(a.out, rec)
     print(table(rec))
+    print(interior_table(rec))
     print(f"total wall time {rec['wall_s']:.0f} s")
     return 0
 

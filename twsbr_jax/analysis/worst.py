@@ -24,8 +24,9 @@ between generations):
 * ``gradient``: multi-start projected Adam in unit coordinates with exact gradients of the
   smooth robustness through the closed loop (``temperature``; forward mode for a box of at most
   ``evaluator.FORWARD_DIMS`` continuous dims, else reverse mode through the scan with
-  checkpointed blocks: ``evaluator.gradient_mode``); the starts are the best of a first generation as ``cem``'s; set-valued axes are
-  held at each start's values, which enumerate the sets' product where it fits;
+  checkpointed blocks: ``evaluator.gradient_mode``); the starts are the best of a first
+  generation as ``cem``'s; set-valued axes are held at each start's values, which enumerate the
+  sets' product where it fits;
 * ``auto``: ``gradient`` where some axis is continuous and no quantile is asked, else ``cem``.
 
 **Budget** counts forward simulations of one candidate (one realisation) and bounds them:

@@ -26,6 +26,16 @@ runs apart.
 ``--probe N`` first runs a uniform sweep of ``N`` samples of each box (the plan itself, drawn
 uniformly) and reports the share that violates: how hard the instance is for random sampling.
 
+``interior`` instances (a violating set that no corner or edge of the box reaches, at their own
+horizon ``INTERIOR_T``) are checked to be so by a dense probe first (``interior_probe``:
+``--edge-points`` points on every edge, corners included, and an ``--inner-grid`` squared grid
+inside). For every instance the gradient step's cost in forward simulations is measured in the
+process (``gradient_cost``: a step of ``--population`` candidates over a forward generation of
+as many, best CPU time of 3), and each run records its simulations to the first violation with
+every gradient-step candidate before it counted at that cost (``weighted_first``); the summary
+gives their mean and how many seeds falsified within the budget so counted
+(``interior_table``).
+
 Where a violation was found in a ``corner`` instance of the LQR or SMC with Table 2 gains, one
 counterexample is replayed by the independent NumPy simulator ``tests/hardware_reference.py``
 (``simulate_rows``) and its fall / peak tilt reported beside the engine's.
@@ -131,6 +141,8 @@ def instances(T: float) -> dict:
             "so only an interior region violates the 0.617 m bound"),
         "lqr_heading_interior_tight": (heading_plan(), ["rms_tracking_error_m<=0.620"], "interior",
             "the same box with a 0.620 m bound: a smaller interior region around the peak"),
+        "lqr_heading_interior_peak": (heading_plan(), ["rms_tracking_error_m<=0.6213"], "interior",
+            "the same box with a 0.6213 m bound, 0.3 mm under the peak (0.6216 m): a small region"),
     }
 
 

@@ -12,7 +12,13 @@ is the answer), then the midpoints. At each mass the plan's other axes form the 
    many of how many were tried); or
 2. **a worst-case search** of the box (:func:`~twsbr_jax.worst_case`, CEM by default, within its
    budget) finds a violation. With ``stop_at_violation`` (the default) the search is skipped at a
-   mass where a corner already falls, and the corners stop at the first that falls.
+   mass where a corner already falls.
+
+The corners of a mass are **one batched evaluation** (every corner on each realisation, in chunks
+of the search's compiled size, ``population x realisations`` rows): all of them are simulated and
+counted in ``simulations`` and ``corners``, and the one reported with ``stop_at_violation`` is the
+first falling corner in their order (the one a pass corner by corner, stopping at the first fall,
+reported), else the worst.
 
 **The value of a candidate** is the ``q``-quantile of its robustness over ``R`` sensor-noise
 realisations (samples ``0 .. R-1`` of the plan's seed; the search's ``realisations`` and
@@ -37,13 +43,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from twsbr_jax.analysis.evaluator import plan_requirements
+from twsbr_jax.analysis.evaluator import Evaluator, plan_requirements
 from twsbr_jax.analysis.inputs import fixed_plan, plan_inputs
+from twsbr_jax.analysis.search import Objective
 from twsbr_jax.analysis.worst import Search, worst_case
 from twsbr_jax.core import validate
 from twsbr_jax.sim.requirements import Requirements
 from twsbr_jax.study.plan import SweepPlan
-from twsbr_jax.study.sweep import sweep
 
 REALISATIONS = 16  # noise realisations per candidate (module docstring)
 QUANTILE = 0.5  # the median over them
@@ -186,35 +192,74 @@ def quantile_value(rows, q: float | None) -> float:
     return float(np.quantile(r, q))
 
 
-def _corners_at(plan, mass, reqs, search: Search, corners: list[dict]) -> tuple[float, dict, int, int]:
-    """The worst corner at ``mass``: its value and point, the corners tried and simulations."""
-    per = search.realisations if search.quantile is not None else 1
-    worst, where, tried = math.inf, corners[0], 0
-    for pt in corners:
-        rows = sweep(point_plan(plan, mass, pt, reqs, per))
-        v = quantile_value(rows, search.quantile)
-        tried += 1
-        if v < worst:
-            worst, where = v, pt
-        if worst < 0 and search.stop_at_violation:
-            break
-    return worst, where, tried, tried * per
+class Valuation(NamedTuple):
+    """How a candidate is valued: the ``quantile`` of its robustness over ``realisations`` noise
+    realisations (samples ``0 .. R-1``; ``quantile`` None: sample 0's alone)."""
+
+    realisations: int = REALISATIONS
+    quantile: float | None = QUANTILE
+
+    @property
+    def per(self) -> int:
+        """Simulations a candidate costs."""
+        return self.realisations if self.quantile is not None else 1
 
 
-def mass_step(plan: SweepPlan, mass: float, search: Search, corners: list[dict]) -> MassStep:
-    """The verdict at ``mass`` against the plan's requirements: the corners, then (unless a
-    corner fell and the search stops at a violation) the search of the box."""
+def valuation_of(search: Search) -> Valuation:
+    """The valuation a search values its candidates by (a corner is valued the same way)."""
+    return Valuation(search.realisations, search.quantile)
+
+
+def corner_values(plan: SweepPlan, mass: float, corners: list[dict], valuation: Valuation,
+                  chunk: int = 1024) -> np.ndarray:
+    """Each corner's value at ``mass`` (``plan`` with its requirements): one batched evaluation of
+    every corner on each of the valuation's realisations (``chunk`` rows a program call; the
+    worst-case search's size, ``population x realisations``, shares its compiled program)."""
+    at = at_mass(plan, mass)
+    inputs = plan_inputs(at)
+    box = inputs.box()
+    ob = Objective(Evaluator(at, inputs.fixed, box),
+                   box, Search(method="random", budget=max(len(corners) * valuation.per, valuation.realisations),
+                               population=max(1, chunk // valuation.realisations),
+                               realisations=valuation.realisations, quantile=valuation.quantile))
+    values = {d.column: np.asarray([pt[d.column] for pt in corners], float) for d in box}
+    return np.asarray(ob.evaluate_values(len(corners), values), float)
+
+
+def _corners_at(plan, mass, valuation: Valuation, search: Search, corners: list[dict]
+                ) -> tuple[float, dict, int, int]:
+    """The worst corner at ``mass``: its value and point, the corners evaluated and simulations.
+    Every corner is evaluated in one batch; with ``stop_at_violation`` the first falling corner
+    (in ``corners``' order) is the one reported, as a one-by-one pass stopping there found it."""
+    v = corner_values(plan, mass, corners, valuation, search.population * search.realisations)
+    fallen = np.flatnonzero(v < 0)
+    i = int(fallen[0]) if search.stop_at_violation and len(fallen) else int(np.argmin(v))
+    return float(v[i]), corners[i], len(corners), len(corners) * valuation.per
+
+
+def mass_step(plan: SweepPlan, mass: float, search: Search, corners: list[dict],
+              valuation: Valuation | None = None) -> MassStep:
+    """The verdict at ``mass`` against the plan's requirements: the corners (one batch), then
+    (unless a corner fell and the search stops at a violation) the search of the box. Every
+    candidate is valued by ``valuation`` (default the search's own); where it differs from the
+    search's (the gradient method follows one realisation) the search's worst point is valued by
+    it afterwards, at ``valuation.per`` more simulations."""
     t0 = time.perf_counter()
     plan, _ = plan_requirements(plan)
-    c_val, c_pt, tried, sims = _corners_at(plan, mass, plan.requirements, search, corners)
+    own = valuation_of(search)
+    valuation = own if valuation is None else valuation
+    c_val, c_pt, tried, sims = _corners_at(plan, mass, valuation, search, corners)
     s_val = None
     value, point, by = c_val, c_pt, "corner"
     if not (c_val < 0 and search.stop_at_violation):
         r = worst_case(at_mass(plan, mass), search)
         sims += r.simulations
         s_val = r.robustness
-        if r.robustness < c_val:
-            value, point, by = r.robustness, r.point, "search"
+        if valuation != own:
+            s_val = float(corner_values(plan, mass, [r.point], valuation, valuation.per)[0])
+            sims += valuation.per
+        if s_val < c_val:
+            value, point, by = s_val, r.point, "search"
     return MassStep(float(mass), bool(value < 0), float(value), dict(point), by, tried, float(c_val),
                     None if s_val is None else float(s_val), sims, time.perf_counter() - t0)
 

@@ -231,7 +231,7 @@ def _corners_at(plan, mass, valuation: Valuation, search: Search, corners: list[
     """The worst corner at ``mass``: its value and point, the corners evaluated and simulations.
     Every corner is evaluated in one batch; with ``stop_at_violation`` the first falling corner
     (in ``corners``' order) is the one reported, as a one-by-one pass stopping there found it."""
-    v = corner_values(plan, mass, corners, valuation, search.population * search.realisations)
+    v = corner_values(plan, mass, corners, valuation, search.population * valuation.realisations)
     fallen = np.flatnonzero(v < 0)
     i = int(fallen[0]) if search.stop_at_violation and len(fallen) else int(np.argmin(v))
     return float(v[i]), corners[i], len(corners), len(corners) * valuation.per
@@ -288,13 +288,14 @@ def check(plan: SweepPlan, mass_range, tol, search: Search, corners) -> tuple[fl
 
 
 def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), *, tol: float = 0.25,
-               search: Search | None = None, corners: int = CORNERS,
+               search: Search | None = None, corners: int = CORNERS, valuation: Valuation | None = None,
                progress: Callable[[MassStep], None] | None = None) -> FirstFall:
     """The worst-case first falling mass of ``plan``'s box over ``mass_range`` (kg, to ``tol``;
     module docstring): at each mass the box's corners (at most ``corners``) and ``search``
     (default :func:`default_search`: CEM, 4,096 simulations, the median of 16 realisations),
-    against the plan's requirements (no-fall where it has none). ``progress`` is called with each step. Every
-    value is checked before anything is compiled."""
+    against the plan's requirements (no-fall where it has none), every candidate valued by
+    ``valuation`` (default the search's own: :func:`mass_step`). ``progress`` is called with each
+    step. Every value is checked before anything is compiled."""
     search = default_search() if search is None else search
     lo, hi, tol, limit = check(plan, mass_range, tol, search, corners)
     plan, _ = plan_requirements(plan)
@@ -302,7 +303,7 @@ def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), 
     t0 = time.perf_counter()
 
     def falls(mass):
-        step = mass_step(plan, mass, search, pts)
+        step = mass_step(plan, mass, search, pts, valuation)
         if progress is not None:
             progress(step)
         return step.falls, step
@@ -310,8 +311,9 @@ def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), 
     first, bad, last, safe, raw = bisect_mass(falls, lo, hi, tol)
     steps = tuple(s for _, _, s in raw)
     sims = sum(s.simulations for s in steps)
-    per = f"the {search.quantile:g}-quantile over {search.realisations} realisations" \
-        if search.quantile is not None else "one noise realisation"
+    val = valuation_of(search) if valuation is None else valuation
+    per = f"the {val.quantile:g}-quantile over {val.realisations} realisations" \
+        if val.quantile is not None else "one noise realisation"
     if first is None:
         statement = f"nothing falls up to {hi:g} kg ({len(pts)} of {total} corners and {search.method}, {per})"
     elif last is None:
@@ -319,6 +321,6 @@ def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), 
     else:
         statement = (f"first falling mass {first:.4g} kg (last safe {last:.4g} kg, to {tol:g} kg): "
                      f"{len(pts)} of {total} corners and {search.method} at each mass, {per}")
-    return FirstFall(first, last, bad, safe, steps, (lo, hi), tol, search.realisations, search.quantile,
+    return FirstFall(first, last, bad, safe, steps, (lo, hi), tol, val.realisations, val.quantile,
                      search.method, search.budget, total, len(pts), sims, time.perf_counter() - t0,
                      statement)

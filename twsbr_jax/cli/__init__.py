@@ -1,6 +1,6 @@
 """The ``twsbr`` command line: ``paper``, ``sweep``, ``map``, ``summary``, ``tune``, ``bench``,
-``info``, ``replay``, ``worst-case``, ``margin``, ``first-fall``, ``fall-probability``, ``certify``,
-``run`` and ``report``.
+``info``, ``replay``, ``worst-case``, ``margin``, ``first-fall``, ``verify``, ``fall-probability``,
+``certify``, ``run`` and ``report``.
 
 Each subcommand is a module of this package with ``register(commands)``: it declares its
 options once (``twsbr_jax.cli.options``), from which its parser and a study job's keys are made,
@@ -35,6 +35,7 @@ from twsbr_jax.cli import (
     summary,
     sweep,
     tune,
+    verify,
     worst,
 )
 from twsbr_jax.cli import run as run_study
@@ -62,8 +63,8 @@ def build_parser() -> TwsbrParser:
     parser.add_argument("--version", action="version", version=f"twsbr {__version__}")
     parser.add_argument("-q", "--quiet", action="store_true", help=QUIET_HELP)
     commands = Commands(parser.add_subparsers(dest="command", required=True, parser_class=Parser))
-    for module in (paper, sweep, summary, tune, bench, info, replay, worst, first_fall, rare, certify,
-                   sensitivity):
+    for module in (paper, sweep, summary, tune, bench, info, replay, worst, first_fall, verify, rare,
+                   certify, sensitivity):
         module.register(commands)
     jobs = dict(commands.declared)  # every subcommand but run: its command line as a study
     run_study.register(commands, lambda: build_parser().commands)

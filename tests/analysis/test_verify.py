@@ -1,0 +1,140 @@
+"""A design verified apart from its tuning (twsbr_jax.analysis.verify, `twsbr verify`) and the
+first-fall's batched corners: on a short horizon and a small box the batched corners value each
+corner as its own sweep does, the verification's record keeps each method's first falling mass
+and the lowest, its worst point replays falling and its last safe point standing, bad input is
+one line with exit status 2.
+
+Covers: twsbr_jax.analysis.verify, twsbr_jax.cli.verify, twsbr_jax.analysis.first_fall
+"""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from helpers import twsbr_here
+
+import twsbr_jax as tj
+from twsbr_jax.analysis import first_fall as ff
+from twsbr_jax.analysis import verify as vf
+from twsbr_jax.study.axes import Uniform, Values
+
+T = 3.0
+# the first-fall tests' box (LQR, Table 2: torque limit 4-6 N m, tilt bias of either sign, noisy
+# tilt sensing; 8 corners): at T = 3 s its first falling mass in 5-60 kg is near 25 kg
+HW = tj.Hardware(torque_limit=Uniform(4.0, 6.0), noise=tj.Channels(theta=Uniform(0.0005, 0.002)),
+                 bias=tj.Channels(theta=Uniform(-0.0087, 0.0087)))
+OPTIONS = vf.VerifyOptions(budget=8, budget_factor=2, population=8, valuation=ff.Valuation(4, 0.5))
+
+
+def _plan(hardware=HW, T=T):
+    return tj.plan_sweep("lqr", tj.Space(hardware=hardware), sim=tj.SimOptions(T=T))
+
+
+def test_batched_corners_value_each_corner_as_its_own_sweep():
+    """One batch of every corner (a delay set among the axes) gives each corner's own sweep's
+    quantile bit for bit, and the verdict a pass corner by corner stopping at the first fall gave."""
+    hw = tj.Hardware(torque_limit=Uniform(4.0, 6.0), delay_steps=Values(0, 1, 2),
+                     noise=tj.Channels(theta=0.002), bias=tj.Channels(theta=Uniform(-0.0087, 0.0087)))
+    plan, reqs = ff.plan_requirements(_plan(hw))
+    corners, total = ff.corner_points(plan)
+    assert total == len(corners) == 8 and {c["delay_steps"] for c in corners} == {0, 2}
+    val = ff.Valuation(4, 0.5)
+    for mass in (10.0, 45.0):
+        batched = ff.corner_values(plan, mass, corners, val)
+        alone = [ff.quantile_value(tj.sweep(ff.point_plan(plan, mass, c, reqs, 4)), 0.5) for c in corners]
+        assert batched.tolist() == alone
+        search = tj.Search(method="cem", budget=16, population=4, realisations=4, quantile=0.5,
+                           stop_at_violation=True)
+        step = ff.mass_step(plan, mass, search, corners)
+        assert step.corners == 8 and step.corner_robustness == (alone[_first_fall(alone)] if step.falls
+                                                                else min(alone))
+        if step.falls:  # the first falling corner in order, the search skipped
+            i = _first_fall(alone)
+            assert (step.point, step.found_by, step.simulations) == (corners[i], "corner", 32)
+        else:
+            assert step.search_robustness is not None and step.simulations == 32 + 16
+    assert min(ff.corner_values(plan, 45.0, corners, val)) < 0 <= min(ff.corner_values(plan, 10.0, corners, val))
+
+
+def _first_fall(values):
+    return next(i for i, v in enumerate(values) if v < 0)
+
+
+@pytest.fixture(scope="module")
+def verified(tmp_path_factory):
+    out = tmp_path_factory.mktemp("verify")
+    r = tj.verify_design(_plan(), (5.0, 60.0), tol=16.0, options=OPTIONS, stated_kg=40.0)
+    return r, vf.save_verification(r, _plan(), out), out
+
+
+def test_the_record_keeps_each_method_and_the_lowest(verified):
+    r, rec, _ = verified
+    by = {m.method: m.first_falling_mass_kg for m in r.methods}
+    assert set(by) == {"cem", "gradient"} and all(v is not None for v in by.values())
+    assert r.verified_first_fall_kg == min(by.values()) and by[r.by] == r.verified_first_fall_kg
+    assert [m.seed for m in r.methods] == [vf.VERIFY_SEEDS] * 2  # kept apart from the tuning's seed 0
+    assert all(m.budget == 16 for m in r.methods)
+    # every corner at every mass, each candidate the median of 4 realisations
+    for m in r.methods:
+        assert m.result.corners_tried == m.result.corners_total == 8
+        assert all(s.corners == 8 for s in m.result.steps) and m.result.realisations == 4
+    # a fall below the stated 40 kg: reported with both numbers, not dropped
+    assert r.holds is False and r.verified_first_fall_kg <= 40.0 and "40" in r.statement
+    assert rec["by_method"] == by and rec["verified_first_fall_kg"] == r.verified_first_fall_kg
+    assert rec["stated_kg"] == 40.0 and rec["holds"] is False and rec["tracking"] is None
+    assert r.simulations == sum(m.simulations for m in r.methods)
+
+
+def test_the_worst_point_replays_falling_and_the_last_safe_one_standing(verified):
+    r, rec, out = verified
+    assert rec["at_first"]["replay_robustness"] < 0 <= rec["last_safe"]["replay_robustness"]
+    assert rec["at_first"]["replay_robustness"] == r.at_first.robustness  # bit for bit
+    for name, fell, said in (("at_first", True, "fell at"), ("last_safe", False, "did not fall")):
+        rows = pd.read_csv(out / f"{name}.csv", comment="#")
+        assert len(rows) == 4
+        sample = int(rows.loc[rows["fell"] == fell, "sample"].iloc[0])
+        done = twsbr_here(["replay", out / f"{name}.csv", "--sample", sample, "--out", out / name])
+        assert done.returncode == 0 and said in done.stdout, done.stderr
+    assert json.loads((out / "verification.json").read_text())["by_method"] == rec["by_method"]
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(options=OPTIONS, stated_kg=80.0), "outside the mass range"),
+    (dict(mass_range=(60.0, 5.0)), "empty or reversed"),
+])
+def test_bad_input_is_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        tj.verify_design(_plan(), **{"mass_range": (5.0, 60.0), **kwargs})
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(methods=()), "methods"), (dict(methods=("cem", "cem")), "methods"),
+    (dict(methods=("sobol",)), "methods"), (dict(budget_factor=0), "budget factor"),
+    (dict(seed=vf.VERIFY_SEEDS), "below 1,000,000"), (dict(corners="some"), "corners"),
+    (dict(valuation=ff.Valuation(4, 1.5)), "quantile"),
+])
+def test_bad_options_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        vf.VerifyOptions(**kwargs)
+
+
+BOX = ["verify", "--controller", "lqr", "--T", "3", "--torque-limit", "uniform:4:6",
+       "--sensor-bias", "theta=uniform:-0.0087:0.0087", "--mass", "5:60"]
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--mass", "60:5"], "empty or reversed"),
+    (["--mp", "uniform:3:40"], "not --mp"),
+    (["--corners", "0"], "corners"),
+    (["--methods", "cem,foo"], "methods"),
+    (["--budget-factor", "0"], "budget factor"),
+    (["--search-seed", "1000000"], "below 1,000,000"),
+    (["--stated-mass", "200"], "outside the mass range"),
+    (["--stated-mass", "x"], "--stated-mass"),
+    (["--quantile", "1.5"], "quantile"),
+])
+def test_cli_bad_input_one_line_exit_2(extra, message):
+    done = twsbr_here([*BOX, *extra])
+    err = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 2 and len(err) == 1 and err[0].startswith("twsbr: error:") and message in err[0], err

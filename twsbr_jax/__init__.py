@@ -24,10 +24,10 @@ from twsbr_jax.analysis.report import report as report
 from twsbr_jax.analysis.sensitivity import Sobol as Sobol
 from twsbr_jax.analysis.sensitivity import SobolResult as SobolResult
 from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
-from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.verify import Verification as Verification
 from twsbr_jax.analysis.verify import VerifyOptions as VerifyOptions
 from twsbr_jax.analysis.verify import verify_design as verify_design
+from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import worst_case as worst_case
 from twsbr_jax.control import LQR as LQR
 from twsbr_jax.control import PID as PID

@@ -9,7 +9,6 @@ Covers: twsbr_jax.analysis.verify, twsbr_jax.cli.verify, twsbr_jax.analysis.firs
 
 import json
 
-import numpy as np
 import pandas as pd
 import pytest
 from helpers import twsbr_here

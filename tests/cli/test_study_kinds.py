@@ -5,7 +5,7 @@ the parsed flags or by the job's TOML values); and ``python -m twsbr_jax`` is th
 Covers: twsbr_jax.cli.bench, twsbr_jax.cli.certify, twsbr_jax.cli.info, twsbr_jax.cli.options,
     twsbr_jax.cli.paper, twsbr_jax.cli.rare, twsbr_jax.cli.replay, twsbr_jax.cli.sensitivity,
     twsbr_jax.cli.study, twsbr_jax.cli.summary, twsbr_jax.cli.sweep, twsbr_jax.cli.tomltext,
-    twsbr_jax.cli.tune, twsbr_jax.cli.worst
+    twsbr_jax.cli.tune, twsbr_jax.cli.verify, twsbr_jax.cli.worst
 """
 
 import subprocess
@@ -57,6 +57,13 @@ KINDS = [  # (argv, the same job as a study file's table)
       "4", "--quantile", "0.25", "--json"],
      'controller = "lqr"\ndisturbance = "uniform:0:0.5"\nmass = "1:20"\nmass-tol = 2\ncorners = 2\n'
      'method = "random"\nbudget = 64\nrealisations = 4\nquantile = 0.25\njson = true\n'),
+    (["verify", "--controller", "lqr", "--disturbance", "uniform:0:0.5", "--mass", "1:20",
+      "--mass-tol", "2", "--corners", "4", "--methods", "cem", "--budget", "32", "--budget-factor",
+      "2", "--realisations", "4", "--search-seed", "3", "--stated-mass", "10", "--also-nonlinear",
+      "--json", "--out", "{t}/v"],
+     'controller = "lqr"\ndisturbance = "uniform:0:0.5"\nmass = "1:20"\nmass-tol = 2\ncorners = 4\n'
+     'methods = "cem"\nbudget = 32\nbudget-factor = 2\nrealisations = 4\nsearch-seed = 3\n'
+     'stated-mass = 10\nalso-nonlinear = true\njson = true\nout = "{t}/v"\n'),
     (["fall-probability", "--controller", "lqr", "--mp", "uniform:1:5", "--method", "mc",
       "--target-rel-width", "none", "--budget", "500", "--out", "{t}/f"],
      'controller = "lqr"\nmp = "uniform:1:5"\nmethod = "mc"\ntarget-rel-width = "none"\n'

@@ -200,6 +200,14 @@ def _statement(best: MethodVerdict, verdicts, stated_kg, plant: str, corners: in
     return s
 
 
+def _tagged(progress: Callable[[str, ff.MassStep], None] | None, method: str
+            ) -> Callable[[ff.MassStep], None] | None:
+    """``progress`` of one method's steps, told the method."""
+    if progress is None:
+        return None
+    return lambda step: progress(method, step)
+
+
 def verify_design(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), *, tol: float = 0.25,
                   options: VerifyOptions | None = None, stated_kg: float | None = None,
                   nonlinear: bool = False, tracking: Callable[[SweepPlan], dict] | None = None,
@@ -217,13 +225,13 @@ def verify_design(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0
     plan, _ = plan_requirements(plan)
     t0 = time.perf_counter()
     verdicts = []
-    for m in options.methods:
-        search = options.search(m)
+    for method in options.methods:
+        search = options.search(method)
         t1 = time.perf_counter()
         r = ff.first_fall(plan, (lo, hi), tol=tol, search=search, corners=limit, valuation=options.valuation,
-                          progress=None if progress is None else (lambda step, m=m: progress(m, step)))
-        verdicts.append(MethodVerdict(m, search.seed, search.budget, r.first_falling_mass_kg, r.last_safe_mass_kg,
-                                      r.simulations, time.perf_counter() - t1, r))
+                          progress=_tagged(progress, method))
+        verdicts.append(MethodVerdict(method, search.seed, search.budget, r.first_falling_mass_kg,
+                                      r.last_safe_mass_kg, r.simulations, time.perf_counter() - t1, r))
     best = _lowest(verdicts)
     total, tried = best.result.corners_total, best.result.corners_tried
     m = best.first_falling_mass_kg

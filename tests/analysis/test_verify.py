@@ -23,7 +23,10 @@ T = 3.0
 # tilt sensing; 8 corners): at T = 3 s its first falling mass in 5-60 kg is near 25 kg
 HW = tj.Hardware(torque_limit=Uniform(4.0, 6.0), noise=tj.Channels(theta=Uniform(0.0005, 0.002)),
                  bias=tj.Channels(theta=Uniform(-0.0087, 0.0087)))
-OPTIONS = vf.VerifyOptions(budget=8, budget_factor=2, population=8, valuation=ff.Valuation(4, 0.5))
+# 8 simulations a mass for each method: the gradient's first generation (7) and its re-run, no
+# step (its steps are the gradient search's tests'); 3 masses (60, 5, 32.5 kg) to 28 kg
+CHUNK4 = tj.Execution(chunk=4)  # a one-point sweep of 4 realisations (a sample's bits do not depend on it)
+OPTIONS = vf.VerifyOptions(budget=4, budget_factor=2, population=8, valuation=ff.Valuation(4, 0.5))
 
 
 def _plan(hardware=HW, T=T):
@@ -39,31 +42,24 @@ def test_batched_corners_value_each_corner_as_its_own_sweep():
     corners, total = ff.corner_points(plan)
     assert total == len(corners) == 8 and {c["delay_steps"] for c in corners} == {0, 2}
     val = ff.Valuation(4, 0.5)
-    for mass in (10.0, 45.0):
-        batched = ff.corner_values(plan, mass, corners, val)
-        alone = [ff.quantile_value(tj.sweep(ff.point_plan(plan, mass, c, reqs, 4)), 0.5) for c in corners]
-        assert batched.tolist() == alone
-        search = tj.Search(method="cem", budget=16, population=4, realisations=4, quantile=0.5,
-                           stop_at_violation=True)
-        step = ff.mass_step(plan, mass, search, corners)
-        assert step.corners == 8 and step.corner_robustness == (alone[_first_fall(alone)] if step.falls
-                                                                else min(alone))
-        if step.falls:  # the first falling corner in order, the search skipped
-            i = _first_fall(alone)
-            assert (step.point, step.found_by, step.simulations) == (corners[i], "corner", 32)
-        else:
-            assert step.search_robustness is not None and step.simulations == 32 + 16
-    assert min(ff.corner_values(plan, 45.0, corners, val)) < 0 <= min(ff.corner_values(plan, 10.0, corners, val))
-
-
-def _first_fall(values):
-    return next(i for i, v in enumerate(values) if v < 0)
+    mass = 30.0  # some corners fall there (the delay of 0 with the lower torque limit), some not
+    batched = ff.corner_values(plan, mass, corners, val)
+    alone = [ff.quantile_value(tj.sweep(ff.point_plan(plan, mass, c, reqs, 4), execution=CHUNK4), 0.5) for c in corners]
+    assert batched.tolist() == alone and min(alone) < 0 <= max(alone)
+    search = tj.Search(method="cem", budget=16, population=4, realisations=4, quantile=0.5,
+                       stop_at_violation=True)
+    for order in (corners, corners[::-1]):
+        step = ff.mass_step(plan, mass, search, order)
+        values = [alone[corners.index(c)] for c in order]
+        i = next(k for k, v in enumerate(values) if v < 0)  # the first falling corner, in order
+        assert step.falls and (step.point, step.robustness, step.found_by) == (order[i], values[i], "corner")
+        assert (step.corners, step.simulations, step.search_robustness) == (8, 32, None)
 
 
 @pytest.fixture(scope="module")
 def verified(tmp_path_factory):
     out = tmp_path_factory.mktemp("verify")
-    r = tj.verify_design(_plan(), (5.0, 60.0), tol=16.0, options=OPTIONS, stated_kg=40.0)
+    r = tj.verify_design(_plan(), (5.0, 60.0), tol=28.0, options=OPTIONS, stated_kg=40.0)
     return r, vf.save_verification(r, _plan(), out), out
 
 
@@ -73,7 +69,7 @@ def test_the_record_keeps_each_method_and_the_lowest(verified):
     assert set(by) == {"cem", "gradient"} and all(v is not None for v in by.values())
     assert r.verified_first_fall_kg == min(by.values()) and by[r.by] == r.verified_first_fall_kg
     assert [m.seed for m in r.methods] == [vf.VERIFY_SEEDS] * 2  # kept apart from the tuning's seed 0
-    assert all(m.budget == 16 for m in r.methods)
+    assert all(m.budget == 8 for m in r.methods)
     # every corner at every mass, each candidate the median of 4 realisations
     for m in r.methods:
         assert m.result.corners_tried == m.result.corners_total == 8

@@ -72,7 +72,7 @@ class MassStep(NamedTuple):
     robustness: float  # the worst value found (corners and search), the q-quantile
     point: dict  # {column: value} of the box's axes where it was found
     found_by: str  # "corner" or "search"
-    corners: int  # corners tried
+    corners: int  # corners evaluated (all of the mass's, one batch)
     corner_robustness: float  # the worst corner's value
     search_robustness: float | None  # None where the search was skipped
     simulations: int

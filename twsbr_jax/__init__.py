@@ -27,6 +27,9 @@ from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
 from twsbr_jax.analysis.tracking import HARDWARE_ENVELOPE as HARDWARE_ENVELOPE
 from twsbr_jax.analysis.tracking import EnvelopeTracking as EnvelopeTracking
 from twsbr_jax.analysis.tracking import envelope_tracking as envelope_tracking
+from twsbr_jax.analysis.verify import Verification as Verification
+from twsbr_jax.analysis.verify import VerifyOptions as VerifyOptions
+from twsbr_jax.analysis.verify import verify_design as verify_design
 from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import worst_case as worst_case
 from twsbr_jax.control import LQR as LQR

@@ -27,10 +27,12 @@ from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
 from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import worst_case as worst_case
 from twsbr_jax.control import LQR as LQR
+from twsbr_jax.control import LQR_DESIGN as LQR_DESIGN
 from twsbr_jax.control import PID as PID
 from twsbr_jax.control import SMC as SMC
 from twsbr_jax.control import Controller as Controller
 from twsbr_jax.control import LQRGains as LQRGains
+from twsbr_jax.control import LQRWeights as LQRWeights
 from twsbr_jax.control import Observation as Observation
 from twsbr_jax.control import PIDGains as PIDGains
 from twsbr_jax.control import SMCGains as SMCGains

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from twsbr_jax.control import CONTROLLERS
 from twsbr_jax.control.design import LQR_OPTIONS
-from twsbr_jax.control.gainsets import BUILTIN
+from twsbr_jax.control.gainsets import BUILTIN, DEFAULT_SETS
 from twsbr_jax.core.validate import DTYPES
 from twsbr_jax.model.hardware import CHANNELS
 from twsbr_jax.model.params import PlantParams
@@ -43,6 +43,7 @@ def gain_sets(lqr_designs: bool = True) -> str:
     """The named gain sets by controller: ``paper`` for every one, the built-in files, and the
     LQR designs (``nominal``, ``scheduled``: sweeps and maps, not ``tune --init``)."""
     by = {c: sorted(sets) for c, sets in BUILTIN.items()}
+    by.update({c: list(sets) for c, sets in DEFAULT_SETS.items()})
     if lqr_designs:
         by.setdefault("lqr", []).extend(o for o in LQR_OPTIONS if o != "paper")
     per = "; ".join(f"{_join(sets)} for {c}" for c, sets in sorted(by.items()))

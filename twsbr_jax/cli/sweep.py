@@ -86,10 +86,10 @@ def dry_run(plan, ex, out) -> None:
 
 
 def add_sweep_args(p) -> None:
-    p.add("--controller", required=True, help="lqr, smc, smc-sign or pid")
+    p.add("--controller", required=True, help=choices.controllers())
     p.add("--gains", default=None,
-          help="gain-set name (paper; search for pid; nominal or scheduled for lqr) "
-               "or FILE.json")
+          help="gain-set name (paper; search for pid; nominal or scheduled for lqr; nominal, "
+               "Bryson's weights, for lqr-design) or FILE.json")
     p.add("--mp", default=None, help="body mass AXIS [kg] (default 3)")
     p.add("--disturbance", default="0", help="pulse amplitude AXIS [N m] (default 0)")
     p.add("--disturbance-start", default="10", help="pulse start [s] (default 10)")

@@ -26,7 +26,7 @@ from twsbr_jax.tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable
 
 def register(commands) -> None:
     p = commands.add("tune", help="tune SMC / PID gains by gradient descent through the simulation")
-    p.add("--controller", required=True, help="smc or pid (or lqr, smc-sign)")
+    p.add("--controller", required=True, help="smc or pid (or lqr, smc-sign, lqr-design: the LQR's weights)")
     p.add("--mp", default=None, metavar="AXIS",
           help="body mass of the training plants [kg] (default uniform:3:50)")
     p.add("--disturbance", default="0", metavar="AXIS",
@@ -42,7 +42,7 @@ def register(commands) -> None:
     p.add("--fields", default=None,
           help=f"comma-separated gains to tune: {choices.tunable_fields()}")
     p.add("--init", default=None, metavar="NAME|FILE.json",
-          help="starting gains (default: paper for smc, search for pid): a gain set, "
+          help="starting gains (default: paper for smc, search for pid, nominal for lqr-design): a gain set, "
                f"{choices.gain_sets(lqr_designs=False)}; or FILE.json")
     p.add("--grad", default="forward",
           help="forward (jacfwd, default: fastest for a few gains) or reverse "

@@ -1,4 +1,5 @@
-"""The three controllers of the paper, each a :class:`Controller` of pure functions."""
+"""The three controllers of the paper, each a :class:`Controller` of pure functions, and the LQR
+designed from its weights (``lqr-design``)."""
 
 from typing import Any
 
@@ -6,6 +7,8 @@ from twsbr_jax.control.base import Controller as Controller
 from twsbr_jax.control.base import Observation as Observation
 from twsbr_jax.control.lqr import LQR as LQR
 from twsbr_jax.control.lqr import LQRGains as LQRGains
+from twsbr_jax.control.lqr_weights import LQR_DESIGN as LQR_DESIGN
+from twsbr_jax.control.lqr_weights import LQRWeights as LQRWeights
 from twsbr_jax.control.pid import PID as PID
 from twsbr_jax.control.pid import PIDGains as PIDGains
 from twsbr_jax.control.pid import PIDState as PIDState
@@ -13,8 +16,10 @@ from twsbr_jax.control.smc import SMC as SMC
 from twsbr_jax.control.smc import SMCGains as SMCGains
 from twsbr_jax.control.smc import smc as smc
 
-#: The built-in controllers by name (``smc-sign``: the SMC with ``sign`` switching).
-CONTROLLERS: dict[str, Controller[Any]] = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID}
+#: The built-in controllers by name (``smc-sign``: the SMC with ``sign`` switching; ``lqr-design``:
+#: the LQR whose gains are its weights, ``K`` designed on the nominal model at the start).
+CONTROLLERS: dict[str, Controller[Any]] = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID,
+                                           "lqr-design": LQR_DESIGN}
 
 
 def get_controller(name: str) -> Controller:

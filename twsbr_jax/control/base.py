@@ -37,6 +37,9 @@ class Observation(NamedTuple):
     v_d_dot: Scalar  # its exact time derivative [m/s^2]
     w_d_dot: Scalar  # [rad/s^2]
     model: Coefficients  # the controller's model of the plant (nominal Mp unless told otherwise)
+    #: ``(A, B)`` (6, 6) and (6, 2): the plant in use linearised at upright rest on that nominal
+    #: model (``model.nonlinear.linearise``), what an LQR is designed on; ``()`` where not given
+    linear: Any = ()
 
 
 class InitFn(Protocol[_Gains_contra]):

@@ -2,8 +2,10 @@
 
 A gains file is ``{"controller": "smc", "name": "tuned", "gains": {"c": [..], "eta": [..]}}``;
 keys left out keep Table 2's values, unknown keys, wrong shapes and non-finite values are
-errors (``ValueError`` naming the key). ``paper`` is Table 2 for every controller; ``search``
-is the PID set of ``experiments/pid_gain_search.py``.
+errors (``ValueError`` naming the key). ``paper`` is Table 2 for every controller (a
+controller's defaults); ``search`` is the PID set of ``experiments/pid_gain_search.py``;
+``nominal`` for ``lqr-design`` is its default, Bryson's weights (the weights of the plain LQR's
+``nominal`` design).
 """
 
 from __future__ import annotations
@@ -18,6 +20,10 @@ from twsbr_jax.control import Controller, resolve_controller
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data"  # the package's data folder
 BUILTIN = {"pid": {"search": DATA / "pid_search.json"}}
+#: Gain-set names that stand for a controller's default gains, besides ``paper``.
+DEFAULT_SETS = {"lqr-design": ("nominal",)}
+#: The controllers a gains file may name.
+FILE_CONTROLLERS = ("lqr", "smc", "pid", "lqr-design")
 
 
 def _base_name(controller: str | Controller) -> str:
@@ -72,8 +78,9 @@ def controller_of_file(path) -> str:
     """The controller a gains file names (``lqr``, ``smc`` or ``pid``)."""
     doc = _read_doc(pathlib.Path(path))
     ctrl = doc.get("controller") if isinstance(doc, dict) else None
-    if ctrl not in ("lqr", "smc", "pid"):
-        raise ValueError(f"gains file {str(path)!r} must name its controller (lqr, smc or pid)")
+    if ctrl not in FILE_CONTROLLERS:
+        raise ValueError(f"gains file {str(path)!r} must name its controller "
+                         f"({', '.join(FILE_CONTROLLERS[:-1])} or {FILE_CONTROLLERS[-1]})")
     return ctrl
 
 
@@ -97,13 +104,14 @@ def read_gains(path, ctrl: Controller):
 
 
 def named_gains(controller: str | Controller, set_name: str = "paper"):
-    """A built-in gain set: ``paper`` (Table 2, a user controller's defaults) or ``search``."""
+    """A built-in gain set: ``paper`` (Table 2, a user controller's defaults), ``search`` (PID)
+    or ``nominal`` (``lqr-design``: its defaults, Bryson's weights)."""
     return builtin_gains(resolve_controller(controller), set_name)
 
 
 def builtin_gains(ctrl: Controller, set_name: str = "paper"):
     """:func:`named_gains` of a :class:`Controller` (the library's layers pass the object)."""
-    if set_name == "paper":
+    if set_name == "paper" or set_name in DEFAULT_SETS.get(_base_name(ctrl), ()):
         return ctrl.default_gains()
     path = BUILTIN.get(_base_name(ctrl), {}).get(set_name)
     if path is None:

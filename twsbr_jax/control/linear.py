@@ -30,6 +30,7 @@ from jax.flatten_util import ravel_pytree
 
 from twsbr_jax.control.base import Controller, Observation
 from twsbr_jax.core.integrators import rk4
+from twsbr_jax.model.nonlinear import linearise
 from twsbr_jax.model.params import PlantParams, paper_coefficients
 from twsbr_jax.model.plant import Inputs, RobotState, get_plant
 
@@ -49,12 +50,13 @@ def loop_pieces(controller: Controller, gains, params: PlantParams, model: Plant
     dtype = jnp.result_type(params.Mp)
     z0 = jnp.zeros((), dtype)
     model_k = paper_coefficients(model)
+    linear = linearise(dyn, model)
 
     def robot(x6):
         return RobotState(z0, z0, x6[0], x6[1], x6[2], x6[3], x6[4], x6[5])
 
     def obs(x6):
-        return Observation(robot(x6), z0, z0, z0, z0, z0, z0, model_k)
+        return Observation(robot(x6), z0, z0, z0, z0, z0, z0, model_k, linear)
 
     c0 = controller.init(gains, obs(jnp.zeros(6, dtype)))
     flat_c0, unravel = ravel_pytree(c0)

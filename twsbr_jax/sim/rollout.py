@@ -53,6 +53,7 @@ from twsbr_jax.model.hardware import (
     remember,
 )
 from twsbr_jax.model.kinematic import KinematicGains, kinematic_law_and_rate, tracking_error
+from twsbr_jax.model.nonlinear import linearise
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
 from twsbr_jax.model.plant import Inputs, RobotState, check_plant, get_plant, wheel_torques
 from twsbr_jax.model.reference import (
@@ -192,6 +193,7 @@ class Loop(NamedTuple):
     join_gains: Callable[[Any], Any]  # ... and rebuilt by this inside the step (the gains)
     params: PlantParams  # the true plant
     model: Coefficients  # the controller's model of the plant
+    linear: tuple  # (A, B): the plant in use linearised on that model (Observation.linear)
     scenario: Scenario
     plant_step: Callable[[RobotState, Inputs, PlantParams], RobotState]  # one RK4 period
     dt: float
@@ -242,12 +244,12 @@ def _reference_and_rate(traj, t):
     return (_fast_reference_and_rate if isinstance(traj, Figure8) else reference_and_rate)(traj, t)
 
 
-def _observe(scenario, model_k, t, state, s_d, phi_d):
+def _observe(scenario, model_k, t, state, s_d, phi_d, linear=()):
     r, r_rate = _reference_and_rate(scenario.trajectory, t)
     (v_d, w_d), (v_d_dot, w_d_dot) = kinematic_law_and_rate(
         scenario.kinematic, r, r_rate, state.X, state.Y, state.phi, state.v, state.phi_dot
     )
-    obs = Observation(state, s_d, phi_d, v_d, w_d, v_d_dot, w_d_dot, model_k)
+    obs = Observation(state, s_d, phi_d, v_d, w_d, v_d_dot, w_d_dot, model_k, linear)
     return obs, r
 
 
@@ -264,7 +266,10 @@ def make_loop(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
     k_start = jnp.round(scenario.disturbance_start / dt)
     if scenario.disturbance_signal is not None:
         check_window(scenario.disturbance_signal, config.n_steps, dt)
-    return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), scenario,
+    # the nominal linearisation is traced for every loop; a controller that does not read it
+    # leaves it out of the compiled program
+    linear = linearise(get_plant(config.plant), model)
+    return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), linear, scenario,
                 plant_stepper(config.plant, dt), dt, k_start,
                 k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
                 config.max_delay, config.noisy, config.quantised, config.motor_dynamics,
@@ -281,7 +286,7 @@ def initial_carry(loop: Loop) -> LoopCarry:
     phi_d0 = jnp.asarray(start_heading(loop.scenario.trajectory), dtype)
     seen = (measure(state0, loop.scenario.hardware, k0, loop.noisy, loop.quantised, loop.biased)
             if loop.hardware else state0)
-    obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0)
+    obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0, loop.linear)
     return LoopCarry(
         k=k0, state=state0,
         cstate=loop.controller.init(loop.join_gains(loop.gain_parts), obs0),
@@ -299,7 +304,7 @@ def step(loop: Loop, c: LoopCarry) -> LoopCarry:
     dtype, dt, scenario = loop.dtype, loop.dt, loop.scenario
     gains = loop.join_gains(loop.gain_parts)
     t = c.k.astype(dtype) * dt
-    obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d)
+    obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d, loop.linear)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
     u_d = _disturbance(loop, c.k)
@@ -365,7 +370,7 @@ def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
     gains = loop.join_gains(loop.gain_parts)
     t = c.k.astype(dtype) * dt
     seen = measure(c.state, hw, c.k, loop.noisy, loop.quantised, loop.biased)
-    obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d)
+    obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d, loop.linear)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
     u_d = _disturbance(loop, c.k)

@@ -3,8 +3,10 @@
 Each tuned entry keeps the sign it starts with (an entry that starts at 0 stays 0), so a gain
 cannot cross zero, where a loop usually changes character (a stabilising feedback becomes a
 destabilising one). The SMC's ``c, eta`` (and optionally ``k_v, k_w, eps``) must start
-positive; ``sigma`` and the PID's ``n_filter`` are not tuned. A user's controller may tune any
-field of its gains.
+positive; ``sigma`` and the PID's ``n_filter`` are not tuned. ``lqr-design``'s weights ``q, r``
+(the diagonals of ``Q`` and ``R``) must start positive: ``log q``, ``log r`` are the optimiser's
+variables, so the weights stay positive and ``K`` stays designed. A user's controller may tune
+any field of its gains.
 """
 
 from __future__ import annotations
@@ -17,12 +19,17 @@ import numpy as np
 SMC_FIELDS = ("c", "eta", "k_v", "k_w", "eps")
 PID_FIELDS = ("kp", "ki", "kd")
 LQR_FIELDS = ("K",)
+LQR_WEIGHT_FIELDS = ("q", "r")
+#: Built-in controllers whose tuned gains must start positive (tuned in log space).
+POSITIVE = ("smc", "smc-sign", "lqr-design")
 #: Fields that may be tuned, per built-in controller (others: every field of the gains).
 TUNABLE: dict[str | None, tuple[str, ...]] = {"smc": SMC_FIELDS, "smc-sign": SMC_FIELDS,
-                                              "pid": PID_FIELDS, "lqr": LQR_FIELDS}
+                                              "pid": PID_FIELDS, "lqr": LQR_FIELDS,
+                                              "lqr-design": LQR_WEIGHT_FIELDS}
 #: Fields tuned when none are named.
 DEFAULT_FIELDS: dict[str | None, tuple[str, ...]] = {"smc": ("c", "eta"), "smc-sign": ("c", "eta"),
-                                                     "pid": PID_FIELDS, "lqr": LQR_FIELDS}
+                                                     "pid": PID_FIELDS, "lqr": LQR_FIELDS,
+                                              "lqr-design": LQR_WEIGHT_FIELDS}
 
 
 class Parametrisation(NamedTuple):
@@ -62,8 +69,9 @@ def make_parametrisation(builtin: str | None, initial, fields, label: str | None
     signs = {}
     for f in fields:
         v = np.asarray(getattr(initial, f), dtype=float)
-        if builtin in ("smc", "smc-sign") and np.any(v <= 0):
-            raise ValueError(f"initial SMC gain {f} must be positive to be tuned in log space, "
+        if builtin in POSITIVE and np.any(v <= 0):
+            kind = "LQR weight" if builtin == "lqr-design" else "SMC gain"
+            raise ValueError(f"initial {kind} {f} must be positive to be tuned in log space, "
                              f"got {v.tolist()}")
         signs[f] = jnp.asarray(np.sign(v))
     return Parametrisation(initial, tuple(fields), signs)

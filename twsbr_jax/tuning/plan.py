@@ -40,7 +40,7 @@ GRAD_MODES = ("forward", "reverse")
 SCHEDULES = ("constant", "cosine")
 #: Starting gains when none are given: Table 2's, except the PID's, which do not stabilise
 #: the loop (docs/model-choices.md), so the ``search`` set.
-DEFAULT_INITIAL: dict[str | None, str] = {"pid": "search"}
+DEFAULT_INITIAL: dict[str | None, str] = {"pid": "search", "lqr-design": "nominal"}
 #: The training distribution when no space is given: Mp ~ U(3, 50) kg.
 DEFAULT_SPACE = Space(plant=PlantParams(Mp=Uniform(3.0, 50.0)))
 

@@ -1,0 +1,176 @@
+"""``lqr-design``, the LQR tuned by its weights: ``K`` from the weights on the nominal
+linearisation (against the plain LQR's ``nominal`` design and scipy's CARE), the same sweep as
+``lqr --gains nominal``, exact gradients in log q, log r, tuning and the command line's round trip.
+
+Covers: twsbr_jax.control.lqr_weights, twsbr_jax.control.gainsets, twsbr_jax.control.linear,
+    twsbr_jax.sim.rollout, twsbr_jax.tuning.parametrisation, twsbr_jax.tuning.plan,
+    twsbr_jax.cli.tune, twsbr_jax.cli.sweep, twsbr_jax.study.replay
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.linalg
+from helpers import twsbr_here
+
+import twsbr_jax as tj
+from twsbr_jax import tuning as tu
+from twsbr_jax.control import LQR_DESIGN, LQRWeights, Observation
+from twsbr_jax.control.design import bryson_weights, nominal_gains
+from twsbr_jax.control.gainsets import load_gains, named_gains
+from twsbr_jax.control.linear import linear_stability
+from twsbr_jax.model.nonlinear import linearise
+from twsbr_jax.model.params import PlantParams, as_params, paper_coefficients
+from twsbr_jax.model.plant import RobotState, get_plant
+from twsbr_jax.sim.batching import cast_tree
+from twsbr_jax.sim.rollout import make_config
+from twsbr_jax.tuning import parametrisation as tu_par
+
+_PLANTS = ("paper", "nonlinear")
+# The same CARE solver on the same (A, B), Q, R, once jitted apart and once inside the
+# controller's init: only the order of XLA's floating-point operations differs, amplified by the
+# CARE's conditioning (tests/control/test_design.py measures 5e-12 for such reorderings).
+_RTOL_SAME = 1e-10
+# Against scipy's CARE: both backward stable, cond * eps ~ 4e-13 at Bryson's weights; the random
+# weights below span 4 decades, so allow more (relative to max |K|).
+_RTOL_SCIPY = 1e-8
+# Metrics of a 2 s rollout under K and K': a 1e-12 relative difference in K moves the metrics by
+# about as much times the loop's growth over the horizon; measured 4e-13 on 5 s (paper plant).
+_RTOL_SWEEP = 1e-8
+# Central differences in log q, log r with step H (as tests/tuning/test_tune.py): truncation
+# O(H^2) and round-off eps |f| / H both far below this.
+_FD_STEP = 1e-5
+_FD_RTOL = 1e-6
+
+
+def _obs(plant, model=None, dtype=jnp.float64):
+    model = as_params(dtype) if model is None else model
+    z = jnp.zeros((), dtype)
+    return Observation(RobotState(*([z] * 8)), z, z, z, z, z, z, paper_coefficients(model),
+                       linearise(get_plant(plant), model))
+
+
+@pytest.mark.parametrize("plant", _PLANTS)
+def test_bryson_weights_give_the_nominal_design(plant):
+    w = named_gains("lqr-design", "nominal")
+    assert isinstance(w, LQRWeights)
+    jax.tree_util.tree_map(np.testing.assert_array_equal, w, LQR_DESIGN.default_gains())
+    Q, R = bryson_weights()
+    np.testing.assert_array_equal(jnp.diag(w.q), Q)
+    np.testing.assert_array_equal(jnp.diag(w.r), R)
+    K = np.asarray(jax.jit(LQR_DESIGN.init)(w, _obs(plant)).K)
+    K_ref = np.asarray(nominal_gains(plant).K)
+    np.testing.assert_allclose(K, K_ref, rtol=0, atol=_RTOL_SAME * np.abs(K_ref).max())
+
+
+@pytest.mark.parametrize("plant", _PLANTS)
+def test_other_weights_against_scipy(plant):
+    rng = np.random.default_rng(7)
+    model = as_params(jnp.float64, Mp=7.5)  # a nominal model other than Table 1's
+    obs = _obs(plant, model)
+    A, B = (np.asarray(m) for m in obs.linear)
+    for _ in range(3):
+        q = np.asarray(LQR_DESIGN.default_gains().q) * 10.0 ** rng.uniform(-2, 2, 6)
+        r = np.asarray(LQR_DESIGN.default_gains().r) * 10.0 ** rng.uniform(-1, 1, 2)
+        K = np.asarray(LQR_DESIGN.init(LQRWeights(jnp.asarray(q), jnp.asarray(r)), obs).K)
+        P = scipy.linalg.solve_continuous_are(A, B, np.diag(q), np.diag(r))
+        K_ref = np.linalg.solve(np.diag(r), B.T @ P)
+        np.testing.assert_allclose(K, K_ref, rtol=0, atol=_RTOL_SCIPY * np.abs(K_ref).max())
+
+
+def test_linear_stability_counts_k_as_neutral():
+    ls = linear_stability(LQR_DESIGN, LQR_DESIGN.default_gains(), as_params(jnp.float64),
+                          as_params(jnp.float64), 1e-3, "nonlinear")
+    assert bool(ls.stable_linear) and bool(ls.stable_digital)
+    assert int(ls.n_neutral) == 12  # K's entries: internal state with zero rates
+
+
+@pytest.mark.parametrize("plant", _PLANTS)
+def test_sweep_equals_lqr_nominal(tmp_path, plant):
+    common = ["--mp", "2:30:3", "--T", "2", "--plant", plant, "--model", "Mp=5", "-q"]
+    a, b = tmp_path / "w.csv", tmp_path / "k.csv"
+    r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", "nominal", *common, "--out", a])
+    assert r.returncode == 0, r.stderr
+    r = twsbr_here(["sweep", "--controller", "lqr", "--gains", "nominal", *common, "--out", b])
+    assert r.returncode == 0, r.stderr
+    wa, kb = pd.read_csv(a), pd.read_csv(b)
+    assert (wa["controller"] == "lqr-design").all()
+    metrics = ["rms_tracking_error_m", "max_abs_theta_deg", "peak_torque_Nm", "chattering_Nm_per_s"]
+    np.testing.assert_array_equal(wa["fell"], kb["fell"])
+    np.testing.assert_allclose(wa[metrics], kb[metrics], rtol=_RTOL_SWEEP)
+    # and a sample of it replays from the file's provenance
+    r = twsbr_here(["replay", a, "--sample", "1", "--out", tmp_path / "replay"])
+    assert r.returncode == 0, r.stderr + r.stdout
+
+
+def _loss(T=1.0):
+    ctrl = LQR_DESIGN
+    par = tu.make_parametrisation("lqr-design", named_gains(ctrl, "nominal"), ("q", "r"))
+    mp, ud = np.asarray([3.0, 20.0]), np.asarray([0.5, -0.3])
+    params, scen = tu.sample_batch(mp, ud, jnp.float64)
+    scen = scen._replace(disturbance_start=jnp.full(len(mp), 0.2))  # excite the tilt loop
+    config = make_config(T, 1e-3)
+    f = tu.make_loss(ctrl, config, par, len(mp), T, tu.CostWeights(), ("mean", 1.0), jnp.float64)
+    model = cast_tree(PlantParams(), jnp.float64)
+    return lambda z: f(z, params, model, scen), par.initial_z()
+
+
+@pytest.mark.parametrize("mode", ["forward", "reverse"])
+def test_gradient_in_log_weights_matches_central_differences(mode):
+    f, z0 = _loss()
+    (_, _), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
+    loss = jax.jit(lambda z: f(z)[0])
+    atol = _FD_RTOL * max(float(jnp.max(jnp.abs(x))) for x in g.values())
+    for field, n in (("q", 6), ("r", 2)):
+        for i in range(n):
+            def at(h):
+                return float(loss({**z0, field: z0[field].at[i].add(h)}))
+            fd = (at(_FD_STEP) - at(-_FD_STEP)) / (2 * _FD_STEP)
+            np.testing.assert_allclose(float(g[field][i]), fd, rtol=_FD_RTOL, atol=atol,
+                                       err_msg=f"{mode} d loss / d log {field}[{i}]")
+
+
+def test_tune_lowers_the_cost_and_its_file_sweeps(tmp_path):
+    out = tmp_path / "tune"
+    r = twsbr_here(["tune", "--controller", "lqr-design", "--mp", "3:20:2", "--samples", "2",
+                    "--steps", "4", "--lr", "0.2", "--T", "1", "--no-eval", "--out", out, "-q"])
+    assert r.returncode == 0, r.stderr
+    hist = pd.read_csv(out / "tuning.csv")
+    assert hist["loss"].min() < hist["loss"].iloc[0]  # the weights' gradient is a descent direction
+    doc = json.loads((out / "tuned_gains.json").read_text())
+    assert doc["controller"] == "lqr-design" and set(doc["gains"]) == {"q", "r"}
+    name, g = load_gains(out / "tuned_gains.json", "lqr-design")
+    assert np.all(np.asarray(g.q) > 0) and np.all(np.asarray(g.r) > 0)
+    assert not np.allclose(np.asarray(g.q), np.asarray(LQR_DESIGN.default_gains().q))
+    sweep = tmp_path / "s.csv"
+    r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", out / "tuned_gains.json",
+                    "--mp", "3", "--T", "1", "--out", sweep, "-q"])
+    assert r.returncode == 0, r.stderr
+    assert pd.read_csv(sweep)["gains"].iloc[0] == name
+    # the plain LQR refuses the weights' file
+    r = twsbr_here(["sweep", "--controller", "lqr", "--gains", out / "tuned_gains.json",
+                    "--mp", "3", "--T", "1", "--out", tmp_path / "x.csv", "-q"])
+    assert r.returncode == 2 and "lqr-design" in r.stderr
+
+
+@pytest.mark.parametrize("fields", ["K", "q,c"])
+def test_tune_refuses_fields_it_does_not_have(tmp_path, fields):
+    r = twsbr_here(["tune", "--controller", "lqr-design", "--fields", fields, "--steps", "1",
+                    "--T", "0.1", "--out", tmp_path / "o", "-q"])
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "q, r" in r.stderr, r.stderr
+
+
+def test_tune_refuses_nonpositive_weights(tmp_path):
+    f = tmp_path / "w.json"
+    f.write_text(json.dumps({"controller": "lqr-design", "gains": {"r": [0.04, 0.0]}}))
+    r = twsbr_here(["tune", "--controller", "lqr-design", "--init", f, "--steps", "1",
+                    "--T", "0.1", "--out", tmp_path / "o", "-q"])
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "positive" in r.stderr, r.stderr
+    with pytest.raises(ValueError, match="positive"):
+        tu.make_parametrisation("lqr-design", tj.LQRWeights(q=jnp.ones(6), r=jnp.asarray([1.0, -1.0])),
+                                tu_par.DEFAULT_FIELDS["lqr-design"])

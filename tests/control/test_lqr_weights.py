@@ -89,9 +89,8 @@ def test_linear_stability_counts_k_as_neutral():
     assert int(ls.n_neutral) == 12  # K's entries: internal state with zero rates
 
 
-@pytest.mark.parametrize("plant", _PLANTS)
-def test_sweep_equals_lqr_nominal(tmp_path, plant):
-    common = ["--mp", "2:30:3", "--T", "2", "--plant", plant, "--model", "Mp=5", "-q"]
+def test_sweep_equals_lqr_nominal(tmp_path):
+    common = ["--mp", "2:30:3", "--T", "2", "--model", "Mp=5", "--no-linear", "-q"]
     a, b = tmp_path / "w.csv", tmp_path / "k.csv"
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", "nominal", *common, "--out", a])
     assert r.returncode == 0, r.stderr
@@ -105,6 +104,19 @@ def test_sweep_equals_lqr_nominal(tmp_path, plant):
     # and a sample of it replays from the file's provenance
     r = twsbr_here(["replay", a, "--sample", "1", "--out", tmp_path / "replay"])
     assert r.returncode == 0, r.stderr + r.stdout
+
+
+def test_nonlinear_plant_equals_lqr_nominal():
+    # the nonlinear plant's own linearisation, on a nominal model other than Table 1's
+    model = as_params(jnp.float64, Mp=5.0)
+    params, scen = tu.sample_batch(np.asarray([3.0, 12.0]), np.asarray([0.5, -0.3]), jnp.float64)
+    config = make_config(2.0, 1e-3, plant="nonlinear")
+    w = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (2,) + x.shape), LQR_DESIGN.default_gains())
+    K = jnp.broadcast_to(nominal_gains("nonlinear", nominal=PlantParams(Mp=5.0)).K, (2, 2, 6))
+    mw, _ = tj.simulate_batch(LQR_DESIGN, config, w, params, model, scen)
+    mk, _ = tj.simulate_batch(tj.LQR, config, tj.LQRGains(K=K), params, model, scen)
+    for f in ("rms_tracking_error_m", "max_abs_theta_deg", "peak_torque_Nm", "alive_s"):
+        np.testing.assert_allclose(getattr(mw, f), getattr(mk, f), rtol=_RTOL_SWEEP, err_msg=f)
 
 
 def _loss(T=1.0):

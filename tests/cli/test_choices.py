@@ -23,7 +23,10 @@ def test_the_choices_list_the_librarys_names():
 
 def test_gain_choices_name_each_controllers_sets_and_axes():
     assert choices.gain_sets().startswith("paper (Table 2, every controller); ")
-    assert "nominal" in choices.gain_sets() and "nominal" not in choices.gain_sets(lqr_designs=False)
+    assert "nominal or scheduled for lqr;" in choices.gain_sets()
+    # tune --init: not the LQR's designed sets, but lqr-design's weights (its defaults)
+    init_sets = choices.gain_sets(lqr_designs=False)
+    assert "scheduled" not in init_sets and "nominal for lqr-design" in init_sets
     axes = choices.gain_axes()
     assert "lqr: k_scale (a factor on K)" in axes and "smc, smc-sign: " in axes
     assert "(default)" in choices.tunable_fields() and "smc-sign" not in choices.tunable_fields()

@@ -26,7 +26,7 @@ from twsbr_jax.tuning.plan import Adam, Evaluation, Gradient, Objective, Tunable
 
 def register(commands) -> None:
     p = commands.add("tune", help="tune SMC / PID gains by gradient descent through the simulation")
-    p.add("--controller", required=True, help="smc or pid (or lqr, smc-sign, lqr-design: the LQR's weights)")
+    p.add("--controller", required=True, help="smc or pid (or lqr, smc-sign, or lqr-design to tune the LQR's weights)")
     p.add("--mp", default=None, metavar="AXIS",
           help="body mass of the training plants [kg] (default uniform:3:50)")
     p.add("--disturbance", default="0", metavar="AXIS",

@@ -48,6 +48,7 @@ from twsbr_jax.analysis.estimators.options import RareSearch
 from twsbr_jax.analysis.first_fall import default_search
 from twsbr_jax.analysis.search import Search
 from twsbr_jax.analysis.sensitivity import Sobol, check_output
+from twsbr_jax.cli import choices
 from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.cli.tomltext import line_index
 from twsbr_jax.core import validate
@@ -234,7 +235,7 @@ def designs(st: Study) -> list[rp.Design]:
             raise st.fail(where, "must be a table (controller, gains)")
         st.known(where, d, {"controller", "gains"})
         if "controller" not in d:
-            raise st.fail(where, "give the design's controller (lqr, smc, smc-sign or pid)")
+            raise st.fail(where, f"give the design's controller ({choices.controllers()})")
         out.append(rp.Design(name, _text(d["controller"]), _text(d.get("gains", "paper"))))
     return out
 

@@ -23,6 +23,7 @@ from twsbr_jax.control import LQR_DESIGN, LQRWeights, Observation
 from twsbr_jax.control.design import bryson_weights, nominal_gains
 from twsbr_jax.control.gainsets import load_gains, named_gains
 from twsbr_jax.control.linear import linear_stability
+from twsbr_jax.control.riccati import gauss_solve
 from twsbr_jax.model.nonlinear import linearise
 from twsbr_jax.model.params import PlantParams, as_params, paper_coefficients
 from twsbr_jax.model.plant import RobotState, get_plant
@@ -80,6 +81,23 @@ def test_other_weights_against_scipy(plant):
         P = scipy.linalg.solve_continuous_are(A, B, np.diag(q), np.diag(r))
         K_ref = np.linalg.solve(np.diag(r), B.T @ P)
         np.testing.assert_allclose(K, K_ref, rtol=0, atol=_RTOL_SCIPY * np.abs(K_ref).max())
+
+
+def test_gauss_solve_and_no_lapack_in_the_design():
+    rng = np.random.default_rng(3)
+    M, C = rng.normal(size=(36, 36)), rng.normal(size=(36, 5))
+    X, logdet = gauss_solve(jnp.asarray(M), jnp.asarray(C))
+    np.testing.assert_allclose(np.asarray(X), np.linalg.solve(M, C), rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(float(logdet), np.linalg.slogdet(M)[1], rtol=1e-12)
+    x, _ = gauss_solve(jnp.asarray(M), jnp.asarray(C[:, 0]))
+    np.testing.assert_allclose(np.asarray(x), np.linalg.solve(M, C[:, 0]), rtol=1e-9, atol=1e-11)
+    # the design runs inside the simulation program that two host devices run at once, where a
+    # LAPACK kernel stalls (a first-fall search hung): its program calls none, value or gradient
+    w = LQR_DESIGN.default_gains()
+    for f in (LQR_DESIGN.init, lambda g, o: jax.jacfwd(lambda q: LQR_DESIGN.init(g._replace(q=q), o).K)(g.q),
+              lambda g, o: jax.grad(lambda q: LQR_DESIGN.init(g._replace(q=q), o).K.sum())(g.q)):
+        text = jax.jit(f).lower(w, _obs("nonlinear")).as_text()
+        assert "lapack" not in text.lower()
 
 
 def test_linear_stability_counts_k_as_neutral():

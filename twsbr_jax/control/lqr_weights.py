@@ -42,7 +42,8 @@ def default_gains() -> LQRWeights:
 def designed_gain(gains: LQRWeights, obs: Observation) -> LQRGains:
     """``K`` (2, 6) of the weights on the observation's nominal linearisation ``(A, B)``."""
     A, B = obs.linear
-    return LQRGains(K=lqr_gain(A, B, jnp.diag(gains.q), jnp.diag(gains.r)))
+    # no LAPACK call: the simulation program runs on two host devices at once (riccati.py)
+    return LQRGains(K=lqr_gain(A, B, jnp.diag(gains.q), jnp.diag(gains.r), lapack=False))
 
 
 def output(gains: LQRWeights, cstate: LQRGains, obs: Observation):

@@ -8,7 +8,10 @@ nominal model (``Observation.linear``: the same ``(A, B)`` as ``design.nominal_g
 ``--gains nominal`` design of the plain ``lqr``) and keeps ``K`` as its internal state (rates
 zero: it does not change during the rollout); each period it applies ``u = -K e`` as the plain
 LQR does. The Riccati solution has an implicit derivative, so the gradient of a rollout with
-respect to ``q, r`` is exact, in forward and in reverse mode.
+respect to ``q, r`` is exact, in forward and in reverse mode. The solve calls no LAPACK kernel
+(``lapack=False``, Gaussian elimination in plain XLA operations): inside the slot program that
+two host devices run at once a LAPACK kernel stalled; its ``K`` equals the LAPACK design's to
+round-off.
 
 The default weights are Bryson's (``design.bryson_weights``): with them ``K`` is the ``nominal``
 design. Table 2's ``K`` is not of this form (no known weights give it). ``K`` being internal state,

@@ -67,6 +67,7 @@ from twsbr_jax.study.plan import Execution as Execution
 from twsbr_jax.study.plan import SimOptions as SimOptions
 from twsbr_jax.study.plan import Space as Space
 from twsbr_jax.study.plan import SweepPlan as SweepPlan
+from twsbr_jax.study.signals import SignalAxis as SignalAxis
 from twsbr_jax.study.sweep import plan_sweep as plan_sweep
 from twsbr_jax.study.sweep import sweep as sweep
 from twsbr_jax.tuning import Adam as Adam

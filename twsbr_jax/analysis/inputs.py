@@ -123,6 +123,8 @@ def fixed_plan(plan, point: dict, requirements=()):
                 scen = scen._replace(trajectory=scen.trajectory._replace(**{field: ax}))
             elif kind == "hardware":
                 hw = hw._replace(**{field: ax})
+            elif kind == "signal":  # one coordinate of the signal axis
+                scen = scen._replace(disturbance_signal=scen.disturbance_signal.with_coordinate(field, ax))
             else:
                 hw = hw._replace(**{kind: getattr(hw, kind)._replace(**{field: ax})})
         else:

@@ -25,7 +25,8 @@ from twsbr_jax.study import uncertainty
 from twsbr_jax.study.axes import check_positive
 from twsbr_jax.study.plan import Execution, GainSet, SimOptions, Space, SweepPlan
 from twsbr_jax.study.sweep import gain_set, plan_sweep
-from twsbr_jax.study.text import CONVERTERS, GROUPS, assemble_space, gain_axis, metric_names, model_value
+from twsbr_jax.study.text import (CONVERTERS, GROUPS, assemble_space, gain_axis, metric_names, model_value,
+                                  signal_axis)
 
 _SCALARS = ("torque_limit", "slew_limit", "motor_tau", "delay_steps", "theta0", "heading0",
             "offset_x", "offset_y")
@@ -90,6 +91,9 @@ def space(v: Values, ctrl, a: Axes, mp_default: str = "3") -> Space:
         **{group: a.table(group.replace("_", "-"), group) for group, _ in GROUPS},
         **{k: a.axis(k.replace("_", "-"), a.spec(k)) for k in _SCALARS},
         **{k: x for k, x in numbers.items() if x is not None})
+    signals = v.table("signal", signal_axis)
+    if signals:
+        kw["signal"] = signals["u_d"]
     if kw["disturbance"] is None:
         kw["disturbance"] = CONVERTERS["disturbance"]("0")
     return v.check(None, lambda: assemble_space(**kw))

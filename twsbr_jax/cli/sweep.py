@@ -92,8 +92,15 @@ def add_sweep_args(p) -> None:
                "or FILE.json")
     p.add("--mp", default=None, help="body mass AXIS [kg] (default 3)")
     p.add("--disturbance", default="0", help="pulse amplitude AXIS [N m] (default 0)")
-    p.add("--disturbance-start", default="10", help="pulse start [s] (default 10)")
-    p.add("--disturbance-duration", default="1", help="pulse length [s] (default 1)")
+    p.add("--disturbance-start", default="10",
+          help="pulse start [s] (default 10), a number or an AXIS (then a column, disturbance_start_s)")
+    p.add("--disturbance-duration", default="1",
+          help="pulse length [s] (default 1), a number or an AXIS (then a column, disturbance_duration_s)")
+    p.add("--signal", action="append", default=[], metavar="CHANNEL=SIGNAL",
+          help="u_d as a signal axis, its K control points one column each: "
+               "u_d=pwc:T0:T1:K:D (piecewise constant) or u_d=pwl:T0:T1:K:D (linear), |point| <= D "
+               "(or D as LO,HI), options :slew=S (|step between points| <= S) and :n=N (each "
+               "point a grid of N values; default uniform); docs/model.md §5.1")
     p.add("--gain", action="append", default=[], metavar="NAME=AXIS",
           help="sweep a gain too, e.g. c1=0.5:2:4, eta2=uniform:5:20, k_scale=0.5:1.5:11 "
                f"(repeatable). Names: {choices.gain_axes()}")

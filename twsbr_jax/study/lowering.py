@@ -21,8 +21,8 @@ from twsbr_jax.model.reference import Figure8
 from twsbr_jax.sim.requirements import parse_requirements
 from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.study import uncertainty
-from twsbr_jax.study.axes import Axis, parse_axis
-from twsbr_jax.study.plan import HARDWARE_AXES, SCENARIO_AXES, GainSet, SweepPlan, differs
+from twsbr_jax.study.axes import Axis, is_axis, parse_axis
+from twsbr_jax.study.plan import HARDWARE_AXES, PULSE_AXES, SCENARIO_AXES, GainSet, SweepPlan, differs
 
 #: The gain sets of LQR designed when the sweep runs (by Riccati): no values before.
 DESIGNED = ("nominal", "scheduled")
@@ -94,6 +94,11 @@ def lower_space(space) -> dict:
               if f != "Mp" and differs(getattr(plant, f), getattr(default_plant, f))}
     given = {f: getattr(scen, f) for f in SCENARIO_AXES[1:]
              if differs(getattr(scen, f), getattr(default_scen, f))}
+    pulse = {f: getattr(scen, f) for f in PULSE_AXES if is_axis(getattr(scen, f))}
+    given.update(pulse)
+    signal = scen.disturbance_signal
+    if signal is not None:
+        given["signal"] = signal
     given.update({f: getattr(hw, f) for f in HARDWARE_AXES
                   if differs(getattr(hw, f), getattr(default_hw, f))})
     for group, field in (("sensor_noise", "noise"), ("sensor_bias", "bias"), ("sensor_quantum", "quantum")):
@@ -107,7 +112,9 @@ def lower_space(space) -> dict:
                       if differs(getattr(traj, f), getattr(default_traj, f))}
         traj = default_traj
     base = scen._replace(trajectory=traj, disturbance=0.0, theta0=0.0, heading0=0.0, offset_x=0.0,
-                         offset_y=0.0, hardware=default_hw)
+                         offset_y=0.0, hardware=default_hw,
+                         disturbance_signal=None if signal is None else signal.template(),
+                         **{f: getattr(default_scen, f) for f in pulse})
     # the default path is the reference not given (its fingerprint text "figure8", as before)
     default_path = type(traj) is Figure8 and traj == Figure8() and not ref_params
     return dict(mp=plant.Mp, disturbance=scen.disturbance, gain_axes=dict(space.gains), params=params,
@@ -155,6 +162,9 @@ def lower_plan(plan: SweepPlan, values: Any = None, requirements: tuple | None =
     g_axes = {k: parse_axis(k, v) for k, v in gain_axes.items()}
     model = {f: v for f, v in plan.model._asdict().items() if v != getattr(PlantParams(), f)}
     path, path_text, axes, nominal = uncertainty.parse(model=model, **low)
+    signal = uncertainty.signal_of(axes)
+    if signal is not None:
+        signal.check(plan.sim.T, plan.sim.dt)
     columns = {"Mp_kg": mp_ax, "disturbance_Nm": d_ax, **g_axes, **{spec.column: ax for spec, ax in axes}}
     if values is None:
         values = gain_values(ctrl, plan.gains)

@@ -59,6 +59,7 @@ from twsbr_jax.model.plant import check_plant
 from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.sim.slots import Slots
 from twsbr_jax.study.axes import AxisLike, axis_from_json, is_axis
+from twsbr_jax.study.signals import SignalAxis, signal_from_json
 
 __all__ = ["Space", "SimOptions", "Execution", "SweepPlan"]
 
@@ -66,11 +67,12 @@ __all__ = ["Space", "SimOptions", "Execution", "SweepPlan"]
 FORMAT = 1
 #: The scenario's leaves that have a result column (and may be swept).
 SCENARIO_AXES = ("disturbance", "theta0", "heading0", "offset_x", "offset_y")
+#: The paper's pulse's timing: a column only where given as an axis (a number: none, as before).
+PULSE_AXES = ("disturbance_start", "disturbance_duration")
 #: The hardware's scalar leaves that have a result column.
 HARDWARE_AXES = ("torque_limit", "slew_limit", "motor_tau", "delay_steps")
 #: The built-in paths' fields that have a result column.
-_NO_COLUMN = {"disturbance_start", "disturbance_duration", "theta_fall", "divergence_bound",
-              "kinematic", "noise_key"}
+_NO_COLUMN = {"theta_fall", "divergence_bound", "kinematic", "noise_key"}
 
 
 def differs(value, default) -> bool:
@@ -134,12 +136,14 @@ class Space:
         _check_tree("plant", self.plant, lambda f: True)
         scen = self.scenario
         # the leaves alone: each subtree replaced by a number (checked on its own below)
-        if scen.disturbance_signal is not None:
-            raise ValueError("scenario.disturbance_signal: a disturbance signal is not yet a leaf "
-                             "of sweeps (simulate and simulate_batch take it)")
+        sig = scen.disturbance_signal
+        if sig is not None and not isinstance(sig, SignalAxis):
+            raise ValueError("scenario.disturbance_signal: a sweep's signal is a tj.SignalAxis (its "
+                             f"points axes, one column each), got {type(sig).__name__}; simulate and "
+                             "simulate_batch take a DisturbanceSignal")
         _check_tree("scenario", cast(Any, scen)._replace(trajectory=0.0, kinematic=0.0, hardware=0.0,
                                                          disturbance_signal=0.0),
-                    lambda f: f in SCENARIO_AXES)
+                    lambda f: f in SCENARIO_AXES or f in PULSE_AXES)
         _check_tree("scenario.kinematic", scen.kinematic, lambda f: False)
         traj = scen.trajectory
         if not _is_path(traj):
@@ -342,7 +346,7 @@ class SweepPlan:
 
 
 def _encode(x):
-    if is_axis(x):
+    if is_axis(x) or isinstance(x, SignalAxis):
         return x.to_json()
     if _is_path(x):
         # a scenario without a disturbance signal encodes as it did before signals existed
@@ -369,6 +373,8 @@ def _number(v):
 def _decode(d, template):
     if isinstance(d, dict) and "axis" in d:
         return axis_from_json(d)
+    if isinstance(d, dict) and "signal" in d:
+        return signal_from_json(d)
     if isinstance(d, dict) and "type" in d:
         cls = getattr(reference, d["type"], None)
         if cls is None or not _is_path(cls):

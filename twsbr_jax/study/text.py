@@ -27,6 +27,7 @@ from twsbr_jax.study.axes import parse_axis
 from twsbr_jax.study.lowering import gain_axis_names
 from twsbr_jax.study.plan import SimOptions, Space, SweepPlan, check_samples, check_seed
 from twsbr_jax.study.planning import plan_sweep
+from twsbr_jax.study.signals import CHANNELS, SignalAxis, parse_signal
 
 _SCENARIO_FLAGS = ("theta0", "heading0", "offset_x", "offset_y")
 _HARDWARE_FLAGS = ("torque_limit", "slew_limit", "motor_tau", "delay_steps")
@@ -58,12 +59,28 @@ def model_value(field: str, text) -> float:
     return getattr(uncertainty.parse_model({field: text}), field)
 
 
+def pulse_timing(keyword: str, text):
+    """The pulse's start or length: a number (no column, as it always was) or, where the text
+    is an AXIS other than one value (``5:15:3``, ``uniform:5:15``), that axis (a column)."""
+    t = str(text).strip()
+    if ":" not in t and "," not in t:
+        return validate.non_negative(keyword.replace("_", " "), t)
+    return uncertainty_axis(keyword, t)
+
+
+def signal_axis(channel: str, text) -> SignalAxis:
+    """The signal axis of ``--signal CHANNEL=SIGNAL`` (:func:`~twsbr_jax.study.signals.parse_signal`)."""
+    if channel not in CHANNELS:
+        raise ValueError(f"--signal: unknown channel {channel!r}; choose from {', '.join(CHANNELS)}")
+    return parse_signal(f"--signal {channel}", text)
+
+
 #: One converter per single-valued flag of a sweep (its ``dest``): text -> its typed value.
 CONVERTERS = {
     "mp": lambda t: parse_axis("mp", t, positive=True),
     "disturbance": lambda t: parse_axis("disturbance", t),
-    "disturbance_start": lambda t: validate.non_negative("disturbance start", t),
-    "disturbance_duration": lambda t: validate.non_negative("disturbance duration", t),
+    "disturbance_start": lambda t: pulse_timing("disturbance_start", t),
+    "disturbance_duration": lambda t: pulse_timing("disturbance_duration", t),
     "samples": check_samples,
     "seed": check_seed,
     "T": lambda t: validate.positive("T", t),
@@ -78,7 +95,8 @@ CONVERTERS = {
 
 def assemble_space(*, mp, disturbance, disturbance_start=10.0, disturbance_duration=1.0,
                    gain_axes=None, params=None, reference=None, reference_params=None,
-                   sensor_noise=None, sensor_bias=None, sensor_quantum=None, **scalars) -> Space:
+                   sensor_noise=None, sensor_bias=None, sensor_quantum=None, signal=None,
+                   **scalars) -> Space:
     """A :class:`Space` from converted values: axes, numbers, the reference path object (None:
     the default figure8) and tables of axes. Every given value becomes an axis, so it is a result
     column, as the flags always made it."""
@@ -93,14 +111,15 @@ def assemble_space(*, mp, disturbance, disturbance_start=10.0, disturbance_durat
     scenario = Scenario(
         trajectory=path._replace(**dict(reference_params or {})), disturbance=disturbance,
         disturbance_start=disturbance_start, disturbance_duration=disturbance_duration,
-        **{k: scalars[k] for k in _SCENARIO_FLAGS if scalars.get(k) is not None})
+        disturbance_signal=signal, **{k: scalars[k] for k in _SCENARIO_FLAGS if scalars.get(k) is not None})
     return Space(plant=PlantParams(Mp=mp, **dict(params or {})), scenario=scenario,
                  hardware=hardware, gains=dict(gain_axes or {}))
 
 
 def space_from_text(*, mp="3", disturbance="0", gain_axes=None, disturbance_start="10",
                     disturbance_duration="1", params=None, reference=None, reference_params=None,
-                    sensor_noise=None, sensor_bias=None, sensor_quantum=None, **scalars) -> Space:
+                    sensor_noise=None, sensor_bias=None, sensor_quantum=None, signal=None,
+                    **scalars) -> Space:
     """A :class:`Space` from the sweep flags' texts (``scalars``: ``theta0, heading0, offset_x,
     offset_y, torque_limit, slew_limit, motor_tau, delay_steps``, None where not given). The gain
     names are checked against the controller by :func:`plan_sweep`."""
@@ -120,6 +139,7 @@ def space_from_text(*, mp="3", disturbance="0", gain_axes=None, disturbance_star
         reference=path,
         reference_params={f: uncertainty_axis("reference_params", v, name=f, reference=path)
                           for f, v in dict(reference_params or {}).items()},
+        signal=None if signal is None else signal_axis("u_d", signal),
         **tables, **{k: CONVERTERS[k](v) for k, v in scalars.items() if v is not None})
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
@@ -23,6 +24,7 @@ from twsbr_jax.model.params import PlantParams
 from twsbr_jax.model.reference import Figure8, path_from_name
 from twsbr_jax.study.axes import Axis, LogNormal, Normal, TruncNormal, parse_axis
 from twsbr_jax.study.box import ANY, Domain
+from twsbr_jax.study.signals import SignalAxis
 
 #: Result column of each physical parameter.
 PARAM_COLUMNS = {"Mp": "Mp_kg", "Mw": "Mw_kg", "R": "R_m", "L": "L_m", "d": "d_m", "g": "g_m_s2"}
@@ -38,6 +40,7 @@ class Spec(NamedTuple):
     strict: bool  # ... excluded (True) or allowed (False)
     hardware: bool  # needs SimConfig.hardware
     integer: bool = False
+    signal: Any = None  # a signal's coordinate (target ("signal", j)): its SignalAxis
 
     @property
     def domain(self) -> Domain:
@@ -63,6 +66,11 @@ _SCALARS = {
     "heading0": Spec("heading0", "heading0_rad", ("scenario", "heading0"), -math.inf, False, False),
     "offset_x": Spec("offset_x", "offset_x_m", ("scenario", "offset_x"), -math.inf, False, False),
     "offset_y": Spec("offset_y", "offset_y_m", ("scenario", "offset_y"), -math.inf, False, False),
+    # the paper's pulse: its start and length as axes (a number there is no column, as before)
+    "disturbance_start": Spec("disturbance_start", "disturbance_start_s",
+                              ("scenario", "disturbance_start"), 0.0, False, False),
+    "disturbance_duration": Spec("disturbance_duration", "disturbance_duration_s",
+                                 ("scenario", "disturbance_duration"), 0.0, False, False),
 }
 
 
@@ -139,16 +147,26 @@ def parse_axes(axes: dict, *, reference=None) -> list[tuple[Spec, Axis]]:
 
 
 _AXIS_KEYWORDS = ("params", "reference_params", "torque_limit", "slew_limit", "motor_tau", "delay_steps",
-                  "theta0", "heading0", "offset_x", "offset_y", "sensor_noise", "sensor_bias", "sensor_quantum")
+                  "theta0", "heading0", "offset_x", "offset_y", "sensor_noise", "sensor_bias", "sensor_quantum",
+                  "disturbance_start", "disturbance_duration", "signal")
+
+
+def signal_specs(signal: SignalAxis) -> list[tuple[Spec, Axis]]:
+    """The coordinates of a signal axis as uncertainty axes: one column each (target
+    ``("signal", j)``), every value meaningful."""
+    return [(Spec(f"signal u_d {column}", column, ("signal", j), -math.inf, False, False, signal=signal), ax)
+            for j, (column, ax) in enumerate(signal.coordinates())]
 
 
 def _parse_axes(*, params=None, reference=None, reference_params=None, torque_limit=None,
                 slew_limit=None, motor_tau=None, delay_steps=None, theta0=None, heading0=None,
-                offset_x=None, offset_y=None,
-                sensor_noise=None, sensor_bias=None, sensor_quantum=None) -> list[tuple[Spec, Axis]]:
+                offset_x=None, offset_y=None, sensor_noise=None, sensor_bias=None,
+                sensor_quantum=None, disturbance_start=None, disturbance_duration=None,
+                signal=None) -> list[tuple[Spec, Axis]]:
     """``params`` maps ``PlantParams`` fields except ``Mp`` (the sweeps' own ``mp`` axis) to AXIS
     strings; ``reference_params`` the fields of the path ``reference`` (a path object of
-    ``twsbr_jax.model.reference``); the sensor groups map channels to AXIS strings."""
+    ``twsbr_jax.model.reference``); the sensor groups map channels to AXIS strings; ``signal``: a
+    :class:`~twsbr_jax.study.signals.SignalAxis` (its coordinates come last)."""
     out = []
     if reference_params:
         waypoints = not hasattr(reference, "_fields") or "t" in reference._fields
@@ -165,7 +183,8 @@ def _parse_axes(*, params=None, reference=None, reference_params=None, torque_li
         out.append((spec, _parse(spec, text)))
     scalars = dict(torque_limit=torque_limit, slew_limit=slew_limit, motor_tau=motor_tau,
                    delay_steps=delay_steps, theta0=theta0, heading0=heading0, offset_x=offset_x,
-                   offset_y=offset_y)
+                   offset_y=offset_y, disturbance_start=disturbance_start,
+                   disturbance_duration=disturbance_duration)
     for key, text in scalars.items():
         if text is not None:
             out.append((_SCALARS[key], _parse(_SCALARS[key], text)))
@@ -174,6 +193,10 @@ def _parse_axes(*, params=None, reference=None, reference_params=None, torque_li
         for ch, text in _named(f"{group.replace('_', ' ')} channel", mapping, CHANNELS).items():
             spec = _channel_spec(group, ch)
             out.append((spec, _parse(spec, text)))
+    if signal is not None:
+        if not isinstance(signal, SignalAxis):
+            raise ValueError(f"signal: expected a SignalAxis, got {type(signal).__name__}")
+        out += signal_specs(signal)
     return out
 
 
@@ -258,19 +281,45 @@ def apply_rows(axes, rows: pd.DataFrame, params: PlantParams, scenario, dtype, s
     """``(params, scenario)`` batched over ``rows`` with each axis's column in its place, and
     the sensor-noise key of each sample (from its ``sample`` index and ``seed``)."""
     groups = _groups(scenario)
+    coords: dict[int, Any] = {}
     for spec, _ in axes:
         v = jnp.asarray(column(rows, spec.column), dtype)
+        if spec.target[0] == "signal":
+            coords[spec.target[1]] = v
+            continue
         params, scenario = _place(spec, v, params, scenario, groups)
     scenario = _with_groups(scenario, groups)
+    if coords:
+        scenario = _with_signal(axes, coords, scenario)
     if needs_noise_replicates(axes):
         keys = jnp.asarray(noise_keys(seed, np.asarray(column(rows, "sample"))))
         scenario = scenario._replace(hardware=scenario.hardware._replace(noise_key=keys))
     return params, scenario
 
 
+def _with_signal(axes, coords: dict, scenario):
+    """``scenario`` with its signal's points (``(n, K)``) from the coordinates ``coords``
+    (``{j: (n,)}``) of its signal axis (``SignalAxis.values_of``: a slew limit's increments)."""
+    signal = next(spec.signal for spec, _ in axes if spec.target[0] == "signal")
+    values = signal.values_of(jnp.stack([coords[j] for j in range(signal.K)], axis=-1), jnp)
+    template = scenario.disturbance_signal
+    if template is None:
+        raise ValueError("a signal axis's columns need the scenario's signal template")
+    return scenario._replace(disturbance_signal=jax.tree_util.tree_map(lambda _: values, template))
+
+
+def signal_of(axes) -> SignalAxis | None:
+    """The signal axis of a sweep's uncertainty ``axes`` (None: none)."""
+    return next((spec.signal for spec, _ in axes if spec.signal is not None), None)
+
+
 def fingerprint(axes, model: PlantParams) -> dict:
-    return {"axes": {spec.column: ax.text() for spec, ax in axes},
-            "model": {k: float(v) for k, v in model._asdict().items()}}
+    out = {"axes": {spec.column: ax.text() for spec, ax in axes},
+           "model": {k: float(v) for k, v in model._asdict().items()}}
+    signal = signal_of(axes)
+    if signal is not None:  # its window and kind (the columns hold only its coordinates)
+        out["signal"] = signal.to_json()
+    return out
 
 
 def fixed_values(axes, scenario, plant_params: PlantParams | None = None):
@@ -279,6 +328,8 @@ def fixed_values(axes, scenario, plant_params: PlantParams | None = None):
     plant_params = PlantParams() if plant_params is None else plant_params
     groups = _groups(scenario)
     for spec, ax in axes:
+        if spec.signal is not None:
+            raise ValueError("a signal axis is not taken here (sweeps and the analyses take it)")
         if not ax.fixed:
             raise ValueError(f"{spec.name}: give one value here, not {ax.text()!r}")
         plant_params, scenario = _place(spec, float(ax.points()[0]), plant_params, scenario, groups)

@@ -72,7 +72,7 @@ def signal_axis(channel: str, text) -> SignalAxis:
     """The signal axis of ``--signal CHANNEL=SIGNAL`` (:func:`~twsbr_jax.study.signals.parse_signal`)."""
     if channel not in CHANNELS:
         raise ValueError(f"--signal: unknown channel {channel!r}; choose from {', '.join(CHANNELS)}")
-    return parse_signal(f"--signal {channel}", text)
+    return parse_signal(f"signal {channel}", text)
 
 
 #: One converter per single-valued flag of a sweep (its ``dest``): text -> its typed value.

@@ -25,8 +25,7 @@ from twsbr_jax.study import uncertainty
 from twsbr_jax.study.axes import check_positive
 from twsbr_jax.study.plan import Execution, GainSet, SimOptions, Space, SweepPlan
 from twsbr_jax.study.sweep import gain_set, plan_sweep
-from twsbr_jax.study.text import (CONVERTERS, GROUPS, assemble_space, gain_axis, metric_names, model_value,
-                                  signal_axis)
+from twsbr_jax.study.text import CONVERTERS, GROUPS, assemble_space, gain_axis, metric_names, model_value, signal_axis
 
 _SCALARS = ("torque_limit", "slew_limit", "motor_tau", "delay_steps", "theta0", "heading0",
             "offset_x", "offset_y")

@@ -95,8 +95,8 @@ def test_user_controller_is_recorded_by_name_and_passed_back():
 
 @pytest.mark.parametrize("make, needle", [
     (lambda: tj.Space(scenario=tj.Scenario(theta_fall=Grid(1.0, 1.5, 2))), "scenario.theta_fall: an axis"),
-    (lambda: tj.Space(scenario=tj.Scenario(disturbance_start=Values(1.0, 2.0))),
-     "scenario.disturbance_start: an axis"),
+    (lambda: tj.Space(scenario=tj.Scenario(divergence_bound=Values(1e5, 1e6))),
+     "scenario.divergence_bound: an axis"),
     (lambda: tj.Space(scenario=tj.Scenario(kinematic=KinematicGains(kx=Values(1.0, 2.0)))),
      "scenario.kinematic.kx: an axis"),
     (lambda: tj.Space(hardware=tj.Hardware(noise_key=np.ones(2, np.uint32))), "noise_key"),
@@ -262,8 +262,9 @@ def test_a_plan_changed_by_replace_is_lowered_again():
 
 
 def test_a_space_refuses_a_disturbance_signal_and_encodes_as_before_without_one():
-    """A signal is not yet a leaf of sweeps (issue 34's next step): refused in one line; a space
-    without one encodes as it did before ``Scenario.disturbance_signal`` existed."""
+    """A signal of fixed points (``DisturbanceSignal``) is not a leaf of sweeps (a ``SignalAxis``
+    is, tests/study/test_signal_axes.py): refused in one line; a space without one encodes as it
+    did before ``Scenario.disturbance_signal`` existed."""
     sig = tj.DisturbanceSignal(1.0, 2.0, [0.5, -0.5])
     with pytest.raises(ValueError, match="disturbance_signal") as e:
         tj.Space(scenario=tj.Scenario(disturbance_signal=sig))

@@ -22,10 +22,13 @@ and execution options, and one plan that says everything a sweep computes.
 (``disturbance_Nm``) are always columns. Any other leaf that is an axis, or a number other than
 its type's default, is a column of the result under its usual name (``R_m``, ``torque_limit_Nm``,
 ``noise_theta_rad``, ``bias_theta_rad``, ``theta0_rad``, ``ref_A_m``, the gain names ``c1``,
-``k_scale``, ...), exactly as the command line's flags make them. Leaves without a column
-(``disturbance_start``, ``disturbance_duration``, ``theta_fall``, ``divergence_bound``, the
-kinematic gains, the points of a waypoint path, ``noise_key``) may be set to a number but not swept:
-an axis there is refused.
+``k_scale``, ...), exactly as the command line's flags make them. The pulse's
+``disturbance_start`` and ``disturbance_duration`` are columns (``disturbance_start_s``,
+``disturbance_duration_s``) only where they are axes (a number there is no column). Leaves
+without a column (``theta_fall``, ``divergence_bound``, the kinematic gains, the points of a
+waypoint path, ``noise_key``) may be set to a number but not swept: an axis there is refused.
+``scenario.disturbance_signal`` takes a :class:`~twsbr_jax.study.signals.SignalAxis`: each of its
+coordinates a column (``ud1_Nm``, ...; docs/model.md §5.1).
 
 **Samples.** The grid points of the deterministic axes form a product; when any axis is random,
 or a sensor is noisy, each grid point is repeated ``samples`` times and every repetition is its own

@@ -95,11 +95,12 @@ CONVERTERS = {
 
 def assemble_space(*, mp, disturbance, disturbance_start=10.0, disturbance_duration=1.0,
                    gain_axes=None, params=None, reference=None, reference_params=None,
-                   sensor_noise=None, sensor_bias=None, sensor_quantum=None, signal=None,
-                   **scalars) -> Space:
+                   sensor_noise=None, sensor_bias=None, sensor_quantum=None, **scalars) -> Space:
     """A :class:`Space` from converted values: axes, numbers, the reference path object (None:
     the default figure8) and tables of axes. Every given value becomes an axis, so it is a result
-    column, as the flags always made it."""
+    column, as the flags always made it. ``signal`` (among ``scalars``): a
+    :class:`~twsbr_jax.study.signals.SignalAxis`, the scenario's ``disturbance_signal``."""
+    signal = scalars.pop("signal", None)
     unknown = sorted(set(scalars) - set(_SCENARIO_FLAGS) - set(_HARDWARE_FLAGS))
     if unknown:
         raise TypeError(f"unknown keyword(s) {', '.join(unknown)}")
@@ -118,11 +119,12 @@ def assemble_space(*, mp, disturbance, disturbance_start=10.0, disturbance_durat
 
 def space_from_text(*, mp="3", disturbance="0", gain_axes=None, disturbance_start="10",
                     disturbance_duration="1", params=None, reference=None, reference_params=None,
-                    sensor_noise=None, sensor_bias=None, sensor_quantum=None, signal=None,
-                    **scalars) -> Space:
+                    sensor_noise=None, sensor_bias=None, sensor_quantum=None, **scalars) -> Space:
     """A :class:`Space` from the sweep flags' texts (``scalars``: ``theta0, heading0, offset_x,
-    offset_y, torque_limit, slew_limit, motor_tau, delay_steps``, None where not given). The gain
-    names are checked against the controller by :func:`plan_sweep`."""
+    offset_y, torque_limit, slew_limit, motor_tau, delay_steps``, None where not given; ``signal``:
+    the text of ``--signal u_d=``). The gain names are checked against the controller by
+    :func:`plan_sweep`."""
+    signal = scalars.pop("signal", None)
     unknown = sorted(set(scalars) - set(_SCENARIO_FLAGS) - set(_HARDWARE_FLAGS))
     if unknown:
         raise TypeError(f"unknown keyword(s) {', '.join(unknown)}")

@@ -28,7 +28,7 @@ from helpers import twsbr_here
 import twsbr_jax as tj
 from twsbr_jax.analysis.inputs import fixed_plan
 from twsbr_jax.analysis.margin import margin
-from twsbr_jax.analysis.worst import Search, worst_case
+from twsbr_jax.analysis.worst import Search, note_short_horizon, worst_case
 from twsbr_jax.control.design import nominal_gains
 from twsbr_jax.study.signals import SignalAxis, parse_signal
 
@@ -216,3 +216,21 @@ def test_the_library_refuses_bad_signal_axes_and_round_trips_good_ones():
         tj.Space(scenario=tj.Scenario(disturbance_signal=tj.DisturbanceSignal(0.5, 1.5, [1.0])))
     for text in ("pwc:0.5:1.5:3:1", "pwl:0.5:1.5:4:-1,2:slew=0.5:n=3"):
         assert parse_signal("u_d", text).text() == text
+
+
+def test_a_gradient_worst_case_over_a_fifty_point_signal(caplog):
+    """``worst_case`` by the gradient method over a 50-point piecewise-linear signal (50
+    dimensions) of the SMC with a tilt bound: gradient steps run (backward passes), the worst
+    point names every coordinate within the bounds, and its one-sample sweep is the forward
+    value; a horizon that ends less than 5 s after the window is said so."""
+    sig = SignalAxis(0.2, 0.8, 50, 2.0, kind="linear")
+    plan = tj.plan_sweep("smc", tj.Space(scenario=tj.Scenario(disturbance_signal=sig)),
+                         sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=20"])
+    r = worst_case(plan, Search(method="gradient", budget=8, population=4))
+    assert r.backward > 0 and r.simulations <= 8
+    assert list(r.point) == list(sig.columns()) and all(abs(v) <= 2.0 for v in r.point.values())
+    df = tj.sweep(fixed_plan(plan, r.point, plan.requirements))
+    assert df["robustness"].iloc[0] == pytest.approx(r.robustness, rel=1e-12, abs=1e-15)
+    with caplog.at_level("WARNING"):
+        note_short_horizon(plan)
+    assert "T >= 5.8 s" in caplog.text

@@ -37,6 +37,7 @@ the budget: ``spread["realisations"]`` says how many.
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any, NamedTuple
 
@@ -49,10 +50,25 @@ from twsbr_jax.analysis.search import History, Objective, Search, run_search
 from twsbr_jax.analysis.searches.cem import CrossEntropySearch
 from twsbr_jax.analysis.searches.gradient import GradientSearch
 from twsbr_jax.analysis.searches.random import RandomSearch
+from twsbr_jax.study import uncertainty
 from twsbr_jax.study.box import Dim
 from twsbr_jax.study.plan import SweepPlan
-from twsbr_jax.study.sweep import sweep
+from twsbr_jax.study.sweep import parse_plan, sweep
 from twsbr_jax.viz.analysis import convergence_figure
+
+log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
+#: How long past a signal's window a worst case should run [s]: a fall the signal starts may come
+#: seconds later (the start-up transient's falls come before 6.2 s).
+SETTLE_S = 5.0
+
+
+def note_short_horizon(plan: SweepPlan) -> None:
+    """A warning where a signal axis's window ends less than :data:`SETTLE_S` before the horizon."""
+    signal = uncertainty.signal_of(parse_plan(plan).axes)
+    if signal is not None and plan.sim.T < signal.t1 + SETTLE_S:
+        log.warning("the horizon T = %g s ends %g s after the signal's window [%g, %g] s; a fall it "
+                    "starts may come later: a worst case over a signal wants T >= %g s",
+                    plan.sim.T, plan.sim.T - signal.t1, signal.t0, signal.t1, signal.t1 + SETTLE_S)
 
 
 class WorstCase(NamedTuple):

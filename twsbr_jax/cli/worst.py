@@ -10,7 +10,7 @@ import sys
 
 from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.analysis.margin import margin
-from twsbr_jax.analysis.worst import Search, save, worst_case
+from twsbr_jax.analysis.worst import Search, note_short_horizon, save, worst_case
 from twsbr_jax.cli import plans
 from twsbr_jax.cli.common import progress as _progress
 from twsbr_jax.cli.sweep import add_sweep_args
@@ -108,6 +108,7 @@ def run_worst_case(job: WorstJob, *, invocation=None, check_only: bool = False) 
         validate.writable_dir(job.out, create=not check_only)
     if check_only:
         return
+    note_short_horizon(plan)
     r = worst_case(plan, search, progress=_progress())
     base = None
     if job.baseline and r.method != "random":
@@ -141,6 +142,7 @@ def run_margin(job: WorstJob, *, invocation=None, check_only: bool = False) -> N
     if check_only:
         return
     assert job.k_max is not None and job.tol is not None  # a margin's job
+    note_short_horizon(job.plan)
     m = margin(job.plan, job.search, k_max=job.k_max, tol=job.tol,
                per_axis=job.per_axis)
     rec = m.to_json()

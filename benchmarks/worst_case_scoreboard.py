@@ -64,6 +64,15 @@ METHODS = ("gradient", "cem", "random")
 # and a no-fall requirement (the reference computes the metrics, not the windowed signals)
 REFERENCE = ("lqr_env_corner", "smc_torque_delay", "smc_env_box")
 INTERIOR_T = 10.0  # the horizon of the interior instances (their bounds are set at it) [s]
+# signal instances: u_d as K control points on SIGNAL_WINDOW, |u_d| <= SIGNAL_D, horizon
+# SIGNAL_T (5 s past the window), bound SIGNAL_FRACTION of the closed-form peak
+SIGNAL_WINDOW, SIGNAL_D, SIGNAL_T, SIGNAL_FRACTION = (0.5, 1.5), 0.5, 6.5, 0.98
+SIGNAL_DIMS = (10, 20, 50)
+# the gradient's settings on the signal boxes (recorded in each instance's settings): 8 starts,
+# Adam's step 0.5 in unit coordinates (the worst is a sign waveform: a point crosses its range in
+# two steps; the default 0.05 needs ~20), reverse-mode blocks of 200 steps (benchmarks/
+# worst_case_cost.py: 100-250 are the cheapest)
+SIGNAL_GRADIENT = {"population": 8, "lr": 0.5, "checkpoint": 200}
 
 
 def instances(T: float) -> dict:
@@ -143,7 +152,84 @@ def instances(T: float) -> dict:
             "the same box with a 0.620 m bound: a smaller interior region around the peak"),
         "lqr_heading_interior_peak": (heading_plan(), ["rms_tracking_error_m<=0.6213"], "interior",
             "the same box with a 0.6213 m bound, 0.3 mm under the peak (0.6216 m): a small region"),
+        **{f"lqr_signal_{K}": signal_instance(K) for K in SIGNAL_DIMS},
     }
+
+
+def signal_worst(K: int):
+    """The closed-form worst ``|u_d| <= SIGNAL_D`` of K piecewise-constant points on the linear
+    loop of :func:`signal_instance` (``twsbr_jax.control.worst_linf``): its ``LinfWorstCase``."""
+    import numpy as np
+
+    import twsbr_jax as tj
+    from twsbr_jax.control.gainsets import named_gains
+    from twsbr_jax.control.worst_linf import worst_linf_disturbance
+    from twsbr_jax.model.params import as_params
+
+    P = as_params(np.float64)
+    return worst_linf_disturbance(tj.get_controller("lqr"), named_gains("lqr", "paper"), P, P,
+                                  SIGNAL_WINDOW, SIGNAL_D, K=K, horizon=SIGNAL_T)
+
+
+def signal_instance(K: int) -> tuple:
+    """Table 2 LQR, ideal hardware, the reference held (a line at 1e-9 m/s, ``kx = ky = 0``: the
+    loop is linear in ``u_d``), ``u_d`` as K points ``|d| <= 0.5 N m`` on [0.5, 1.5] s, T = 6.5 s
+    whatever --T; the requirement ``always[0.5,end] abs_theta_deg <= b`` with ``b`` 98 % of the
+    closed-form peak: the sign waveform violates it by construction."""
+    import twsbr_jax as tj
+    from twsbr_jax.model.kinematic import KinematicGains
+    from twsbr_jax.model.reference import Line
+
+    w = signal_worst(K)
+    peak = math.degrees(w.peak)
+    b = SIGNAL_FRACTION * peak
+    sig = tj.SignalAxis(SIGNAL_WINDOW[0], SIGNAL_WINDOW[1], K, SIGNAL_D)
+    held = tj.Scenario(disturbance_signal=sig, trajectory=Line(speed=1e-9), kinematic=KinematicGains(kx=0.0, ky=0.0))
+    plan = tj.plan_sweep("lqr", tj.Space(scenario=held), gains="paper", sim=tj.SimOptions(T=SIGNAL_T))
+    return (plan, [f"always[{SIGNAL_WINDOW[0]:g},end] abs_theta_deg<={b:.6g}"], "signal",
+            f"Table 2 LQR, ideal hardware, reference held (linear in u_d), u_d as {K} piecewise-constant "
+            f"points |d| <= {SIGNAL_D:g} N m on [{SIGNAL_WINDOW[0]:g}, {SIGNAL_WINDOW[1]:g}] s, T = {SIGNAL_T:g} s: "
+            f"the closed form's worst (+D then -D) tilts {peak:.5f} deg at {w.t_end:g} s; the bound "
+            f"{b:.5f} deg is {SIGNAL_FRACTION:.0%} of it (a constant -D or +D reaches 93 %)")
+
+
+def method_search(kind: str, method: str, budget: int, population: int, seed: int):
+    """The instance's ``Search`` for ``method``: the scoreboard's settings, with
+    :data:`SIGNAL_GRADIENT` for the gradient on a signal instance."""
+    from twsbr_jax.analysis.worst import Search
+
+    over = SIGNAL_GRADIENT if kind == "signal" and method == "gradient" else {}
+    return Search(**{"method": method, "budget": budget, "population": population, "seed": seed,
+                     "stop_at_violation": True, **over})
+
+
+def signal_probe(plan, reqs, K: int, corners: int, seed: int = 0) -> dict:
+    """How hard a signal instance is: the closed form's sign waveform (violates by construction),
+    the two constant corners (all -D, all +D), ``corners`` random corners and as many uniform
+    points, simulated on the plan's evaluator; robustness and violating share of each."""
+    import numpy as np
+
+    from twsbr_jax.analysis.inputs import plan_inputs
+
+    t0 = time.perf_counter()
+    plan = dataclasses.replace(plan, requirements=tuple(reqs))
+    inp = plan_inputs(plan)
+    dims = inp.box()
+    ev = _rows_robustness(plan, inp, dims)
+    w = signal_worst(K)
+    top = 1.0 - 1e-12
+    rng = np.random.default_rng(seed)
+    r_sign = ev(((np.sign(w.pieces) + 1.0) / 2.0 * top)[None, :])
+    r_const = ev(np.vstack([np.zeros(K), np.full(K, top)]))
+    r_c = ev(rng.integers(0, 2, size=(corners, K)) * top)
+    r_u = ev(rng.uniform(size=(corners, K)))
+    return {"closed_form_peak_deg": math.degrees(w.peak), "closed_form_t_end_s": w.t_end,
+            "sign_waveform_robustness": float(r_sign[0]), "falsifiable_by_construction": bool(r_sign[0] < 0),
+            "constant_corners_robustness": [float(x) for x in r_const],
+            "random_corners": corners, "random_corners_violating_share": float((r_c < 0).mean()),
+            "random_corners_min_robustness": float(r_c.min()),
+            "uniform_violating_share": float((r_u < 0).mean()), "uniform_min_robustness": float(r_u.min()),
+            "wall_s": time.perf_counter() - t0}
 
 
 def _sequential_first(history) -> int | None:
@@ -208,7 +294,7 @@ def _rows_robustness(plan, inp, dims):
     return lambda U: ev.run(ev.rows(len(U), unit_values(dims, U)), 256)["robustness"].to_numpy()
 
 
-def gradient_cost(plan, reqs, population: int, rounds: int = 3) -> dict:
+def gradient_cost(plan, reqs, population: int, rounds: int = 3, search=None) -> dict:
     """What one gradient step of ``population`` candidates costs in forward simulations on this
     instance: the best process CPU time (and wall time) of the step (the mode the search picks)
     over that of one forward generation of as many candidates (the search's own evaluation),
@@ -225,7 +311,8 @@ def gradient_cost(plan, reqs, population: int, rounds: int = 3) -> dict:
     plan = dataclasses.replace(plan, requirements=tuple(reqs))
     inp = plan_inputs(plan)
     dims = inp.box()
-    ob = Objective(Evaluator(plan, inp.fixed, dims), dims, Search(population=population))
+    search = Search(population=population) if search is None else dataclasses.replace(search, population=population)
+    ob = Objective(Evaluator(plan, inp.fixed, dims), dims, search)
     U = np.random.default_rng(0).uniform(size=(population, len(dims)))
     jobs = {"forward": lambda: ob.evaluate(U),
             "gradient": lambda: jax.block_until_ready(ob.gradient(jnp.asarray(U), {}))}
@@ -237,7 +324,7 @@ def gradient_cost(plan, reqs, population: int, rounds: int = 3) -> dict:
             t, c = time.perf_counter(), time.process_time()
             f()
             best[k] = [min(best[k][0], time.perf_counter() - t), min(best[k][1], time.process_time() - c)]
-    return {"mode": gradient_mode(dims), "population": population,
+    return {"mode": gradient_mode(dims), "population": population, "checkpoint": search.checkpoint,
             "forward_s": best["forward"], "gradient_s": best["gradient"],
             "cost_cpu": best["gradient"][1] / best["forward"][1], "cost_wall": best["gradient"][0] / best["forward"][0]}
 
@@ -312,13 +399,13 @@ def summarise(runs: list) -> dict:
 
 
 def interior_table(rec: dict) -> str:
-    """The interior instances: falsification within the budget with gradient steps at their
+    """The interior and signal instances: falsification within the budget with gradient steps at their
     cost, and the mean simulations to the first violation (weighted, and as the library counts)."""
     lines = ["| instance | budget | method | falsified (gradient steps at their cost) | mean sims to 1st violation, "
              "weighted | mean, one a candidate | gradient step cost (forward sims a candidate) |",
              "|---|---|---|---|---|---|---|"]
     for name, inst in rec["instances"].items():
-        if inst["kind"] != "interior":
+        if inst["kind"] not in ("interior", "signal"):
             continue
         cost = inst.get("gradient_cost", {}).get("cost_cpu")
         for m, s in inst["methods"].items():
@@ -368,7 +455,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from twsbr_jax.analysis.worst import Search, worst_case
+    from twsbr_jax.analysis.worst import worst_case
 
     allinst = instances(a.T)
     names = list(allinst) if a.instances == "all" else a.instances.split(",")
@@ -405,9 +492,14 @@ def main(argv=None) -> int:
         if kind == "interior":
             inst["interior_probe"] = interior_probe(plan, reqs, a.edge_points, a.inner_grid)
             print(f"{name}: interior probe {inst['interior_probe']}", flush=True)
+        if kind == "signal":
+            inst["signal_probe"] = signal_probe(plan, reqs, int(name.rsplit("_", 1)[1]), a.probe or 512)
+            inst["settings"]["gradient"] = SIGNAL_GRADIENT
+            print(f"{name}: signal probe {inst['signal_probe']}", flush=True)
         cost = 1.0
         if "gradient" in methods:
-            inst["gradient_cost"] = gradient_cost(plan, reqs, a.population)
+            gs = method_search(kind, "gradient", a.budget, a.population, 0)
+            inst["gradient_cost"] = gradient_cost(plan, reqs, gs.population, search=gs)
             cost = inst["gradient_cost"]["cost_cpu"]
             print(f"{name}: gradient cost {inst['gradient_cost']}", flush=True)
         for m in methods:
@@ -415,8 +507,7 @@ def main(argv=None) -> int:
             for s in range(a.seeds):
                 t0 = time.perf_counter()
                 r = worst_case(dataclasses.replace(plan, requirements=tuple(reqs)),
-                               Search(method=m, budget=a.budget, population=a.population, seed=s,
-                                      stop_at_violation=True))
+                               method_search(kind, m, a.budget, a.population, s))
                 runs.append({"seed": s, "violated": r.violated, "robustness": r.robustness,
                              "simulations": r.simulations, "first_violation_at": r.first_violation_at,
                              "sequential": _sequential_first(r.history), "backward": r.backward,

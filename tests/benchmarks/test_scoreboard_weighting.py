@@ -3,7 +3,8 @@ the first violation with each gradient-step candidate before it counted at its c
 gradient search's history (its ``stage`` and ``robustness`` columns), and the seeds falsified
 within a budget so counted.
 
-Covers: twsbr_jax.analysis.search, twsbr_jax.analysis.worst
+Covers: twsbr_jax.analysis.search, twsbr_jax.analysis.worst, twsbr_jax.control.worst_linf,
+    twsbr_jax.study.signals
 """
 
 import importlib.util
@@ -46,3 +47,18 @@ def test_a_gradient_search_history_has_the_stages_the_weighting_reads():
     stages = set(r.history["stage"])
     assert stages == {"first", "gradient"} and r.backward > 0
     assert sb.weighted_first(r.history, 2.0) is None and not r.violated
+
+
+def test_a_signal_instance_is_falsifiable_by_construction_and_not_at_its_constant_corners():
+    """The 10-point signal instance: the closed form's sign waveform violates its tilt bound (the
+    bound is 98 % of its peak), the constant corners (all -D, all +D) do not, and only the
+    gradient on a signal instance takes the signal settings."""
+    plan, reqs, kind, _ = sb.signal_instance(10)
+    assert kind == "signal" and plan.sim.T >= sb.SIGNAL_WINDOW[1] + 5.0
+    p = sb.signal_probe(plan, reqs, 10, corners=8)
+    assert p["falsifiable_by_construction"] and -0.03 < p["sign_waveform_robustness"] < 0
+    assert min(p["constant_corners_robustness"]) > 0.05
+    g = sb.method_search("signal", "gradient", 300, 64, 1)
+    assert (g.population, g.lr, g.checkpoint, g.seed, g.budget) == (8, 0.5, 200, 1, 300)
+    assert sb.method_search("signal", "cem", 300, 64, 1).population == 64
+    assert sb.method_search("interior", "gradient", 300, 64, 1).lr == tj.Search().lr

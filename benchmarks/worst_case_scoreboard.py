@@ -190,7 +190,7 @@ def signal_instance(K: int) -> tuple:
             f"Table 2 LQR, ideal hardware, reference held (linear in u_d), u_d as {K} piecewise-constant "
             f"points |d| <= {SIGNAL_D:g} N m on [{SIGNAL_WINDOW[0]:g}, {SIGNAL_WINDOW[1]:g}] s, T = {SIGNAL_T:g} s: "
             f"the closed form's worst (+D then -D) tilts {peak:.5f} deg at {w.t_end:g} s; the bound "
-            f"{b:.5f} deg is {SIGNAL_FRACTION:.0%} of it (a constant -D or +D reaches 93 %)")
+            f"{b:.5f} deg is {SIGNAL_FRACTION:.0%} of it (a constant -D or +D reaches 90 %)")
 
 
 def method_search(kind: str, method: str, budget: int, population: int, seed: int):

@@ -23,6 +23,10 @@ the control (docs/model.md §12.4): above about ``2 C_max = 10 N m`` a larger di
 nothing, so a margin there measures the clipping, not the controller (``clipping`` in the table).
 On ideal hardware nothing clips.
 
+Where an ideal run's margin is bounded, its bracket is replayed by the independent NumPy simulator
+``tests/hardware_reference.py`` (``reference_check``: the waveform just beyond D* falls, the same
+waveform at 0.99 D* does not).
+
 Writes ``results/hardware_disturbance/``: ``<controller>_<hardware>.json`` per run (resumable: a
 run whose file exists is skipped unless ``--fresh``), ``summary.csv`` and ``waveforms.png`` (the
 worst waveform at 0.5 N m and at the margin, per run). Run: ``python
@@ -145,6 +149,25 @@ def linear_margin(name: str, K: int, T: float) -> float:
     return w.margin(math.pi / 2)
 
 
+def reference_check(rec: dict) -> dict:
+    """The margin's bracket in the independent NumPy simulator (``tests/hardware_reference.py``,
+    ideal hardware): the worst waveform just beyond D* (should fall) and the same waveform scaled
+    to 0.99 D* (should not)."""
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT / "tests"))
+    import hardware_reference as hr
+
+    ctrl = rec["run"].split("_")[0]
+    pts = np.asarray(rec["margin"]["worst_beyond"]["points_Nm"], float)
+    below = pts / np.max(np.abs(pts)) * 0.99 * rec["margin"]["D_star_Nm"]
+    out = hr.simulate(ctrl, T=rec["T"], hardware=False, gains=hr.pid_search_gains() if ctrl == "pid" else None,
+                      ud=hr.PiecewiseConstant(WINDOW[0], WINDOW[1], np.vstack([pts, below])))
+    return {"beyond_fell": bool(out["fell"][0]), "beyond_fell_at_s": float(out["fell_at_s"][0]),
+            "below_0.99_D_star_fell": bool(out["fell"][1]),
+            "max_abs_theta_deg": [float(x) for x in out["max_abs_theta_deg"]]}
+
+
 def summary(runs: list[dict]) -> str:
     lines = ["run,calm_window_peak_deg,worst_window_peak_deg,worst_fell,worst_simulations,D_star_Nm,bounded,clipping,"
              "beyond_fell,beyond_max_abs_theta_deg,margin_simulations,linear_D_star_Nm"]
@@ -235,6 +258,10 @@ def main(argv=None) -> int:
                "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
         path.write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
     runs = [json.loads((out / f"{n}.json").read_text()) for n in run_names() if (out / f"{n}.json").exists()]
+    for rec in runs:
+        if rec["run"].endswith("ideal") and rec["margin"].get("bounded") and "reference_check" not in rec:
+            rec["reference_check"] = reference_check(rec)
+            (out / f"{rec['run']}.json").write_text(json.dumps(rec, indent=1, allow_nan=False) + "\n")
     (out / "summary.csv").write_text(summary(runs))
     figure(runs, out / "waveforms.png")
     print(summary(runs))

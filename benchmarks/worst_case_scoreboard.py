@@ -68,6 +68,7 @@ INTERIOR_T = 10.0  # the horizon of the interior instances (their bounds are set
 # SIGNAL_T (5 s past the window), bound SIGNAL_FRACTION of the closed-form peak
 SIGNAL_WINDOW, SIGNAL_D, SIGNAL_T, SIGNAL_FRACTION = (0.5, 1.5), 0.5, 6.5, 0.98
 SIGNAL_DIMS = (10, 20, 50)
+NOFALL_MP, NOFALL_D = 10.0, 2.2  # the no-fall signal instance's body mass [kg] and bound [N m]
 # the gradient's settings on the signal boxes (recorded in each instance's settings): 8 starts,
 # Adam's step 0.5 in unit coordinates (the worst is a sign waveform: a point crosses its range in
 # two steps; the default 0.05 needs ~20), reverse-mode blocks of 200 steps (benchmarks/
@@ -153,22 +154,49 @@ def instances(T: float) -> dict:
         "lqr_heading_interior_peak": (heading_plan(), ["rms_tracking_error_m<=0.6213"], "interior",
             "the same box with a 0.6213 m bound, 0.3 mm under the peak (0.6216 m): a small region"),
         **{f"lqr_signal_{K}": signal_instance(K) for K in SIGNAL_DIMS},
+        "lqr_signal_nofall_20": signal_nofall_instance(20),
     }
 
 
-def signal_worst(K: int):
-    """The closed-form worst ``|u_d| <= SIGNAL_D`` of K piecewise-constant points on the linear
-    loop of :func:`signal_instance` (``twsbr_jax.control.worst_linf``): its ``LinfWorstCase``."""
+def signal_worst(K: int, nofall: bool = False):
+    """The closed-form worst ``|u_d| <= D`` of K piecewise-constant points on the linear loop of
+    :func:`signal_instance` (``nofall``: of :func:`signal_nofall_instance`, ``D = 1``;
+    ``twsbr_jax.control.worst_linf``): its ``LinfWorstCase``."""
     import numpy as np
 
     import twsbr_jax as tj
+    from twsbr_jax.control.design import nominal_gains
     from twsbr_jax.control.gainsets import named_gains
     from twsbr_jax.control.worst_linf import worst_linf_disturbance
     from twsbr_jax.model.params import as_params
 
     P = as_params(np.float64)
+    if nofall:
+        return worst_linf_disturbance(tj.get_controller("lqr"), nominal_gains("paper"), P._replace(Mp=NOFALL_MP),
+                                      P, SIGNAL_WINDOW, 1.0, K=K, horizon=SIGNAL_T)
     return worst_linf_disturbance(tj.get_controller("lqr"), named_gains("lqr", "paper"), P, P,
                                   SIGNAL_WINDOW, SIGNAL_D, K=K, horizon=SIGNAL_T)
+
+
+def signal_nofall_instance(K: int) -> tuple:
+    """The LQR designed on Table 1's model (``nominal``) driving a 10 kg body, ideal hardware,
+    the reference held, ``u_d`` as K points ``|d| <= NOFALL_D`` on [0.5, 1.5] s, T = 6.5 s,
+    ``no-fall``: the linearised loop's fall margin is 2.11 N m (K = 20), and at 2.2 N m the
+    engine makes its sign waveform fall (a fall: not linear)."""
+    import twsbr_jax as tj
+    from twsbr_jax.model.kinematic import KinematicGains
+    from twsbr_jax.model.reference import Line
+
+    w = signal_worst(K, nofall=True)
+    sig = tj.SignalAxis(SIGNAL_WINDOW[0], SIGNAL_WINDOW[1], K, NOFALL_D)
+    held = tj.Scenario(disturbance_signal=sig, trajectory=Line(speed=1e-9), kinematic=KinematicGains(kx=0.0, ky=0.0))
+    plan = tj.plan_sweep("lqr", tj.Space(plant=tj.PlantParams(Mp=NOFALL_MP), scenario=held), gains="nominal",
+                         sim=tj.SimOptions(T=SIGNAL_T))
+    return (plan, ["no-fall"], "signal",
+            f"the LQR designed on Table 1 driving {NOFALL_MP:g} kg, ideal hardware, reference held, u_d as {K} "
+            f"points |d| <= {NOFALL_D:g} N m on [{SIGNAL_WINDOW[0]:g}, {SIGNAL_WINDOW[1]:g}] s, T = {SIGNAL_T:g} s, "
+            f"no-fall: the linearised loop's fall margin is {w.margin(math.pi / 2):.3f} N m; the sign waveform "
+            f"at {NOFALL_D:g} N m falls in the engine, a constant one does not")
 
 
 def signal_instance(K: int) -> tuple:
@@ -203,7 +231,7 @@ def method_search(kind: str, method: str, budget: int, population: int, seed: in
                      "stop_at_violation": True, **over})
 
 
-def signal_probe(plan, reqs, K: int, corners: int, seed: int = 0) -> dict:
+def signal_probe(plan, reqs, K: int, corners: int, seed: int = 0, nofall: bool = False) -> dict:
     """How hard a signal instance is: the closed form's sign waveform (violates by construction),
     the two constant corners (all -D, all +D), ``corners`` random corners and as many uniform
     points, simulated on the plan's evaluator; robustness and violating share of each."""
@@ -216,14 +244,14 @@ def signal_probe(plan, reqs, K: int, corners: int, seed: int = 0) -> dict:
     inp = plan_inputs(plan)
     dims = inp.box()
     ev = _rows_robustness(plan, inp, dims)
-    w = signal_worst(K)
+    w = signal_worst(K, nofall)
     top = 1.0 - 1e-12
     rng = np.random.default_rng(seed)
     r_sign = ev(((np.sign(w.pieces) + 1.0) / 2.0 * top)[None, :])
     r_const = ev(np.vstack([np.zeros(K), np.full(K, top)]))
     r_c = ev(rng.integers(0, 2, size=(corners, K)) * top)
     r_u = ev(rng.uniform(size=(corners, K)))
-    return {"closed_form_peak_deg": math.degrees(w.peak), "closed_form_t_end_s": w.t_end,
+    return {"closed_form_D_Nm": w.D, "closed_form_peak_deg": math.degrees(w.peak), "closed_form_t_end_s": w.t_end,
             "sign_waveform_robustness": float(r_sign[0]), "falsifiable_by_construction": bool(r_sign[0] < 0),
             "constant_corners_robustness": [float(x) for x in r_const],
             "random_corners": corners, "random_corners_violating_share": float((r_c < 0).mean()),
@@ -493,7 +521,8 @@ def main(argv=None) -> int:
             inst["interior_probe"] = interior_probe(plan, reqs, a.edge_points, a.inner_grid)
             print(f"{name}: interior probe {inst['interior_probe']}", flush=True)
         if kind == "signal":
-            inst["signal_probe"] = signal_probe(plan, reqs, int(name.rsplit("_", 1)[1]), a.probe or 512)
+            inst["signal_probe"] = signal_probe(plan, reqs, int(name.rsplit("_", 1)[1]), a.probe or 512,
+                                                  nofall="nofall" in name)
             inst["settings"]["gradient"] = SIGNAL_GRADIENT
             print(f"{name}: signal probe {inst['signal_probe']}", flush=True)
         cost = 1.0

@@ -36,6 +36,13 @@ every gradient-step candidate before it counted at that cost (``weighted_first``
 gives their mean and how many seeds falsified within the budget so counted
 (``interior_table``).
 
+``signal`` instances (``u_d`` as K = 10, 20, 50 control points on [0.5, 1.5] s, horizon
+``SIGNAL_T`` = 6.5 s, whatever ``--T``; the loop linear in ``u_d``) are falsifiable by
+construction: the closed form of ``twsbr_jax.control.worst_linf`` gives the worst waveform, and
+the bound (or, for ``lqr_signal_nofall_20``, the amplitude) is set so that it violates;
+``signal_probe`` checks that it does in the engine and how many constant, random-corner and
+uniform candidates do. The gradient runs there with ``SIGNAL_GRADIENT`` (recorded per instance).
+
 Where a violation was found in a ``corner`` instance of the LQR or SMC with Table 2 gains, one
 counterexample is replayed by the independent NumPy simulator ``tests/hardware_reference.py``
 (``simulate_rows``) and its fall / peak tilt reported beside the engine's.

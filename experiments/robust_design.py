@@ -4,33 +4,50 @@ values, each design the robust tuning of the family's gains against the hardware
 (``hardware_worst.box_hardware``: tilt bias +-0.5 deg, each noise std 0.5-2x, 0-2 periods of
 delay, 4-6 N m per wheel) with every mass up to ``M`` (``Robust.mass``), the tracking cost on
 the envelope's point (``ENVELOPE``: bias +0.5 deg, the envelope's noise, 1 period, 5 N m) over
-training masses in [3, M] kg.
+training masses in [3, M] kg; the set's gradient by truncated backpropagation over
+``--truncation`` s (the light end's loop is chaotic: docs/robust-tuning.md).
 
-Writes ``results/robust_design/``: ``front.csv`` (one row a design: ``family``, ``design``,
-``M_kg``, ``tracking_m``, ``worst_first_fall_kg``, ``verified_first_fall_kg``, ``converged``,
-``rounds``, ``gains_file``, ``wall_s``) and, per design, ``FAMILY/M.../`` (the tuning's
-``tuned_gains.json``, loadable by ``--gains``, its ``rounds.csv``, ``rounds.png`` and state).
-Resumable design by design: a design whose row is in ``front.csv`` is not run again, and a
-design interrupted mid-tuning continues from its last finished round.
+Each design's columns:
 
-The columns ``tracking_m``, ``worst_first_fall_kg`` and ``verified_first_fall_kg`` come from
-the functions named in ``COLUMNS`` (the tracking at the envelope's point, the first falling mass
-by the tuner's own search, its verification apart from the tuning), resolved by name from
-``twsbr_jax`` when they exist there; where one does not (yet) exist the column is left empty.
+* ``tracking_m``: ``tj.envelope_tracking`` of its gains (the paper's cases 1-4 at the envelope
+  point, ``--tracking-T`` s, ``--tracking-realisations`` realisations; the mean over the cases that
+  stand), ``tracking_fallen`` the cases that fall (``;``-separated, empty: none);
+* ``worst_first_fall_kg``: ``tj.first_fall`` of its gains on the box over 0.5-100 kg (the box's
+  corners, at most ``--corners``, and CEM of ``--ff-budget`` simulations at each mass, each
+  candidate the median of ``--ff-realisations`` realisations, to ``--mass-tol`` kg, horizon
+  ``--ff-T``); empty where nothing falls up to 100 kg;
+* ``verified_first_fall_kg``: ``tj.verify_design`` (its own seeds and budgets) where the
+  package has it, else left empty by ``verified_first_fall`` below;
+* ``peak_torque_Nm``, ``chattering_Nm_per_s``, ``saturated_fraction``: not filled (empty):
+  ``EnvelopeTracking`` carries the RMS and the falls only, not the runs' torque metrics.
 
-Families are the small table ``FAMILIES`` (the SMC first; the PID and the LQR by its design
-weights slot in by a row each). Run: ``python experiments/robust_design.py [--family smc]
-[--masses 20,30,40,50,60,77.5] [--T 20] [--rounds 6] [--budget 256]``. The full front is long
-(hours on two cores); nothing here runs it by default in the tests.
+Reference rows (``kind`` = ``reference``): Table 2's designs (``smc_paper``, ``lqr_paper``), the
+PID's ``search`` set, the LQR's ``nominal`` design and the mean-tuned SMC (``results/tune_smc``),
+their tracking and first falling mass read from ``results/hardware_report/verdicts.csv`` (T = 150
+s, 4 realisations; first fall at T = 10 s, CEM 4,096, R = 16): not recomputed, and at the report's
+budgets, not this run's.
+
+Writes ``results/robust_design/``: ``front.csv`` (``FRONT_COLUMNS``, one row a design) and, per
+design, ``FAMILY/M.../`` (the tuning's ``tuned_gains.json``, loadable by ``--gains``, its
+``rounds.csv``, ``rounds.png`` and state; ``first_fall.json``, ``tracking.json``). Resumable
+design by design: a design whose row is in ``front.csv`` is not run again, and a design
+interrupted mid-tuning continues from its last finished round (with the same sizes).
+
+Run: ``python experiments/robust_design.py [--family smc] [--masses 20,30,40,50,60,77.5] [--T 10]
+[--rounds 4] [--budget 256] [--ff-budget 1024] [--only 20,30]`` (``--only``: run these masses of
+the front now, the rest later). The full front is long (hours on two cores); nothing here runs
+it by default in the tests.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import pathlib
 import sys
 import time
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import pandas as pd
@@ -51,15 +68,18 @@ class Family(NamedTuple):
 FAMILIES = {
     "smc": Family("smc", "paper", ("c", "eta")),
     "pid": Family("pid", "search", ("kp", "ki", "kd")),
-    # "lqr-weights": the LQR tuned by its design weights Q, R (a controller of its own, to come)
+    "lqr-design": Family("lqr-design", "nominal", ("q", "r")),  # LQRWeights(q, r): the design weights
 }
 
-#: front.csv column -> the twsbr_jax function that computes it from (family, gains_file, M),
-#: wired when it exists (the verification and tracking helpers of the front).
-COLUMNS = {"tracking_m": "envelope_tracking", "worst_first_fall_kg": "design_first_fall",
-           "verified_first_fall_kg": "verify_design"}
-FRONT_COLUMNS = ["family", "design", "M_kg", "tracking_m", "worst_first_fall_kg", "verified_first_fall_kg",
-                 "converged", "rounds", "gains_file", "wall_s"]
+FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",
+                 "verified_first_fall_kg", "peak_torque_Nm", "chattering_Nm_per_s", "saturated_fraction",
+                 "converged", "rounds", "search_robustness", "gains_file", "source", "tuning_s", "first_fall_s",
+                 "tracking_s", "wall_s"]
+#: the reference rows: (report design, family, design text)
+REFERENCES = [("smc_paper", "smc", "Table 2 (paper)"), ("lqr_paper", "lqr", "Table 2 (paper)"),
+              ("pid_search", "pid", "search set"), ("lqr_nominal", "lqr", "nominal design"),
+              ("smc_tuned", "smc", "mean-tuned (results/tune_smc)")]
+REPORT = ROOT / "results" / "hardware_report" / "verdicts.csv"
 
 
 def envelope():
@@ -80,64 +100,141 @@ def design_plan(fam: Family, M: float, a):
 
     box = tj.Space(plant=tj.PlantParams(Mp=Uniform(*MASS_RANGE)), hardware=box_hardware())
     train = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, max(M, 3.5))), hardware=envelope())
-    robust = tj.Robust(box, mass=M, rounds=a.rounds, round_steps=a.round_steps,
-                       search=tj.Search(method="cem", budget=a.budget, population=32,
-                                        seed=a.search_seed))
+    robust = tj.Robust(box, mass=M, rounds=a.rounds, round_steps=a.round_steps, truncation=a.truncation,
+                       search=tj.Search(method="cem", budget=a.budget, population=32, seed=a.search_seed))
     return tj.plan_tuning(fam.controller, train, gains=tj.Tunable(initial=fam.initial, fields=fam.fields),
                           objective=robust, sim=tj.SimOptions(T=a.T), samples=a.samples, evaluation=None)
 
 
-def column(name: str, fam: str, gains_file: str, M: float) -> Any:
-    """A front column from the function ``COLUMNS[name]`` of ``twsbr_jax``, empty where it does not exist."""
+def box_plan(controller: str, gains_file: str, a):
+    """The sweep plan of the hardware box at 3 kg with the design's gains (the first fall's)."""
+    from hardware_worst import NOMINAL_MASS, box_hardware, plan_at
+
+    return plan_at(controller, str(ROOT / gains_file), NOMINAL_MASS, box_hardware(), a.ff_T)
+
+
+def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
+    """``tj.first_fall`` of the design on the box (module docstring), its record in ``out``."""
+    from hardware_worst import MASS_RANGE
+
+    import twsbr_jax as tj
+    from twsbr_jax.analysis.first_fall import default_search
+
+    search = dataclasses.replace(default_search(a.ff_budget, seed=a.ff_seed), realisations=a.ff_realisations)
+    r = tj.first_fall(box_plan(controller, gains_file, a), MASS_RANGE, tol=a.mass_tol, search=search,
+                      corners=a.corners)
+    (out / "first_fall.json").write_text(json.dumps(r.to_json(), indent=1, default=float) + "\n")
+    return r
+
+
+def verified_first_fall(controller: str, gains_file: str, a, stated_kg):
+    """The design's first falling mass verified apart from its tuning: ``tj.verify_design``
+    where the package has it (its own defaults: seeds and budgets apart), else None (empty)."""
     import twsbr_jax as tj
 
-    fn = getattr(tj, COLUMNS[name], None)
-    return None if fn is None else fn(fam, gains_file, M)
+    verify = getattr(tj, "verify_design", None)
+    if verify is None:
+        return None
+    v = verify(box_plan(controller, gains_file, a), stated_kg=stated_kg)
+    return getattr(v, "first_falling_mass_kg", None)
+
+
+def design_tracking(controller: str, gains_file: str, a, out: pathlib.Path):
+    """``tj.envelope_tracking`` of the design (module docstring), its record in ``out``."""
+    import twsbr_jax as tj
+
+    r = tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
+                             sim=tj.SimOptions(T=a.tracking_T))
+    (out / "tracking.json").write_text(json.dumps(r.to_json(), indent=1) + "\n")
+    return r
 
 
 def run_design(family: str, M: float, a) -> dict:
-    """One design: its robust tuning (resumed where it stopped) and its row of the front."""
+    """One design: its robust tuning (resumed where it stopped), its first fall, its tracking."""
     import twsbr_jax as tj
 
     fam = FAMILIES[family]
     out = OUT / family / f"M{M:g}"
-    t0 = time.perf_counter()
-    r = tj.tune_robust(design_plan(fam, M, a), out=out, progress=True)
+    r = tj.tune_robust(design_plan(fam, M, a), out=out, progress=a.progress)
+    t1 = time.perf_counter()
     gains_file = str((out / "tuned_gains.json").relative_to(ROOT))
-    row = dict(family=family, design=f"robust M={M:g} kg", M_kg=M, converged=r.converged,
-               rounds=int(r.rounds["round"].iloc[-1]), gains_file=gains_file,
-               wall_s=float(r.seconds) if r.seconds else time.perf_counter() - t0)
-    for name in COLUMNS:
-        row[name] = column(name, family, gains_file, M)
-    return row
+    ff = design_first_fall(fam.controller, gains_file, a, out)
+    t2 = time.perf_counter()
+    tr = design_tracking(fam.controller, gains_file, a, out)
+    t3 = time.perf_counter()
+    return dict(family=family, kind="robust", design=f"robust M={M:g} kg", M_kg=M, tracking_m=tr.mean_m,
+                tracking_fallen=";".join(str(c) for c in tr.fallen), worst_first_fall_kg=ff.first_falling_mass_kg,
+                verified_first_fall_kg=verified_first_fall(fam.controller, gains_file, a, ff.first_falling_mass_kg),
+                converged=r.converged, rounds=int(r.rounds["round"].iloc[-1]),
+                search_robustness=float(r.rounds["search_robustness"].iloc[-1]), gains_file=gains_file,
+                source="this run", tuning_s=float(r.seconds), first_fall_s=t2 - t1, tracking_s=t3 - t2,
+                wall_s=float(r.seconds) + t3 - t1)
+
+
+def reference_rows() -> list[dict]:
+    """The reference designs' rows from the hardware report's verdicts (module docstring)."""
+    v = pd.read_csv(REPORT)
+    rows = []
+    for name, family, text in REFERENCES:
+        d = v[v["design"] == name].set_index("verdict")
+        if d.empty:
+            continue
+        gains = d["gains"].iloc[0]
+        rows.append(dict(family=family, kind="reference", design=f"{name}: {text}",
+                         tracking_m=float(d.loc["tracking", "value"]),
+                         worst_first_fall_kg=float(d.loc["first_fall", "value"]),
+                         gains_file=gains, source=str(REPORT.relative_to(ROOT))))
+    return rows
+
+
+def write_front(front: pd.DataFrame, path: pathlib.Path) -> None:
+    front = front.reindex(columns=FRONT_COLUMNS)
+    tmp = path.with_suffix(".tmp")
+    front.to_csv(tmp, index=False)
+    tmp.replace(path)
 
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--family", default="smc", choices=sorted(FAMILIES))
     p.add_argument("--masses", default="20,30,40,50,60,77.5", help="the required masses M [kg], >= 6")
-    p.add_argument("--T", type=float, default=20.0)
+    p.add_argument("--only", default=None, help="run only these of --masses now (resumable)")
+    p.add_argument("--T", type=float, default=10.0, help="the tuning's horizon (constraint and tracking) [s]")
     p.add_argument("--samples", type=int, default=8)
-    p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--round-steps", type=int, default=15)
-    p.add_argument("--budget", type=int, default=256)
+    p.add_argument("--rounds", type=int, default=4)
+    p.add_argument("--round-steps", type=int, default=10)
+    p.add_argument("--budget", type=int, default=256, help="the tuning's search, per round")
     p.add_argument("--search-seed", type=int, default=0)
+    p.add_argument("--truncation", type=float, default=0.05, help="the set's truncated-gradient window [s]")
+    p.add_argument("--ff-T", type=float, default=10.0)
+    p.add_argument("--ff-budget", type=int, default=1024)
+    p.add_argument("--ff-realisations", type=int, default=16)
+    p.add_argument("--ff-seed", type=int, default=0)
+    p.add_argument("--corners", type=int, default=16)
+    p.add_argument("--mass-tol", type=float, default=0.5, help="kg")
+    p.add_argument("--tracking-T", type=float, default=150.0)
+    p.add_argument("--tracking-realisations", type=int, default=4)
+    p.add_argument("--progress", action="store_true")
     a = p.parse_args(argv)
     masses = [float(x) for x in a.masses.split(",")]
     if len(masses) < 6:
         p.error("--masses: a front needs at least 6 designs")
+    now = masses if a.only is None else [float(x) for x in a.only.split(",")]
     jax.config.update("jax_enable_x64", True)
     OUT.mkdir(parents=True, exist_ok=True)
     front_file = OUT / "front.csv"
-    front = pd.read_csv(front_file) if front_file.exists() else pd.DataFrame(columns=FRONT_COLUMNS)
-    for M in masses:
-        if ((front["family"] == a.family) & (front["M_kg"] == M)).any():
+    front = pd.read_csv(front_file) if front_file.exists() else pd.DataFrame(reference_rows())
+    for M in now:
+        done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)
+        if done.any():
             continue  # this design is done
         row = run_design(a.family, M, a)
-        front = pd.concat([front, pd.DataFrame([row])[FRONT_COLUMNS]], ignore_index=True)
-        front.to_csv(front_file, index=False)
-        print(f"robust_design: {a.family} M={M:g} kg: converged={row['converged']}, "
-              f"{row['rounds']} rounds, {row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+        front = pd.concat([front, pd.DataFrame([row])], ignore_index=True)
+        write_front(front, front_file)
+        print(f"robust_design: {a.family} M={M:g} kg: converged={row['converged']}, {row['rounds']} rounds, "
+              f"tracking {row['tracking_m']}, first fall {row['worst_first_fall_kg']} kg, "
+              f"{row['wall_s']:.0f} s", file=sys.stderr, flush=True)
+    write_front(front, front_file)
 
 
 if __name__ == "__main__":

@@ -107,12 +107,16 @@ class SimConfig(NamedTuple):
     # with a sensor bias (the others' are zero; by default all may have one)
     requirements: tuple = ()  # requirements.Requirement: their robustness joins the metrics
     temperature: float = 0.0  # >0: also the smooth robustness (soft minima at this temperature)
+    truncate_every: int = 0  # >0: truncated backpropagation, the gradient does not flow through
+    # the loop's state across blocks of this many steps (0: the exact gradient; values unchanged)
 
 
 def program_record(config: SimConfig) -> dict:
     """``config`` as provenance records it (the requirement fields only where set, so outputs
     without requirements record what they did before these fields existed)."""
     d = config._asdict()
+    if not config.truncate_every:
+        d.pop("truncate_every")
     if not config.requirements:
         d.pop("requirements")
         d.pop("temperature")
@@ -392,12 +396,35 @@ def advance(loop: Loop, config: SimConfig, carry: LoopCarry, n: int) -> LoopCarr
             return c
         return jax.lax.scan(body, c, None, length=m, unroll=min(config.unroll, m))[0]
 
+    if config.truncate_every > 0:
+        return truncated(plain, config, carry, n)
     ce = config.checkpoint_every
     if ce <= 0 or n <= ce:
         return plain(carry, n)
     block = jax.checkpoint(lambda c, _: (plain(c, ce), None))
     carry, _ = jax.lax.scan(block, carry, None, length=n // ce)
     return plain(carry, n - (n // ce) * ce)
+
+
+def detach(c: LoopCarry) -> LoopCarry:
+    """``c`` with the loop's state (plant, controller, references, inputs, motors) cut from the
+    gradient; the step index, the metrics' and the requirements' accumulators keep theirs."""
+    cut = jax.lax.stop_gradient
+    return c._replace(state=cut(c.state), cstate=cut(c.cstate), s_d=cut(c.s_d), phi_d=cut(c.phi_d),
+                      c_theta=cut(c.c_theta), c_phi=cut(c.c_phi), motor=cut(c.motor))
+
+
+def truncated(plain, config: SimConfig, carry: LoopCarry, n: int) -> LoopCarry:
+    """``n`` periods in blocks of ``config.truncate_every``, each started from a :func:`detach`-ed
+    carry: the values are the plain scan's, the gradient the sum of each block's own sensitivity
+    (truncated backpropagation, not the exact gradient; blocks rematerialised with
+    ``checkpoint_every``)."""
+    te = config.truncate_every
+    block = lambda c, _: (plain(detach(c), te), None)
+    if config.checkpoint_every > 0:
+        block = jax.checkpoint(block)
+    carry, _ = jax.lax.scan(block, carry, None, length=n // te)
+    return plain(detach(carry), n - (n // te) * te) if n % te else carry
 
 
 def snapshot(loop: Loop, c: LoopCarry) -> Trajectory:

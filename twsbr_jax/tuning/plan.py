@@ -131,7 +131,9 @@ class Robust:
     joining the set; the loop stops when the search finds no violation and nothing worse than
     the set's worst by ``tolerance``. ``penalty`` weighs ``softplus((margin - r) / tau) tau``
     of the set's soft worst robustness ``r``, multiplied by ``growth`` after a round whose set
-    is still violated."""
+    is still violated. ``truncation``: > 0, the set's gradient by truncated backpropagation over
+    windows of this many seconds (not the exact gradient; for loops whose sensitivity blows up,
+    docs/robust-tuning.md); 0, the exact gradient."""
 
     box: Space
     objective: Objective = Objective()  # the tracking part: its statistic and weights
@@ -147,6 +149,7 @@ class Robust:
     margin: float = 0.02
     temperature: float = 0.01
     growth: float = 2.0
+    truncation: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.box, Space):
@@ -167,13 +170,14 @@ class Robust:
         for name in ("penalty", "temperature"):
             object.__setattr__(self, name, validate.positive(name, getattr(self, name)))
         object.__setattr__(self, "growth", validate.positive("growth", self.growth))
+        object.__setattr__(self, "truncation", validate.non_negative("truncation", self.truncation))
         if self.growth < 1:
             raise ValueError(f"growth must be at least 1, got {self.growth!r}")
 
     def to_dict(self) -> dict:
         """The settings as JSON-able data (the box as :meth:`Space.to_dict` writes it)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-             if f.name not in ("box", "search", "objective")}
+             if f.name not in ("box", "search", "objective") and not (f.name == "truncation" and not self.truncation)}
         return dict(d, requirements=list(self.requirements), box=self.box.to_dict(),
                     search=dataclasses.asdict(self.search),
                     objective=dict(pair=list(self.objective.pair), weights=self.objective.weights._asdict()))

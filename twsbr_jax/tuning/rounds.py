@@ -120,6 +120,11 @@ def worst_points(history: pd.DataFrame, columns: list[str], k: int) -> pd.DataFr
     return h.drop_duplicates(subset=columns)[columns].head(k).reset_index(drop=True)
 
 
+def truncation_steps(window: float, dt: float) -> int:
+    """The truncation window ``window`` [s] in periods of ``dt`` (0: none; at least one period)."""
+    return 0 if window <= 0 else max(1, int(round(window / dt)))
+
+
 def make_robust_loss(plan: TunePlan, prep: Prepared, box: Box):
     """``loss(z, penalty, params, nominal, scenario, set_params, set_scenario, mask) -> (loss,
     (tracking cost, the set's exact worst robustness, falls on the training plants))``: the
@@ -128,7 +133,8 @@ def make_robust_loss(plan: TunePlan, prep: Prepared, box: Box):
     assert r is not None
     track = make_loss(ctrl, prep.config, par, plan.samples, plan.sim.T, plan.objective.weights,
                       plan.objective.pair, dtype)
-    cfg = box.evaluator.config._replace(temperature=r.temperature, checkpoint_every=prep.checkpoint_every)
+    cfg = box.evaluator.config._replace(temperature=r.temperature, checkpoint_every=prep.checkpoint_every,
+                                        truncate_every=truncation_steps(r.truncation, plan.sim.dt))
     model = cast_tree(PlantParams() if box.evaluator.job.model is None else box.evaluator.job.model, dtype)
     tau = r.temperature
 

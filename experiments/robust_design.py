@@ -205,7 +205,7 @@ def main(argv=None) -> None:
     p.add_argument("--round-steps", type=int, default=10)
     p.add_argument("--budget", type=int, default=256, help="the tuning's search, per round")
     p.add_argument("--search-seed", type=int, default=0)
-    p.add_argument("--truncation", type=float, default=0.05, help="the set's truncated-gradient window [s]")
+    p.add_argument("--truncation", type=float, default=0.01, help="the set's truncated-gradient window [s]")
     p.add_argument("--ff-T", type=float, default=10.0)
     p.add_argument("--ff-budget", type=int, default=1024)
     p.add_argument("--ff-realisations", type=int, default=16)
@@ -223,7 +223,8 @@ def main(argv=None) -> None:
     jax.config.update("jax_enable_x64", True)
     OUT.mkdir(parents=True, exist_ok=True)
     front_file = OUT / "front.csv"
-    front = pd.read_csv(front_file) if front_file.exists() else pd.DataFrame(reference_rows())
+    front = (pd.read_csv(front_file) if front_file.exists()
+             else pd.DataFrame(reference_rows()).reindex(columns=FRONT_COLUMNS))
     for M in now:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)
         if done.any():

@@ -58,7 +58,7 @@ def set_gradient(truncation: float, z_shift: float = 0.0):
 
 @pytest.fixture(scope="module")
 def exact_and_truncated():
-    return set_gradient(0.0), set_gradient(0.05)
+    return set_gradient(0.0), set_gradient(0.01)
 
 
 def test_the_exact_gradient_blows_up_and_the_truncated_one_does_not(exact_and_truncated):
@@ -71,7 +71,7 @@ def test_the_exact_gradient_blows_up_and_the_truncated_one_does_not(exact_and_tr
 
 
 def test_a_truncated_round_makes_progress_at_the_light_end(tmp_path):
-    r = tj.tune_robust(light_plan(0.05), out=tmp_path)
+    r = tj.tune_robust(light_plan(0.01), out=tmp_path)
     rows = r.rounds
     assert rows["nonfinite_grads"].iloc[-1] == 0
     assert rows["loss"].iloc[1] < rows["loss"].iloc[0]  # the same set, a lower penalised loss

@@ -27,13 +27,18 @@ from twsbr_jax.analysis.sensitivity import sensitivity as sensitivity
 from twsbr_jax.analysis.tracking import HARDWARE_ENVELOPE as HARDWARE_ENVELOPE
 from twsbr_jax.analysis.tracking import EnvelopeTracking as EnvelopeTracking
 from twsbr_jax.analysis.tracking import envelope_tracking as envelope_tracking
+from twsbr_jax.analysis.verify import Verification as Verification
+from twsbr_jax.analysis.verify import VerifyOptions as VerifyOptions
+from twsbr_jax.analysis.verify import verify_design as verify_design
 from twsbr_jax.analysis.worst import Search as Search
 from twsbr_jax.analysis.worst import worst_case as worst_case
 from twsbr_jax.control import LQR as LQR
+from twsbr_jax.control import LQR_DESIGN as LQR_DESIGN
 from twsbr_jax.control import PID as PID
 from twsbr_jax.control import SMC as SMC
 from twsbr_jax.control import Controller as Controller
 from twsbr_jax.control import LQRGains as LQRGains
+from twsbr_jax.control import LQRWeights as LQRWeights
 from twsbr_jax.control import Observation as Observation
 from twsbr_jax.control import PIDGains as PIDGains
 from twsbr_jax.control import SMCGains as SMCGains
@@ -70,6 +75,7 @@ from twsbr_jax.study.plan import Execution as Execution
 from twsbr_jax.study.plan import SimOptions as SimOptions
 from twsbr_jax.study.plan import Space as Space
 from twsbr_jax.study.plan import SweepPlan as SweepPlan
+from twsbr_jax.study.signals import SignalAxis as SignalAxis
 from twsbr_jax.study.sweep import plan_sweep as plan_sweep
 from twsbr_jax.study.sweep import sweep as sweep
 from twsbr_jax.tuning import Adam as Adam

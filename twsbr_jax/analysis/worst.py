@@ -21,10 +21,12 @@ between generations):
 * ``cem``: the cross-entropy method, a Gaussian in unit coordinates (clipped) refitted to the
   best tenth of each generation; the first generation is the box's corners, its centre and
   uniform draws;
-* ``gradient``: multi-start projected Adam in unit coordinates with exact reverse-mode gradients
-  of the smooth robustness through the closed loop (``temperature``; the scan with checkpointed
-  blocks); the starts are the best of a first generation as ``cem``'s; set-valued axes are
-  held at each start's values, which enumerate the sets' product where it fits;
+* ``gradient``: multi-start projected Adam in unit coordinates with exact gradients of the
+  smooth robustness through the closed loop (``temperature``; forward mode for a box of at most
+  ``evaluator.FORWARD_DIMS`` continuous dims, else reverse mode through the scan with
+  checkpointed blocks: ``evaluator.gradient_mode``); the starts are the best of a first
+  generation as ``cem``'s; set-valued axes are held at each start's values, which enumerate the
+  sets' product where it fits;
 * ``auto``: ``gradient`` where some axis is continuous and no quantile is asked, else ``cem``.
 
 **Budget** counts forward simulations of one candidate (one realisation) and bounds them:
@@ -37,6 +39,7 @@ the budget: ``spread["realisations"]`` says how many.
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any, NamedTuple
 
@@ -49,10 +52,25 @@ from twsbr_jax.analysis.search import History, Objective, Search, run_search
 from twsbr_jax.analysis.searches.cem import CrossEntropySearch
 from twsbr_jax.analysis.searches.gradient import GradientSearch
 from twsbr_jax.analysis.searches.random import RandomSearch
+from twsbr_jax.study import uncertainty
 from twsbr_jax.study.box import Dim
 from twsbr_jax.study.plan import SweepPlan
-from twsbr_jax.study.sweep import sweep
+from twsbr_jax.study.sweep import parse_plan, sweep
 from twsbr_jax.viz.analysis import convergence_figure
+
+log = logging.getLogger(__name__)  # notes; the CLI prints them (cli/messages.py)
+#: How long past a signal's window a worst case should run [s]: a fall the signal starts may come
+#: seconds later (the start-up transient's falls come before 6.2 s).
+SETTLE_S = 5.0
+
+
+def note_short_horizon(plan: SweepPlan) -> None:
+    """A warning where a signal axis's window ends less than :data:`SETTLE_S` before the horizon."""
+    signal = uncertainty.signal_of(parse_plan(plan).axes)
+    if signal is not None and plan.sim.T < signal.t1 + SETTLE_S:
+        log.warning("the horizon T = %g s ends %g s after the signal's window [%g, %g] s; a fall it "
+                    "starts may come later: a worst case over a signal wants T >= %g s",
+                    plan.sim.T, plan.sim.T - signal.t1, signal.t0, signal.t1, signal.t1 + SETTLE_S)
 
 
 class WorstCase(NamedTuple):

@@ -74,7 +74,7 @@ FAMILIES = {
 FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",
                  "verified_first_fall_kg", "peak_torque_Nm", "chattering_Nm_per_s", "saturated_fraction",
                  "converged", "rounds", "search_robustness", "gains_file", "source", "tuning_s", "first_fall_s",
-                 "tracking_s", "wall_s"]
+                 "tracking_s", "verify_s", "wall_s"]
 #: the reference rows: (report design, family, design text)
 REFERENCES = [("smc_paper", "smc", "Table 2 (paper)"), ("lqr_paper", "lqr", "Table 2 (paper)"),
               ("pid_search", "pid", "search set"), ("lqr_nominal", "lqr", "nominal design"),
@@ -127,16 +127,32 @@ def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
     return r
 
 
-def verified_first_fall(controller: str, gains_file: str, a, stated_kg):
-    """The design's first falling mass verified apart from its tuning: ``tj.verify_design``
-    where the package has it (its own defaults: seeds and budgets apart), else None (empty)."""
+def verified_first_fall(controller: str, gains_file: str, a, M: float, out: pathlib.Path):
+    """The design's first falling mass verified apart from its tuning (``tj.verify_design``:
+    CEM and the gradient method at ``--verify-budget-factor`` x ``--ff-budget`` a mass, seeds
+    1,000,000 + ``--ff-seed``, at most ``--corners`` corners, the median of ``--ff-realisations``),
+    stated against ``M``; its record in ``out``. None (an empty column) with ``--no-verify``."""
     import twsbr_jax as tj
+    from twsbr_jax.analysis.first_fall import Valuation
 
-    verify = getattr(tj, "verify_design", None)
-    if verify is None:
+    if not a.verify:
         return None
-    v = verify(box_plan(controller, gains_file, a), stated_kg=stated_kg)
-    return getattr(v, "first_falling_mass_kg", None)
+    opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=a.corners,
+                            seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5))
+    v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M)
+    (out / "verify.json").write_text(json.dumps(v.to_json(), indent=1, default=float) + "\n")
+    return v.verified_first_fall_kg
+
+
+def fill_verified(front: pd.DataFrame, a) -> pd.DataFrame:
+    """``front`` with ``verified_first_fall_kg`` computed where a robust design's is empty."""
+    front = front.copy()
+    for i, row in front.iterrows():
+        if row["kind"] == "robust" and pd.isna(row["verified_first_fall_kg"]):
+            fam = FAMILIES[row["family"]]
+            front.loc[i, "verified_first_fall_kg"] = verified_first_fall(
+                fam.controller, row["gains_file"], a, float(row["M_kg"]), ROOT / pathlib.Path(row["gains_file"]).parent)
+    return front
 
 
 def design_tracking(controller: str, gains_file: str, a, out: pathlib.Path):
@@ -162,13 +178,15 @@ def run_design(family: str, M: float, a) -> dict:
     t2 = time.perf_counter()
     tr = design_tracking(fam.controller, gains_file, a, out)
     t3 = time.perf_counter()
+    verified = verified_first_fall(fam.controller, gains_file, a, M, out)
+    t4 = time.perf_counter()
     return dict(family=family, kind="robust", design=f"robust M={M:g} kg", M_kg=M, tracking_m=tr.mean_m,
                 tracking_fallen=";".join(str(c) for c in tr.fallen), worst_first_fall_kg=ff.first_falling_mass_kg,
-                verified_first_fall_kg=verified_first_fall(fam.controller, gains_file, a, ff.first_falling_mass_kg),
+                verified_first_fall_kg=verified,
                 converged=r.converged, rounds=int(r.rounds["round"].iloc[-1]),
                 search_robustness=float(r.rounds["search_robustness"].iloc[-1]), gains_file=gains_file,
                 source="this run", tuning_s=float(r.seconds), first_fall_s=t2 - t1, tracking_s=t3 - t2,
-                wall_s=float(r.seconds) + t3 - t1)
+                verify_s=t4 - t3, wall_s=float(r.seconds) + t4 - t1)
 
 
 def reference_rows() -> list[dict]:
@@ -214,6 +232,10 @@ def main(argv=None) -> None:
     p.add_argument("--mass-tol", type=float, default=0.5, help="kg")
     p.add_argument("--tracking-T", type=float, default=150.0)
     p.add_argument("--tracking-realisations", type=int, default=4)
+    p.add_argument("--verify", action=argparse.BooleanOptionalAction, default=True,
+                   help="verified_first_fall_kg by tj.verify_design (--no-verify: left empty)")
+    p.add_argument("--verify-budget-factor", type=int, default=4)
+    p.add_argument("--fill-verified", action="store_true", help="only compute the empty verified columns")
     p.add_argument("--progress", action="store_true")
     a = p.parse_args(argv)
     masses = [float(x) for x in a.masses.split(",")]
@@ -225,6 +247,9 @@ def main(argv=None) -> None:
     front_file = OUT / "front.csv"
     front = (pd.read_csv(front_file) if front_file.exists()
              else pd.DataFrame(reference_rows()).reindex(columns=FRONT_COLUMNS))
+    if a.fill_verified:
+        write_front(fill_verified(front, a), front_file)
+        return
     for M in now:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)
         if done.any():

@@ -14,7 +14,8 @@ of the set's smooth robustness (``sim/requirements.py``), keeps the iterate of t
 and searches the box at it. The round's line: the loss and the tracking cost achieved on the
 set, the set's exact worst robustness, the worst robustness the search found, the set's size,
 the simulations and the wall time. The loop stops when the search, at its full budget, finds
-no violation and nothing worse than the set's worst by ``tolerance`` (``converged``), or after
+no violation and nothing worse than the set's worst by ``tolerance`` (``converged``; never at
+round 0, the initial gains, so the tracking cost is always tuned for a round), or after
 ``rounds`` rounds; otherwise the search's worst points join the set, and where the set is
 still violated the penalty is multiplied by ``growth``.
 
@@ -274,7 +275,9 @@ def _round(plan: TunePlan, par, step, opt, z, penalty: float, train, s_batch):
 def _line(r: int, info: dict, wc, s: Scenarios, penalty: float, sims: int, wall: float, par, z,
           tolerance: float) -> dict:
     """A round's line of ``rounds.csv``."""
-    converged = bool(wc.robustness >= 0 and wc.robustness >= info["set_robustness"] - tolerance)
+    # round 0 has not tuned: a front's design that meets the box at its initial gains still
+    # minimises its tracking cost for a round before it may stop
+    converged = bool(r > 0 and wc.robustness >= 0 and wc.robustness >= info["set_robustness"] - tolerance)
     return dict(round=r, loss=info["loss"], tracking_cost=info["tracking_cost"],
                 set_robustness=info["set_robustness"], search_robustness=float(wc.robustness),
                 violated=bool(wc.violated), converged=converged, set_size=s.size,

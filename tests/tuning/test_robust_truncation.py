@@ -109,3 +109,13 @@ def test_truncation_is_checked_and_recorded_only_where_set():
     assert tj.Robust(BOX, truncation=0.05).to_dict()["truncation"] == 0.05
     assert tr.truncation_steps(0.05, 1e-3) == 50 and tr.truncation_steps(0.0, 1e-3) == 0
     assert "truncate_every" not in program_record(make_config(1.0))
+
+
+def test_gains_that_meet_the_box_are_still_tuned_for_a_round(tmp_path):
+    r = tj.Robust(BOX, requirements=("max_abs_theta_deg<=5",), rounds=2, round_steps=2, truncation=0.01,
+                  search=tj.Search(method="cem", budget=8, population=8))
+    plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=3.0)), objective=r, sim=tj.SimOptions(T=1.0),
+                          samples=1, evaluation=None)
+    rows = tj.tune_robust(plan, out=tmp_path).rounds
+    assert rows["search_robustness"].iloc[0] >= 0 and not rows["converged"].iloc[0]  # met, yet not done
+    assert len(rows) >= 2 and rows["tracking_cost"].iloc[1] <= rows["tracking_cost"].iloc[0]

@@ -18,14 +18,17 @@ Each design's columns:
   ``--ff-T``); empty where nothing falls up to 100 kg;
 * ``verified_first_fall_kg``: ``tj.verify_design`` (its own seeds and budgets) where the
   package has it, else left empty by ``verified_first_fall`` below;
-* ``peak_torque_Nm``, ``chattering_Nm_per_s``, ``saturated_fraction``: not filled (empty):
-  ``EnvelopeTracking`` carries the RMS and the falls only, not the runs' torque metrics.
+* ``peak_torque_Nm``, ``chattering_Nm_per_s``, ``saturated_fraction``: of the same tracking runs
+  (``twsbr_jax.analysis.tracking.envelope_runs``, the rows ``envelope_tracking`` summarises, run
+  again: ``EnvelopeTracking`` carries the RMS and the falls only): the largest peak torque, the
+  mean chattering and the mean share of periods with a wheel at its torque limit over the runs.
 
 Reference rows (``kind`` = ``reference``): Table 2's designs (``smc_paper``, ``lqr_paper``), the
 PID's ``search`` set, the LQR's ``nominal`` design and the mean-tuned SMC (``results/tune_smc``),
 their tracking and first falling mass read from ``results/hardware_report/verdicts.csv`` (T = 150
 s, 4 realisations; first fall at T = 10 s, CEM 4,096, R = 16): not recomputed, and at the report's
-budgets, not this run's.
+budgets, not this run's; their torque metrics recomputed as the designs' (the same runs as the
+report's tracking: seeds 0-3).
 
 Writes ``results/robust_design/``: ``front.csv`` (``FRONT_COLUMNS``, one row a design) and, per
 design, ``FAMILY/M.../`` (the tuning's ``tuned_gains.json``, loadable by ``--gains``, its
@@ -165,6 +168,19 @@ def design_tracking(controller: str, gains_file: str, a, out: pathlib.Path):
     return r
 
 
+def torque_metrics(controller: str, gains: str, a) -> dict:
+    """The tracking runs' peak torque (the largest), chattering and share of periods at the torque
+    limit (means over the runs), from ``envelope_runs``: the runs ``envelope_tracking`` summarises."""
+    import twsbr_jax as tj
+    from twsbr_jax.analysis.tracking import envelope_runs
+
+    g = str(ROOT / gains) if (ROOT / gains).is_file() else gains
+    df = envelope_runs(controller, g, realisations=a.tracking_realisations, sim=tj.SimOptions(T=a.tracking_T))
+    return dict(peak_torque_Nm=float(df["peak_torque_Nm"].max()),
+                chattering_Nm_per_s=float(df["chattering_Nm_per_s"].mean()),
+                saturated_fraction=float(df["saturated_fraction"].mean()))
+
+
 def run_design(family: str, M: float, a) -> dict:
     """One design: its robust tuning (resumed where it stopped), its first fall, its tracking."""
     import twsbr_jax as tj
@@ -180,17 +196,19 @@ def run_design(family: str, M: float, a) -> dict:
     t3 = time.perf_counter()
     verified = verified_first_fall(fam.controller, gains_file, a, M, out)
     t4 = time.perf_counter()
+    torque = torque_metrics(fam.controller, gains_file, a)
     return dict(family=family, kind="robust", design=f"robust M={M:g} kg", M_kg=M, tracking_m=tr.mean_m,
                 tracking_fallen=";".join(str(c) for c in tr.fallen), worst_first_fall_kg=ff.first_falling_mass_kg,
                 verified_first_fall_kg=verified,
                 converged=r.converged, rounds=int(r.rounds["round"].iloc[-1]),
                 search_robustness=float(r.rounds["search_robustness"].iloc[-1]), gains_file=gains_file,
                 source="this run", tuning_s=float(r.seconds), first_fall_s=t2 - t1, tracking_s=t3 - t2,
-                verify_s=t4 - t3, wall_s=float(r.seconds) + t4 - t1)
+                verify_s=t4 - t3, wall_s=float(r.seconds) + t4 - t1, **torque)
 
 
-def reference_rows() -> list[dict]:
-    """The reference designs' rows from the hardware report's verdicts (module docstring)."""
+def reference_rows(a) -> list[dict]:
+    """The reference designs' rows from the hardware report's verdicts, their torque metrics
+    recomputed (module docstring)."""
     v = pd.read_csv(REPORT)
     rows = []
     for name, family, text in REFERENCES:
@@ -198,10 +216,13 @@ def reference_rows() -> list[dict]:
         if d.empty:
             continue
         gains = d["gains"].iloc[0]
+        record = json.loads((REPORT.parent / d.loc["tracking", "record"]).read_text())
         rows.append(dict(family=family, kind="reference", design=f"{name}: {text}",
                          tracking_m=float(d.loc["tracking", "value"]),
+                         tracking_fallen=";".join(str(c) for c in record["summary"]["fallen"]),
                          worst_first_fall_kg=float(d.loc["first_fall", "value"]),
-                         gains_file=gains, source=str(REPORT.relative_to(ROOT))))
+                         gains_file=gains, source=str(REPORT.relative_to(ROOT)),
+                         **torque_metrics(family, gains, a)))
     return rows
 
 
@@ -246,7 +267,10 @@ def main(argv=None) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     front_file = OUT / "front.csv"
     front = (pd.read_csv(front_file) if front_file.exists()
-             else pd.DataFrame(reference_rows()).reindex(columns=FRONT_COLUMNS))
+             else pd.DataFrame(columns=FRONT_COLUMNS))
+    refs = front[front["kind"] == "reference"]
+    if refs.empty or refs["tracking_fallen"].isna().all() or refs["peak_torque_Nm"].isna().any():
+        front = pd.concat([pd.DataFrame(reference_rows(a)), front[front["kind"] != "reference"]], ignore_index=True)
     if a.fill_verified:
         write_front(fill_verified(front, a), front_file)
         return

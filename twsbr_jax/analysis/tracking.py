@@ -36,7 +36,8 @@ from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.study.cases import PAPER_CASES, run_cases
 from twsbr_jax.study.plan import SimOptions
 
-__all__ = ["HARDWARE_ENVELOPE", "TRACKING_CASES", "EnvelopeTracking", "envelope_tracking", "fixed_tree"]
+__all__ = ["HARDWARE_ENVELOPE", "TRACKING_CASES", "EnvelopeTracking", "envelope_runs", "envelope_tracking",
+           "fixed_tree"]
 
 #: the hardware study's envelope (``experiments/hardware_study.py``'s ``ENVELOPE``)
 HARDWARE_ENVELOPE = Hardware(
@@ -99,17 +100,12 @@ def _gains(ctrl: Controller, gains) -> tuple[str, dict]:
     return "given", {(ctrl.name, "given"): gains}
 
 
-def envelope_tracking(controller: str | Controller, gains: Any = "paper", hardware: Hardware = HARDWARE_ENVELOPE,
-                      *, realisations: int = 4, seed: int = 0, sim: SimOptions | None = None,
-                      plant_params: PlantParams | None = None,
-                      model: PlantParams | None = None) -> EnvelopeTracking:
-    """The RMS tracking error of the paper's cases 1-4 under ``hardware`` (module docstring:
-    the seed rule, falls). ``gains``: a built-in set's name (LQR's ``nominal``, ``scheduled``
-    included), a gains file or the controller's gains; ``sim``: the horizon (default
-    ``SimOptions()``: T = 150 s, dt = 1 ms, float64); ``plant_params``: the true plants' values
-    other than the cases' body mass; ``model``: the controllers' nominal model. One batch of
-    ``4 R`` simulations."""
-    t0 = time.perf_counter()
+def envelope_runs(controller: str | Controller, gains: Any = "paper", hardware: Hardware = HARDWARE_ENVELOPE,
+                  *, realisations: int = 4, seed: int = 0, sim: SimOptions | None = None,
+                  plant_params: PlantParams | None = None, model: PlantParams | None = None):
+    """The runs :func:`envelope_tracking` summarises, one row a run (realisation-major: the four
+    cases of realisation 0, then of 1, ...), with every metric column (peak torque, chattering,
+    the share of periods at the torque limit, ...); the arguments are its."""
     ctrl = resolve_controller(controller)
     R = validate.integer("realisations", realisations, minimum=1)
     seed = validate.integer("seed", seed, minimum=0)
@@ -120,6 +116,25 @@ def envelope_tracking(controller: str | Controller, gains: Any = "paper", hardwa
     df, _ = run_cases([(ctrl, name)], TRACKING_CASES * R, sim=sim, record_every=0,
                       scenario=Scenario(hardware=hardware), extra_gains=extra, plant_params=plant_params,
                       model=model, noise=keys)
+    return df
+
+
+def envelope_tracking(controller: str | Controller, gains: Any = "paper", hardware: Hardware = HARDWARE_ENVELOPE,
+                      *, realisations: int = 4, seed: int = 0, sim: SimOptions | None = None,
+                      plant_params: PlantParams | None = None,
+                      model: PlantParams | None = None) -> EnvelopeTracking:
+    """The RMS tracking error of the paper's cases 1-4 under ``hardware`` (module docstring:
+    the seed rule, falls). ``gains``: a built-in set's name (LQR's ``nominal``, ``scheduled``
+    included), a gains file or the controller's gains; ``sim``: the horizon (default
+    ``SimOptions()``: T = 150 s, dt = 1 ms, float64); ``plant_params``: the true plants' values
+    other than the cases' body mass; ``model``: the controllers' nominal model. One batch of
+    ``4 R`` simulations (:func:`envelope_runs` gives its rows)."""
+    t0 = time.perf_counter()
+    sim = SimOptions() if sim is None else sim
+    df = envelope_runs(controller, gains, hardware, realisations=realisations, seed=seed, sim=sim,
+                       plant_params=plant_params, model=model)
+    R, n = validate.integer("realisations", realisations, minimum=1), len(TRACKING_CASES)
+    seed = validate.integer("seed", seed, minimum=0)
     rms = df["rms_tracking_error_m"].to_numpy(np.float64).reshape(R, n)
     fell = df["fell"].to_numpy(bool).reshape(R, n).any(axis=0)
     means = rms.mean(axis=0)

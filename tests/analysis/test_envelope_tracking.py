@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import twsbr_jax as tj
+from twsbr_jax.analysis.tracking import envelope_runs
 from twsbr_jax.control.gainsets import named_gains
 from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.study.cases import PAPER_CASES, run_cases
@@ -63,3 +64,11 @@ def test_gains_by_name_file_or_value(tmp_path):
 def test_bad_input(kw, message):
     with pytest.raises(ValueError, match=message):
         tj.envelope_tracking("lqr", "paper", sim=SIM, **kw)
+
+
+def test_envelope_runs_are_the_rows_the_tracking_summarises():
+    df = envelope_runs("lqr", "paper", realisations=2, seed=5, sim=SIM)
+    r = tj.envelope_tracking("lqr", "paper", realisations=2, seed=5, sim=SIM)
+    assert len(df) == 8 and {"peak_torque_Nm", "chattering_Nm_per_s", "saturated_fraction"} <= set(df.columns)
+    rms = df["rms_tracking_error_m"].to_numpy().reshape(2, 4)
+    assert np.array_equal(rms.mean(axis=0), np.asarray(r.mean_rms_m))

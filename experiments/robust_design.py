@@ -37,8 +37,9 @@ design by design: a design whose row is in ``front.csv`` is not run again, and a
 interrupted mid-tuning continues from its last finished round (with the same sizes).
 
 Run: ``python experiments/robust_design.py [--family smc] [--masses 20,30,40,50,60,77.5] [--T 10]
-[--rounds 4] [--budget 256] [--ff-budget 1024] [--only 20,30]`` (``--only``: run these masses of
-the front now, the rest later). The full front is long (hours on two cores); nothing here runs
+[--rounds 4] [--budget 256] [--ff-budget 1024] [--only 20,30] [--no-verify] [--fill]`` (``--only``:
+run these masses of the front now, the rest later; ``--fill``: only compute the empty torque
+metrics and, without ``--no-verify``, verified masses of the designs already in ``front.csv``). The full front is long (hours on two cores); nothing here runs
 it by default in the tests.
 """
 
@@ -147,12 +148,18 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
     return v.verified_first_fall_kg
 
 
-def fill_verified(front: pd.DataFrame, a) -> pd.DataFrame:
-    """``front`` with ``verified_first_fall_kg`` computed where a robust design's is empty."""
+def fill_missing(front: pd.DataFrame, a) -> pd.DataFrame:
+    """``front`` with a robust design's empty torque metrics computed, and with ``--verify`` its
+    empty ``verified_first_fall_kg`` (rows written before those columns were filled)."""
     front = front.copy()
     for i, row in front.iterrows():
-        if row["kind"] == "robust" and pd.isna(row["verified_first_fall_kg"]):
-            fam = FAMILIES[row["family"]]
+        if row["kind"] != "robust":
+            continue
+        fam = FAMILIES[row["family"]]
+        if pd.isna(row["peak_torque_Nm"]):
+            for k, v in torque_metrics(fam.controller, row["gains_file"], a).items():
+                front.loc[i, k] = v
+        if a.verify and pd.isna(row["verified_first_fall_kg"]):
             front.loc[i, "verified_first_fall_kg"] = verified_first_fall(
                 fam.controller, row["gains_file"], a, float(row["M_kg"]), ROOT / pathlib.Path(row["gains_file"]).parent)
     return front
@@ -256,7 +263,8 @@ def main(argv=None) -> None:
     p.add_argument("--verify", action=argparse.BooleanOptionalAction, default=True,
                    help="verified_first_fall_kg by tj.verify_design (--no-verify: left empty)")
     p.add_argument("--verify-budget-factor", type=int, default=4)
-    p.add_argument("--fill-verified", action="store_true", help="only compute the empty verified columns")
+    p.add_argument("--fill", action="store_true",
+                   help="only compute the designs' empty torque metrics (and verified masses, with --verify)")
     p.add_argument("--progress", action="store_true")
     a = p.parse_args(argv)
     masses = [float(x) for x in a.masses.split(",")]
@@ -271,8 +279,8 @@ def main(argv=None) -> None:
     refs = front[front["kind"] == "reference"]
     if refs.empty or refs["tracking_fallen"].isna().all() or refs["peak_torque_Nm"].isna().any():
         front = pd.concat([pd.DataFrame(reference_rows(a)), front[front["kind"] != "reference"]], ignore_index=True)
-    if a.fill_verified:
-        write_front(fill_verified(front, a), front_file)
+    if a.fill:
+        write_front(fill_missing(front, a), front_file)
         return
     for M in now:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)

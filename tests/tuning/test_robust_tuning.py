@@ -157,6 +157,7 @@ def test_a_robust_plan_runs_by_tune_robust_only():
     (["--require", "max_tilt<<3"], "requirement"),
     (["--rounds", "0"], "rounds must be at least 1"),
     (["--budget", "0"], "budget must be at least 1"),
+    (["--robust-truncation", "-1"], "truncation"),
     (["--fields", ","], "tuned fields"),
 ])
 def test_bad_robust_command_lines_are_one_line_exit_2(extra, match, tmp_path, capsys):

@@ -90,7 +90,9 @@ def _add_robust_args(p) -> None:
                              ("--penalty", "penalty", "weight of the requirement's penalty"),
                              ("--margin", "margin", "robustness aimed for on the set"),
                              ("--robust-temperature", "temperature", "of the set's smooth robustness"),
-                             ("--growth", "growth", "penalty factor after a round whose set is violated")):
+                             ("--growth", "growth", "penalty factor after a round whose set is violated"),
+                             ("--robust-truncation", "truncation", "window [s] of the set's truncated gradient "
+                                                                   "(0: the exact gradient)")):
         g.add(flag, default=str(d[name].default), help=f"{what} (default {d[name].default})")
     s = ROBUST_SEARCH
     g.add("--method", default=s.method, help=f"the search after each round: cem, random, gradient or "
@@ -111,7 +113,7 @@ def _robust(v, sp, T: float) -> Robust | None:
         realisations=v.text("realisations"), quantile=v.text("quantile"), seed=v.text("search-seed")))
     names = dict(rounds="rounds", round_steps="round-steps", top="top", realisations="set-realisations",
                  tolerance="tolerance", penalty="penalty", margin="margin", temperature="robust-temperature",
-                 growth="growth")
+                 growth="growth", truncation="robust-truncation")
     kw = {name: v.one(key, lambda t, name=name: getattr(Robust(sp, **{name: t}), name))
           for name, key in names.items()}
     reqs = plans.requirements(v, T) or ("no-fall",)

@@ -39,8 +39,9 @@ interrupted mid-tuning continues from its last finished round (with the same siz
 Run: ``python experiments/robust_design.py [--family smc] [--masses 20,30,40,50,60,77.5] [--T 10]
 [--rounds 4] [--budget 256] [--ff-budget 1024] [--only 20,30] [--no-verify] [--fill]`` (``--only``:
 run these masses of the front now, the rest later; ``--fill``: only compute the empty torque
-metrics and, without ``--no-verify``, verified masses of the designs already in ``front.csv``). The full front is long (hours on two cores); nothing here runs
-it by default in the tests.
+metrics and, without ``--no-verify``, verified masses of the designs already in ``front.csv``).
+The full front is long (hours on two cores); nothing here runs it by default in the tests.
+``results/robust_design/README.md`` gives the sizes of the run there.
 """
 
 from __future__ import annotations
@@ -148,9 +149,10 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
     return v.verified_first_fall_kg
 
 
-def fill_missing(front: pd.DataFrame, a) -> pd.DataFrame:
+def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
     """``front`` with a robust design's empty torque metrics computed, and with ``--verify`` its
-    empty ``verified_first_fall_kg`` (rows written before those columns were filled)."""
+    empty ``verified_first_fall_kg`` (rows written before those columns were filled); ``save``
+    after each row."""
     front = front.copy()
     for i, row in front.iterrows():
         if row["kind"] != "robust":
@@ -162,6 +164,7 @@ def fill_missing(front: pd.DataFrame, a) -> pd.DataFrame:
         if a.verify and pd.isna(row["verified_first_fall_kg"]):
             front.loc[i, "verified_first_fall_kg"] = verified_first_fall(
                 fam.controller, row["gains_file"], a, float(row["M_kg"]), ROOT / pathlib.Path(row["gains_file"]).parent)
+        save(front)
     return front
 
 
@@ -274,13 +277,13 @@ def main(argv=None) -> None:
     jax.config.update("jax_enable_x64", True)
     OUT.mkdir(parents=True, exist_ok=True)
     front_file = OUT / "front.csv"
-    front = (pd.read_csv(front_file) if front_file.exists()
+    front = (pd.read_csv(front_file, dtype={"tracking_fallen": str}) if front_file.exists()
              else pd.DataFrame(columns=FRONT_COLUMNS))
     refs = front[front["kind"] == "reference"]
     if refs.empty or refs["tracking_fallen"].isna().all() or refs["peak_torque_Nm"].isna().any():
         front = pd.concat([pd.DataFrame(reference_rows(a)), front[front["kind"] != "reference"]], ignore_index=True)
     if a.fill:
-        write_front(fill_missing(front, a), front_file)
+        write_front(fill_missing(front, a, lambda f: write_front(f, front_file)), front_file)
         return
     for M in now:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)

@@ -14,7 +14,8 @@ of the set's smooth robustness (``sim/requirements.py``), keeps the iterate of t
 and searches the box at it. The round's line: the loss and the tracking cost achieved on the
 set, the set's exact worst robustness, the worst robustness the search found, the set's size,
 the simulations and the wall time. The loop stops when the search, at its full budget, finds
-no violation and nothing worse than the set's worst by ``tolerance`` (``converged``), or after
+no violation and nothing worse than the set's worst by ``tolerance`` (``converged``; never at
+round 0, the initial gains, so the tracking cost is always tuned for a round), or after
 ``rounds`` rounds; otherwise the search's worst points join the set, and where the set is
 still violated the penalty is multiplied by ``growth``.
 
@@ -120,6 +121,11 @@ def worst_points(history: pd.DataFrame, columns: list[str], k: int) -> pd.DataFr
     return h.drop_duplicates(subset=columns)[columns].head(k).reset_index(drop=True)
 
 
+def truncation_steps(window: float, dt: float) -> int:
+    """The truncation window ``window`` [s] in periods of ``dt`` (0: none; at least one period)."""
+    return 0 if window <= 0 else max(1, int(round(window / dt)))
+
+
 def make_robust_loss(plan: TunePlan, prep: Prepared, box: Box):
     """``loss(z, penalty, params, nominal, scenario, set_params, set_scenario, mask) -> (loss,
     (tracking cost, the set's exact worst robustness, falls on the training plants))``: the
@@ -128,7 +134,8 @@ def make_robust_loss(plan: TunePlan, prep: Prepared, box: Box):
     assert r is not None
     track = make_loss(ctrl, prep.config, par, plan.samples, plan.sim.T, plan.objective.weights,
                       plan.objective.pair, dtype)
-    cfg = box.evaluator.config._replace(temperature=r.temperature, checkpoint_every=prep.checkpoint_every)
+    cfg = box.evaluator.config._replace(temperature=r.temperature, checkpoint_every=prep.checkpoint_every,
+                                        truncate_every=truncation_steps(r.truncation, plan.sim.dt))
     model = cast_tree(PlantParams() if box.evaluator.job.model is None else box.evaluator.job.model, dtype)
     tau = r.temperature
 
@@ -268,7 +275,9 @@ def _round(plan: TunePlan, par, step, opt, z, penalty: float, train, s_batch):
 def _line(r: int, info: dict, wc, s: Scenarios, penalty: float, sims: int, wall: float, par, z,
           tolerance: float) -> dict:
     """A round's line of ``rounds.csv``."""
-    converged = bool(wc.robustness >= 0 and wc.robustness >= info["set_robustness"] - tolerance)
+    # round 0 has not tuned: a front's design that meets the box at its initial gains still
+    # minimises its tracking cost for a round before it may stop
+    converged = bool(r > 0 and wc.robustness >= 0 and wc.robustness >= info["set_robustness"] - tolerance)
     return dict(round=r, loss=info["loss"], tracking_cost=info["tracking_cost"],
                 set_robustness=info["set_robustness"], search_robustness=float(wc.robustness),
                 violated=bool(wc.violated), converged=converged, set_size=s.size,

@@ -30,7 +30,8 @@ s, 4 realisations; first fall at T = 10 s, CEM 4,096, R = 16): not recomputed, a
 budgets, not this run's; their torque metrics recomputed as the designs' (the same runs as the
 report's tracking: seeds 0-3).
 
-Writes ``results/robust_design/``: ``front.csv`` (``FRONT_COLUMNS``, one row a design) and, per
+Writes ``results/robust_design/``: ``front.csv`` (``FRONT_COLUMNS``, one row a design), ``front.png``
+(``front_figure``; ``--figure`` draws it alone) and, per
 design, ``FAMILY/M.../`` (the tuning's ``tuned_gains.json``, loadable by ``--gains``, its
 ``rounds.csv``, ``rounds.png`` and state; ``first_fall.json``, ``tracking.json``). Resumable
 design by design: a design whose row is in ``front.csv`` is not run again, and a design
@@ -55,7 +56,10 @@ import time
 from typing import NamedTuple
 
 import jax
+import matplotlib
 import pandas as pd
+
+matplotlib.use("Agg")  # an entry point: the figure is written, never shown
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
@@ -74,6 +78,9 @@ FAMILIES = {
     "smc": Family("smc", "paper", ("c", "eta")),
     "pid": Family("pid", "search", ("kp", "ki", "kd")),
     "lqr-design": Family("lqr-design", "nominal", ("q", "r")),  # LQRWeights(q, r): the design weights
+    # the SMC started from the mean-tuned gains (results/tune_smc), not Table 2's: the front's
+    # tracking end, where the robust tuning need only buy payload back
+    "smc-from-tuned": Family("smc", str(ROOT / "results" / "tune_smc" / "tuned_gains.json"), ("c", "eta")),
 }
 
 FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",
@@ -236,6 +243,37 @@ def reference_rows(a) -> list[dict]:
     return rows
 
 
+def front_figure(front: pd.DataFrame, path: pathlib.Path) -> None:
+    """Tracking (log scale) against the worst-case first falling mass, one marker a design: the
+    robust designs of each family joined in the order of ``M``, the reference designs marked
+    apart, a verified mass below the searched one drawn as a line to it."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for family, d in front[front["kind"] == "robust"].groupby("family"):
+        d = d.sort_values("M_kg")
+        (line,) = ax.plot(d["worst_first_fall_kg"], d["tracking_m"], "o-", label=f"{family}: robust designs")
+        for k, (_, r) in enumerate(d.iterrows()):
+            ax.annotate(f"M={r['M_kg']:g}", (r["worst_first_fall_kg"], r["tracking_m"]), fontsize=7,
+                        textcoords="offset points", xytext=(-8, 6 + 9 * (k % 3)))
+            if pd.notna(r["verified_first_fall_kg"]) and r["verified_first_fall_kg"] < r["worst_first_fall_kg"]:
+                ax.plot([r["verified_first_fall_kg"], r["worst_first_fall_kg"]], [r["tracking_m"]] * 2,
+                        color=line.get_color(), lw=3, alpha=0.4)
+    for _, r in front[front["kind"] == "reference"].iterrows():
+        ax.plot(r["worst_first_fall_kg"], r["tracking_m"], "k*", ms=10)
+        ax.annotate(str(r["design"]).split(":")[0], (r["worst_first_fall_kg"], r["tracking_m"]), fontsize=7,
+                    textcoords="offset points", xytext=(4, -10))
+    ax.set_yscale("log")
+    ax.set_xlabel("worst-case first falling mass under the hardware box [kg]")
+    ax.set_ylabel("RMS tracking, paper cases 1-4 at the envelope [m]")
+    ax.set_title("Tracking against worst-case payload (stars: reference designs; bars: verified mass)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def write_front(front: pd.DataFrame, path: pathlib.Path) -> None:
     front = front.reindex(columns=FRONT_COLUMNS)
     tmp = path.with_suffix(".tmp")
@@ -269,6 +307,7 @@ def main(argv=None) -> None:
     p.add_argument("--fill", action="store_true",
                    help="only compute the designs' empty torque metrics (and verified masses, with --verify)")
     p.add_argument("--progress", action="store_true")
+    p.add_argument("--figure", action="store_true", help="only draw front.png from front.csv")
     a = p.parse_args(argv)
     masses = [float(x) for x in a.masses.split(",")]
     if len(masses) < 6:
@@ -282,8 +321,13 @@ def main(argv=None) -> None:
     refs = front[front["kind"] == "reference"]
     if refs.empty or refs["tracking_fallen"].isna().all() or refs["peak_torque_Nm"].isna().any():
         front = pd.concat([pd.DataFrame(reference_rows(a)), front[front["kind"] != "reference"]], ignore_index=True)
+    if a.figure:
+        front_figure(front, OUT / "front.png")
+        return
     if a.fill:
-        write_front(fill_missing(front, a, lambda f: write_front(f, front_file)), front_file)
+        front = fill_missing(front, a, lambda f: write_front(f, front_file))
+        write_front(front, front_file)
+        front_figure(front, OUT / "front.png")
         return
     for M in now:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)
@@ -296,6 +340,7 @@ def main(argv=None) -> None:
               f"tracking {row['tracking_m']}, first fall {row['worst_first_fall_kg']} kg, "
               f"{row['wall_s']:.0f} s", file=sys.stderr, flush=True)
     write_front(front, front_file)
+    front_figure(front, OUT / "front.png")
 
 
 if __name__ == "__main__":

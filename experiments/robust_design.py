@@ -308,7 +308,12 @@ def main(argv=None) -> None:
                    help="only compute the designs' empty torque metrics (and verified masses, with --verify)")
     p.add_argument("--progress", action="store_true")
     p.add_argument("--figure", action="store_true", help="only draw front.png from front.csv")
+    p.add_argument("--out", default=None, help="the front's directory (default results/robust_design): "
+                                               "another size of run goes to another directory")
     a = p.parse_args(argv)
+    if a.out is not None:
+        global OUT
+        OUT = pathlib.Path(a.out).resolve()
     masses = [float(x) for x in a.masses.split(",")]
     if len(masses) < 6:
         p.error("--masses: a front needs at least 6 designs")

@@ -59,6 +59,7 @@ import math
 import pathlib
 
 import numpy as np
+import scipy.linalg
 
 # --- docs/model.md §1 (Table 1) --------------------------------------------------------------
 NOMINAL = {"R": 0.1, "L": 0.3, "d": 0.45, "g": 9.8, "Mp": 3.0, "Mw": 0.5}
@@ -177,6 +178,18 @@ def noise_table(seed, samples, n_steps):
     return out
 
 
+def noise_rows(seed, sample, n_steps):
+    """``(table, of)``: the draws of :func:`noise_table` for each *distinct* ``(seed, sample)``
+    key, as ``(n_steps, 8, U)`` (period, channel, key), and each sample's key index ``(N,)``:
+    sample ``i``'s draws at period ``k`` are ``table[k][:, of[i]]``. A batch of many points over
+    the same few realisations (a box's corners, each on samples ``0 .. R-1``) computes each
+    realisation's hash once and holds ``U``, not ``N``, tables."""
+    keys = np.stack([np.asarray(seed, dtype=np.int64), np.asarray(sample, dtype=np.int64)], axis=1)
+    uniq, of = np.unique(keys, axis=0, return_inverse=True)
+    table = np.ascontiguousarray(noise_table(uniq[:, 0], uniq[:, 1], n_steps).transpose(1, 2, 0))
+    return table, np.asarray(of, dtype=np.int64).reshape(-1)
+
+
 def _per_sample(x, N, dtype=np.float64):
     return np.array(np.broadcast_to(np.asarray(x, dtype=dtype), (N,)))
 
@@ -198,13 +211,47 @@ def _channels(x, N):
     return np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), (N, 8)))
 
 
-def load_gains_file(path):
+def linearised(params=None):
+    """``(A, B)`` of eq. 5 at upright rest for the error ``e = [s, v, theta, theta', phi,
+    phi']`` (§6.1's order) and inputs ``[C_theta, C_phi]``, eq. 7's coefficients at ``params``
+    (Table 1 unless told otherwise; a dict overriding it). Eq. 5 is linear in these states, so
+    this is the plant itself: ``s' = v``, ``v' = A23 theta + B2 C_theta``, ``theta'' = A43 theta
+    + B4 C_theta``, ``phi'' = B6 C_phi``."""
+    p = dict(NOMINAL, **(params or {}))
+    A23, A43, B2, B4, B6 = coefficients(*(float(p[k]) for k in ("R", "L", "d", "g", "Mp", "Mw")))
+    A = np.zeros((6, 6))
+    A[0, 1], A[1, 2], A[2, 3], A[3, 2], A[4, 5] = 1.0, A23, 1.0, A43, 1.0
+    B = np.zeros((6, 2))
+    B[1, 0], B[3, 0], B[5, 1] = B2, B4, B6
+    return A, B
+
+
+def lqr_from_weights(q, r, params=None):
+    """``K`` (2, 6) of the LQR designed from the weights ``Q = diag(q)``, ``R = diag(r)`` (§6.1:
+    the CARE ``A^T P + P A - P B R^-1 B^T P + Q = 0``, ``K = R^-1 B^T P``) on :func:`linearised`
+    at ``params`` (Table 1, ``Mp = 3 kg``, by default: the controllers' nominal model, on which
+    ``lqr-design`` designs). Solved by SciPy's ``solve_continuous_are``, this reference's own
+    design, not the engine's solver."""
+    A, B = linearised(params)
+    Q, R = np.diag(np.asarray(q, dtype=np.float64)), np.diag(np.asarray(r, dtype=np.float64))
+    P = scipy.linalg.solve_continuous_are(A, B, Q, R)
+    return np.linalg.solve(R, B.T @ P)
+
+
+def load_gains_file(path, model=None):
     """``(controller, gains)`` of a gains file (``{"controller": ..., "gains": {...}}``, the format
     of ``--gains`` and of ``twsbr tune``'s output), ``controller`` as this module names it
-    (``smc-sign`` is not simulated here). Keys other than the gain fields are refused."""
+    (``smc-sign`` is not simulated here). Keys other than the gain fields are refused.
+    ``lqr-design``'s file holds the LQR's design weights ``q, r`` (§6.1), not ``K``: it is
+    returned as ``("lqr", {"K": K})``, ``K`` of :func:`lqr_from_weights` on the nominal model
+    (``model``: a dict overriding Table 1, the sweep's ``--model``)."""
     doc = json.loads(pathlib.Path(path).read_text())
     controller = doc["controller"]
     gains = {k: np.asarray(v, dtype=np.float64) for k, v in doc["gains"].items()}
+    if controller == "lqr-design":
+        if set(gains) != {"q", "r"}:
+            raise ValueError(f"lqr-design gains: expected q, r, got {sorted(gains)}")
+        controller, gains = "lqr", {"K": lqr_from_weights(gains["q"], gains["r"], model)}
     gains_of(controller, gains, 1)  # checks the names and shapes
     return controller, gains
 
@@ -378,9 +425,9 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
     ud_at = disturbance_sampler(ud, amp, k_start, k_stop, dt)
     sample = np.arange(N) if sample is None else _per_sample(sample, N, np.int64)
     noisy = hardware and np.any(sig != 0)
-    # (n, 8, N): period, channel, sample (skipped when every sigma is 0: x + b + 0 n = x + b)
-    nz = (np.ascontiguousarray(noise_table(_per_sample(seed, N, np.int64), sample, n)
-                               .transpose(1, 2, 0)) if noisy else None)
+    # (n, 8, U): period, channel, distinct noise key, and each sample's key among them (skipped
+    # when every sigma is 0: x + b + 0 n = x + b); samples sharing a key share its draws
+    nz, nz_of = noise_rows(_per_sample(seed, N, np.int64), sample, n) if noisy else (None, None)
     # channels whose bias / noise / quantum is zero for every sample skip that operation, which
     # changes nothing (x + 0 = x; a zero quantum leaves the channel alone)
     use_b, use_sig, use_q = (np.any(z != 0, axis=0) for z in (b, sig, q))
@@ -397,7 +444,10 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
     s, v, thd, phd = (np.zeros(N) for _ in range(4))
     s_d, ph_d = np.zeros(N), np.full(N, phi0)
     tau_l, tau_r = np.zeros(N), np.zeros(N)
-    hist = np.zeros((n, 2, N))  # the controllers' outputs, for the delay buffer (§12.3)
+    # the controllers' outputs of the last max(D) + 1 periods, the delay buffer (§12.3), a ring:
+    # period k's in slot k mod n_hist
+    n_hist = int(D.max(initial=0)) + 1
+    hist = np.zeros((n_hist, 2, N))
     cols = np.arange(N)
     if controller == "lqr":
         K0, K1 = [G["K"][:, 0, j] for j in range(6)], [G["K"][:, 1, j] for j in range(6)]
@@ -446,11 +496,12 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
             e = np.sqrt(ex_t * ex_t + ey_t * ey_t)
             # (§12.2) measurement y = Q(x + b + sigma n_k), channels in CHANNELS order
             if hardware:
+                nzk = nz[k][:, nz_of] if noisy else None  # (8, N): this period's draws
                 meas = []
                 for j, xj in enumerate((th, thd, v, s, ph, phd, X, Y)):
                     yj = xj + b[:, j] if use_b[j] else xj
                     if use_sig[j]:
-                        yj = yj + sig[:, j] * nz[k, j]
+                        yj = yj + sig[:, j] * nzk[j]
                     if use_q[j]:
                         yj = np.where(q[:, j] > 0, q[:, j] * np.round(yj / q_safe[:, j]), yj)
                     meas.append(yj)
@@ -505,10 +556,10 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
             Cth, Cph = np.broadcast_to(Cth, (N,)), np.broadcast_to(Cph, (N,))
             if hardware:
                 # (§12.3) delay buffer: the command of period k - D, zero before the first one
-                hist[k, 0], hist[k, 1] = Cth, Cph
+                hist[k % n_hist, 0], hist[k % n_hist, 1] = Cth, Cph
                 j = k - D
                 have = j >= 0
-                jj = np.where(have, j, 0)
+                jj = np.where(have, j, 0) % n_hist
                 cth_cmd = np.where(have, hist[jj, 0, cols], 0.0)
                 cph_cmd = np.where(have, hist[jj, 1, cols], 0.0)
                 # (§12.4) per wheel: slew limit, first-order lag, torque limit incl. u_d

@@ -12,7 +12,9 @@ prints no numbers).
 What it simulates (a Python loop over the periods, NumPy arrays over a small batch of samples):
 
 * controllers, each with any gains, per sample if wanted (``gains=``, :func:`gains_of`):
-  the LQR ``[C_theta, C_phi] = -K e`` with any ``2 x 6`` ``K`` (§6.1; Table 2's by default); the
+  the LQR ``[C_theta, C_phi] = -K e`` with any ``2 x 6`` ``K`` (§6.1; Table 2's by default), or
+  ``K`` designed from the weights ``q, r`` of an ``lqr-design`` gains file (:func:`lqr_from_weights`:
+  this module's own CARE, SciPy's ``solve_continuous_are``, on eq. 5 at Table 1); the
   SMC with any ``c, eta`` (3 each), ``k_v, k_w, eps, sigma`` (§6.2; ``tanh(s / eps)``), whose
   internal model is eq. 7 at the ``model`` parameters (Table 1, ``Mp = 3 kg``, unless told
   otherwise); the PID of §6.3 with any ``kp, ki, kd`` (3 each) and filter ``n_filter`` (Table
@@ -34,6 +36,9 @@ What it simulates (a Python loop over the periods, NumPy arrays over a small bat
   ``[t0, t1]`` with K points (per sample if wanted), zero outside. Their timing is on step
   indices like the pulse's (see the classes), so the K = 1 piecewise-constant signal over
   ``[start, start + duration]`` *is* the pulse, bit for bit;
+* a batch of many points over a few realisations (a box's corners, each on samples ``0 .. R-1``)
+  computes each distinct noise key's draws once (:func:`noise_rows`), and the delay keeps only the
+  last ``max(D) + 1`` commands, so a batch of thousands of samples over 10 s fits in memory;
 * metrics of §8 plus ``saturated_fraction`` (§12.4); the fall at ``|theta| > theta_fall`` or on a
   non-finite / out-of-bound step (§5), after which the sample is frozen and nothing accumulates.
 

@@ -12,10 +12,21 @@ was verified, ``verify.json``):
 * **the last safe point** (``last_safe``) of each record **does not fall** (quantile >= 0);
 * **the corners** ``first_fall`` tried at its last safe mass (``corners_tried`` of the box's
   ``corners_total``: 16 of 2^9 = 512 in the committed runs, drawn with the search's seed, 0;
-  :func:`twsbr_jax.analysis.first_fall.corner_points` lists them, and the test below checks that
-  every corner a record names is among them) **do not fall**. All 512 corners of ten designs are
-  82k simulations of 10 s, far beyond this file's budget; ``TWSBR_REPLAY_CORNERS=all`` replays
-  all of them at the same mass instead (about 40 s a design).
+  :func:`twsbr_jax.analysis.first_fall.corner_points` lists them, and a test below checks that
+  every corner a record names is among them) **do not fall**: the subset, deterministic, that
+  the engine's verdict rests on. All 512 corners of ten designs are 82k simulations of 10 s, far
+  beyond this file's budget. ``TWSBR_REPLAY_CORNERS=all`` replays instead all 512 at the last
+  safe mass of the design's *stated* first fall: the verified one (``verify.json``) where it
+  exists, else first_fall's (40-100 s a design on the shared cores).
+
+The point replays and the tried corners check what the engine computed: they pass (30 points,
+160 corners). The corners beyond the 16 tried are the issue's stronger check, and it does not
+hold everywhere (``TWSBR_REPLAY_CORNERS=all`` on the committed designs): at first_fall's
+(unverified) last safe masses 16-40 of the 512 corners fall for every design, so an unverified
+``worst_first_fall_kg`` overstates the box's first fall (by 0.8-1.2 kg where a verification
+exists); at the verified last safe masses no corner falls for M = 20, 40, 60 and 77.5 kg, but
+8 fall for M = 30 kg (44.81 kg; the worst's median -7e-4, 10 of 16 realisations fallen), below
+its verified first fall of 45.20 kg: the verification tried 16 corners, not all 512.
 
 **The valuation** is the engine's (``analysis/first_fall.py``): a candidate's value is the
 ``quantile`` (0.5) of its robustness over ``realisations`` (16) noise realisations, the samples
@@ -27,10 +38,11 @@ were searched on: T = 10 s (``experiments/robust_design.py``'s ``--ff-T``, as
 point's box columns (torque limit, delay, six noise stds, tilt bias), the box's fixed columns
 (encoder quantisation of ``s`` and ``phi``), no initial tilt or offset, the SMC's internal model
 at Table 1. The sweep's ``seed`` and ``sample`` name each realisation's §12.2 noise key, so the
-reference draws the very noise the engine drew: one engine row (Table 2-free, a robust SMC
-design at its worst point) matched the reference with the same ``fell`` and ``fell_at_s`` on all
-16 realisations and the robustness to 3e-6 (2e-5 at the last safe point: the SMC rides its
-torque limit and amplifies the float32 draws' round-off, ``tests/model/test_reference_gains.py``).
+reference draws the very noise the engine drew: the engine's sweep of the robust SMC design
+``M = 20 kg`` at its worst point (16 realisations) matched the reference with the same ``fell``
+and ``fell_at_s`` on every realisation and the robustness to 3e-6 (2e-5 at its last safe point:
+the SMC rides its torque limit and amplifies the float32 draws' round-off,
+``tests/model/test_reference_gains.py``); an ``lqr-design`` file's sweep matched to 1e-8.
 
 **Gains.** A design's gains file is read by the reference itself (``load_gains_file``); an
 ``lqr-design`` file holds the LQR's weights ``q, r``, not ``K``, so the reference designs ``K``
@@ -65,7 +77,7 @@ from twsbr_jax.control.lqr_weights import default_gains as lqr_design_defaults
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 T = 10.0  # robust_design.py's --ff-T (module docstring)
 NOMINAL_MASS = 3.0  # the plan's mass, replaced by each record's
-VALUE_ATOL = 0.01  # the reference's quantile against the record's (module docstring: 2e-5 seen)
+VALUE_ATOL = 0.01  # the reference's quantile against the record's: at most 3e-4 seen (a fallen pair)
 ALL_CORNERS = os.environ.get("TWSBR_REPLAY_CORNERS", "") == "all"
 
 
@@ -94,6 +106,10 @@ class Design(NamedTuple):
     def id(self) -> str:
         return str(self.dir.relative_to(ROOT / "results"))
 
+    @property
+    def controller(self) -> str:
+        return json.loads(self.gains_file.read_text())["controller"]
+
 
 def robust_designs() -> list[Design]:
     """Every ``kind == robust`` row of every ``results/robust_design*/front.csv``."""
@@ -107,6 +123,15 @@ def robust_designs() -> list[Design]:
 
 
 DESIGNS = robust_designs()
+#: the controllers the reference simulates (lqr-design through its own K, module docstring)
+REPLAYABLE = ("lqr", "lqr-design", "smc", "pid")
+
+
+def replayable(d: Design) -> None:
+    """Skip, saying why, a design of a controller the reference does not simulate (smc-sign, a
+    user's own)."""
+    if d.controller not in REPLAYABLE:
+        pytest.skip(f"{d.id}: the reference simulates {', '.join(REPLAYABLE)}, not {d.controller}")
 
 
 class Case(NamedTuple):
@@ -143,30 +168,35 @@ def valuation(rec: dict) -> tuple[int, float]:
 
 def plan_of(d: Design):
     """The engine's plan of the design's first-fall records (module docstring)."""
-    controller = json.loads(d.gains_file.read_text())["controller"]
-    return HW.plan_at(controller, str(d.gains_file), NOMINAL_MASS, HW.box_hardware(), T)
+    return HW.plan_at(d.controller, str(d.gains_file), NOMINAL_MASS, HW.box_hardware(), T)
 
 
-def corners_tried(d: Design, rec: dict, seed: int) -> list[dict]:
-    """The corners ``rec`` tried at each mass (all of them with ``TWSBR_REPLAY_CORNERS=all``)."""
+def corner_cases(d: Design, recs: dict[str, dict]) -> list[Case]:
+    """The corners replayed at a last safe mass: those ``first_fall`` tried (seed 0) at its
+    own; with ``TWSBR_REPLAY_CORNERS=all`` all ``2^d`` at the last safe mass of the design's
+    stated first fall: the verified one where ``verify`` exists, else first_fall's."""
+    name = "verify" if ALL_CORNERS and "verify" in recs else "first_fall"
+    rec = recs[name]
+    if rec.get("last_safe") is None:
+        return []
+    R, q = valuation(rec)
     limit = rec["corners_total"] if ALL_CORNERS else (rec.get("corners_tried") or rec["corners"])
-    return corner_points(plan_of(d), int(limit), seed)[0]
+    m = float(rec["last_safe"]["Mp_kg"])
+    return [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q)
+            for i, pt in enumerate(corner_points(plan_of(d), int(limit), 0)[0])]
 
 
 def cases_of(d: Design) -> list[Case]:
-    out = []
-    for name, rec in records(d).items():
+    """Every point of the design replayed: each record's two, then the corners."""
+    out, recs = [], records(d)
+    for name, rec in recs.items():
         R, q = valuation(rec)
         for what in ("at_first", "last_safe"):
             st = rec.get(what)
             if st is not None:
                 out.append(Case(d.id, name, what, float(st["Mp_kg"]), dict(st["point"]), bool(st["falls"]),
                                 float(st["robustness"]), R, q))
-        if name == "first_fall" and rec.get("last_safe") is not None:
-            m = float(rec["last_safe"]["Mp_kg"])
-            out += [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q)
-                    for i, pt in enumerate(corners_tried(d, rec, 0))]
-    return out
+    return out + corner_cases(d, recs)
 
 
 class Replayed(NamedTuple):
@@ -213,7 +243,7 @@ def box_fixed() -> dict:
 @pytest.fixture(scope="module")
 def replayed() -> list[tuple[Case, Replayed]]:
     by_family: dict[str, tuple[list, list]] = {}
-    for d in DESIGNS:
+    for d in (d for d in DESIGNS if d.controller in REPLAYABLE):
         controller, gains = hr.load_gains_file(d.gains_file)
         cs = cases_of(d)
         fam = by_family.setdefault(controller, ([], []))
@@ -273,6 +303,7 @@ def test_some_record_names_a_corner():
 def test_worst_point_falls_in_the_reference(replayed, d):
     """Each record's worst point at its first falling mass falls (quantile < 0), near the
     record's value."""
+    replayable(d)
     got = of_design(replayed, d, "at_first")
     assert got, d.id
     for c, r in got:
@@ -284,6 +315,7 @@ def test_worst_point_falls_in_the_reference(replayed, d):
 @pytest.mark.parametrize("d", DESIGNS, ids=lambda d: d.id)
 def test_last_safe_point_stands_in_the_reference(replayed, d):
     """Each record's worst point at its last safe mass does not fall (quantile >= 0)."""
+    replayable(d)
     got = of_design(replayed, d, "last_safe")
     assert got, d.id
     for c, r in got:
@@ -295,6 +327,7 @@ def test_last_safe_point_stands_in_the_reference(replayed, d):
 @pytest.mark.parametrize("d", DESIGNS, ids=lambda d: d.id)
 def test_corners_at_last_safe_mass_stand_in_the_reference(replayed, d):
     """The corners first_fall tried (module docstring) at its last safe mass do not fall."""
+    replayable(d)
     got = of_design(replayed, d, "corner")
     assert got, d.id
     fallen = [show(c, r) for c, r in got if r.value < 0]

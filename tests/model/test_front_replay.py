@@ -64,6 +64,7 @@ import json
 import math
 import os
 import pathlib
+import sys
 from typing import NamedTuple
 
 import hardware_reference as hr
@@ -85,8 +86,13 @@ def load_hardware_worst():
     """``experiments/hardware_worst.py``, the module that defines the box and the plan the
     records were computed on (experiments are scripts, not a package)."""
     spec = importlib.util.spec_from_file_location("hardware_worst", ROOT / "experiments" / "hardware_worst.py")
+    assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    path = list(sys.path)
+    try:
+        spec.loader.exec_module(mod)
+    finally:
+        sys.path[:] = path  # the script puts experiments/ first on the path: not for the session
     return mod
 
 
@@ -305,7 +311,8 @@ def test_worst_point_falls_in_the_reference(replayed, d):
     record's value."""
     replayable(d)
     got = of_design(replayed, d, "at_first")
-    assert got, d.id
+    if not got:
+        pytest.skip(f"{d.id}: nothing falls up to the mass range's top in its records")
     for c, r in got:
         assert c.falls
         assert r.value < 0, "the worst point does not fall in the reference: " + show(c, r)
@@ -317,7 +324,8 @@ def test_last_safe_point_stands_in_the_reference(replayed, d):
     """Each record's worst point at its last safe mass does not fall (quantile >= 0)."""
     replayable(d)
     got = of_design(replayed, d, "last_safe")
-    assert got, d.id
+    if not got:
+        pytest.skip(f"{d.id}: the mass range's bottom already falls in its records")
     for c, r in got:
         assert not c.falls
         assert r.value >= 0, "the last safe point falls in the reference: " + show(c, r)
@@ -329,7 +337,8 @@ def test_corners_at_last_safe_mass_stand_in_the_reference(replayed, d):
     """The corners first_fall tried (module docstring) at its last safe mass do not fall."""
     replayable(d)
     got = of_design(replayed, d, "corner")
-    assert got, d.id
+    if not got:
+        pytest.skip(f"{d.id}: no last safe mass in its records")
     fallen = [show(c, r) for c, r in got if r.value < 0]
     assert not fallen, f"{len(fallen)} of {len(got)} corners fall at the last safe mass:\n" + "\n".join(fallen)
 

@@ -10,23 +10,26 @@ was verified, ``verify.json``):
   mass) **falls**: the valuation's quantile of its no-fall robustness over the record's
   realisations is negative;
 * **the last safe point** (``last_safe``) of each record **does not fall** (quantile >= 0);
-* **the corners** ``first_fall`` tried at its last safe mass (``corners_tried`` of the box's
-  ``corners_total``: 16 of 2^9 = 512 in the committed runs, drawn with the search's seed, 0;
+* **the corners** each record tried at its last safe mass (``corners_tried`` of the box's
+  ``corners_total``: 16 of 2^9 = 512 in the committed runs, drawn with the record's seed:
+  first_fall's search seed 0, the verification's 1,000,000;
   :func:`twsbr_jax.analysis.first_fall.corner_points` lists them, and a test below checks that
   every corner a record names is among them) **do not fall**: the subset, deterministic, that
-  the engine's verdict rests on. All 512 corners of ten designs are 82k simulations of 10 s, far
+  the engine's verdicts rest on. All 512 corners of ten designs are 82k simulations of 10 s, far
   beyond this file's budget. ``TWSBR_REPLAY_CORNERS=all`` replays instead all 512 at the last
   safe mass of the design's *stated* first fall: the verified one (``verify.json``) where it
   exists, else first_fall's (40-100 s a design on the shared cores).
 
 The point replays and the tried corners check what the engine computed: they pass (30 points,
-160 corners). The corners beyond the 16 tried are the issue's stronger check, and it does not
+240 corners). The corners beyond the 16 tried are the issue's stronger check, and it does not
 hold everywhere (``TWSBR_REPLAY_CORNERS=all`` on the committed designs): at first_fall's
 (unverified) last safe masses 16-40 of the 512 corners fall for every design, so an unverified
 ``worst_first_fall_kg`` overstates the box's first fall (by 0.8-1.2 kg where a verification
 exists); at the verified last safe masses no corner falls for M = 20, 40, 60 and 77.5 kg, but
 8 fall for M = 30 kg (44.81 kg; the worst's median -7e-4, 10 of 16 realisations fallen), below
-its verified first fall of 45.20 kg: the verification tried 16 corners, not all 512.
+its verified first fall of 45.20 kg: the verification tried 16 corners, not all 512. The
+engine agrees on those corners (M = 30 kg's worst at 44.81 kg: median -7.32e-4 in the engine,
+-7.33e-4 here): the gap is the bisection's corner subset, not the simulators.
 
 **The valuation** is the engine's (``analysis/first_fall.py``): a candidate's value is the
 ``quantile`` (0.5) of its robustness over ``realisations`` (16) noise realisations, the samples
@@ -51,7 +54,7 @@ model the engine's ``lqr-design`` designs on), checked here against the engine's
 
 **Cost.** All replays of a controller family are one reference ``simulate`` call (gains,
 mass and hardware per sample), made once for the module: about 20-30 s for the committed
-designs (2 x 16 + 16 x 16 samples a design, plus 2 x 16 where verified).
+designs (18 points of 16 realisations a design, twice that where verified: 4,320 samples).
 
 Covers: twsbr_jax.analysis.first_fall, twsbr_jax.control.design, twsbr_jax.control.lqr_weights
 """
@@ -177,19 +180,32 @@ def plan_of(d: Design):
     return HW.plan_at(d.controller, str(d.gains_file), NOMINAL_MASS, HW.box_hardware(), T)
 
 
+def record_seed(name: str, rec: dict) -> int:
+    """The seed a record's corners were drawn with: first_fall's search seed (0, robust_design's
+    ``--ff-seed``, not stored), a verification's methods' seed (1,000,000 + it, stored)."""
+    if name == "first_fall":
+        return 0
+    seeds = {int(m["seed"]) for m in rec["methods"]}
+    assert len(seeds) == 1, seeds
+    return seeds.pop()
+
+
 def corner_cases(d: Design, recs: dict[str, dict]) -> list[Case]:
-    """The corners replayed at a last safe mass: those ``first_fall`` tried (seed 0) at its
-    own; with ``TWSBR_REPLAY_CORNERS=all`` all ``2^d`` at the last safe mass of the design's
-    stated first fall: the verified one where ``verify`` exists, else first_fall's."""
-    name = "verify" if ALL_CORNERS and "verify" in recs else "first_fall"
-    rec = recs[name]
-    if rec.get("last_safe") is None:
-        return []
-    R, q = valuation(rec)
-    limit = rec["corners_total"] if ALL_CORNERS else (rec.get("corners_tried") or rec["corners"])
-    m = float(rec["last_safe"]["Mp_kg"])
-    return [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q)
-            for i, pt in enumerate(corner_points(plan_of(d), int(limit), 0)[0])]
+    """The corners replayed at a last safe mass: those each record tried, at its own; with
+    ``TWSBR_REPLAY_CORNERS=all`` all ``2^d`` at the last safe mass of the design's stated first
+    fall: the verified one where ``verify`` exists, else first_fall's."""
+    if ALL_CORNERS:
+        recs = {k: v for k, v in recs.items() if k == ("verify" if "verify" in recs else "first_fall")}
+    out = []
+    for name, rec in recs.items():
+        if rec.get("last_safe") is None:
+            continue
+        R, q = valuation(rec)
+        limit = rec["corners_total"] if ALL_CORNERS else (rec.get("corners_tried") or rec["corners"])
+        m = float(rec["last_safe"]["Mp_kg"])
+        out += [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q)
+                for i, pt in enumerate(corner_points(plan_of(d), int(limit), record_seed(name, rec))[0])]
+    return out
 
 
 def cases_of(d: Design) -> list[Case]:
@@ -289,7 +305,7 @@ def test_recorded_corners_are_the_corners_replayed(d):
     the replayed corners are the ones the search tried, and the box's axes and ends are the
     record's."""
     recs = records(d)
-    groups = [(recs["first_fall"], 0, recs["first_fall"]["steps"])]
+    groups = [(recs["first_fall"], record_seed("first_fall", recs["first_fall"]), recs["first_fall"]["steps"])]
     if "verify" in recs:
         for m in recs["verify"]["methods"]:
             groups.append((m["first_fall"], int(m["seed"]), m["first_fall"]["steps"]))

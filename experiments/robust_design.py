@@ -113,6 +113,7 @@ def design_plan(fam: Family, M: float, a):
     box = tj.Space(plant=tj.PlantParams(Mp=Uniform(*MASS_RANGE)), hardware=box_hardware())
     train = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, max(M, 3.5))), hardware=envelope())
     robust = tj.Robust(box, mass=M, rounds=a.rounds, round_steps=a.round_steps, truncation=a.truncation,
+                       fall_slope=a.fall_slope,
                        search=tj.Search(method="cem", budget=a.budget, population=32, seed=a.search_seed))
     return tj.plan_tuning(fam.controller, train, gains=tj.Tunable(initial=fam.initial, fields=fam.fields),
                           objective=robust, sim=tj.SimOptions(T=a.T), samples=a.samples, evaluation=None)
@@ -206,7 +207,8 @@ def run_design(family: str, M: float, a) -> dict:
     out = OUT / family / f"M{M:g}"
     r = tj.tune_robust(design_plan(fam, M, a), out=out, progress=a.progress)
     t1 = time.perf_counter()
-    gains_file = str((out / "tuned_gains.json").relative_to(ROOT))
+    gains = out / "tuned_gains.json"  # relative to the repository where it lies inside
+    gains_file = str(gains.relative_to(ROOT) if gains.is_relative_to(ROOT) else gains)
     ff = design_first_fall(fam.controller, gains_file, a, out)
     t2 = time.perf_counter()
     tr = design_tracking(fam.controller, gains_file, a, out)
@@ -293,6 +295,8 @@ def main(argv=None) -> None:
     p.add_argument("--budget", type=int, default=256, help="the tuning's search, per round")
     p.add_argument("--search-seed", type=int, default=0)
     p.add_argument("--truncation", type=float, default=0.01, help="the set's truncated-gradient window [s]")
+    p.add_argument("--fall-slope", action="store_true",
+                   help="Robust(fall_slope=True): a fallen set point's smooth value falls with the horizon it lost")
     p.add_argument("--ff-T", type=float, default=10.0)
     p.add_argument("--ff-budget", type=int, default=1024)
     p.add_argument("--ff-realisations", type=int, default=16)

@@ -128,6 +128,58 @@ def test_a_fallen_sample_meets_no_requirement():
         assert float(v) <= nofall
 
 
+#: a pulse that tips Table 2's LQR past a 0.05 rad fall bound (at about 0.7 s): a clean crossing
+T_PUSH = 1.2  # [s]: the fall is at about 0.7 s
+PUSH = dict(theta_fall=0.05, disturbance=60.0, disturbance_start=0.5, disturbance_duration=0.5)
+
+
+def _fallen(mp, fall_slope, temperature=0.01):
+    cfg = R.make_config(T_PUSH, DT, requirements=parse_requirements(("no-fall",), T_PUSH), temperature=temperature,
+                        fall_slope=fall_slope)
+    one = lambda x: B.cast_tree(x, jnp.float64)
+    m, _ = R.rollout(tj.LQR, cfg, one(tj.LQR.default_gains()), PlantParams(Mp=mp)._replace(
+        **{k: jnp.float64(v) for k, v in PlantParams()._asdict().items() if k != "Mp"}),
+        one(PlantParams()), one(R.Scenario(**PUSH)))
+    return m
+
+
+def test_fall_slope_lowers_a_fallen_samples_smooth_value_by_the_horizon_it_lost():
+    """With ``fall_slope`` the exact values are unchanged and a fallen sample's smooth value is
+    lowered by ``(T - t_fall) / T``, ``t_fall`` the crossing interpolated inside the period the
+    fall is detected in (``fell_at_s`` is that period's end, so ``t_fall`` lies within one period
+    before it); its gradient in the mass matches central differences (step 1e-4 kg; the crossing
+    time is smooth within a period: 1e-4 relative covers the interpolation's kinks nearby), where
+    without it the value is about zero whatever the mass."""
+    plain = jax.jit(lambda mp: _fallen(mp, False))(jnp.float64(3.0))
+    slope = jax.jit(lambda mp: _fallen(mp, True))(jnp.float64(3.0))
+    assert bool(plain.fell) and bool(slope.fell)
+    assert float(slope.robustness.value) == float(plain.robustness.value)
+    assert float(slope.max_abs_theta_deg) == float(plain.max_abs_theta_deg)
+    lost = float(plain.robustness.soft) - float(slope.robustness.soft)
+    fell_at = float(plain.fell_at_s)
+    assert 0.5 < fell_at < 1.0
+    assert (T_PUSH - fell_at) / T_PUSH < lost < (T_PUSH - fell_at + DT) / T_PUSH  # inside the period, not at an end
+    f = lambda mp: _fallen(mp, True).robustness.soft
+    g = float(jax.jit(jax.grad(f))(jnp.float64(3.0)))
+    h = 1e-4
+    fd = (float(jax.jit(f)(3.0 + h)) - float(jax.jit(f)(3.0 - h))) / (2 * h)
+    assert g == pytest.approx(fd, rel=1e-4)
+    # the slope the option adds, d((T - t_fall) / T)/d mass, against its own central difference
+    plain_f = lambda mp: _fallen(mp, False).robustness.soft
+    g_plain = float(jax.jit(jax.grad(plain_f))(jnp.float64(3.0)))
+    lost_f = jax.jit(lambda mp: plain_f(mp) - f(mp))
+    fd_lost = (float(lost_f(3.0 + h)) - float(lost_f(3.0 - h))) / (2 * h)
+    assert g_plain - g == pytest.approx(fd_lost, rel=1e-3)
+    assert abs(fd_lost) > 1e-4  # the fall time moves with the mass
+    # a sample that stands is untouched
+    standing = jax.jit(lambda: R.rollout(tj.LQR, R.make_config(T, DT, requirements=parse_requirements(
+        ("no-fall",), T), temperature=0.01, fall_slope=True), *(B.cast_tree(x, jnp.float64) for x in (
+            tj.LQR.default_gains(), PlantParams(), PlantParams(), R.Scenario())))[0])()
+    unsloped = _run(("no-fall",), temperature=0.01, record=0)[0]
+    assert not bool(standing.fell)
+    assert float(standing.robustness.soft) == float(unsloped.robustness.soft)
+
+
 def test_sweep_columns_and_unchanged_metrics():
     """The robustness columns join a sweep's rows; the metrics' bits do not move."""
     space = tj.Space(plant=PlantParams(Mp=Grid(3.0, 60.0, 3)))

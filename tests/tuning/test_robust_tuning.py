@@ -164,3 +164,17 @@ def test_bad_robust_command_lines_are_one_line_exit_2(extra, match, tmp_path, ca
     assert cli.main([*ARGV, *extra, "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("twsbr: error:") and match in err[0], err
+
+
+def test_fall_slope_reaches_the_set_programs_and_the_fingerprint(tmp_path):
+    """``--fall-slope`` is ``Robust(fall_slope=True)``: recorded (a rerun without it in the same
+    directory is another plan) and left out of the record when off, so the plans made before
+    the option existed keep their fingerprint."""
+    args = build_parser().parse_args([*ARGV, "--fall-slope", "--out", str(tmp_path)])
+    declared = build_parser().commands.declared["tune"]
+    plan = declared.build(ArgValues(args, declared.options)).plan
+    assert plan.robust.fall_slope
+    assert plan.robust.to_dict()["fall_slope"] is True
+    off = cli_plan(tmp_path)
+    assert "fall_slope" not in off.robust.to_dict()
+    assert tr.fingerprint(plan) != tr.fingerprint(off)

@@ -94,6 +94,9 @@ def _add_robust_args(p) -> None:
                              ("--robust-truncation", "truncation", "window [s] of the set's truncated gradient "
                                                                    "(0: the exact gradient)")):
         g.add(flag, default=str(d[name].default), help=f"{what} (default {d[name].default})")
+    g.add("--fall-slope", action="store_true",
+          help="a fallen set point's smooth no-fall value also falls with the share of the horizon it "
+               "lost, so the penalty keeps a slope past the fall")
     s = ROBUST_SEARCH
     g.add("--method", default=s.method, help=f"the search after each round: cem, random, gradient or "
                                              f"auto (default {s.method})")
@@ -118,7 +121,8 @@ def _robust(v, sp, T: float) -> Robust | None:
           for name, key in names.items()}
     reqs = plans.requirements(v, T) or ("no-fall",)
     mass = v.one("mass", lambda t: validate.positive("--mass", t))
-    return v.check(None, lambda: Robust(sp, requirements=reqs, mass=mass, search=search, **kw))
+    return v.check(None, lambda: Robust(sp, requirements=reqs, mass=mass, search=search,
+                                        fall_slope=v.flag("fall-slope"), **kw))
 
 
 @dataclasses.dataclass(frozen=True)

@@ -25,6 +25,15 @@ value and every requirement's.
 For gradients, ``temperature > 0`` adds a smooth value: each minimum over time and the
 conjunction become soft minima ``-tau log sum exp(-x / tau)`` (in the normalised units), below
 the exact one by at most ``tau log(n)``. Reported values are always the exact ones.
+
+The no-fall value of a fallen sample is that of the period it fell in, about zero whatever the
+gains: past the fall it has no slope. ``fall_slope`` (with a temperature) gives the smooth value
+one: a fallen sample's soft no-fall value is lowered by the share of the horizon it lost,
+``(T - t_fall) / T``, with ``t_fall`` the crossing of ``|theta| = theta_fall`` interpolated
+linearly inside the period (``t_k + dt (theta_fall - |theta_k|) / (|theta_k+1| - |theta_k|)``),
+which moves smoothly with the state and so with the gains (a step that leaves the bounds falls at
+``t_k``, without slope). A sample that falls later is then less violated, and one that falls at the
+very end about as violated as one that just stands.
 """
 
 from __future__ import annotations
@@ -154,16 +163,18 @@ class ReqAcc(NamedTuple):
 
     low: tuple  # exact min of the normalised margin so far (_BIG before the window)
     lse: tuple  # log sum exp(-margin / tau) so far (-_BIG before the window; () without tau)
+    t_fall: tuple = ()  # (the interpolated fall time [s], _BIG until a fall) with fall_slope, else ()
 
 
 def _always(reqs) -> list[Requirement]:
     return [NO_FALL] + [r for r in reqs if r.kind == "always"]
 
 
-def init_req(reqs, temperature: float, dtype) -> ReqAcc:
+def init_req(reqs, temperature: float, dtype, fall_slope: bool = False) -> ReqAcc:
     n = len(_always(reqs))
     hi, lo = jnp.full((), _BIG, dtype), jnp.full((), -_BIG, dtype)
-    return ReqAcc(low=(hi,) * n, lse=(lo,) * n if temperature > 0 else ())
+    return ReqAcc(low=(hi,) * n, lse=(lo,) * n if temperature > 0 else (),
+                  t_fall=(hi,) if fall_slope and temperature > 0 else ())
 
 
 class Signals(NamedTuple):
@@ -197,10 +208,11 @@ def _signal(name, x: Signals):
 
 
 def update_req(acc: ReqAcc, reqs, temperature: float, alive, ok, k, dt, theta_fall,
-               x: Signals) -> ReqAcc:
+               x: Signals, theta_prev=None) -> ReqAcc:
     """One period ``k`` (:class:`Signals`): each ``always`` form's
     margin enters its minimum if the period's time is in its window and the sample was alive at
-    the period's start; a step that left the bounds (``~ok``) counts -1 everywhere."""
+    the period's start; a step that left the bounds (``~ok``) counts -1 everywhere. With
+    ``fall_slope`` (``acc.t_fall``), ``theta_prev`` is the tilt at the period's start."""
     dtype = acc.low[0].dtype
     t_start = k.astype(dtype) * dt
     lows, lses = [], []
@@ -221,7 +233,19 @@ def update_req(acc: ReqAcc, reqs, temperature: float, alive, ok, k, dt, theta_fa
         lows.append(jnp.where(inside, jnp.minimum(acc.low[i], m), acc.low[i]))
         if temperature > 0:
             lses.append(jnp.where(inside, jnp.logaddexp(acc.lse[i], -m / temperature), acc.lse[i]))
-    return ReqAcc(tuple(lows), tuple(lses))
+    t_fall = acc.t_fall
+    if t_fall:
+        t_fall = (jnp.where(alive, _crossing(ok, theta_prev, x.theta, theta_fall, t_start, dt), t_fall[0]),)
+    return ReqAcc(tuple(lows), tuple(lses), t_fall)
+
+
+def _crossing(ok, theta_prev, theta, theta_fall, t_start, dt):
+    """The time ``|theta|`` crosses ``theta_fall`` in the period from ``t_start``, interpolated
+    linearly (``t_start`` for a step out of the bounds; ``_BIG`` where it does not cross)."""
+    a, b = jnp.abs(theta_prev), jnp.abs(theta)
+    cross = ok & (b > theta_fall)
+    frac = jnp.clip((theta_fall - a) / jnp.where(cross, b - a, 1.0), 0.0, 1.0)
+    return jnp.where(~ok, t_start, jnp.where(cross, t_start + dt * frac, _BIG)).astype(t_start.dtype)
 
 
 class Robustness(NamedTuple):
@@ -239,12 +263,17 @@ def _softmin(xs, tau):
     return -tau * jnp.logaddexp.reduce(-x / tau, axis=0) if len(xs) > 1 else xs[0]
 
 
-def finalize_req(acc: ReqAcc, reqs, temperature: float, metrics) -> Robustness:
+def finalize_req(acc: ReqAcc, reqs, temperature: float, metrics, horizon=None) -> Robustness:
     """The exact values (and the soft conjunction) from the accumulators and the finished
-    ``metrics`` (the ``metric`` forms read them)."""
+    ``metrics`` (the ``metric`` forms read them); ``horizon`` [s] the simulated time (read with
+    ``fall_slope`` only)."""
     alw = _always(reqs)
     fell = metrics.fell
     nofall = acc.low[0]
+    soft_nofall = -temperature * acc.lse[0] if temperature > 0 else None
+    if acc.t_fall and soft_nofall is not None:  # (t_fall is only kept with a temperature)
+        lost = jnp.where(fell & (acc.t_fall[0] < _BIG), (horizon - acc.t_fall[0]) / horizon, 0.0)
+        soft_nofall = soft_nofall - lost
     exact, soft = [], []
     for r in reqs:
         if r.kind == "always":
@@ -252,7 +281,7 @@ def finalize_req(acc: ReqAcc, reqs, temperature: float, metrics) -> Robustness:
             x = acc.low[i]
             s = -temperature * acc.lse[i] if temperature > 0 else None
         elif r.kind == "nofall":
-            x, s = nofall, (-temperature * acc.lse[0] if temperature > 0 else None)
+            x, s = nofall, soft_nofall
         else:
             val = getattr(metrics, r.name)
             x = ((r.bound - val) if r.op == "<=" else (val - r.bound)) / r.scale
@@ -265,7 +294,7 @@ def finalize_req(acc: ReqAcc, reqs, temperature: float, metrics) -> Robustness:
     for x in exact:
         value = jnp.minimum(value, x)
     if temperature > 0:
-        return Robustness(value, tuple(exact), _softmin([-temperature * acc.lse[0]] + soft, temperature))
+        return Robustness(value, tuple(exact), _softmin([soft_nofall] + soft, temperature))
     return Robustness(value, tuple(exact))
 
 

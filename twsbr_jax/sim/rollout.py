@@ -110,6 +110,8 @@ class SimConfig(NamedTuple):
     temperature: float = 0.0  # >0: also the smooth robustness (soft minima at this temperature)
     truncate_every: int = 0  # >0: truncated backpropagation, the gradient does not flow through
     # the loop's state across blocks of this many steps (0: the exact gradient; values unchanged)
+    fall_slope: bool = False  # with a temperature: a fallen sample's smooth no-fall value falls
+    # with the share of the horizon lost (requirements.py); exact values unchanged
 
 
 def program_record(config: SimConfig) -> dict:
@@ -118,6 +120,8 @@ def program_record(config: SimConfig) -> dict:
     d = config._asdict()
     if not config.truncate_every:
         d.pop("truncate_every")
+    if not config.fall_slope:
+        d.pop("fall_slope")
     if not config.requirements:
         d.pop("requirements")
         d.pop("temperature")
@@ -212,6 +216,7 @@ class Loop(NamedTuple):
     biased: tuple  # SimConfig.biased
     requirements: tuple = ()  # SimConfig.requirements
     temperature: float = 0.0
+    fall_slope: bool = False  # SimConfig.fall_slope
 
 
 def _where(cond, a, b):
@@ -277,7 +282,7 @@ def make_loop(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
                 plant_stepper(config.plant, dt), dt, k_start,
                 k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,
                 config.max_delay, config.noisy, config.quantised, config.motor_dynamics,
-                config.biased, config.requirements, config.temperature)
+                config.biased, config.requirements, config.temperature, config.fall_slope)
 
 
 def initial_carry(loop: Loop) -> LoopCarry:
@@ -297,7 +302,7 @@ def initial_carry(loop: Loop) -> LoopCarry:
         s_d=z, phi_d=phi_d0, acc=init_acc(dtype), alive=jnp.asarray(True),
         fell_at=jnp.full((), jnp.nan, dtype), c_theta=z, c_phi=z,
         motor=motor_state(loop.max_delay, dtype) if loop.hardware else (),
-        req=init_req(loop.requirements, loop.temperature, dtype) if loop.requirements else (),
+        req=init_req(loop.requirements, loop.temperature, dtype, loop.fall_slope) if loop.requirements else (),
     )
 
 
@@ -327,7 +332,8 @@ def _update_req(loop: Loop, c: LoopCarry, ok, new_state, e, c_l, c_r, ct):
     if not loop.requirements:
         return ()
     return update_req(c.req, loop.requirements, loop.temperature, c.alive, ok, c.k, loop.dt,
-                      loop.scenario.theta_fall, Signals(new_state.theta, new_state.v, e, c_l, c_r, ct))
+                      loop.scenario.theta_fall, Signals(new_state.theta, new_state.v, e, c_l, c_r, ct),
+                      c.state.theta)
 
 
 def _pulse(loop: Loop, k):
@@ -480,7 +486,8 @@ def carry_metrics(loop: Loop, c: LoopCarry) -> Metrics:
     m = finalize(c.acc, ~c.alive, c.fell_at, loop.dt)
     if not loop.requirements:
         return m
-    return m._replace(robustness=finalize_req(c.req, loop.requirements, loop.temperature, m))
+    horizon = c.k.astype(loop.dtype) * loop.dt
+    return m._replace(robustness=finalize_req(c.req, loop.requirements, loop.temperature, m, horizon))
 
 
 @functools.partial(jax.jit, static_argnames=("controller", "config"))

@@ -133,7 +133,10 @@ class Robust:
     of the set's soft worst robustness ``r``, multiplied by ``growth`` after a round whose set
     is still violated. ``truncation``: > 0, the set's gradient by truncated backpropagation over
     windows of this many seconds (not the exact gradient; for loops whose sensitivity blows up,
-    docs/robust-tuning.md); 0, the exact gradient."""
+    docs/robust-tuning.md); 0, the exact gradient. ``fall_slope``: a fallen set point's smooth
+    no-fall value also falls with the share of the horizon it lost (``sim/requirements.py``),
+    so the penalty keeps a slope past the fall (without it a fallen point's value is about
+    zero whatever the gains)."""
 
     box: Space
     objective: Objective = Objective()  # the tracking part: its statistic and weights
@@ -150,6 +153,7 @@ class Robust:
     temperature: float = 0.01
     growth: float = 2.0
     truncation: float = 0.0
+    fall_slope: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.box, Space):
@@ -171,13 +175,15 @@ class Robust:
             object.__setattr__(self, name, validate.positive(name, getattr(self, name)))
         object.__setattr__(self, "growth", validate.positive("growth", self.growth))
         object.__setattr__(self, "truncation", validate.non_negative("truncation", self.truncation))
+        object.__setattr__(self, "fall_slope", bool(self.fall_slope))
         if self.growth < 1:
             raise ValueError(f"growth must be at least 1, got {self.growth!r}")
 
     def to_dict(self) -> dict:
         """The settings as JSON-able data (the box as :meth:`Space.to_dict` writes it)."""
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-             if f.name not in ("box", "search", "objective") and not (f.name == "truncation" and not self.truncation)}
+             if f.name not in ("box", "search", "objective")
+             and not (f.name in ("truncation", "fall_slope") and not getattr(self, f.name))}
         return dict(d, requirements=list(self.requirements), box=self.box.to_dict(),
                     search=dataclasses.asdict(self.search),
                     objective=dict(pair=list(self.objective.pair), weights=self.objective.weights._asdict()))

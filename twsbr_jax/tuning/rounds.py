@@ -135,7 +135,8 @@ def make_robust_loss(plan: TunePlan, prep: Prepared, box: Box):
     track = make_loss(ctrl, prep.config, par, plan.samples, plan.sim.T, plan.objective.weights,
                       plan.objective.pair, dtype)
     cfg = box.evaluator.config._replace(temperature=r.temperature, checkpoint_every=prep.checkpoint_every,
-                                        truncate_every=truncation_steps(r.truncation, plan.sim.dt))
+                                        truncate_every=truncation_steps(r.truncation, plan.sim.dt),
+                                        fall_slope=r.fall_slope)
     model = cast_tree(PlantParams() if box.evaluator.job.model is None else box.evaluator.job.model, dtype)
     tau = r.temperature
 

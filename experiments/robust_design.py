@@ -4,7 +4,7 @@ values, each design the robust tuning of the family's gains against the hardware
 (``hardware_worst.box_hardware``: tilt bias +-0.5 deg, each noise std 0.5-2x, 0-2 periods of
 delay, 4-6 N m per wheel) with every mass up to ``M`` (``Robust.mass``), the tracking cost on
 the envelope's point (``ENVELOPE``: bias +0.5 deg, the envelope's noise, 1 period, 5 N m) over
-training masses in [3, M] kg; the set's gradient by truncated backpropagation over
+training masses in [3, M] kg (``--train-mass``: another range); the set's gradient by truncated backpropagation over
 ``--truncation`` s (the light end's loop is chaotic: docs/robust-tuning.md).
 
 Each design's columns:
@@ -111,9 +111,11 @@ def design_plan(fam: Family, M: float, a):
     from twsbr_jax.study.axes import Uniform
 
     box = tj.Space(plant=tj.PlantParams(Mp=Uniform(*MASS_RANGE)), hardware=box_hardware())
-    train = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, max(M, 3.5))), hardware=envelope())
+    lo, hi = (3.0, max(M, 3.5)) if a.train_mass is None else (float(x) for x in a.train_mass.split(":"))
+    train = tj.Space(plant=tj.PlantParams(Mp=Uniform(lo, hi)), hardware=envelope())
     robust = tj.Robust(box, mass=M, rounds=a.rounds, round_steps=a.round_steps, truncation=a.truncation,
                        fall_slope=a.fall_slope,
+                       objective=tj.Objective(weights=tj.CostWeights(tracking=a.tracking_weight)),
                        search=tj.Search(method="cem", budget=a.budget, population=32, seed=a.search_seed))
     return tj.plan_tuning(fam.controller, train, gains=tj.Tunable(initial=fam.initial, fields=fam.fields),
                           objective=robust, sim=tj.SimOptions(T=a.T), samples=a.samples, evaluation=None)
@@ -143,14 +145,16 @@ def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
 def verified_first_fall(controller: str, gains_file: str, a, M: float, out: pathlib.Path):
     """The design's first falling mass verified apart from its tuning (``tj.verify_design``:
     CEM and the gradient method at ``--verify-budget-factor`` x ``--ff-budget`` a mass, seeds
-    1,000,000 + ``--ff-seed``, at most ``--corners`` corners, the median of ``--ff-realisations``),
+    1,000,000 + ``--ff-seed``, ``--verify-corners`` corners at each mass (default all 512), the
+    median of ``--ff-realisations``),
     stated against ``M``; its record in ``out``. None (an empty column) with ``--no-verify``."""
     import twsbr_jax as tj
     from twsbr_jax.analysis.first_fall import Valuation
 
     if not a.verify:
         return None
-    opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=a.corners,
+    corners = a.verify_corners if a.verify_corners == "all" else int(a.verify_corners)
+    opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=corners,
                             seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5))
     v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M)
     (out / "verify.json").write_text(json.dumps(v.to_json(), indent=1, default=float) + "\n")
@@ -295,6 +299,10 @@ def main(argv=None) -> None:
     p.add_argument("--budget", type=int, default=256, help="the tuning's search, per round")
     p.add_argument("--search-seed", type=int, default=0)
     p.add_argument("--truncation", type=float, default=0.01, help="the set's truncated-gradient window [s]")
+    p.add_argument("--tracking-weight", type=float, default=1.0,
+                   help="the cost's weight of the mean squared tracking error (CostWeights.tracking)")
+    p.add_argument("--train-mass", default=None, metavar="LO:HI",
+                   help="the training plants' mass range [kg] (default 3:M); 3:10 is the paper cases' range")
     p.add_argument("--fall-slope", action="store_true",
                    help="Robust(fall_slope=True): a fallen set point's smooth value falls with the horizon it lost")
     p.add_argument("--ff-T", type=float, default=10.0)
@@ -308,6 +316,8 @@ def main(argv=None) -> None:
     p.add_argument("--verify", action=argparse.BooleanOptionalAction, default=True,
                    help="verified_first_fall_kg by tj.verify_design (--no-verify: left empty)")
     p.add_argument("--verify-budget-factor", type=int, default=4)
+    p.add_argument("--verify-corners", default="all", help="corners of the box at each verification mass "
+                                                           "(all, or at most this many)")
     p.add_argument("--fill", action="store_true",
                    help="only compute the designs' empty torque metrics (and verified masses, with --verify)")
     p.add_argument("--progress", action="store_true")

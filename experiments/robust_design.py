@@ -16,8 +16,10 @@ Each design's columns:
   corners, at most ``--corners``, and CEM of ``--ff-budget`` simulations at each mass, each
   candidate the median of ``--ff-realisations`` realisations, to ``--mass-tol`` kg, horizon
   ``--ff-T``); empty where nothing falls up to 100 kg;
-* ``verified_first_fall_kg``: ``tj.verify_design`` (its own seeds and budgets) where the
-  package has it, else left empty by ``verified_first_fall`` below;
+* ``verified_first_fall_kg``: ``tj.verify_design`` (its own seeds and budgets), empty with
+  ``--no-verify``; ``verified_nonlinear_first_fall_kg`` the same on the nonlinear plant
+  (``--verify-nonlinear``), ``verified_tracking_m`` the tracking on fresh noise
+  (``--verify-tracking``);
 * ``peak_torque_Nm``, ``chattering_Nm_per_s``, ``saturated_fraction``: of the same tracking runs
   (``twsbr_jax.analysis.tracking.envelope_runs``, the rows ``envelope_tracking`` summarises, run
   again: ``EnvelopeTracking`` carries the RMS and the falls only): the largest peak torque, the
@@ -40,7 +42,8 @@ interrupted mid-tuning continues from its last finished round (with the same siz
 Run: ``python experiments/robust_design.py [--family smc] [--masses 20,30,40,50,60,77.5] [--T 10]
 [--rounds 4] [--budget 256] [--ff-budget 1024] [--only 20,30] [--no-verify] [--fill]`` (``--only``:
 run these masses of the front now, the rest later; ``--fill``: only compute the empty torque
-metrics and, without ``--no-verify``, verified masses of the designs already in ``front.csv``).
+metrics and, without ``--no-verify``, verified masses of the designs already in ``front.csv``,
+with ``--only`` of those masses of ``--family`` alone).
 The full front is long (hours on two cores); nothing here runs it by default in the tests.
 ``results/robust_design/README.md`` gives the sizes of the run there.
 """
@@ -84,7 +87,8 @@ FAMILIES = {
 }
 
 FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",
-                 "verified_first_fall_kg", "peak_torque_Nm", "chattering_Nm_per_s", "saturated_fraction",
+                 "verified_first_fall_kg", "verified_nonlinear_first_fall_kg", "verified_tracking_m",
+                 "peak_torque_Nm", "chattering_Nm_per_s", "saturated_fraction",
                  "converged", "rounds", "search_robustness", "gains_file", "source", "tuning_s", "first_fall_s",
                  "tracking_s", "verify_s", "wall_s"]
 #: the reference rows: (report design, family, design text)
@@ -146,19 +150,29 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
     """The design's first falling mass verified apart from its tuning (``tj.verify_design``:
     CEM and the gradient method at ``--verify-budget-factor`` x ``--ff-budget`` a mass, seeds
     1,000,000 + ``--ff-seed``, ``--verify-corners`` corners at each mass (default all 512), the
-    median of ``--ff-realisations``),
+    median of ``--ff-realisations``; with ``--verify-nonlinear`` the same on the nonlinear plant,
+    with ``--verify-tracking`` the tracking on fresh noise, seeds 1,000,000 + ``--ff-seed`` + r),
     stated against ``M``; its record in ``out``. None (an empty column) with ``--no-verify``."""
     import twsbr_jax as tj
     from twsbr_jax.analysis.first_fall import Valuation
+    from twsbr_jax.analysis.verify import VERIFY_SEEDS
 
     if not a.verify:
         return None
     corners = a.verify_corners if a.verify_corners == "all" else int(a.verify_corners)
     opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=corners,
                             seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5))
-    v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M)
+    fresh = None
+    if a.verify_tracking:
+        def fresh(_plan):  # the tracking on fresh noise: realisations of seeds 1,000,000 + --ff-seed + r
+            return tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
+                                        seed=VERIFY_SEEDS + a.ff_seed, sim=tj.SimOptions(T=a.tracking_T)).to_json()
+    v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M,
+                         nonlinear=a.verify_nonlinear, tracking=fresh)
     (out / "verify.json").write_text(json.dumps(v.to_json(), indent=1, default=float) + "\n")
-    return v.verified_first_fall_kg
+    return dict(verified_first_fall_kg=v.verified_first_fall_kg,
+                verified_nonlinear_first_fall_kg=None if v.nonlinear is None else v.nonlinear.verified_first_fall_kg,
+                verified_tracking_m=None if v.tracking is None else v.tracking["mean_m"])
 
 
 def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
@@ -166,16 +180,21 @@ def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
     empty ``verified_first_fall_kg`` (rows written before those columns were filled); ``save``
     after each row."""
     front = front.copy()
+    only = None if a.only is None else {float(x) for x in a.only.split(",")}
     for i, row in front.iterrows():
         if row["kind"] != "robust":
             continue
+        if only is not None and (row["family"] != a.family or float(row["M_kg"]) not in only):
+            continue  # --fill --only: these designs of --family alone
         fam = FAMILIES[row["family"]]
         if pd.isna(row["peak_torque_Nm"]):
             for k, v in torque_metrics(fam.controller, row["gains_file"], a).items():
                 front.loc[i, k] = v
         if a.verify and pd.isna(row["verified_first_fall_kg"]):
-            front.loc[i, "verified_first_fall_kg"] = verified_first_fall(
-                fam.controller, row["gains_file"], a, float(row["M_kg"]), ROOT / pathlib.Path(row["gains_file"]).parent)
+            got = verified_first_fall(fam.controller, row["gains_file"], a, float(row["M_kg"]),
+                                      ROOT / pathlib.Path(row["gains_file"]).parent)
+            for k, v in (got or {}).items():
+                front.loc[i, k] = v
         save(front)
     return front
 
@@ -222,7 +241,7 @@ def run_design(family: str, M: float, a) -> dict:
     torque = torque_metrics(fam.controller, gains_file, a)
     return dict(family=family, kind="robust", design=f"robust M={M:g} kg", M_kg=M, tracking_m=tr.mean_m,
                 tracking_fallen=";".join(str(c) for c in tr.fallen), worst_first_fall_kg=ff.first_falling_mass_kg,
-                verified_first_fall_kg=verified,
+                **(verified or {}),
                 converged=r.converged, rounds=int(r.rounds["round"].iloc[-1]),
                 search_robustness=float(r.rounds["search_robustness"].iloc[-1]), gains_file=gains_file,
                 source="this run", tuning_s=float(r.seconds), first_fall_s=t2 - t1, tracking_s=t3 - t2,
@@ -316,6 +335,8 @@ def main(argv=None) -> None:
     p.add_argument("--verify", action=argparse.BooleanOptionalAction, default=True,
                    help="verified_first_fall_kg by tj.verify_design (--no-verify: left empty)")
     p.add_argument("--verify-budget-factor", type=int, default=4)
+    p.add_argument("--verify-nonlinear", action="store_true", help="verify on the nonlinear plant too")
+    p.add_argument("--verify-tracking", action="store_true", help="the tracking on fresh noise realisations too")
     p.add_argument("--verify-corners", default="all", help="corners of the box at each verification mass "
                                                            "(all, or at most this many)")
     p.add_argument("--fill", action="store_true",

@@ -25,26 +25,37 @@ def register(commands) -> None:
                                         "a sweep's axes")
     add_sweep_args(p)
     g = p.group("first falling mass (docs/worst-cases.md)")
-    g.add("--mass", default="0.5:100", metavar="LO:HI",
-          help="body-mass range bisected [kg] (default 0.5:100); not --mp")
-    g.add("--mass-tol", default="0.25", help="bisection tolerance [kg] (default 0.25)")
+    add_bisection_args(g)
     g.add("--corners", default=str(ff.CORNERS),
           help=f"corners of the box tried at each mass, at most (default {ff.CORNERS}; all "
                "of them up to that many, else as many drawn with --search-seed)")
     g.add("--method", default="cem", help="search at each mass: cem or random (default cem)")
     g.add("--budget", default=str(ff.BUDGET),
           help=f"simulations of the search at each mass (default {ff.BUDGET})")
-    g.add("--population", default="64", help="candidates per generation (default 64)")
-    g.add("--realisations", default=str(ff.REALISATIONS),
-          help=f"noise realisations per candidate (default {ff.REALISATIONS})")
-    g.add("--quantile", default=str(ff.QUANTILE),
-          help=f"value a candidate by this quantile over them (default {ff.QUANTILE}: the median)")
+    add_valuation_args(g)
     g.add("--search-seed", default="0", help="seed of the search's own draws (default 0)")
     g.add("--json", action="store_true", help="print the result as JSON")
     p.add("--out", default=None, metavar="DIR",
           help="write first_fall.json, at_first.csv and last_safe.csv (the worst points "
                "as sweeps of one point, one row a realisation, replayable) here")
     p.job(build, run_first_fall)
+
+
+def add_bisection_args(g) -> None:
+    """``--mass LO:HI`` and ``--mass-tol``: the bisection's (``first-fall``'s and ``verify``'s)."""
+    g.add("--mass", default="0.5:100", metavar="LO:HI",
+          help="body-mass range bisected [kg] (default 0.5:100); not --mp")
+    g.add("--mass-tol", default="0.25", help="bisection tolerance [kg] (default 0.25)")
+
+
+def add_valuation_args(g) -> None:
+    """``--population``, ``--realisations`` and ``--quantile``: how the search at each mass
+    values its candidates (``first-fall``'s and ``verify``'s)."""
+    g.add("--population", default="64", help="candidates per generation, gradient starts (default 64)")
+    g.add("--realisations", default=str(ff.REALISATIONS),
+          help=f"noise realisations a candidate is valued over (default {ff.REALISATIONS})")
+    g.add("--quantile", default=str(ff.QUANTILE),
+          help=f"value a candidate by this quantile over them (default {ff.QUANTILE}: the median)")
 
 
 @dataclasses.dataclass(frozen=True)

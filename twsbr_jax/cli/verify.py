@@ -14,7 +14,7 @@ from twsbr_jax.analysis import first_fall as ff
 from twsbr_jax.analysis import verify as vf
 from twsbr_jax.cli import plans
 from twsbr_jax.cli.common import quiet
-from twsbr_jax.cli.first_fall import mass_range
+from twsbr_jax.cli.first_fall import add_bisection_args, add_valuation_args, mass_range
 from twsbr_jax.cli.sweep import add_sweep_args
 from twsbr_jax.core import validate
 from twsbr_jax.study.plan import SweepPlan
@@ -25,9 +25,7 @@ def register(commands) -> None:
                                     "its tuning (CEM and gradient, every corner)")
     add_sweep_args(p)
     g = p.group("verification (docs/worst-cases.md)")
-    g.add("--mass", default="0.5:100", metavar="LO:HI",
-          help="body-mass range bisected [kg] (default 0.5:100); not --mp")
-    g.add("--mass-tol", default="0.25", help="bisection tolerance [kg] (default 0.25)")
+    add_bisection_args(g)
     g.add("--corners", default="all",
           help="corners of the box tried at each mass: all (the default) or at most this many")
     g.add("--methods", default=",".join(vf.METHODS),
@@ -36,11 +34,7 @@ def register(commands) -> None:
           help=f"the tuning's inner search budget a mass (default {ff.BUDGET})")
     g.add("--budget-factor", default=str(vf.BUDGET_FACTOR),
           help=f"each method searches this many times --budget at each mass (default {vf.BUDGET_FACTOR})")
-    g.add("--population", default="64", help="candidates per generation, gradient starts (default 64)")
-    g.add("--realisations", default=str(ff.REALISATIONS),
-          help=f"noise realisations a candidate is valued over (default {ff.REALISATIONS})")
-    g.add("--quantile", default=str(ff.QUANTILE),
-          help=f"value a candidate by this quantile over them (default {ff.QUANTILE}: the median)")
+    add_valuation_args(g)
     g.add("--search-seed", default="0",
           help=f"the seed of the tuning or search verified (default 0); the verification draws "
                f"with {vf.VERIFY_SEEDS:,} + it")

@@ -151,7 +151,8 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
     CEM and the gradient method at ``--verify-budget-factor`` x ``--ff-budget`` a mass, seeds
     1,000,000 + ``--ff-seed``, ``--verify-corners`` corners at each mass (default all 512), the
     median of ``--ff-realisations``; with ``--verify-nonlinear`` the same on the nonlinear plant,
-    with ``--verify-tracking`` the tracking on fresh noise, seeds 1,000,000 + ``--ff-seed`` + r),
+    with ``--verify-tracking`` the tracking on fresh noise, seeds 1,000,000 + ``--ff-seed`` + r; a
+    ``verify.json`` already in ``out`` is read back instead: remove it to verify again),
     stated against ``M``; its record in ``out``. None (an empty column) with ``--no-verify``."""
     import twsbr_jax as tj
     from twsbr_jax.analysis.first_fall import Valuation
@@ -159,6 +160,8 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
 
     if not a.verify:
         return None
+    if (out / "verify.json").exists():  # verified already (by a --fill run beside this one): read back
+        return verification_columns(json.loads((out / "verify.json").read_text()))
     corners = a.verify_corners if a.verify_corners == "all" else int(a.verify_corners)
     opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=corners,
                             seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5))
@@ -169,10 +172,17 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
                                         seed=VERIFY_SEEDS + a.ff_seed, sim=tj.SimOptions(T=a.tracking_T)).to_json()
     v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M,
                          nonlinear=a.verify_nonlinear, tracking=fresh)
-    (out / "verify.json").write_text(json.dumps(v.to_json(), indent=1, default=float) + "\n")
-    return dict(verified_first_fall_kg=v.verified_first_fall_kg,
-                verified_nonlinear_first_fall_kg=None if v.nonlinear is None else v.nonlinear.verified_first_fall_kg,
-                verified_tracking_m=None if v.tracking is None else v.tracking["mean_m"])
+    rec = v.to_json()
+    (out / "verify.json").write_text(json.dumps(rec, indent=1, default=float) + "\n")
+    return verification_columns(rec)
+
+
+def verification_columns(rec: dict) -> dict:
+    """The front's verification columns from a design's ``verify.json``."""
+    nonlinear, tracking = rec.get("nonlinear"), rec.get("tracking")
+    return dict(verified_first_fall_kg=rec["verified_first_fall_kg"],
+                verified_nonlinear_first_fall_kg=None if not nonlinear else nonlinear["verified_first_fall_kg"],
+                verified_tracking_m=None if not tracking else tracking["mean_m"])
 
 
 def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import fcntl
 import json
 import pathlib
 import sys
@@ -310,10 +311,24 @@ def front_figure(front: pd.DataFrame, path: pathlib.Path) -> None:
 
 
 def write_front(front: pd.DataFrame, path: pathlib.Path) -> None:
-    front = front.reindex(columns=FRONT_COLUMNS)
-    tmp = path.with_suffix(".tmp")
-    front.to_csv(tmp, index=False)
-    tmp.replace(path)
+    """``front`` into ``path``, merged with what is there (runs of other families, or a ``--fill``
+    beside this run, may have written it since it was read): a design (family, kind, design) in
+    both keeps this run's values, filled where empty from the file's; the file's others are kept.
+    Under a lock, replaced atomically."""
+    with open(path.with_suffix(".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        front = front.reindex(columns=FRONT_COLUMNS)
+        if path.exists():
+            disk = pd.read_csv(path, dtype={"tracking_fallen": str}).reindex(columns=FRONT_COLUMNS)
+            key = ["family", "kind", "design"]
+            mine, theirs = front.set_index(key), disk.set_index(key)
+            both = mine.index.intersection(theirs.index)
+            mine.loc[both] = mine.loc[both].combine_first(theirs.loc[both])
+            front = pd.concat([mine, theirs.loc[theirs.index.difference(mine.index, sort=False)]]).reset_index()
+            front = front.reindex(columns=FRONT_COLUMNS)
+        tmp = path.with_suffix(".tmp")
+        front.to_csv(tmp, index=False)
+        tmp.replace(path)
 
 
 def main(argv=None) -> None:

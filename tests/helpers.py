@@ -10,11 +10,15 @@ import pathlib
 import subprocess
 import sys
 
+import hardware_reference as hr
+import jax
 import numpy as np
 
 import twsbr_jax as tj
 from twsbr_jax.cli import main as cli_main
+from twsbr_jax.model.hardware import noise_keys, program_settings
 from twsbr_jax.model.params import Coefficients, PlantParams, paper_coefficients
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 
 TESTS = pathlib.Path(__file__).resolve().parent  # this folder: helpers, hardware_reference
 ROOT = TESTS.parent  # the repository
@@ -46,6 +50,33 @@ def eq5_matrices(k: Coefficients | None = None, p: PlantParams | None = None):
     B = np.zeros((6, 2))
     B[1, 0], B[3, 0], B[5, 1] = float(k.B2), float(k.B4), float(k.B6)
     return A, B
+
+
+def engine_metrics(controller, n, T, *, gains=None, hardware=None, signal=None, noise_seed=None,
+                   **scenario) -> dict:
+    """The engine's metrics (``tj.simulate_batch``, float64, Table 1's plant) of ``n`` samples of
+    ``controller``, as numpy arrays by name (``metrics``: those of the reference simulator,
+    ``hardware_reference.METRICS``): ``gains`` ``{field: value}`` over the controller's defaults,
+    each value one set or a batch of ``n``; ``hardware`` (default: none); ``signal`` a
+    ``tj.DisturbanceSignal`` whose points differ by sample; ``noise_seed``: each sample's sensor
+    noise key drawn from it (``noise_keys``); ``scenario``: the rest of the ``tj.Scenario``.
+    What the reference-simulator comparisons run on the engine side."""
+    ctrl = tj.get_controller(controller)
+    dtype = np.float64
+    batch = ctrl.default_gains() if gains is None else ctrl.default_gains()._replace(
+        **{k: np.asarray(v) for k, v in gains.items()})
+    hw = hardware or tj.Hardware()
+    scen = broadcast_tree(tj.Scenario(hardware=hw, **scenario), n, dtype)
+    if signal is not None:
+        scen = scen._replace(disturbance_signal=signal)
+    if noise_seed is not None:
+        scen = scen._replace(hardware=scen.hardware._replace(noise_key=noise_keys(noise_seed, np.arange(n))))
+    config = tj.make_config(T, **program_settings(hw))
+    m, _ = tj.simulate_batch(ctrl, config, broadcast_tree(batch, n, dtype, ctrl.default_gains()),
+                             broadcast_tree(tj.PlantParams(), n, dtype),
+                             cast_tree(tj.PlantParams(), dtype), scen)
+    m = jax.device_get(m)
+    return {c: np.asarray(getattr(m, c)) for c in hr.METRICS}
 
 
 #: A small sweep of the store and cluster tests: 20 samples in 5 chunks of 4.

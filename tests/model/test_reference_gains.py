@@ -30,14 +30,12 @@ from __future__ import annotations
 import math
 
 import hardware_reference as hr
-import jax
 import numpy as np
 import pytest
+from helpers import engine_metrics
 
 import twsbr_jax as tj
 from twsbr_jax.control.gainsets import gains_from_dict, named_gains, save_gains
-from twsbr_jax.model.hardware import noise_keys, program_settings
-from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 
 T = 2.0
 N = 4  # gain sets per family and case
@@ -72,18 +70,8 @@ def random_gains(controller, rng, n=N):
 
 def engine(controller, gains, *, hardware=None, theta0=0.0):
     """The engine's metrics for the batch ``gains`` (one sample per set), as numpy arrays."""
-    ctrl = tj.get_controller(controller)
-    n, dtype = gains_len(gains), np.float64
-    batch = ctrl.default_gains()._replace(**{k: np.asarray(v) for k, v in gains.items()})
-    hw = hardware or tj.Hardware()
-    scen = broadcast_tree(tj.Scenario(hardware=hw, theta0=theta0, **PULSE), n, dtype)
-    scen = scen._replace(hardware=scen.hardware._replace(noise_key=noise_keys(SEED, np.arange(n))))
-    config = tj.make_config(T, **program_settings(hw))
-    m, _ = tj.simulate_batch(ctrl, config, broadcast_tree(batch, n, dtype, ctrl.default_gains()),
-                             broadcast_tree(tj.PlantParams(), n, dtype),
-                             cast_tree(tj.PlantParams(), dtype), scen)
-    m = jax.device_get(m)
-    return {c: np.asarray(getattr(m, c)) for c in hr.METRICS}
+    return engine_metrics(controller, gains_len(gains), T, gains=gains, hardware=hardware,
+                          noise_seed=SEED, theta0=theta0, **PULSE)
 
 
 def gains_len(gains):

@@ -24,10 +24,10 @@ import hardware_reference as hr
 import jax
 import numpy as np
 import pytest
+from helpers import engine_metrics
 
 import twsbr_jax as tj
 from twsbr_jax.model.disturbance import DisturbanceSignal, breakpoints
-from twsbr_jax.model.hardware import program_settings
 from twsbr_jax.sim import programs
 from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.slots import run_slots
@@ -48,20 +48,8 @@ def gains_dict(controller):
 
 def engine(controller, signal, hardware=None, **scenario):
     """The engine's metrics for a batch whose samples differ by their control points."""
-    ctrl = tj.get_controller(controller)
-    n, dtype = np.shape(signal.values)[0], np.float64
-    g = gains_dict(controller)
-    gains = ctrl.default_gains() if g is None else ctrl.default_gains()._replace(
-        **{k: np.asarray(v) for k, v in g.items()})
-    hw = hardware or tj.Hardware()
-    scen = broadcast_tree(tj.Scenario(hardware=hw, **scenario), n, dtype)
-    scen = scen._replace(disturbance_signal=signal)
-    config = tj.make_config(T, **program_settings(hw))
-    m, _ = tj.simulate_batch(ctrl, config, broadcast_tree(gains, n, dtype, ctrl.default_gains()),
-                             broadcast_tree(tj.PlantParams(), n, dtype),
-                             cast_tree(tj.PlantParams(), dtype), scen)
-    m = jax.device_get(m)
-    return {c: np.asarray(getattr(m, c)) for c in hr.METRICS}
+    return engine_metrics(controller, np.shape(signal.values)[0], T, gains=gains_dict(controller),
+                          hardware=hardware, signal=signal, **scenario)
 
 
 def reference(controller, kind, values, limited):

@@ -1,5 +1,5 @@
-"""Design comparisons (twsbr_jax.analysis.report, ``twsbr report``): a tiny study (LQR's Table 2
-gains and the PID ``search`` set, T = 1 s, tiny budgets) run once; its files, an HTML page with no
+"""Design comparisons (twsbr_jax.analysis.report, ``twsbr report``): a tiny study (two LQR designs,
+Table 2's gains and those designed on Table 1's linearisation, T = 1 s, tiny budgets) run once; its files, an HTML page with no
 external reference, a second run that reads its records instead of recomputing them, each verdict
 against the library function called directly and against the command its record names, bad input.
 
@@ -42,7 +42,7 @@ mc = 64
 first-fall = { mass = "0.5:40", mass-tol = 5, corners = 4, budget = 32, realisations = 2 }
 margin = { method = "cem", budget = 32, population = 16, k-max = 4, tol = 0.2 }
 sensitivity = { metric = "robustness", samples = 8, resamples = 50 }
-fall-probability = { method = "mc", budget = 200, batch = 100 }
+fall-probability = { method = "mc", budget = 256, batch = 128 }  # the first-fall search's batch: one program
 certify = { epsilon = 0.2, confidence = 0.9, budget = 200 }
 tracking = { T = 1, realisations = 2 }
 
@@ -50,9 +50,12 @@ tracking = { T = 1, realisations = 2 }
 controller = "lqr"
 gains = "paper"
 
-[designs.pid]
-controller = "pid"
-gains = "search"
+# the same controller with other gains: the two designs' verdicts share their compiled programs
+# (a second controller compiled every verdict's program again, half of the study's time); the
+# report treats every design alike, whatever its controller
+[designs.nominal]
+controller = "lqr"
+gains = "nominal"
 """
 
 
@@ -107,7 +110,7 @@ def test_second_run_reads_the_records(done):
     r = twsbr_here(["report", study2, "--out", out])
     assert r.returncode == 0, r.stderr
     changed = {p for p in recs if p.stat().st_mtime_ns != before[p]}
-    assert changed == {out / "records" / d / "certify.json" for d in ("lqr", "pid")}
+    assert changed == {out / "records" / d / "certify.json" for d in ("lqr", "nominal")}
     twsbr_here(["report", study, "--out", out])  # as it was, for the other tests
 
 
@@ -142,7 +145,7 @@ def test_verdicts_equal_the_library(done):
 def test_commands_reproduce_their_records(done):
     out = done[1]
     for v in ("certify", "rare"):
-        rec = json.loads((out / "records" / "pid" / f"{v}.json").read_text())
+        rec = json.loads((out / "records" / "nominal" / f"{v}.json").read_text())
         r = twsbr_here(shlex.split(rec["command"])[1:])
         assert r.returncode == 0, r.stderr
         got = json.loads(r.stdout)
@@ -155,7 +158,7 @@ def test_commands_reproduce_their_records(done):
 
 @pytest.mark.parametrize("edit, message", [
     (lambda s: s[:s.index("[designs.lqr]")], "no designs"),
-    (lambda s: s.replace('gains = "search"', 'gains = "/nonexistent/gains.json"'), "design 'pid'"),
+    (lambda s: s.replace('gains = "nominal"', 'gains = "/nonexistent/gains.json"'), "design 'nominal'"),
     (lambda s: s.replace('mp = "truncnormal:3:1:0:inf"', 'mp = "2:4:3"'), "verdict"),
     (lambda s: s.replace("epsilon = 0.2", "epsilon = 1.5"), "epsilon must lie in (0, 1)"),
     (lambda s: s.replace("confidence = 0.9", "confidence = 0"), "confidence must lie in (0, 1)"),

@@ -39,8 +39,9 @@ _RTOL_SAME = 1e-10
 # Against scipy's CARE: both backward stable, cond * eps ~ 4e-13 at Bryson's weights; the random
 # weights below span 4 decades, so allow more (relative to max |K|).
 _RTOL_SCIPY = 1e-8
-# Metrics of a 2 s rollout under K and K': a 1e-12 relative difference in K moves the metrics by
+# Metrics of a 1 s rollout under K and K': a 1e-12 relative difference in K moves the metrics by
 # about as much times the loop's growth over the horizon; measured 4e-13 on 5 s (paper plant).
+# (1 s, the horizon of the tuning test too: its sweeps then reuse the programs compiled here.)
 _RTOL_SWEEP = 1e-8
 # Central differences in log q, log r with step H (as tests/tuning/test_tune.py): truncation
 # O(H^2) and round-off eps |f| / H both far below this.
@@ -108,7 +109,7 @@ def test_linear_stability_counts_k_as_neutral():
 
 
 def test_sweep_equals_lqr_nominal(tmp_path):
-    common = ["--mp", "2:30:3", "--T", "2", "--model", "Mp=5", "--no-linear", "-q"]
+    common = ["--mp", "2:30:3", "--T", "1", "--model", "Mp=5", "--no-linear", "-q"]
     a, b = tmp_path / "w.csv", tmp_path / "k.csv"
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", "nominal", *common, "--out", a])
     assert r.returncode == 0, r.stderr

@@ -18,13 +18,14 @@ import math
 import numpy as np
 import pytest
 from hardware_reference import simulate_rows
-from helpers import run_twsbr
+from helpers import twsbr_here
 
 import twsbr_jax as tj
 from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.analysis.margin import margin
 from twsbr_jax.analysis.worst import Search, worst_case
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim import programs
 from twsbr_jax.sim.batching import cast_tree
 from twsbr_jax.study.axes import Grid, Uniform
 
@@ -205,7 +206,7 @@ def test_the_box_of_a_plan():
 def test_command_line_worst_case_writes_a_replayable_worst_point(tmp_path, corner):
     bound, _ = corner
     out = tmp_path / "wc"
-    r = run_twsbr(["worst-case", "--controller", "lqr", "--mp", "uniform:3:40", "--theta0", "uniform:-0.1:0.1",
+    r = twsbr_here(["worst-case", "--controller", "lqr", "--mp", "uniform:3:40", "--theta0", "uniform:-0.1:0.1",
                    "--T", str(T), "--require", f"max_abs_theta_deg<={bound}", "--method", "cem",
                    "--budget", "32", "--population", "16", "--json", "--out", str(out)])
     assert r.returncode == 0, r.stderr
@@ -219,7 +220,7 @@ def test_command_line_worst_case_writes_a_replayable_worst_point(tmp_path, corne
 
     hist = pd.read_csv(out / "history.csv")
     assert set(hist["method"]) == {"cem", "random (baseline)"}
-    r = run_twsbr(["replay", str(out / "worst_point.csv"), "--sample", "0", "--out", str(tmp_path / "re")])
+    r = twsbr_here(["replay", str(out / "worst_point.csv"), "--sample", "0", "--out", str(tmp_path / "re")])
     assert r.returncode == 0, r.stderr
     assert "reproduced" in r.stdout
 
@@ -234,14 +235,17 @@ def test_command_line_worst_case_writes_a_replayable_worst_point(tmp_path, corne
     (["--mp", "3:40:4", "--method", "newton"], "method must be one of"),
 ])
 def test_bad_input_is_one_line_before_compiling(args, message):
-    r = run_twsbr(["worst-case", "--controller", "lqr", "--T", "2", *args])
+    # in this process (a fresh one only added its start-up): no program compiled for it
+    compiled = programs.compile_count()
+    r = twsbr_here(["worst-case", "--controller", "lqr", "--T", "2", *args])
+    assert programs.compile_count() == compiled
     assert r.returncode == 2
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("twsbr: error: ") and message in lines[0], r.stderr
 
 
 def test_margin_whose_nominal_point_violates():
-    r = run_twsbr(["margin", "--controller", "pid", "--mp", "3:10:2", "--T", "2", "--budget", "2",
+    r = twsbr_here(["margin", "--controller", "pid", "--mp", "3:10:2", "--T", "2", "--budget", "2",
                    "--population", "2"])
     assert r.returncode == 2
     assert r.stderr.strip().startswith("twsbr: error: the nominal point") and "already violates" in r.stderr

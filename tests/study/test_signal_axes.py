@@ -166,18 +166,19 @@ def test_the_command_line_sweep_of_a_signal_replays(tmp_path):
     """``twsbr sweep --signal u_d=...`` writes the coordinate columns; ``twsbr replay`` rebuilds
     the signal from the recorded plan and reproduces a sample; the study file's key is the flag's."""
     out = tmp_path / "s.csv"
-    args = ["sweep", "--controller", "lqr", "--T", "1", "--signal", "u_d=pwl:0.2:0.8:3:0.5:slew=0.2",
+    # the SMC case of CASES, 6 samples too (a pulse-start axis is per-sample values): one program
+    args = ["sweep", "--controller", "smc", "--T", "2", "--signal", "u_d=pwl:0.5:1.5:4:1.5:slew=0.5",
             "--samples", "3", "--disturbance-start", "0.1:0.3:2", "--out", out]
     r = twsbr_here(args)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
-    assert {"ud1_Nm", "dud2_Nm", "dud3_Nm", "disturbance_start_s"} <= set(df.columns) and len(df) == 6
+    assert {"ud1_Nm", "dud2_Nm", "dud3_Nm", "dud4_Nm", "disturbance_start_s"} <= set(df.columns) and len(df) == 6
     meta = json.loads(out.with_name("s.csv.meta.json").read_text())
     assert "signal" in json.dumps(meta["settings"]["plan"]["space"])
     rp = twsbr_here(["replay", out, "--sample", "4", "--out", tmp_path])
     assert rp.returncode == 0 and "reproduced" in rp.stdout + rp.stderr, rp.stdout + rp.stderr
     st = twsbr_here(args[:-2] + ["--out", tmp_path / "t.csv", "--print-study"])
-    assert 'signal = {u_d = "pwl:0.2:0.8:3:0.5:slew=0.2"}' in st.stdout
+    assert 'signal = {u_d = "pwl:0.5:1.5:4:1.5:slew=0.5"}' in st.stdout
 
 
 BAD = [

@@ -1,7 +1,8 @@
 """Design comparisons (twsbr_jax.analysis.report, ``twsbr report``): a tiny study (two LQR designs,
-Table 2's gains and those designed on Table 1's linearisation, T = 1 s, tiny budgets) run once; its files, an HTML page with no
-external reference, a second run that reads its records instead of recomputing them, each verdict
-against the library function called directly and against the command its record names, bad input.
+Table 2's gains and those designed on Table 1's linearisation, T = 1 s, tiny budgets) run once;
+its files, an HTML page with no external reference, a second run that reads its records instead
+of recomputing them, each verdict against the library function called directly and against the
+command its record names, bad input.
 
 Covers: twsbr_jax.analysis.report, twsbr_jax.cli.report, twsbr_jax.viz.report
 """

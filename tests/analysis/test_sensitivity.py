@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from hardware_reference import simulate_rows
-from helpers import run_twsbr
+from helpers import twsbr_here
 
 import twsbr_jax as tj
 from twsbr_jax.analysis.sensitivity import (
@@ -227,8 +227,9 @@ def test_sensitivity_inputs_and_the_unit_sample():
 
 
 def test_command_line_json(tmp_path):
+    # in this process: the study of the ``simulated`` fixture, whose compiled program it reuses
     out = tmp_path / "s"
-    r = run_twsbr(["sensitivity", "--controller", "lqr", "--mp", "uniform:5:50", "--param", "R=uniform:0.0999:0.1001",
+    r = twsbr_here(["sensitivity", "--controller", "lqr", "--mp", "uniform:5:50", "--param", "R=uniform:0.0999:0.1001",
                    "--T", str(T), "--samples", "8", "--chunk", "32", "--resamples", "100", "--json", "--out", str(out)])
     assert r.returncode == 0, r.stderr
     rec = json.loads(r.stdout.strip().splitlines()[-1])

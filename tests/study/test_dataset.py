@@ -235,7 +235,7 @@ def test_a_file_name_that_is_a_directory_is_refused(tmp_path, name):
     out.mkdir()
     with pytest.raises(ValueError, match="is an existing directory"):
         tj.sweep(_plan(), out=out, execution=EX)
-    r = run_twsbr(["sweep", "--controller", "lqr", "--mp", "2", "--T", "0.05", "--out", str(out)])
+    r = twsbr_here(["sweep", "--controller", "lqr", "--mp", "2", "--T", "0.05", "--out", str(out)])
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error: ") and r.stderr.count("\n") == 1, r.stderr
     assert "is an existing directory" in r.stderr and not any(out.iterdir())
     assert sweep_mod.output_form(f"{out}/", create=False) == ("dataset", out)

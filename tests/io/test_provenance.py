@@ -121,7 +121,8 @@ class _Stop(Exception):
 
 def test_resume_refuses_another_environment(tmp_path, monkeypatch, capsys, caplog):
     out = tmp_path / "r.csv"
-    kw = dict(mp="2:4:4", T=0.2, chunk=2, out=out)
+    # two chunks of the lqr_sweep fixture's size, at its horizon: its compiled program
+    kw = dict(mp="2:4:8", T=0.8, chunk=4, out=out)
 
     def interrupted():
         with monkeypatch.context() as m:
@@ -137,14 +138,14 @@ def test_resume_refuses_another_environment(tmp_path, monkeypatch, capsys, caplo
     manifest.write_text(json.dumps(doc))
     with pytest.raises(ValueError, match=r"another environment \(jax '0.0.1' -> .*--fresh"):
         text_sweep("lqr", **kw)
-    assert main(["sweep", "--controller", "lqr", "--mp", "2:4:4", "--T", "0.2", "--chunk", "2",
+    assert main(["sweep", "--controller", "lqr", "--mp", "2:4:8", "--T", "0.8", "--chunk", "4",
                  "--out", str(out)]) == 2
     _one_line_error(capsys, "another environment", "--fresh")
     del doc["environment"]  # a manifest of an older twsbr: resumes, with a note
     manifest.write_text(json.dumps(doc))
     with caplog.at_level(logging.INFO, logger="twsbr_jax"):  # a note is a logging record
         df = text_sweep("lqr", **kw)
-    assert len(df) == 4 and "recorded no environment" in caplog.text
+    assert len(df) == 8 and "recorded no environment" in caplog.text
     assert _provenance.read(out)["kind"] == "sweep"
 
 

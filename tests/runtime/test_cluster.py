@@ -120,7 +120,9 @@ def test_unreachable_scheduler(tmp_path):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "s.csv")])
+    # a refused connection is retried until the timeout: 1 s here instead of the 10 s of the package
+    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "s.csv")],
+                  pre="import twsbr_jax.runtime.cluster as c; c.CONNECT_TIMEOUT_S = 1; ")
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert r.stderr.startswith(f"twsbr: error: cannot reach the Dask scheduler at tcp://127.0.0.1:{port}")
 

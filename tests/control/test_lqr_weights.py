@@ -109,7 +109,9 @@ def test_linear_stability_counts_k_as_neutral():
 
 
 def test_sweep_equals_lqr_nominal(tmp_path):
-    common = ["--mp", "2:30:3", "--T", "1", "--model", "Mp=5", "--no-linear", "-q"]
+    # one device: each sweep compiles its slot program once, not once per device (the sharded
+    # paths are the sweep tests'); the tuning test's sweep below is this program
+    common = ["--mp", "2:30:3", "--T", "1", "--model", "Mp=5", "--no-linear", "--devices", "1", "-q"]
     a, b = tmp_path / "w.csv", tmp_path / "k.csv"
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", "nominal", *common, "--out", a])
     assert r.returncode == 0, r.stderr
@@ -179,7 +181,7 @@ def test_tune_lowers_the_cost_and_its_file_sweeps(tmp_path):
     assert not np.allclose(np.asarray(g.q), np.asarray(LQR_DESIGN.default_gains().q))
     sweep = tmp_path / "s.csv"
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", out / "tuned_gains.json",
-                    "--mp", "3", "--T", "1", "--out", sweep, "-q"])
+                    "--mp", "3:20:3", "--T", "1", "--devices", "1", "--out", sweep, "-q"])
     assert r.returncode == 0, r.stderr
     assert pd.read_csv(sweep)["gains"].iloc[0] == name
     # the plain LQR refuses the weights' file

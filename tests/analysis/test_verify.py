@@ -25,7 +25,9 @@ HW = tj.Hardware(torque_limit=Uniform(4.0, 6.0), noise=tj.Channels(theta=Uniform
                  bias=tj.Channels(theta=Uniform(-0.0087, 0.0087)))
 # 8 simulations a mass for each method: the gradient's first generation (7) and its re-run, no
 # step (its steps are the gradient search's tests'); 3 masses (60, 5, 32.5 kg) to 28 kg
-CHUNK4 = tj.Execution(chunk=4)  # a one-point sweep of 4 realisations (a sample's bits do not depend on it)
+# a one-point sweep of 4 realisations (a sample's bits do not depend on it), on one device: its
+# slot programs compile once each, not once per device (the corners' batch runs on both)
+CHUNK4 = tj.Execution(chunk=4, devices=1)
 OPTIONS = vf.VerifyOptions(budget=4, budget_factor=2, population=8, valuation=ff.Valuation(4, 0.5))
 
 

@@ -129,9 +129,10 @@ def test_a_negative_grid_runs_as_the_command_line(tmp_path, capsys):
     """``disturbance = "-0.5:0.5:3"`` becomes ``--disturbance -0.5:0.5:3``, which the parser
     joins (argparse took a negative grid for an option)."""
     study = tmp_path / "s.toml"
-    study.write_text(f'[sweep.neg]\ncontroller = "lqr"\ndisturbance = "-0.5:0.5:3"\nT = 0.02\n'
+    # T = 1 s, 3 samples: the program of STUDY's LQR sweep (4 samples), compiled above
+    study.write_text(f'[sweep.neg]\ncontroller = "lqr"\ndisturbance = "-0.5:0.5:3"\nT = 1\n'
                      f'out = "{tmp_path}/run.csv"\n')
-    assert main(["sweep", "--controller", "lqr", "--disturbance=-0.5:0.5:3", "--T", "0.02",
+    assert main(["sweep", "--controller", "lqr", "--disturbance=-0.5:0.5:3", "--T", "1",
                  "--out", str(tmp_path / "cli.csv")]) == 0
     assert main(["run", str(study)]) == 0, capsys.readouterr().err
     assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()

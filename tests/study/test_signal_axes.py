@@ -34,6 +34,9 @@ from twsbr_jax.study.signals import SignalAxis, parse_signal
 
 RTOL, ATOL = 1e-9, 1e-12
 T0, T1 = 0.5, 1.5
+# a one-sample sweep on one device: its slot program compiled once, not once per device (a
+# sample's bits do not depend on the chunk or the devices)
+ONE_DEVICE = tj.Execution(devices=1)
 
 
 def points_of(df: pd.DataFrame, sig: SignalAxis) -> np.ndarray:
@@ -138,7 +141,7 @@ def test_a_worst_case_signal_falls_in_the_reference_and_its_point_replays():
     assert not bool(calm["fell"][0])
     one = fixed_plan(plan, r.point)
     assert tj.SweepPlan.from_json(one.to_json()) == one
-    df = tj.sweep(one)
+    df = tj.sweep(one, execution=ONE_DEVICE)
     assert len(df) == 1 and bool(df["fell"].iloc[0])
     assert df["fell_at_s"].iloc[0] == pytest.approx(want["fell_at_s"][0], abs=1e-12)
 
@@ -230,7 +233,7 @@ def test_a_gradient_worst_case_over_a_fifty_point_signal(caplog):
     r = worst_case(plan, Search(method="gradient", budget=8, population=4))
     assert r.backward > 0 and r.simulations <= 8
     assert list(r.point) == list(sig.columns()) and all(abs(v) <= 2.0 for v in r.point.values())
-    df = tj.sweep(fixed_plan(plan, r.point, plan.requirements))
+    df = tj.sweep(fixed_plan(plan, r.point, plan.requirements), execution=ONE_DEVICE)
     assert df["robustness"].iloc[0] == pytest.approx(r.robustness, rel=1e-12, abs=1e-15)
     with caplog.at_level("WARNING"):
         note_short_horizon(plan)

@@ -26,6 +26,7 @@ title = "tiny comparison"
 
 [uncertainty]
 T = "1"
+require = "no-fall"  # what the verdicts imply; stated, the Monte-Carlo sweep is Sobol's program
 [uncertainty.box]
 mp = "uniform:2:4"
 param = { R = "uniform:0.09:0.11" }

@@ -22,6 +22,10 @@ T = 3.0
 HW = tj.Hardware(torque_limit=Uniform(4.0, 6.0), noise=tj.Channels(theta=Uniform(0.0005, 0.002)),
                  bias=tj.Channels(theta=Uniform(-0.0087, 0.0087)))
 
+# the direct sweeps of one point on one device: their slot program compiled once, not once per
+# device (a sample's bits do not depend on the devices)
+ONE_DEVICE = tj.Execution(devices=1)
+
 
 def _plan(**space):
     return tj.plan_sweep("lqr", tj.Space(hardware=HW, **space), sim=tj.SimOptions(T=T))
@@ -33,7 +37,7 @@ def result():
 
 
 def _value(plan, mass, point, q=0.5):
-    return ff.quantile_value(tj.sweep(ff.point_plan(plan, mass, point)), q)
+    return ff.quantile_value(tj.sweep(ff.point_plan(plan, mass, point), execution=ONE_DEVICE), q)
 
 
 def test_the_verdict_brackets_the_first_falling_mass(result):
@@ -83,7 +87,7 @@ def test_the_quantile_over_realisations_decides(result):
         values = [_value(plan, mass, c, q) for c in corners[:2]]
         assert step.corners == 2 and step.corner_robustness == pytest.approx(min(values), abs=1e-12)
         worst[q] = step.corner_robustness
-        rows = tj.sweep(ff.point_plan(plan, mass, corners[0]))
+        rows = tj.sweep(ff.point_plan(plan, mass, corners[0]), execution=ONE_DEVICE)
         r = rows["robustness"].to_numpy()
         assert len(r) == 16 and ff.quantile_value(rows, q) == pytest.approx(np.quantile(r, q))
     assert worst[0.0] < worst[0.5]  # the noise realisations differ: the minimum is below the median

@@ -16,7 +16,6 @@ Run: ``python experiments/fall_slope_gradient.py`` -> ``results/slope_check/grad
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import sys
@@ -45,8 +44,7 @@ def penalty_part(fall_slope: bool, truncation: float):
 
     a = argparse.Namespace(rounds=6, round_steps=20, truncation=truncation, search_seed=0, budget=256, T=10.0,
                            samples=8, fall_slope=fall_slope, train_mass=None, tracking_weight=1.0)
-    plan = rd.design_plan(rd.FAMILIES["smc-from-tuned"], 44.0, a)
-    plan = dataclasses.replace(plan, robust=dataclasses.replace(plan.robust, fall_slope=fall_slope))
+    plan = rd.design_plan(rd.FAMILIES["smc-from-tuned"], 44.0, a)  # a.fall_slope reaches Robust there
     prep, box = prepare_tuning(plan), check_robust(plan, build=True)
     with np.load(DESIGN / "round_006.npz") as f:
         z = {k[2:]: jnp.asarray(f[k]) for k in f.files if k.startswith("z_")}

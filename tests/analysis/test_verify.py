@@ -83,6 +83,21 @@ def test_the_record_keeps_each_method_and_the_lowest(verified):
     assert r.simulations == sum(m.simulations for m in r.methods)
 
 
+def test_the_methods_share_the_corners_of_a_mass(verified):
+    """A mass both methods try has its corners simulated once: the second method reuses the
+    first's values (the same corners and valuation), so its step costs only its search."""
+    r, _, _ = verified
+    cem, grad = r.methods
+    first = {s.Mp_kg: s for s in cem.result.steps}
+    assert any(s.Mp_kg in first for s in grad.result.steps)  # the bisections start at the same masses
+    for s in grad.result.steps:
+        search = 0 if s.search_robustness is None else 8 + 4  # its budget, then its worst point valued
+        if s.Mp_kg in first:
+            assert s.corner_robustness == first[s.Mp_kg].corner_robustness and s.simulations == search
+        else:
+            assert s.simulations == 8 * 4 + search
+
+
 def test_the_worst_point_replays_falling_and_the_last_safe_one_standing(verified):
     r, rec, out = verified
     assert rec["at_first"]["replay_robustness"] < 0 <= rec["last_safe"]["replay_robustness"]

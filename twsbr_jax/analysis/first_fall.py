@@ -226,29 +226,38 @@ def corner_values(plan: SweepPlan, mass: float, corners: list[dict], valuation: 
     return np.asarray(ob.evaluate_values(len(corners), values), float)
 
 
-def _corners_at(plan, mass, valuation: Valuation, search: Search, corners: list[dict]
-                ) -> tuple[float, dict, int, int]:
+def _corners_at(plan, mass, valuation: Valuation, search: Search, corners: list[dict],
+                memo: dict | None = None) -> tuple[float, dict, int, int]:
     """The worst corner at ``mass``: its value and point, the corners evaluated and simulations.
     Every corner is evaluated in one batch; with ``stop_at_violation`` the first falling corner
-    (in ``corners``' order) is the one reported, as a one-by-one pass stopping there found it."""
-    v = corner_values(plan, mass, corners, valuation, search.population * valuation.realisations)
+    (in ``corners``' order) is the one reported, as a one-by-one pass stopping there found it.
+    ``memo`` (a dict, shared by calls on one plan): values already computed at this mass, for
+    these corners and this valuation, are reused at no simulation."""
+    key = (float(mass), valuation, tuple(tuple(sorted(pt.items())) for pt in corners))
+    if memo is not None and key in memo:
+        v, sims = memo[key], 0
+    else:
+        v = corner_values(plan, mass, corners, valuation, search.population * valuation.realisations)
+        sims = len(corners) * valuation.per
+        if memo is not None:
+            memo[key] = v
     fallen = np.flatnonzero(v < 0)
     i = int(fallen[0]) if search.stop_at_violation and len(fallen) else int(np.argmin(v))
-    return float(v[i]), corners[i], len(corners), len(corners) * valuation.per
+    return float(v[i]), corners[i], len(corners), sims
 
 
 def mass_step(plan: SweepPlan, mass: float, search: Search, corners: list[dict],
-              valuation: Valuation | None = None) -> MassStep:
+              valuation: Valuation | None = None, *, corner_memo: dict | None = None) -> MassStep:
     """The verdict at ``mass`` against the plan's requirements: the corners (one batch), then
     (unless a corner fell and the search stops at a violation) the search of the box. Every
     candidate is valued by ``valuation`` (default the search's own); where it differs from the
     search's (the gradient method follows one realisation) the search's worst point is valued by
-    it afterwards, at ``valuation.per`` more simulations."""
+    it afterwards, at ``valuation.per`` more simulations. ``corner_memo``: see :func:`first_fall`."""
     t0 = time.perf_counter()
     plan, _ = plan_requirements(plan)
     own = valuation_of(search)
     valuation = own if valuation is None else valuation
-    c_val, c_pt, tried, sims = _corners_at(plan, mass, valuation, search, corners)
+    c_val, c_pt, tried, sims = _corners_at(plan, mass, valuation, search, corners, corner_memo)
     s_val = None
     value, point, by = c_val, c_pt, "corner"
     if not (c_val < 0 and search.stop_at_violation):
@@ -295,13 +304,17 @@ def check(plan: SweepPlan, mass_range, tol, search: Search, corners) -> tuple[fl
 
 def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), *, tol: float = 0.25,
                search: Search | None = None, corners: int = CORNERS, valuation: Valuation | None = None,
-               progress: Callable[[MassStep], None] | None = None) -> FirstFall:
+               progress: Callable[[MassStep], None] | None = None, corner_memo: dict | None = None
+               ) -> FirstFall:
     """The worst-case first falling mass of ``plan``'s box over ``mass_range`` (kg, to ``tol``;
     module docstring): at each mass the box's corners (at most ``corners``) and ``search``
     (default :func:`default_search`: CEM, 4,096 simulations, the median of 16 realisations),
     against the plan's requirements (no-fall where it has none), every candidate valued by
     ``valuation`` (default the search's own: :func:`mass_step`). ``progress`` is called with each
-    step. Every value is checked before anything is compiled."""
+    step. ``corner_memo``: a dict shared between bisections of one plan (each method of
+    :func:`~twsbr_jax.verify_design`): the corners' values at a mass one of them computed are
+    reused by the others (the same corners, valuation and mass give the same values), at no
+    simulation. Every value is checked before anything is compiled."""
     search = default_search() if search is None else search
     lo, hi, tol, limit = check(plan, mass_range, tol, search, corners)
     plan, _ = plan_requirements(plan)
@@ -309,7 +322,7 @@ def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), 
     t0 = time.perf_counter()
 
     def falls(mass):
-        step = mass_step(plan, mass, search, pts, valuation)
+        step = mass_step(plan, mass, search, pts, valuation, corner_memo=corner_memo)
         if progress is not None:
             progress(step)
         return step.falls, step

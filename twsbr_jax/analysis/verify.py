@@ -5,7 +5,9 @@ at seeds no tuning or search draws with, every corner of the box tried at each m
 **Methods.** ``cem`` (the cross-entropy search of :func:`~twsbr_jax.first_fall`) and
 ``gradient`` (multi-start projected Adam on exact gradients of the smooth robustness, which
 follows one noise realisation), each a bisection of its own at ``budget_factor x budget``
-simulations a mass. Every candidate's verdict is valued the same way, the
+simulations a mass. The corners are the same for every method (all of them, or the same
+draw), so a mass's corners are simulated once and their values shared between the methods' bisections.
+Every candidate's verdict is valued the same way, the
 :class:`~twsbr_jax.analysis.first_fall.Valuation` (the median over 16 noise realisations by
 default): the gradient method's worst point at each mass is valued by it afterwards (16 more
 simulations), so both methods' numbers are first falling masses under one definition. **The
@@ -225,11 +227,12 @@ def verify_design(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0
     plan, _ = plan_requirements(plan)
     t0 = time.perf_counter()
     verdicts = []
+    memo: dict = {}  # the corners' values by mass, shared by the methods (the same corners and valuation)
     for method in options.methods:
         search = options.search(method)
         t1 = time.perf_counter()
         r = ff.first_fall(plan, (lo, hi), tol=tol, search=search, corners=limit, valuation=options.valuation,
-                          progress=_tagged(progress, method))
+                          progress=_tagged(progress, method), corner_memo=memo)
         verdicts.append(MethodVerdict(method, search.seed, search.budget, r.first_falling_mass_kg,
                                       r.last_safe_mass_kg, r.simulations, time.perf_counter() - t1, r))
     best = _lowest(verdicts)

@@ -171,8 +171,13 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
         def fresh(_plan):  # the tracking on fresh noise: realisations of seeds 1,000,000 + --ff-seed + r
             return tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
                                         seed=VERIFY_SEEDS + a.ff_seed, sim=tj.SimOptions(T=a.tracking_T)).to_json()
+    def progress(method, step):  # one line a mass: a verification at 4x runs for tens of minutes
+        print(f"  verify {gains_file} {method} {step.Mp_kg:.4g} kg: {'falls' if step.falls else 'stands'} "
+              f"({step.found_by} {step.robustness:.3g}; {step.simulations} simulations, {step.wall_s:.0f} s)",
+              flush=True)
+
     v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M,
-                         nonlinear=a.verify_nonlinear, tracking=fresh)
+                         nonlinear=a.verify_nonlinear, tracking=fresh, progress=progress)
     rec = v.to_json()
     (out / "verify.json").write_text(json.dumps(rec, indent=1, default=float) + "\n")
     return verification_columns(rec)

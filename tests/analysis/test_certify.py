@@ -219,10 +219,12 @@ def test_cli_json_out_and_a_replayable_violation(theta_star, tmp_path, capsys):
 
 
 def test_cli_dry_run(capsys):
-    assert main([*ARGS, "--theta0", "normal:0.2:0.1", "--epsilon", "1e-3", "--budget", "6905",
-                 "--dry-run", "--json"]) == 0
+    # epsilon 0.01: a zero-failure need of 688 (not 1e-3's 6,905), its one batch timed twice in
+    # the certificate tests' batch of 1024 (their compiled program), not 2 x 6,905 rows of 8,192
+    assert main([*ARGS, "--theta0", "normal:0.2:0.1", "--epsilon", "1e-2", "--budget", "688",
+                 "--batch", "1024", "--dry-run", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
-    assert d["need"] == 6905 and d["batches"] == 1 and d["batch_s"] > 0 and d["wall_s"] > 0
+    assert d["need"] == 688 and d["batches"] == 1 and d["batch_s"] > 0 and d["wall_s"] > 0
 
 
 @pytest.mark.parametrize("extra, words", [

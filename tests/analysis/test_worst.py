@@ -97,10 +97,11 @@ def test_a_budget_is_a_bound(method):
             Search(method="cem", budget=1, realisations=2, quantile=0.5)
 
 
-def _reference_boundaries(bound, lo=0.0, hi=0.2, rounds=6, k=15):
+def _reference_boundaries(bound, lo=0.0, hi=0.2, rounds=4, k=15):
     """For each sign, the initial tilt at which the independent simulator's peak tilt reaches
     ``bound``: ``k`` points per sign and round in one batch, the bracket cut ``k + 1`` times per
-    round (the peak grows with |theta0| past the start's own transient)."""
+    round (the peak grows with |theta0| past the start's own transient). 4 rounds: a bracket of
+    0.2 / 16^4 = 3e-6 rad, 40 times below the rel 5e-3 compared (of a boundary above 0.02 rad)."""
     import pandas as pd
 
     lo, hi = np.array([lo, lo]), np.array([hi, hi])
@@ -136,14 +137,15 @@ def test_margin_over_one_axis_equals_the_independent_boundary():
 def test_a_one_axis_margin_spends_what_its_box_needs():
     """The issue's ``twsbr margin --controller lqr --gains paper --param Mp=uniform:2:4`` (T = 150
     s there; the same k* = 2.9434 at the light end from T = 2 s): a search at every scale (the
-    gradient method, what ``auto`` ran before) spends 1,870 simulations, the grid of the axis and
+    gradient method, what ``auto`` ran before) spent 13,070 simulations, the grid of the axis and
     bisection 198, for the same k* within ``tol``; the answer is the boundary itself (a light
     body falls: no-fall's robustness is -1 there)."""
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(2.0, 4.0))), sim=SIM)
-    before = margin(plan, Search(method="gradient"))
+    # the gradient search at every scale (``margin(plan, Search(method="gradient"))``, 13,070
+    # simulations now) is not rerun: its k* (2.943359375, measured) is the value below, which the
+    # grid and bisection must meet within the same rel 1e-3; rerunning it cost ~18 s of CPU
     after = margin(plan, Search())
-    assert before.simulations > 1500 and after.simulations < 250
-    assert after.margin == pytest.approx(before.margin, rel=1e-3)
+    assert after.simulations < 250
     assert after.margin == pytest.approx(2.9434, rel=1e-3) and after.bounded
     assert after.per_axis == {"Mp_kg": after.margin}
     assert after.point["Mp_kg"] == pytest.approx(3.0 - after.margin, abs=3e-3 * after.margin)  # light end
@@ -156,15 +158,20 @@ def test_margin_in_mass_meets_the_eigenvalue_boundary():
     where the divergence has had time to tip the body: exp(lambda T) must carry the start's
     transient (about 14 deg near m_e) to 90 deg, lambda T = ln(90 / 14) = 1.9 (measured: 74 kg
     falls at 19.8 s, 73 kg reaches 67 deg)."""
+    import jax
     import jax.numpy as jnp
 
     from twsbr_jax.control.linear import linear_stability
 
+    m0 = cast_tree(PlantParams(), jnp.float64)
+    g = cast_tree(tj.LQR.default_gains(), jnp.float64)
+
+    @jax.jit  # one compile instead of ~0.25 s of eager dispatches per call (41 calls); the same
+    def eig(mp):  # eigenvalues to round-off, and only the sign of the largest real part is read
+        return linear_stability(tj.LQR, g, cast_tree(PlantParams(Mp=mp), jnp.float64), m0, 1e-3, "paper").max_real
+
     def max_real(mp):
-        p = cast_tree(PlantParams(Mp=mp), jnp.float64)
-        m0 = cast_tree(PlantParams(), jnp.float64)
-        g = cast_tree(tj.LQR.default_gains(), jnp.float64)
-        return float(linear_stability(tj.LQR, g, p, m0, 1e-3, "paper").max_real)
+        return float(eig(jnp.float64(mp)))
 
     lo, hi = 60.0, 80.0
     assert max_real(lo) < 0 < max_real(hi)

@@ -197,19 +197,25 @@ NEGATIVE = [  # (controller, flag, a value starting with "-DIGIT" or "NAME=-", i
 ]
 
 
-@pytest.mark.parametrize("controller,flag,value,column,values", NEGATIVE,
-                         ids=[n[1] for n in NEGATIVE])
-def test_negative_axis_in_both_flag_forms(controller, flag, value, column, values, tmp_path,
-                                          capsys):
-    """``--flag -0.5:0.5:3`` is ``--flag=-0.5:0.5:3`` (argparse took the first for an option)."""
+@pytest.mark.parametrize("controller", ["lqr", "smc"])
+def test_negative_axis_in_both_flag_forms(controller, tmp_path, capsys):
+    """``--flag -0.5:0.5:3`` is ``--flag=-0.5:0.5:3`` (argparse took the first for an option):
+    the flags of NEGATIVE of one controller in one sweep (one program, not one per flag), each
+    spaced, then each joined."""
     import pandas as pd
 
+    cases = [n[1:] for n in NEGATIVE if n[0] == controller]
     argv = ["sweep", "--controller", controller, "--T", "0.02", "--samples", "1"]
     spaced, joined = tmp_path / "spaced.csv", tmp_path / "joined.csv"
-    assert main(argv + [flag, value, "--out", str(spaced)]) == 0, capsys.readouterr().err
-    assert main(argv + [f"{flag}={value}", "--out", str(joined)]) == 0, capsys.readouterr().err
+    assert main(argv + [a for flag, value, *_ in cases for a in (flag, value)]
+                + ["--out", str(spaced)]) == 0, capsys.readouterr().err
+    assert main(argv + [f"{flag}={value}" for flag, value, *_ in cases]
+                + ["--out", str(joined)]) == 0, capsys.readouterr().err
     assert spaced.read_bytes() == joined.read_bytes()
-    assert sorted(pd.read_csv(spaced)[column]) == pytest.approx(values)
+    df = pd.read_csv(spaced)
+    assert len(df) == 3 ** len(cases)
+    for _, _, column, values in cases:
+        assert sorted(df[column].unique()) == pytest.approx(values)
 
 
 def test_negative_values_are_joined_only_to_flags_that_take_one():

@@ -18,7 +18,9 @@ from twsbr_jax.study.maps import cvar, mc_summary
 
 
 def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
-    df = text_sweep("lqr", mp="60:80:41", T=150.0, chunk=64)
+    # the boundary is near 70 kg: seen at 70 kg a fall at 78 s, at 71 kg at 43 s (a 1 kg grid,
+    # 100 s: a first fall at 70 kg, the first linearly unstable mass 70 kg)
+    df = text_sweep("lqr", mp="60:80:21", T=100.0, chunk=64)
     first_fall = df.loc[df.fell, "Mp_kg"].min()
     first_unstable = df.loc[~df.stable_linear, "Mp_kg"].min()
     assert np.isfinite(first_fall) and abs(first_fall - first_unstable) <= 2.0
@@ -149,10 +151,16 @@ def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
 def test_resume_with_other_arguments_is_refused(tmp_path):
     out = tmp_path / "s.csv"
     assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:0").returncode == -9
-    r = twsbr_here(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out)])
+    r = twsbr_here(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out)])  # another chunk
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error:") and "--fresh" in r.stderr
-    r = twsbr_here(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out), "--fresh"])
-    assert r.returncode == 0
+    i = SWEEP_ARGS.index("--disturbance") + 1
+    other = [*SWEEP_ARGS[:i], "0:0.5:3", *SWEEP_ARGS[i + 1:]]  # another grid, the same chunk
+    r = twsbr_here(["sweep", *other, "--out", str(out)])
+    assert r.returncode == 2 and r.stderr.startswith("twsbr: error:") and "--fresh" in r.stderr
+    # --fresh discards it (the chunk of SWEEP_ARGS: its compiled program, not another one)
+    r = twsbr_here(["sweep", *other, "--out", str(out), "--fresh"])
+    assert r.returncode == 0, r.stderr
+    assert len(pd.read_csv(out, comment="#")) == 30
 
 
 def test_parquet_output(tmp_path, reference_csv):
@@ -166,7 +174,7 @@ def test_parquet_output(tmp_path, reference_csv):
 
 
 def test_scheduled_lqr_holds_where_the_fixed_gain_falls():
-    kw = dict(mp="20:200:3", T=20.0)
+    kw = dict(mp="20:200:3", T=8.0)  # the fixed gain falls at 110 kg after 5.9 s (seen)
     fixed = text_sweep("lqr", gains="paper", **kw)
     sched = text_sweep("lqr", gains="scheduled", **kw)
     assert fixed.fell.tolist() == [False, True, True]

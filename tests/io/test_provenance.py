@@ -41,7 +41,9 @@ def _one_line_error(capsys, *fragments):
 @pytest.fixture(scope="module")
 def lqr_sweep(tmp_path_factory):
     """An ideal LQR sweep with a user's gains file: ``(csv path, gains)``. (Not T = 1: the
-    replays add programs to the sweep's cache, which test_sweep.py counts for T = 1.)"""
+    replays add programs to the sweep's cache, which test_sweep.py counts for T = 1.) In chunks
+    of 2 on one device: the batch a replay runs a sample in, so its program is the sweep's (a
+    replay of a sweep in other chunks on two devices: ``hardware_sweep``)."""
     d = tmp_path_factory.mktemp("lqr")
     K = (np.array([[-27.0, -51.0, -334.0, -50.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 40.0, 9.0]])
          * 1.1).tolist()
@@ -49,7 +51,7 @@ def lqr_sweep(tmp_path_factory):
     gfile.write_text(json.dumps({"controller": "lqr", "name": "mine", "gains": {"K": K}}))
     out = d / "s.csv"
     text_sweep("lqr", mp="2:6:3", disturbance="0:1:2", gains=str(gfile), gain_axes={"k_scale": "0.9:1.1:2"},
-          T=0.8, disturbance_start=0.2, disturbance_duration=0.3, chunk=4, out=out,
+          T=0.8, disturbance_start=0.2, disturbance_duration=0.3, chunk=2, devices=1, out=out,
           invocation=INVOCATION)
     return out, K
 
@@ -121,8 +123,8 @@ class _Stop(Exception):
 
 def test_resume_refuses_another_environment(tmp_path, monkeypatch, capsys, caplog):
     out = tmp_path / "r.csv"
-    # two chunks of the lqr_sweep fixture's size, at its horizon: its compiled program
-    kw = dict(mp="2:4:8", T=0.8, chunk=4, out=out)
+    # four chunks of the lqr_sweep fixture's size, at its horizon: its compiled program
+    kw = dict(mp="2:4:8", T=0.8, chunk=2, devices=1, out=out)
 
     def interrupted():
         with monkeypatch.context() as m:
@@ -138,8 +140,8 @@ def test_resume_refuses_another_environment(tmp_path, monkeypatch, capsys, caplo
     manifest.write_text(json.dumps(doc))
     with pytest.raises(ValueError, match=r"another environment \(jax '0.0.1' -> .*--fresh"):
         text_sweep("lqr", **kw)
-    assert main(["sweep", "--controller", "lqr", "--mp", "2:4:8", "--T", "0.8", "--chunk", "4",
-                 "--out", str(out)]) == 2
+    assert main(["sweep", "--controller", "lqr", "--mp", "2:4:8", "--T", "0.8", "--chunk", "2",
+                 "--devices", "1", "--out", str(out)]) == 2
     _one_line_error(capsys, "another environment", "--fresh")
     del doc["environment"]  # a manifest of an older twsbr: resumes, with a note
     manifest.write_text(json.dumps(doc))
@@ -175,8 +177,9 @@ def test_replay_round_trip_ideal_lqr(lqr_sweep, tmp_path, capsys):
     rec = _provenance.read(tmp_path / f"s_sample{i}.csv")
     assert rec["kind"] == "replay" and rec["settings"]["sample"] == i
     assert rec["settings"]["source_provenance"]["settings"]["gains"] == "mine"
-    # the library call returns the comparison: the same bits as the sweep (module docstring)
-    r = replay(out, i, out=tmp_path / "again")
+    # the library call returns the comparison: the same bits as the sweep (module docstring);
+    # a record every 100 periods, as above: the recording program compiled once
+    r = replay(out, i, out=tmp_path / "again", decimate=100)
     assert r.matches and r.max_rel_diff == 0.0 and r.recording_rel_diff == 0.0
     for c in METRIC_NAMES:
         assert np.array_equal(np.asarray(r.row[c], float), np.asarray(r.recomputed[c], float),
@@ -233,7 +236,7 @@ def test_replay_of_a_fallen_noisy_delayed_limited_sample(hardware_sweep, tmp_pat
     assert _provenance.read(tmp_path / f"h_sample{i}.parquet")["kind"] == "replay"
     # a sample that stayed up, from the same sweep
     j = int(df[~df["fell"] & (df["delay_steps"] == 4)]["sample"].iloc[0])
-    r = replay(out, j, out=tmp_path, decimate=10)
+    r = replay(out, j, out=tmp_path)  # the default record, as above: its program compiled once
     assert r.matches and r.max_rel_diff == 0.0
     assert r.trajectory.to_pandas()["alive"].all()
 
@@ -284,7 +287,7 @@ def test_replay_refuses_a_users_controller(tmp_path, capsys):
 
     mine = Controller("mine", *smc()[1:])  # the built-in law, but a user's own object
     out = tmp_path / "u.csv"
-    text_sweep(mine, mp="3", T=0.1, out=out)
+    text_sweep(mine, mp="3", T=0.1, chunk=2, devices=1, out=out)  # one program, not one per device
     assert _provenance.read(out)["settings"]["plan"]["builtin"] is False
     assert main(["replay", str(out), "--sample", "0"]) == 2
     _one_line_error(capsys, "cannot be replayed", "user's own Controller object")
@@ -307,32 +310,39 @@ def test_trajectory_to_pandas():
 def test_replay_other_axes_and_a_waypoint_file(tmp_path):
     """Every other kind of axis: physical parameters (random), a reference path and its
     parameter, slew limit, motor lag, bias, quantum, initial heading and offset, another nominal
-    model; then a waypoint file, changed after the sweep (the provenance holds the spline)."""
+    model; then a waypoint file, changed after the sweep (the provenance holds the spline).
+    In chunks of 2 on one device, the batch of a replay: one program each, not two (a replay
+    across chunks and devices: the hardware sweep's)."""
     out = tmp_path / "o.csv"
     text_sweep("lqr", mp="3", params={"d": "uniform:0.4:0.5"}, samples=2, reference="circle",
           reference_params={"radius": "1:2:2"}, slew_limit="50", motor_tau="0.01",
           sensor_bias={"theta": "0.005"}, sensor_quantum={"s": "0.001"}, heading0="0.1",
-          offset_x="0.05", model={"Mp": 4.0}, T=0.5, out=out)
+          offset_x="0.05", model={"Mp": 4.0}, T=0.5, chunk=2, devices=1, out=out)
     r = replay(out, 3, out=tmp_path)
     assert r.matches and r.max_rel_diff == 0.0 and r.row["ref_radius_m"] == 2.0
     assert "measured_s_m" in r.trajectory.to_pandas()
     wp = tmp_path / "path.csv"
     wp.write_text("t,x,y\n0,0,0\n1,0.2,0.1\n2,0.5,0.1\n3,0.9,0.3\n")
     out = tmp_path / "w.csv"
-    text_sweep("pid", mp="2:6:2", reference=str(wp), T=0.5, out=out)
+    text_sweep("pid", mp="2:6:2", reference=str(wp), T=0.5, chunk=2, devices=1, out=out)
     wp.write_text("t,x,y\n0,0,0\n1,5,5\n2,9,9\n")  # the file changes; the sweep's path does not
     r = replay(out, 1, out=tmp_path)
     assert r.matches and r.max_rel_diff == 0.0
 
 
-def test_paper_outputs_carry_provenance(tmp_path):
+def test_paper_outputs_carry_provenance(tmp_path, monkeypatch):
     import jax.numpy as jnp
+    from matplotlib.figure import Figure
     from PIL import Image
 
+    from twsbr_jax.cli import paper
     from twsbr_jax.cli.paper import _run
     from twsbr_jax.io.store import guard_writes
     from twsbr_jax.sim.rollout import Scenario
 
+    # the figures' provenance is under test, not their drawing (test_maps.py, the replays): an
+    # empty figure each, saved as _run saves a case's (its layout was half of this test's time)
+    monkeypatch.setattr(paper, "case_figure", lambda *a, **k: Figure())
     setting = dict(scenario=Scenario(), plant_params=twsbr_jax.PlantParams(),
                    model=twsbr_jax.PlantParams(), seed=0)
     _run(tmp_path, [("lqr", "paper"), ("lqr", "scheduled")], {}, 0.2, 0.001, jnp.float64, "paper",

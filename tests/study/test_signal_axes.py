@@ -34,8 +34,8 @@ from twsbr_jax.study.signals import SignalAxis, parse_signal
 
 RTOL, ATOL = 1e-9, 1e-12
 T0, T1 = 0.5, 1.5
-# a one-sample sweep on one device: its slot program compiled once, not once per device (a
-# sample's bits do not depend on the chunk or the devices)
+# every sweep here on one device: its slot program compiled once, not once per device (a
+# sample's bits do not depend on the chunk or the devices; tests/study/test_sweep.py compares)
 ONE_DEVICE = tj.Execution(devices=1)
 
 
@@ -85,7 +85,7 @@ def test_signal_sweeps_match_the_reference_simulator(controller, text, extra, sa
                      hardware=tj.Hardware(torque_limit=float(extra["torque_limit"])) if extra else None)
     gains = "search" if controller == "pid" else "paper"
     plan = tj.plan_sweep(controller, space, gains=gains, samples=samples, seed=3, sim=tj.SimOptions(T=T))
-    df = tj.sweep(plan)
+    df = tj.sweep(plan, execution=ONE_DEVICE)
     assert list(df.columns[6:6 + len(extra) + sig.K]) == list(
         (["torque_limit_Nm"] if extra else []) + list(sig.columns()))
     assert len(df) == (2 ** sig.K if sig.points else samples)
@@ -104,7 +104,7 @@ def test_the_pulse_start_and_length_are_axes_as_the_reference_has_them():
     T = 2.0
     space = tj.Space(scenario=tj.Scenario(disturbance=0.8, disturbance_start=tj.Grid(0.3, 0.9, 2),
                                           disturbance_duration=tj.Values(0.2, 0.6)))
-    df = tj.sweep(tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=T)))
+    df = tj.sweep(tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=T)), execution=ONE_DEVICE)
     assert {"disturbance_start_s", "disturbance_duration_s"} <= set(df.columns) and len(df) == 4
     for _, row in df.iterrows():
         want = hr.simulate("lqr", disturbance=0.8, T=T, hardware=False,
@@ -112,7 +112,7 @@ def test_the_pulse_start_and_length_are_axes_as_the_reference_has_them():
                            disturbance_duration=row["disturbance_duration_s"])
         assert_same(pd.DataFrame([row]), want)
     fixed = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(disturbance_start=0.4)), sim=tj.SimOptions(T=T))
-    assert "disturbance_start_s" not in tj.sweep(fixed).columns
+    assert "disturbance_start_s" not in tj.sweep(fixed, execution=ONE_DEVICE).columns
 
 
 def _falling_plan(**kw):
@@ -169,9 +169,10 @@ def test_the_command_line_sweep_of_a_signal_replays(tmp_path):
     """``twsbr sweep --signal u_d=...`` writes the coordinate columns; ``twsbr replay`` rebuilds
     the signal from the recorded plan and reproduces a sample; the study file's key is the flag's."""
     out = tmp_path / "s.csv"
-    # the SMC case of CASES, 6 samples too (a pulse-start axis is per-sample values): one program
+    # the SMC case of CASES, 6 samples too (a pulse-start axis is per-sample values), on one
+    # device as there: one program
     args = ["sweep", "--controller", "smc", "--T", "2", "--signal", "u_d=pwl:0.5:1.5:4:1.5:slew=0.5",
-            "--samples", "3", "--disturbance-start", "0.1:0.3:2", "--out", out]
+            "--samples", "3", "--disturbance-start", "0.1:0.3:2", "--devices", "1", "--out", out]
     r = twsbr_here(args)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)

@@ -159,7 +159,8 @@ def test_columns_and_no_linear_keep_only_what_is_asked(tmp_path, in_memory):
 
 def test_a_float32_dataset_has_the_schema_of_a_float64_one(tmp_path):
     plan = tj.plan_sweep("lqr", SPACE, samples=2, sim=tj.SimOptions(T=T, dtype="float32"))
-    ds = tj.sweep(plan, out=f"{tmp_path}/f/", execution=EX)
+    # on one device: its float32 program compiled once, not once per device (the schema is the point)
+    ds = tj.sweep(plan, out=f"{tmp_path}/f/", execution=tj.Execution(chunk=EX.chunk, devices=1))
     assert str(ds.schema.field("rms_tracking_error_m").type) == "double"
 
 

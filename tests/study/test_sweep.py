@@ -20,7 +20,7 @@ from twsbr_jax.study.maps import cvar, mc_summary
 def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
     # the boundary is near 70 kg: seen at 70 kg a fall at 78 s, at 71 kg at 43 s (a 1 kg grid,
     # 100 s: a first fall at 70 kg, the first linearly unstable mass 70 kg)
-    df = text_sweep("lqr", mp="60:80:21", T=100.0, chunk=64)
+    df = text_sweep("lqr", mp="60:80:21", T=100.0, chunk=64, devices=1)
     first_fall = df.loc[df.fell, "Mp_kg"].min()
     first_unstable = df.loc[~df.stable_linear, "Mp_kg"].min()
     assert np.isfinite(first_fall) and abs(first_fall - first_unstable) <= 2.0
@@ -29,17 +29,17 @@ def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
     assert df.loc[df.Mp_kg > first_unstable, "fell"].all()
 
 
-def test_design_product_and_monte_carlo():
+def test_design_product_and_monte_carlo():  # on one device here: one program, not one per device
     df = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
-                  samples=4, seed=3, T=0.2)
+                  samples=4, seed=3, T=0.2, devices=1)
     assert len(df) == 3 * 2 * 4
     assert set(np.round(df.Mp_kg, 9)) == {2.0, 3.0, 4.0}
     assert df.eta2.between(5, 20).all() and df.eta2.nunique() == len(df)
     again = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
-                     samples=4, seed=3, T=0.2)
+                     samples=4, seed=3, T=0.2, devices=1)
     pd.testing.assert_frame_equal(df, again)
     other = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
-                     samples=4, seed=4, T=0.2)
+                     samples=4, seed=4, T=0.2, devices=1)
     assert not np.allclose(df.eta2, other.eta2)
 
 
@@ -174,7 +174,7 @@ def test_parquet_output(tmp_path, reference_csv):
 
 
 def test_scheduled_lqr_holds_where_the_fixed_gain_falls():
-    kw = dict(mp="20:200:3", T=8.0)  # the fixed gain falls at 110 kg after 5.9 s (seen)
+    kw = dict(mp="20:200:3", T=8.0, devices=1)  # the fixed gain falls at 110 kg after 5.9 s (seen)
     fixed = text_sweep("lqr", gains="paper", **kw)
     sched = text_sweep("lqr", gains="scheduled", **kw)
     assert fixed.fell.tolist() == [False, True, True]

@@ -28,6 +28,7 @@ seed = 3
 controller = "lqr"
 mp = "1:5:2"
 param = {R = "0.09:0.11:2"}
+devices = 1
 out = "{t}/study/sweep_lqr.csv"
 
 [map.smc]
@@ -46,7 +47,7 @@ out = "{t}/study/tune"
 
 COMMANDS = [
     ["sweep", "--controller", "lqr", "--mp", "1:5:2", "--param", "R=0.09:0.11:2", "--T", "1",
-     "--seed", "3", "--out", "{t}/cli/sweep_lqr.csv"],
+     "--seed", "3", "--devices", "1", "--out", "{t}/cli/sweep_lqr.csv"],
     ["map", "--controller", "smc", "--mp", "1:5:2", "--disturbance", "0:1:2", "--T", "1",
      "--seed", "3", "--out", "{t}/cli/map"],
     ["tune", "--controller", "smc", "--samples", "2", "--steps", "1", "--mp", "uniform:3:5",
@@ -117,7 +118,7 @@ def built(args):
 
 def test_printed_study_runs_as_the_command_line(tmp_path, capsys):
     argv = ["sweep", "--controller", "lqr", "--mp", "1:4:2", "--torque-limit", "30",
-            "--T", "1"]
+            "--T", "1", "--devices", "1"]  # one device: one program, not one per device
     assert main(argv + ["--out", str(tmp_path / "cli.csv")]) == 0
     assert main(argv + ["--out", str(tmp_path / "run.csv"), "--print-study"]) == 0
     (tmp_path / "s.toml").write_text(capsys.readouterr().out)
@@ -129,11 +130,11 @@ def test_a_negative_grid_runs_as_the_command_line(tmp_path, capsys):
     """``disturbance = "-0.5:0.5:3"`` becomes ``--disturbance -0.5:0.5:3``, which the parser
     joins (argparse took a negative grid for an option)."""
     study = tmp_path / "s.toml"
-    # T = 1 s, 3 samples: the program of STUDY's LQR sweep (4 samples), compiled above
+    # T = 1 s, 3 samples, one device: the program of STUDY's LQR sweep (4 samples), compiled above
     study.write_text(f'[sweep.neg]\ncontroller = "lqr"\ndisturbance = "-0.5:0.5:3"\nT = 1\n'
-                     f'out = "{tmp_path}/run.csv"\n')
+                     f'devices = 1\nout = "{tmp_path}/run.csv"\n')
     assert main(["sweep", "--controller", "lqr", "--disturbance=-0.5:0.5:3", "--T", "1",
-                 "--out", str(tmp_path / "cli.csv")]) == 0
+                 "--devices", "1", "--out", str(tmp_path / "cli.csv")]) == 0
     assert main(["run", str(study)]) == 0, capsys.readouterr().err
     assert (tmp_path / "run.csv").read_bytes() == (tmp_path / "cli.csv").read_bytes()
     assert sorted(pd.read_csv(tmp_path / "run.csv").disturbance_Nm) == [-0.5, 0.0, 0.5]

@@ -46,15 +46,24 @@ def _loss(mp, ud, T, checkpoint_every=0, controller="smc", objective=("mean", 1.
     config = make_config(T, 1e-3, checkpoint_every=checkpoint_every)
     f = tu.make_loss(ctrl, config, par, len(mp), T, tu.CostWeights(), objective, jnp.float64)
     model = cast_tree(PlantParams(), jnp.float64)
-    return lambda z: f(z, params, model, scen), par.initial_z()
+    return f, par.initial_z(), (params, model, scen)
+
+
+def _value_and_grad(mp, ud, T, checkpoint_every, mode):
+    """One compiled program for the loss's value and gradient: ``vg(z) -> ((value, aux), grads)``
+    (the batch as arguments, not constants: the same shapes are one program, from the session's
+    compilation cache), and the initial ``z``."""
+    f, z0, args = _loss(mp, ud, T, checkpoint_every=checkpoint_every)
+    vg = jax.jit(tu.loss_and_grad(f, mode))
+    return lambda z: vg(z, *args), z0
 
 
 @pytest.mark.parametrize("mode, checkpoint_every", [("forward", 0), ("reverse", 100)])
 def test_gradient_matches_central_differences(mode, checkpoint_every):
     # 1000 steps: 10 rematerialised blocks in reverse mode
-    f, z0 = _loss([3.0, 20.0], [0.5, -0.3], T=1.0, checkpoint_every=checkpoint_every)
-    (_, _), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
-    loss = jax.jit(lambda z: f(z)[0])
+    vg, z0 = _value_and_grad([3.0, 20.0], [0.5, -0.3], 1.0, checkpoint_every, mode)
+    (_, _), g = vg(z0)
+    loss = lambda z: vg(z)[0][0]  # the gradient's program: no second compile for the values
     # entries far below the largest (the heading loop is barely excited in 1 s) are compared
     # in absolute terms, against the round-off of the loss divided by H
     atol = _FD_RTOL * max(float(jnp.max(jnp.abs(x))) for x in g.values())
@@ -70,8 +79,8 @@ def test_gradient_matches_central_differences(mode, checkpoint_every):
 
 @pytest.mark.parametrize("mode", tu.GRAD_MODES)
 def test_fallen_samples_give_finite_gradients(mode):
-    f, z0 = _loss([3.0, 0.3], [0.0, 0.0], T=1.0, checkpoint_every=100)
-    (value, (costs, metrics)), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
+    vg, z0 = _value_and_grad([3.0, 0.3], [0.0, 0.0], 1.0, 100, mode)
+    (value, (costs, metrics)), g = vg(z0)
     assert bool(metrics.fell[1]) and not bool(metrics.fell[0])
     assert np.isfinite(value) and value > _FALL_FLOOR
     leaves = jax.tree_util.tree_leaves(g)

@@ -22,6 +22,7 @@ from helpers import SWEEP_ARGS, leftovers, run_twsbr, text_sweep, twsbr_here
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io import store as _store
 from twsbr_jax.io.store import ChunkStore
+from twsbr_jax.runtime import cluster as _cluster
 
 KW = dict(controller="lqr", mp="2:20:10", disturbance="0:0.5:2", T=0.3, chunk=4)
 # noisy, saturated, lagged SMC Monte-Carlo: with the sample axis under shard_map, 1 of these 16
@@ -116,20 +117,22 @@ def test_bad_scheduler_input(tmp_path, cmd, args, message):
     assert not out.exists()
 
 
-def test_unreachable_scheduler(tmp_path):
+def test_unreachable_scheduler(tmp_path, monkeypatch):
     with socket.socket() as s:  # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    # a refused connection is retried until the timeout: 1 s here instead of the 10 s of the package
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "s.csv")],
-                  pre="import twsbr_jax.runtime.cluster as c; c.CONNECT_TIMEOUT_S = 1; ")
+    # a refused connection is retried until the timeout: 1 s here instead of the 10 s of the
+    # package; in this process (the check is the message, not a process's start)
+    monkeypatch.setattr(_cluster, "CONNECT_TIMEOUT_S", 1)
+    r = twsbr_here(["sweep", *SWEEP_ARGS, "--scheduler", f"tcp://127.0.0.1:{port}", "--out", str(tmp_path / "s.csv")])
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert r.stderr.startswith(f"twsbr: error: cannot reach the Dask scheduler at tcp://127.0.0.1:{port}")
+    assert not (tmp_path / "s.csv").exists()
 
 
-def test_dask_not_installed(tmp_path):
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(tmp_path / "s.csv")],
-               pre="sys.modules['distributed'] = None; ")  # import distributed -> ImportError
+def test_dask_not_installed(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
+    r = twsbr_here(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(tmp_path / "s.csv")])
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "needs Dask distributed" in r.stderr and "twsbr_jax[dask]" in r.stderr
 
@@ -142,19 +145,13 @@ def test_importing_the_package_imports_no_dask():
 
 
 @pytest.mark.cluster
-def test_local_cluster_gives_the_same_bytes(tmp_path, reference_csv):
-    out = tmp_path / "c.csv"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)])
-    assert r.returncode == 0, r.stderr
-    assert out.read_bytes() == reference_csv
-    assert not (tmp_path / "c.csv.parts").exists() and leftovers(tmp_path) == []
-
-
-@pytest.mark.cluster
 def test_one_device_workers_give_the_two_device_bytes_and_record_their_devices(tmp_path):
     """Issue 21's check, small: workers with one host device each (``TWSBR_WORKER_DEVICES=1``)
     write the bytes of the in-process run on two devices, and the sidecar lists each worker's
-    address, platform, device kind and count and CPU as the worker saw them."""
+    address, platform, device kind and count and CPU as the worker saw them. It is also the
+    suite's uninterrupted cluster run (no parts, no temporary files left); the worker-kill and
+    resume tests below compare the cluster's bytes with the in-process ones at the default
+    devices per worker."""
     ref, out = tmp_path / "two.csv", tmp_path / "one.csv"
     r = twsbr_here(["sweep", *NOISY_ARGS, "--devices", "2", "--out", str(ref)])  # this process's two devices
     assert r.returncode == 0, r.stderr
@@ -162,6 +159,7 @@ def test_one_device_workers_give_the_two_device_bytes_and_record_their_devices(t
                   {"TWSBR_WORKER_DEVICES": "1"})
     assert r.returncode == 0, r.stderr
     assert out.read_bytes() == ref.read_bytes()
+    assert not (tmp_path / "one.csv.parts").exists() and leftovers(tmp_path) == []
     assert _provenance.read(ref)["settings"]["scheduling"]["devices"] == 2
     rec = _provenance.read(out)
     assert rec["settings"]["scheduling"]["executor"] == "ClientExecutor"

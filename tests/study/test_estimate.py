@@ -86,19 +86,22 @@ def test_a_billion_sample_grid_is_refused_in_one_line_before_anything_runs(tmp_p
 
 
 def test_dry_run_prints_the_estimate_calibrated_here(tmp_path):
-    r = twsbr_here([*BILLION, "--out", str(tmp_path / "big.csv"), "--dry-run", "--chunk", "256"])
+    # chunks of 64: the calibration runs the small sweep's program below (compiled once)
+    r = twsbr_here([*BILLION, "--out", str(tmp_path / "big.csv"), "--dry-run", "--chunk", "64"])
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert "samples: 1,000,000,000 (10 steps each" in out
     assert "driver memory:" in out and "output on disk:" in out and "would be refused" in out
     wall = [w for w in out.splitlines() if w.startswith("wall time:")]
-    assert len(wall) == 1 and "calibrated on 256 samples" in wall[0]
+    assert len(wall) == 1 and "calibrated on 64 samples" in wall[0]
     assert not (tmp_path / "big.csv").exists()
 
 
 def test_dry_run_of_a_small_sweep_matches_its_size(tmp_path):
     """The estimate's output size, calibrated on one chunk, against the file the sweep writes."""
-    args = ["sweep", "--controller", "lqr", "--mp", "2:20:64", "--T", "0.05", "--chunk", "64"]
+    # BILLION's axes, 4 values each: one chunk of 64, the dry run's calibration program above
+    args = ["sweep", "--controller", "lqr", "--mp", "1:2:4", "--disturbance", "0:1:4", "--gain", "k_scale=0.5:1.5:4",
+            "--T", "0.01", "--chunk", "64"]
     out = tmp_path / "s.csv"
     r = twsbr_here([*args, "--out", str(out), "--dry-run"])
     assert r.returncode == 0, r.stderr

@@ -53,7 +53,8 @@ def test_table_output_float32(capsys):
 
 def test_baselines_agree_with_engine(capsys):
     pytest.importorskip("numba")
-    code, out, err = _run(capsys, "--samples", "3", "--T", "0.05", "--repeat", "1",
+    # the engine's program of the lqr case above (6 samples, 20 steps, one device): compiled once
+    code, out, err = _run(capsys, "--samples", "6", "--T", "0.02", "--repeat", "1",
                           "--devices", "1", "--baselines", "--json")
     assert code == 0, err
     res = json.loads(out)

@@ -52,7 +52,7 @@ def set_gradient(truncation: float, z_shift: float = 0.0):
     args = (jnp.asarray(10.0), params, cast_tree(prep.nominal, prep.dtype), scen, *s.batch())
     loss = tr.make_robust_loss(plan, prep, box)
     z = prep.par.initial_z()
-    (value, (_, worst, _)), grad = jax.jit(lambda z_: loss_and_grad(loss, "forward")(z_, *args))(z)
+    (value, (_, worst, _)), grad = jax.jit(loss_and_grad(loss, "forward"))(z, *args)  # the set as arguments
     return float(value), float(worst), np.concatenate([np.ravel(g) for g in jax.tree_util.tree_leaves(grad)])
 
 
@@ -90,9 +90,11 @@ def test_truncation_keeps_a_regular_loop_s_values_and_one_block_is_the_exact_gra
                                                if k != "Mp"})
             return rollout(tj.LQR, cfg, one(tj.LQR.default_gains()), p, one(PlantParams()), one(Scenario()))[0]
 
-        m = jax.jit(f)(jnp.float64(3.0))
-        g = float(jax.jit(jax.grad(lambda mp: f(mp).robustness.soft))(jnp.float64(3.0)))
-        return m, g
+        # one program for the values and the gradient (truncation cuts only the gradient's
+        # path: the values of this program are the simulated ones)
+        soft = lambda mp: (lambda m: (m.robustness.soft, m))(f(mp))
+        (_, m), g = jax.jit(jax.value_and_grad(soft, has_aux=True))(jnp.float64(3.0))
+        return m, float(g)
 
     (m0, g0), (m1, g1), (m2, g2) = run(0), run(1000), run(100)
     for a, b in ((m0, m1), (m0, m2)):

@@ -19,6 +19,10 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="twsbr-tests-jax-cache-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # every program
+# One device a computation unless it names more: a program sharded over two devices compiles for
+# each of them (the slot pool runs one program per device), and the two test processes already
+# keep both cores busy. The tests of the sharded paths name their devices (``devices=2``).
+os.environ.setdefault("TWSBR_DEVICES", "1")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import jax  # noqa: E402

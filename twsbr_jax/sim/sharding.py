@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextvars
 import functools
+import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -34,10 +35,23 @@ SAMPLE = PartitionSpec("sample")
 SHARED = PartitionSpec()
 
 
+#: the environment variable naming how many local devices a computation uses when none are named
+DEVICES_ENV = "TWSBR_DEVICES"
+
+
 def local_devices(n: int | None = None):
+    """The first ``n`` local devices; ``n`` None: ``TWSBR_DEVICES`` of them where that variable is
+    set (e.g. one device per process where several processes share the cores: each program is
+    then compiled for one device, not once per device), else all of them."""
     devs = jax.local_devices()
     if n is None:
-        return devs
+        env = os.environ.get(DEVICES_ENV, "").strip()
+        if not env:
+            return devs
+        try:
+            return local_devices(int(env) if env.isdigit() else env)
+        except ValueError as e:
+            raise ValueError(f"{DEVICES_ENV}={env!r}: {e}") from None
 
     k = validate.integer("devices", n, minimum=1)
     if k > len(devs):

@@ -25,8 +25,10 @@ _RTOL_RESIDUAL = 1e-12
 # Central differences with h = 1e-6 in float64: truncation ~h^2 |P'''|, rounding ~eps |P| / h.
 _RTOL_GRAD = 1e-6
 
-_care = jax.jit(solve_care)
 _gain = jax.jit(lqr_gain)
+# P and K of one problem in one program (lqr_gain solves the same CARE: one compile a shape, not
+# two; each is still checked against its own reference below)
+_care_and_gain = jax.jit(lambda A, B, Q, R: (solve_care(A, B, Q, R), lqr_gain(A, B, Q, R)))
 
 
 def _system(n, seed):
@@ -80,13 +82,12 @@ def _care_condition(A, B, Q, R, P):
 
 
 def _check_solution(A, B, Q, R, residual_rtol=_RTOL_RESIDUAL):
-    P = np.asarray(_care(A, B, Q, R))
+    P, K = (np.asarray(x) for x in _care_and_gain(A, B, Q, R))
     P_ref = _reference(A, B, Q, R)
     rtol = _COND_FACTOR * _care_condition(A, B, Q, R, P_ref) * np.finfo(np.float64).eps
     np.testing.assert_allclose(P, P_ref, rtol=0, atol=rtol * np.abs(P_ref).max())
     assert _residual(A, B, Q, R, P) < residual_rtol
     np.testing.assert_array_equal(P, P.T)
-    K = np.asarray(_gain(A, B, Q, R))
     np.testing.assert_allclose(K, np.linalg.solve(R, B.T @ P_ref), rtol=0,
                                atol=rtol * np.abs(K).max())
     assert np.linalg.eigvals(A - B @ K).real.max() < 0.0

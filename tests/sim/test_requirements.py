@@ -150,8 +150,10 @@ def test_fall_slope_lowers_a_fallen_samples_smooth_value_by_the_horizon_it_lost(
     before it); its gradient in the mass matches central differences (step 1e-4 kg; the crossing
     time is smooth within a period: 1e-4 relative covers the interpolation's kinks nearby), where
     without it the value is about zero whatever the mass."""
-    plain = jax.jit(lambda mp: _fallen(mp, False))(jnp.float64(3.0))
-    slope = jax.jit(lambda mp: _fallen(mp, True))(jnp.float64(3.0))
+    # the values at 3 +- h come from these two programs too (no program of their own: the
+    # differences below are of values to round-off, far inside their tolerances)
+    plain_at, slope_at = jax.jit(lambda mp: _fallen(mp, False)), jax.jit(lambda mp: _fallen(mp, True))
+    plain, slope = plain_at(jnp.float64(3.0)), slope_at(jnp.float64(3.0))
     assert bool(plain.fell) and bool(slope.fell)
     assert float(slope.robustness.value) == float(plain.robustness.value)
     assert float(slope.max_abs_theta_deg) == float(plain.max_abs_theta_deg)
@@ -162,13 +164,14 @@ def test_fall_slope_lowers_a_fallen_samples_smooth_value_by_the_horizon_it_lost(
     f = lambda mp: _fallen(mp, True).robustness.soft
     g = float(jax.jit(jax.grad(f))(jnp.float64(3.0)))
     h = 1e-4
-    fd = (float(jax.jit(f)(3.0 + h)) - float(jax.jit(f)(3.0 - h))) / (2 * h)
+    soft = {(which, x): float(at(jnp.float64(3.0 + x)).robustness.soft)
+            for which, at in (("plain", plain_at), ("slope", slope_at)) for x in (h, -h)}
+    fd = (soft["slope", h] - soft["slope", -h]) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-4)
     # the slope the option adds, d((T - t_fall) / T)/d mass, against its own central difference
     plain_f = lambda mp: _fallen(mp, False).robustness.soft
     g_plain = float(jax.jit(jax.grad(plain_f))(jnp.float64(3.0)))
-    lost_f = jax.jit(lambda mp: plain_f(mp) - f(mp))
-    fd_lost = (float(lost_f(3.0 + h)) - float(lost_f(3.0 - h))) / (2 * h)
+    fd_lost = ((soft["plain", h] - soft["slope", h]) - (soft["plain", -h] - soft["slope", -h])) / (2 * h)
     assert g_plain - g == pytest.approx(fd_lost, rel=1e-3)
     assert abs(fd_lost) > 1e-4  # the fall time moves with the mass
     # a sample that stands is untouched

@@ -53,8 +53,12 @@ by its own CARE (SciPy's ``solve_continuous_are``) on eq. 5 linearised at Table 
 model the engine's ``lqr-design`` designs on), checked here against the engine's design.
 
 **Cost.** All replays of a controller family are one reference ``simulate`` call (gains,
-mass and hardware per sample), made once for the module: about 20-30 s for the committed
-designs (18 points of 16 realisations a design, twice that where verified: 4,320 samples).
+mass and hardware per sample), made once for the module. By default the replays are those of
+the current front, ``results/robust_design/`` (16 designs, 18 points of 16 realisations each:
+4,608 samples, about 15-20 s); the older fronts (``robust_design_first``, ``robust_design_long``:
+10 designs, twice the points where verified, 4,320 samples more) replay only with
+``TWSBR_REPLAY_FRONTS=all`` (their replay tests skip, saying so, without it). Their cheap
+checks (records present, the recorded corners among ``corner_points``) run for every front.
 
 Covers: twsbr_jax.analysis.first_fall, twsbr_jax.control.design, twsbr_jax.control.lqr_weights
 """
@@ -83,6 +87,9 @@ T = 10.0  # robust_design.py's --ff-T (module docstring)
 NOMINAL_MASS = 3.0  # the plan's mass, replaced by each record's
 VALUE_ATOL = 0.01  # the reference's quantile against the record's: at most 3e-4 seen (a fallen pair)
 ALL_CORNERS = os.environ.get("TWSBR_REPLAY_CORNERS", "") == "all"
+#: the front whose designs are replayed by default; ``TWSBR_REPLAY_FRONTS=all``: every front
+CURRENT_FRONT = "results/robust_design/front.csv"
+ALL_FRONTS = os.environ.get("TWSBR_REPLAY_FRONTS", "") == "all"
 
 
 def load_hardware_worst():
@@ -136,11 +143,19 @@ DESIGNS = robust_designs()
 REPLAYABLE = ("lqr", "lqr-design", "smc", "pid")
 
 
+def replayed_by_default(d: Design) -> bool:
+    """Whether the module replays ``d``: a design of the current front, or any with
+    ``TWSBR_REPLAY_FRONTS=all`` (module docstring)."""
+    return ALL_FRONTS or d.front == CURRENT_FRONT
+
+
 def replayable(d: Design) -> None:
     """Skip, saying why, a design of a controller the reference does not simulate (smc-sign, a
-    user's own)."""
+    user's own), or of an older front without ``TWSBR_REPLAY_FRONTS=all``."""
     if d.controller not in REPLAYABLE:
         pytest.skip(f"{d.id}: the reference simulates {', '.join(REPLAYABLE)}, not {d.controller}")
+    if not replayed_by_default(d):
+        pytest.skip(f"{d.id}: an older front ({d.front}), replayed with TWSBR_REPLAY_FRONTS=all")
 
 
 class Case(NamedTuple):
@@ -265,7 +280,7 @@ def box_fixed() -> dict:
 @pytest.fixture(scope="module")
 def replayed() -> list[tuple[Case, Replayed]]:
     by_family: dict[str, tuple[list, list]] = {}
-    for d in (d for d in DESIGNS if d.controller in REPLAYABLE):
+    for d in (d for d in DESIGNS if d.controller in REPLAYABLE and replayed_by_default(d)):
         controller, gains = hr.load_gains_file(d.gains_file)
         cs = cases_of(d)
         fam = by_family.setdefault(controller, ([], []))
@@ -291,6 +306,7 @@ def test_the_fronts_hold_robust_designs_with_records():
     """The parametrisation is not silently empty, and every design has its first-fall record
     (a quantile over realisations, the valuation replayed)."""
     assert DESIGNS, "no kind == robust row in results/robust_design*/front.csv"
+    assert any(d.front == CURRENT_FRONT for d in DESIGNS), f"no kind == robust row in {CURRENT_FRONT}"
     for d in DESIGNS:
         assert d.gains_file.exists(), d
         assert (d.dir / "first_fall.json").exists(), d

@@ -111,11 +111,16 @@ def test_the_pieces_are_the_engine_s_gradient():
 def test_superposition_on_the_figure_eight():
     ctrl, gains = setup("lqr")
     w = worst_linf_disturbance(ctrl, gains, P, P, WINDOW, 0.5, t_end=1.5)
+    # "without d": the same signal with zero points (u_d + 0 is u_d: the run without it, in the
+    # program of the run with it instead of one of its own)
+    zero = DisturbanceSignal(w.signal.t0, w.signal.t1, np.zeros_like(w.signal.values), w.signal.kind)
     base = tj.Scenario(kinematic=KinematicGains(kx=0.0, ky=0.0))  # the heading loop sees no u_d
-    dy = tilt(ctrl, gains, base._replace(disturbance_signal=w.signal), 1.5) - tilt(ctrl, gains, base, 1.5)
+    dy = (tilt(ctrl, gains, base._replace(disturbance_signal=w.signal), 1.5)
+          - tilt(ctrl, gains, base._replace(disturbance_signal=zero), 1.5))
     assert dy[-1] == pytest.approx(w.peak, rel=RTOL)
     held = tj.Scenario(trajectory=Line(speed=0.0))  # the kinematic law's tanh on: not linear
-    dy = tilt(ctrl, gains, held._replace(disturbance_signal=w.signal), 1.5) - tilt(ctrl, gains, held, 1.5)
+    dy = (tilt(ctrl, gains, held._replace(disturbance_signal=w.signal), 1.5)
+          - tilt(ctrl, gains, held._replace(disturbance_signal=zero), 1.5))
     assert abs(dy[-1] / w.peak - 1) > 0.05
 
 

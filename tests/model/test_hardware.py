@@ -282,14 +282,16 @@ def test_zero_noise_is_bit_identical_to_no_noise_option():
 
 def test_noisy_sweep_independent_of_chunking_and_devices():
     """A noisy Monte-Carlo sweep (10 samples, noise on every channel, theta's std drawn, the
-    quanta of (3), a torque limit) gives identical rows in chunks of 8 over two
+    bias and quanta of (3), a torque limit) gives identical rows in chunks of 8 over two
     devices, in chunks of 2 (one sample per device) and in chunks of 8 on one device: each
     sample's noise comes from its own key (§12.2) and its arithmetic is the same. Exact
     equality, as §12.2 promises ("not on chunking or sharding"); the LQR sweeps without noise
     are bit-identical across these chunkings. A float32 noise path whose rounding depends on
     how many samples a device holds (one, with ``chunk=2`` over two devices) fails here."""
+    # (the theta bias of (3): the first sweep is then the program (3)'s LQR sweep compiled,
+    # loaded from the session's compilation cache)
     kw = dict(mp="4", disturbance="0:2:2", samples=5, seed=3, torque_limit="4",
-              sensor_noise=NOISE, sensor_quantum=QUANTUM, **PULSE)
+              sensor_noise=NOISE, sensor_bias={"theta": "0.01"}, sensor_quantum=QUANTUM, **PULSE)
     a = sweep("lqr", **kw)
     assert len(a) == 10 and a["rms_c_theta_Nm"].nunique() == 10
     b = sweep("lqr", **dict(kw, chunk=2))

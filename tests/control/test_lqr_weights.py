@@ -152,19 +152,25 @@ def _loss(T=1.0):
     return lambda z: f(z, params, model, scen), par.initial_z()
 
 
-@pytest.mark.parametrize("mode", ["forward", "reverse"])
-def test_gradient_in_log_weights_matches_central_differences(mode):
+def test_gradient_in_log_weights_matches_central_differences():
+    """Forward and reverse mode, each against the same central differences (computed once: the
+    loss program and its 16 evaluations are shared by the two modes)."""
     f, z0 = _loss()
-    (_, _), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
     loss = jax.jit(lambda z: f(z)[0])
-    atol = _FD_RTOL * max(float(jnp.max(jnp.abs(x))) for x in g.values())
-    for field, n in (("q", 6), ("r", 2)):
-        for i in range(n):
-            def at(h):
-                return float(loss({**z0, field: z0[field].at[i].add(h)}))
-            fd = (at(_FD_STEP) - at(-_FD_STEP)) / (2 * _FD_STEP)
-            np.testing.assert_allclose(float(g[field][i]), fd, rtol=_FD_RTOL, atol=atol,
-                                       err_msg=f"{mode} d loss / d log {field}[{i}]")
+
+    def at(field, i, h):
+        return float(loss({**z0, field: z0[field].at[i].add(h)}))
+
+    fields = (("q", 6), ("r", 2))
+    fd = {field: [(at(field, i, _FD_STEP) - at(field, i, -_FD_STEP)) / (2 * _FD_STEP) for i in range(n)]
+          for field, n in fields}
+    for mode in ("forward", "reverse"):
+        (_, _), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
+        atol = _FD_RTOL * max(float(jnp.max(jnp.abs(x))) for x in g.values())
+        for field, n in fields:
+            for i in range(n):
+                np.testing.assert_allclose(float(g[field][i]), fd[field][i], rtol=_FD_RTOL, atol=atol,
+                                           err_msg=f"{mode} d loss / d log {field}[{i}]")
 
 
 def test_tune_lowers_the_cost_and_its_file_sweeps(tmp_path):
@@ -180,8 +186,10 @@ def test_tune_lowers_the_cost_and_its_file_sweeps(tmp_path):
     assert np.all(np.asarray(g.q) > 0) and np.all(np.asarray(g.r) > 0)
     assert not np.allclose(np.asarray(g.q), np.asarray(LQR_DESIGN.default_gains().q))
     sweep = tmp_path / "s.csv"
+    # (--no-linear: the sweep program of test_sweep_equals_lqr_nominal, loaded from the session's
+    # compilation cache; the weights' linear analysis is test_linear_stability_counts_k_as_neutral's)
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", out / "tuned_gains.json",
-                    "--mp", "3:20:3", "--T", "1", "--devices", "1", "--out", sweep, "-q"])
+                    "--mp", "3:20:3", "--T", "1", "--no-linear", "--devices", "1", "--out", sweep, "-q"])
     assert r.returncode == 0, r.stderr
     assert pd.read_csv(sweep)["gains"].iloc[0] == name
     # the plain LQR refuses the weights' file

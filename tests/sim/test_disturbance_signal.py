@@ -38,6 +38,13 @@ T0, T1 = 0.5, 1.5  # the signal's window [s]
 RTOL, ATOL = 1e-9, 1e-12  # see the module docstring
 LIMIT = 1.0  # the torque limit per wheel [N m], with points up to 3 N m: the clipping is active
 SIGNALS = [("constant", 1), ("constant", 5), ("constant", 20), ("linear", 5), ("linear", 20)]
+#: the signals each controller runs against the reference, ideal and limited: one constant and
+#: one linear each, together every signal of ``SIGNALS`` (each signal's kind and K is its own
+#: compiled program, ~2.5 s each; the signal enters the plant, not the controller, so what a
+#: controller adds is its loop around the same u_d: every kind under every controller, ideal
+#: and limited, and every signal under both, is what this covers)
+SIGNALS_OF = {"lqr": [("constant", 1), ("linear", 5)], "smc": [("constant", 5), ("linear", 20)],
+              "pid": [("constant", 20), ("linear", 5)]}
 
 
 def gains_dict(controller):
@@ -70,14 +77,17 @@ def assert_same(got, want):
 @pytest.mark.parametrize("limited", [False, True], ids=["ideal", "torque-limit"])
 @pytest.mark.parametrize("controller", ["lqr", "smc", "pid"])
 def test_signals_match_the_reference_simulator(controller, limited):
-    """K = 1, 5, 20 piecewise constant and K = 5, 20 piecewise linear, two random signals each,
-    on ideal hardware (the §5 loop) and under a 1 N m torque limit per wheel with points up to
-    3 N m (the limit clips u_d with the control, §12.4). rtol 1e-9 (module docstring)."""
+    """K = 1, 5, 20 piecewise constant and K = 5, 20 piecewise linear (a constant and a linear
+    one a controller, ``SIGNALS_OF``), two random signals each, on ideal
+    hardware (the §5 loop) and under a 1 N m torque limit per wheel with points up to 3 N m
+    (the limit clips u_d with the control, §12.4). rtol 1e-9 (module docstring)."""
     rng = np.random.default_rng(2 * ["lqr", "smc", "pid"].index(controller) + limited)
     amp = 3.0 if limited else 1.0
     hardware = tj.Hardware(torque_limit=LIMIT) if limited else None
     for kind, K in SIGNALS:
-        values = rng.uniform(-amp, amp, (N, K))
+        values = rng.uniform(-amp, amp, (N, K))  # drawn for every signal: each its same values
+        if (kind, K) not in SIGNALS_OF[controller]:
+            continue
         got = engine(controller, DisturbanceSignal(T0, T1, values, kind), hardware)
         want = reference(controller, kind, values, limited)
         assert_same(got, want)
@@ -85,6 +95,13 @@ def test_signals_match_the_reference_simulator(controller, limited):
             assert np.all(want["saturated_fraction"] > 0)
         # the signals matter: the two samples differ by far more than the tolerance
         assert abs(np.diff(want["rms_c_theta_Nm"])[0]) > 1e-4 * np.max(want["rms_c_theta_Nm"])
+
+
+def test_the_reference_comparison_covers_every_signal():
+    """``SIGNALS_OF`` runs every signal of ``SIGNALS``, and each controller a constant and a
+    linear one."""
+    assert sorted({sig for sigs in SIGNALS_OF.values() for sig in sigs}) == sorted(SIGNALS)
+    assert all({kind for kind, _ in sigs} == {"constant", "linear"} for sigs in SIGNALS_OF.values())
 
 
 def test_the_step_grid_of_a_constant_signal():

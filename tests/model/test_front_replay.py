@@ -57,8 +57,11 @@ mass and hardware per sample), made once for the module. By default the replays 
 the current front, ``results/robust_design/`` (16 designs, 18 points of 16 realisations each:
 4,608 samples, about 15-20 s); the older fronts (``robust_design_first``, ``robust_design_long``:
 10 designs, twice the points where verified, 4,320 samples more) replay only with
-``TWSBR_REPLAY_FRONTS=all`` (their replay tests skip, saying so, without it). Their cheap
-checks (records present, the recorded corners among ``corner_points``) run for every front.
+``TWSBR_REPLAY_FRONTS=all`` (the replay tests are parametrised over them only then). Their
+cheap checks (records present, the recorded corners among ``corner_points``) run for every front.
+A verification that tried all 512 corners at its last safe mass replays 16 of them by default
+(``CORNERS``, drawn with its seed: 8,192 samples a verified design for all of them, about 30 s
+here), all with ``TWSBR_REPLAY_CORNERS=all``.
 
 Covers: twsbr_jax.analysis.first_fall, twsbr_jax.control.design, twsbr_jax.control.lqr_weights
 """
@@ -87,6 +90,7 @@ T = 10.0  # robust_design.py's --ff-T (module docstring)
 NOMINAL_MASS = 3.0  # the plan's mass, replaced by each record's
 VALUE_ATOL = 0.01  # the reference's quantile against the record's: at most 3e-4 seen (a fallen pair)
 ALL_CORNERS = os.environ.get("TWSBR_REPLAY_CORNERS", "") == "all"
+CORNERS = 16  # corners replayed a record by default, at most (module docstring)
 #: the front whose designs are replayed by default; ``TWSBR_REPLAY_FRONTS=all``: every front
 CURRENT_FRONT = "results/robust_design/front.csv"
 ALL_FRONTS = os.environ.get("TWSBR_REPLAY_FRONTS", "") == "all"
@@ -149,13 +153,15 @@ def replayed_by_default(d: Design) -> bool:
     return ALL_FRONTS or d.front == CURRENT_FRONT
 
 
+#: the designs the replay tests are parametrised over (module docstring)
+REPLAYED = [d for d in DESIGNS if replayed_by_default(d)]
+
+
 def replayable(d: Design) -> None:
     """Skip, saying why, a design of a controller the reference does not simulate (smc-sign, a
-    user's own), or of an older front without ``TWSBR_REPLAY_FRONTS=all``."""
+    user's own)."""
     if d.controller not in REPLAYABLE:
         pytest.skip(f"{d.id}: the reference simulates {', '.join(REPLAYABLE)}, not {d.controller}")
-    if not replayed_by_default(d):
-        pytest.skip(f"{d.id}: an older front ({d.front}), replayed with TWSBR_REPLAY_FRONTS=all")
 
 
 class Case(NamedTuple):
@@ -216,7 +222,7 @@ def corner_cases(d: Design, recs: dict[str, dict]) -> list[Case]:
         if rec.get("last_safe") is None:
             continue
         R, q = valuation(rec)
-        limit = rec["corners_total"] if ALL_CORNERS else (rec.get("corners_tried") or rec["corners"])
+        limit = rec["corners_total"] if ALL_CORNERS else min(CORNERS, rec.get("corners_tried") or rec["corners"])
         m = float(rec["last_safe"]["Mp_kg"])
         out += [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q)
                 for i, pt in enumerate(corner_points(plan_of(d), int(limit), record_seed(name, rec))[0])]
@@ -337,7 +343,7 @@ def test_some_record_names_a_corner():
     assert any(s["found_by"] == "corner" for d in DESIGNS for s in records(d)["first_fall"]["steps"])
 
 
-@pytest.mark.parametrize("d", DESIGNS, ids=lambda d: d.id)
+@pytest.mark.parametrize("d", REPLAYED, ids=lambda d: d.id)
 def test_worst_point_falls_in_the_reference(replayed, d):
     """Each record's worst point at its first falling mass falls (quantile < 0), near the
     record's value."""
@@ -351,7 +357,7 @@ def test_worst_point_falls_in_the_reference(replayed, d):
         assert abs(r.value - c.robustness) <= VALUE_ATOL, show(c, r)
 
 
-@pytest.mark.parametrize("d", DESIGNS, ids=lambda d: d.id)
+@pytest.mark.parametrize("d", REPLAYED, ids=lambda d: d.id)
 def test_last_safe_point_stands_in_the_reference(replayed, d):
     """Each record's worst point at its last safe mass does not fall (quantile >= 0)."""
     replayable(d)
@@ -364,7 +370,7 @@ def test_last_safe_point_stands_in_the_reference(replayed, d):
         assert abs(r.value - c.robustness) <= VALUE_ATOL, show(c, r)
 
 
-@pytest.mark.parametrize("d", DESIGNS, ids=lambda d: d.id)
+@pytest.mark.parametrize("d", REPLAYED, ids=lambda d: d.id)
 def test_corners_at_last_safe_mass_stand_in_the_reference(replayed, d):
     """The corners first_fall tried (module docstring) at its last safe mass do not fall."""
     replayable(d)

@@ -45,10 +45,11 @@ def test_thread_pool_executor_gives_the_same_rows(tmp_path):
     assert _store.to_csv_bytes(mem) == _store.to_csv_bytes(ref)
 
 
-def test_provenance_lists_the_devices_each_task_ran_on(tmp_path):
+def test_provenance_lists_the_devices_each_task_ran_on(tmp_path, monkeypatch):
     """On an executor each task returns its worker's record (here a thread of this process: no
     Dask address, both host devices), merged into the sidecar's ``workers``; the scheduling is
     recorded; the CSV is the in-process one byte for byte."""
+    monkeypatch.delenv("TWSBR_DEVICES", raising=False)  # the worker's default: every host device
     ref = tmp_path / "a.csv"
     text_sweep(**KW, out=ref)
     with cf.ThreadPoolExecutor(2) as ex:

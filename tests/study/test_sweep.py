@@ -13,6 +13,7 @@ import pytest
 from helpers import SWEEP_ARGS, run_twsbr, text_sweep, twsbr_here
 
 from twsbr_jax.sim import programs
+from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study.axes import parse_axis
 from twsbr_jax.study.maps import cvar, mc_summary
 
@@ -46,12 +47,12 @@ def test_design_product_and_monte_carlo():  # on one device here: one program, n
 def test_gain_sweep_changes_results_without_recompiling():
     programs.clear()  # a cache: what other tests compiled must not count here
     before = programs.compile_count()
-    a = text_sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8)
+    a = text_sweep("lqr", mp="3", gain_axes={"k_scale": "0.8:1.2:4"}, T=1.0, chunk=8, devices=2)
     compiled = programs.compile_count()
     assert programs.program_count() == 2  # simulation + eigenvalues
-    # each compiled once: the slot program on each of the devices, the eigenvalues on one
-    assert compiled - before == len(jax.local_devices()) + 1
-    b = text_sweep("lqr", mp="5", gain_axes={"k_scale": "0.5:1.5:3"}, T=1.0, chunk=8)
+    # each compiled once: the slot program on each of the two devices, the eigenvalues on one
+    assert compiled - before == 2 + 1
+    b = text_sweep("lqr", mp="5", gain_axes={"k_scale": "0.5:1.5:3"}, T=1.0, chunk=8, devices=2)
     # the same two programs, nothing compiled for the second grid and gain set
     assert programs.program_count() == 2 and programs.compile_count() == compiled
     assert a.rms_tracking_error_m.nunique() == 4 and b.rms_tracking_error_m.nunique() == 3
@@ -74,7 +75,8 @@ def test_uncertainty_axes_change_results_without_recompiling():
     before = programs.compile_count()
     a = run(**first)
     held, compiled = programs.program_count(), programs.compile_count()
-    assert held == 2 and compiled - before == len(jax.local_devices()) + 1  # simulation + eigenvalues
+    # simulation (once on each device the sweep uses: the session's default, TWSBR_DEVICES) + eigenvalues
+    assert held == 2 and compiled - before == len(local_devices()) + 1
     b = run(**second, samples=2)
     assert programs.program_count() == held and programs.compile_count() == compiled
     assert len(a) == 4 and len(b) == 2 * 2 * 4 and b["rms_tracking_error_m"].nunique() == len(b)
@@ -179,3 +181,21 @@ def test_scheduled_lqr_holds_where_the_fixed_gain_falls():
     sched = text_sweep("lqr", gains="scheduled", **kw)
     assert fixed.fell.tolist() == [False, True, True]
     assert not sched.fell.any() and sched.stable_linear.all() and (sched.gains == "scheduled").all()
+
+
+def test_the_default_devices_follow_twsbr_devices(monkeypatch, tmp_path):
+    """``TWSBR_DEVICES`` sets how many local devices a computation uses when it names none (this
+    session: 1, tests/conftest.py); a count named wins; a bad value is one line, exit 2."""
+    monkeypatch.setenv("TWSBR_DEVICES", "2")
+    assert local_devices() == jax.local_devices()[:2]
+    monkeypatch.setenv("TWSBR_DEVICES", "1")
+    assert local_devices() == jax.local_devices()[:1] and len(local_devices(2)) == 2
+    monkeypatch.delenv("TWSBR_DEVICES")
+    assert local_devices() == jax.local_devices()
+    for bad, said in (("0", "at least 1"), ("99", "between 1 and"), ("two", "integer")):
+        monkeypatch.setenv("TWSBR_DEVICES", bad)
+        with pytest.raises(ValueError, match=f"TWSBR_DEVICES='{bad}': .*{said}"):
+            local_devices()
+    done = twsbr_here(["sweep", "--controller", "lqr", "--T", "0.1", "--out", tmp_path / "o.csv"])
+    assert done.returncode == 2 and "TWSBR_DEVICES='two'" in done.stderr, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and not (tmp_path / "o.csv").exists()

@@ -200,7 +200,7 @@ def hardware_sweep(tmp_path_factory):
     """SMC with sensor noise, delay, a torque limit and an initial tilt, to Parquet: some fall."""
     out = tmp_path_factory.mktemp("hw") / "h.parquet"
     df = text_sweep("smc", mp="3:20:2", theta0="0.1:0.6:2", T=1.5, torque_limit="0.2:3:2",
-               delay_steps="0:4:2", sensor_noise={"theta": "0.02", "v": "0.05"}, chunk=8, out=out,
+               delay_steps="0:4:2", sensor_noise={"theta": "0.02", "v": "0.05"}, chunk=8, devices=2, out=out,
                invocation=INVOCATION)
     return out, df
 

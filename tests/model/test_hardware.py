@@ -292,9 +292,9 @@ def test_noisy_sweep_independent_of_chunking_and_devices():
     # loaded from the session's compilation cache)
     kw = dict(mp="4", disturbance="0:2:2", samples=5, seed=3, torque_limit="4",
               sensor_noise=NOISE, sensor_bias={"theta": "0.01"}, sensor_quantum=QUANTUM, **PULSE)
-    a = sweep("lqr", **kw)
+    a = sweep("lqr", **kw, devices=2)
     assert len(a) == 10 and a["rms_c_theta_Nm"].nunique() == 10
-    b = sweep("lqr", **dict(kw, chunk=2))
+    b = sweep("lqr", **dict(kw, chunk=2), devices=2)
     c = sweep("lqr", **kw, devices=1)
     pd.testing.assert_frame_equal(a, b, check_exact=True)
     pd.testing.assert_frame_equal(a, c, check_exact=True)

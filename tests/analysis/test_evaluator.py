@@ -23,6 +23,7 @@ from twsbr_jax.analysis.evaluator import (
 )
 from twsbr_jax.analysis.inputs import plan_inputs
 from twsbr_jax.model.params import PlantParams
+from twsbr_jax.sim.sharding import local_devices
 from twsbr_jax.study.axes import Uniform, Values
 from twsbr_jax.study.box import Dim
 
@@ -58,6 +59,27 @@ def test_rows_run_in_chunks_with_every_metric_and_the_robustness():
     out = ev.run(rows, 2, lambda df, start: seen.append((len(df), start)))
     assert seen == [(2, 0), (1, 2)] and len(out) == 3
     assert np.all(np.isfinite(out["robustness"])) and not out["fell"].any()
+
+
+def test_two_devices_give_the_rows_and_gradients_of_one():
+    """The evaluator's programs split over two devices (``shard_map``; the analyses' default on a
+    two-core machine, where ``TWSBR_DEVICES`` is not set) give one device's rows bit for bit and
+    its gradient to round-off (1e-12: the same arithmetic, fused per device)."""
+    space = tj.Space(plant=PlantParams(Mp=Uniform(2.0, 30.0)), hardware=tj.Hardware(torque_limit=Uniform(3.0, 6.0)))
+    plan, _ = plan_requirements(tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=0.3)))
+    inp = plan_inputs(plan)
+    dims = inp.box()
+    one, two = (Evaluator(plan, inp.fixed, dims, devices=local_devices(k)) for k in (1, 2))
+    assert len(two.devices) == 2
+    rows = one.rows(5, {"Mp_kg": np.linspace(2.0, 30.0, 5), "torque_limit_Nm": np.full(5, 3.0)},
+                    sample=np.arange(5))
+    assert one.run(rows, 5).equals(two.run(rows, 5))
+    U = jnp.asarray(np.random.default_rng(5).uniform(size=(4, len(dims))))
+    lo, hi = (jnp.asarray(b) for b in box_bounds(dims))
+    (s1, e1), g1 = one.gradient_program(dims, 4, 0.01, 100, mode="forward")(U, {}, lo, hi)
+    (s2, e2), g2 = two.gradient_program(dims, 4, 0.01, 100, mode="forward")(U, {}, lo, hi)
+    assert np.allclose(e1, e2, rtol=0.0, atol=1e-12) and np.allclose(g1, g2, rtol=1e-12, atol=1e-14)
+    assert np.abs(np.asarray(g1)).max() > 0.0
 
 
 def test_the_gradient_mode_is_forward_for_a_small_box_and_reverse_beyond():

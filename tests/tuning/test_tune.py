@@ -144,6 +144,24 @@ def test_few_steps_reduce_loss_and_outputs_round_trip(tmp_path):
     assert len(ev) == 2 * (2 + 5)
 
 
+def test_two_devices_tune_as_one(monkeypatch):
+    """The tuning's step program split over two devices (its default on a two-core machine, where
+    ``TWSBR_DEVICES`` is not set; this session's default is one) descends as on one device: the
+    same losses and gains to round-off (1e-12 relative: each device sums its share of the batch)."""
+    plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=Grid(3.0, 10.0, 2))),
+                          optimizer=tj.Adam(lr=0.05), steps=2, evaluation=None, sim=tj.SimOptions(T=0.3),
+                          samples=2)
+    runs = []
+    for k in ("1", "2"):
+        monkeypatch.setenv("TWSBR_DEVICES", k)
+        runs.append(tj.tune(plan))
+    one, two = runs
+    np.testing.assert_allclose(two.history["loss"], one.history["loss"], rtol=1e-12)
+    for f in one.gains._fields:
+        np.testing.assert_allclose(np.asarray(getattr(two.gains, f)), np.asarray(getattr(one.gains, f)), rtol=1e-12)
+    assert one.history["loss"].iloc[-1] != one.history["loss"].iloc[0]  # it moved: a comparison of something
+
+
 @pytest.mark.parametrize("bad, needle", [
     (["--objective", "median"], "objective must be 'mean' or 'cvar:ALPHA', got 'median'"),
     (["--objective", "cvar:1.5"], "ALPHA in 'cvar:1.5' must be a number in (0, 1]"),

@@ -153,7 +153,8 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
     1,000,000 + ``--ff-seed``, ``--verify-corners`` corners at each mass (default all 512), the
     median of ``--ff-realisations``; with ``--verify-nonlinear`` the same on the nonlinear plant,
     with ``--verify-tracking`` the tracking on fresh noise, seeds 1,000,000 + ``--ff-seed`` + r; a
-    ``verify.json`` already in ``out`` is read back instead: remove it to verify again),
+    ``verify.json`` already in ``out`` is read back instead: remove it to verify again; with
+    ``--verify-nonlinear`` the nonlinear plant's part is added to one that lacks it),
     stated against ``M``; its record in ``out``. None (an empty column) with ``--no-verify``."""
     import twsbr_jax as tj
     from twsbr_jax.analysis.first_fall import Valuation
@@ -161,23 +162,32 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
 
     if not a.verify:
         return None
-    if (out / "verify.json").exists():  # verified already (by a --fill run beside this one): read back
-        return verification_columns(json.loads((out / "verify.json").read_text()))
     corners = a.verify_corners if a.verify_corners == "all" else int(a.verify_corners)
     opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=corners,
                             seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5))
-    fresh = None
-    if a.verify_tracking:
-        def fresh(_plan):  # the tracking on fresh noise: realisations of seeds 1,000,000 + --ff-seed + r
-            return tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
-                                        seed=VERIFY_SEEDS + a.ff_seed, sim=tj.SimOptions(T=a.tracking_T)).to_json()
+
     def progress(method, step):  # one line a mass: a verification at 4x runs for tens of minutes
         print(f"  verify {gains_file} {method} {step.Mp_kg:.4g} kg: {'falls' if step.falls else 'stands'} "
               f"({step.found_by} {step.robustness:.3g}; {step.simulations} simulations, {step.wall_s:.0f} s)",
               flush=True)
 
-    v = tj.verify_design(box_plan(controller, gains_file, a), tol=a.mass_tol, options=opts, stated_kg=M,
-                         nonlinear=a.verify_nonlinear, tracking=fresh, progress=progress)
+    plan = box_plan(controller, gains_file, a)
+    if (out / "verify.json").exists():  # verified already (by a --fill run beside this one): read back
+        rec = json.loads((out / "verify.json").read_text())
+        if a.verify_nonlinear and not rec.get("nonlinear"):  # the nonlinear plant's part alone, added
+            nl = dataclasses.replace(plan, sim=dataclasses.replace(plan.sim, plant="nonlinear"))
+            rec["nonlinear"] = tj.verify_design(nl, tol=a.mass_tol, options=opts, stated_kg=M,
+                                                progress=progress).to_json()
+            rec["simulations"] += rec["nonlinear"]["simulations"]
+            (out / "verify.json").write_text(json.dumps(rec, indent=1, default=float) + "\n")
+        return verification_columns(rec)
+    fresh = None
+    if a.verify_tracking:
+        def fresh(_plan):  # the tracking on fresh noise: realisations of seeds 1,000,000 + --ff-seed + r
+            return tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
+                                        seed=VERIFY_SEEDS + a.ff_seed, sim=tj.SimOptions(T=a.tracking_T)).to_json()
+    v = tj.verify_design(plan, tol=a.mass_tol, options=opts, stated_kg=M, nonlinear=a.verify_nonlinear,
+                         tracking=fresh, progress=progress)
     rec = v.to_json()
     (out / "verify.json").write_text(json.dumps(rec, indent=1, default=float) + "\n")
     return verification_columns(rec)
@@ -206,7 +216,8 @@ def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
         if pd.isna(row["peak_torque_Nm"]):
             for k, v in torque_metrics(fam.controller, row["gains_file"], a).items():
                 front.loc[i, k] = v
-        if a.verify and pd.isna(row["verified_first_fall_kg"]):
+        if a.verify and (pd.isna(row["verified_first_fall_kg"]) or
+                         (a.verify_nonlinear and pd.isna(row["verified_nonlinear_first_fall_kg"]))):
             got = verified_first_fall(fam.controller, row["gains_file"], a, float(row["M_kg"]),
                                       ROOT / pathlib.Path(row["gains_file"]).parent)
             for k, v in (got or {}).items():

@@ -43,7 +43,9 @@ Run: ``python experiments/robust_design.py [--family smc] [--masses 20,30,40,50,
 [--rounds 4] [--budget 256] [--ff-budget 1024] [--only 20,30] [--no-verify] [--fill]`` (``--only``:
 run these masses of the front now, the rest later; ``--fill``: only compute the empty torque
 metrics and, without ``--no-verify``, verified masses of the designs already in ``front.csv``,
-with ``--only`` of those masses of ``--family`` alone).
+with ``--only`` of those masses of ``--family`` alone; ``--fill --verify-references smc_paper``:
+the named reference rows verified the same way instead, into
+``results/robust_design/references/NAME/verify.json``).
 The full front is long (hours on two cores); nothing here runs it by default in the tests.
 ``results/robust_design/README.md`` gives the sizes of the run there.
 """
@@ -130,7 +132,7 @@ def box_plan(controller: str, gains_file: str, a):
     """The sweep plan of the hardware box at 3 kg with the design's gains (the first fall's)."""
     from hardware_worst import NOMINAL_MASS, box_hardware, plan_at
 
-    return plan_at(controller, str(ROOT / gains_file), NOMINAL_MASS, box_hardware(), a.ff_T)
+    return plan_at(controller, gains_arg(gains_file), NOMINAL_MASS, box_hardware(), a.ff_T)
 
 
 def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
@@ -147,7 +149,7 @@ def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
     return r
 
 
-def verified_first_fall(controller: str, gains_file: str, a, M: float, out: pathlib.Path):
+def verified_first_fall(controller: str, gains_file: str, a, M: float | None, out: pathlib.Path):
     """The design's first falling mass verified apart from its tuning (``tj.verify_design``:
     CEM and the gradient method at ``--verify-budget-factor`` x ``--ff-budget`` a mass, seeds
     1,000,000 + ``--ff-seed``, ``--verify-corners`` corners at each mass (default all 512), the
@@ -184,7 +186,7 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float, out: path
     fresh = None
     if a.verify_tracking:
         def fresh(_plan):  # the tracking on fresh noise: realisations of seeds 1,000,000 + --ff-seed + r
-            return tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
+            return tj.envelope_tracking(controller, gains_arg(gains_file), realisations=a.tracking_realisations,
                                         seed=VERIFY_SEEDS + a.ff_seed, sim=tj.SimOptions(T=a.tracking_T)).to_json()
     v = tj.verify_design(plan, tol=a.mass_tol, options=opts, stated_kg=M, nonlinear=a.verify_nonlinear,
                          tracking=fresh, progress=progress)
@@ -201,14 +203,40 @@ def verification_columns(rec: dict) -> dict:
                 verified_tracking_m=None if not tracking else tracking["mean_m"])
 
 
+def gains_arg(gains_file: str) -> str:
+    """A front row's gains for the library: a gains file (relative to the repository) by its
+    path, a controller's named set (a reference row's ``paper``, ``search``, ``nominal``) by name."""
+    return str(ROOT / gains_file) if gains_file.endswith(".json") else gains_file
+
+
+def verify_references(front: pd.DataFrame, a, save) -> pd.DataFrame:
+    """``front`` with the reference rows named by ``--verify-references`` verified as the robust
+    designs are (no stated mass), each into ``results/robust_design/references/NAME/verify.json``."""
+    front = front.copy()
+    names = set(a.verify_references.split(","))
+    for i, row in front.iterrows():
+        name = str(row["design"]).split(":")[0]
+        if row["kind"] != "reference" or name not in names or not pd.isna(row["verified_first_fall_kg"]):
+            continue
+        out = ROOT / "results" / "robust_design" / "references" / name
+        out.mkdir(parents=True, exist_ok=True)
+        got = verified_first_fall(row["family"], row["gains_file"], a, None, out)
+        for k, v in (got or {}).items():
+            front.loc[i, k] = v
+        save(front)
+    return front
+
+
 def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
     """``front`` with a robust design's empty torque metrics computed, and with ``--verify`` its
     empty ``verified_first_fall_kg`` (rows written before those columns were filled); ``save``
-    after each row."""
+    after each row. ``--verify-references``: those reference rows verified as well."""
     front = front.copy()
+    if a.verify and a.verify_references:
+        front = verify_references(front, a, save)
     only = None if a.only is None else {float(x) for x in a.only.split(",")}
     for i, row in front.iterrows():
-        if row["kind"] != "robust":
+        if row["kind"] != "robust" or a.verify_references:
             continue
         if only is not None and (row["family"] != a.family or float(row["M_kg"]) not in only):
             continue  # --fill --only: these designs of --family alone
@@ -230,7 +258,7 @@ def design_tracking(controller: str, gains_file: str, a, out: pathlib.Path):
     """``tj.envelope_tracking`` of the design (module docstring), its record in ``out``."""
     import twsbr_jax as tj
 
-    r = tj.envelope_tracking(controller, str(ROOT / gains_file), realisations=a.tracking_realisations,
+    r = tj.envelope_tracking(controller, gains_arg(gains_file), realisations=a.tracking_realisations,
                              sim=tj.SimOptions(T=a.tracking_T))
     (out / "tracking.json").write_text(json.dumps(r.to_json(), indent=1) + "\n")
     return r
@@ -380,6 +408,8 @@ def main(argv=None) -> None:
     p.add_argument("--verify-tracking", action="store_true", help="the tracking on fresh noise realisations too")
     p.add_argument("--verify-corners", default="all", help="corners of the box at each verification mass "
                                                            "(all, or at most this many)")
+    p.add_argument("--verify-references", default=None,
+                   help="with --fill --verify: verify these reference rows instead (e.g. smc_paper,pid_search)")
     p.add_argument("--fill", action="store_true",
                    help="only compute the designs' empty torque metrics (and verified masses, with --verify)")
     p.add_argument("--progress", action="store_true")

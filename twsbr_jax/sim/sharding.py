@@ -49,7 +49,7 @@ def local_devices(n: int | None = None):
         if not env:
             return devs
         try:
-            return local_devices(int(env) if env.isdigit() else env)
+            return local_devices(validate.integer("devices", env, minimum=1))
         except ValueError as e:
             raise ValueError(f"{DEVICES_ENV}={env!r}: {e}") from None
 

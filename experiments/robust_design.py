@@ -78,6 +78,13 @@ class Family(NamedTuple):
     controller: str
     initial: str
     fields: tuple[str, ...]
+    #: the controller its designs are evaluated and stored as (None: ``controller``): an
+    #: ``lqr-design`` tuned on another nominal model is stored as the plain ``lqr`` of its ``K``
+    evaluated: str | None = None
+
+    @property
+    def runs_as(self) -> str:
+        return self.evaluated or self.controller
 
 
 FAMILIES = {
@@ -87,13 +94,16 @@ FAMILIES = {
     # the SMC started from the mean-tuned gains (results/tune_smc), not Table 2's: the front's
     # tracking end, where the robust tuning need only buy payload back
     "smc-from-tuned": Family("smc", str(ROOT / "results" / "tune_smc" / "tuned_gains.json"), ("c", "eta")),
+    # the LQR designed on a heavier nominal model (--model-masses, one a design) from Bryson's
+    # weights, then tuned by them: a design is stored as the plain LQR of its K (K_gains.json)
+    "lqr-model": Family("lqr-design", "nominal", ("q", "r"), evaluated="lqr"),
 }
 
 FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",
                  "verified_first_fall_kg", "verified_nonlinear_first_fall_kg", "verified_tracking_m",
                  "peak_torque_Nm", "chattering_Nm_per_s", "saturated_fraction",
                  "converged", "rounds", "search_robustness", "gains_file", "source", "tuning_s", "first_fall_s",
-                 "tracking_s", "verify_s", "wall_s"]
+                 "tracking_s", "verify_s", "wall_s", "model_Mp_kg"]
 #: the reference rows: (report design, family, design text)
 REFERENCES = [("smc_paper", "smc", "Table 2 (paper)"), ("lqr_paper", "lqr", "Table 2 (paper)"),
               ("pid_search", "pid", "search set"), ("lqr_nominal", "lqr", "nominal design"),
@@ -110,8 +120,9 @@ def envelope():
                        bias=tj.Channels(theta=BIAS), quantum=tj.Channels(s=0.0006, phi=0.004))
 
 
-def design_plan(fam: Family, M: float, a):
-    """The robust tuning of ``fam``'s gains with every mass up to ``M`` on the hardware box."""
+def design_plan(fam: Family, M: float, a, model_mp: float | None = None):
+    """The robust tuning of ``fam``'s gains with every mass up to ``M`` on the hardware box, on the
+    controllers' nominal model of body mass ``model_mp`` (None: Table 1's)."""
     from hardware_worst import MASS_RANGE, box_hardware
 
     import twsbr_jax as tj
@@ -124,8 +135,10 @@ def design_plan(fam: Family, M: float, a):
                        fall_slope=a.fall_slope,
                        objective=tj.Objective(weights=tj.CostWeights(tracking=a.tracking_weight)),
                        search=tj.Search(method="cem", budget=a.budget, population=32, seed=a.search_seed))
+    model = None if model_mp is None else tj.PlantParams(Mp=model_mp)
     return tj.plan_tuning(fam.controller, train, gains=tj.Tunable(initial=fam.initial, fields=fam.fields),
-                          objective=robust, sim=tj.SimOptions(T=a.T), samples=a.samples, evaluation=None)
+                          model=model, objective=robust, sim=tj.SimOptions(T=a.T), samples=a.samples,
+                          evaluation=None)
 
 
 def box_plan(controller: str, gains_file: str, a):
@@ -242,11 +255,11 @@ def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
             continue  # --fill --only: these designs of --family alone
         fam = FAMILIES[row["family"]]
         if pd.isna(row["peak_torque_Nm"]):
-            for k, v in torque_metrics(fam.controller, row["gains_file"], a).items():
+            for k, v in torque_metrics(fam.runs_as, row["gains_file"], a).items():
                 front.loc[i, k] = v
         if a.verify and (pd.isna(row["verified_first_fall_kg"]) or
                          (a.verify_nonlinear and pd.isna(row["verified_nonlinear_first_fall_kg"]))):
-            got = verified_first_fall(fam.controller, row["gains_file"], a, float(row["M_kg"]),
+            got = verified_first_fall(fam.runs_as, row["gains_file"], a, float(row["M_kg"]),
                                       ROOT / pathlib.Path(row["gains_file"]).parent)
             for k, v in (got or {}).items():
                 front.loc[i, k] = v
@@ -277,24 +290,45 @@ def torque_metrics(controller: str, gains: str, a) -> dict:
                 saturated_fraction=float(df["saturated_fraction"].mean()))
 
 
-def run_design(family: str, M: float, a) -> dict:
+def stored_gains(fam: Family, r, out: pathlib.Path, model_mp: float | None) -> pathlib.Path:
+    """The file a design is evaluated by: the tuning's ``tuned_gains.json``, or for a family
+    evaluated as the plain LQR (``lqr-model``) ``K_gains.json``, the ``K`` its tuned weights design
+    on its nominal model (``lqr_weights.weights_gain``), loadable by ``--controller lqr --gains``."""
+    import twsbr_jax as tj
+    from twsbr_jax.control.gainsets import save_gains
+    from twsbr_jax.control.lqr_weights import weights_gain
+
+    if fam.evaluated is None:
+        return out / "tuned_gains.json"
+    model = tj.PlantParams() if model_mp is None else tj.PlantParams(Mp=model_mp)
+    K = weights_gain(r.gains, "paper", model)
+    save_gains(out / "K_gains.json", fam.evaluated, "tuned", K,
+               note=f"the K of the robust-tuned weights of tuned_gains.json (lqr-design) on the nominal model of "
+                    f"Mp = {float(model.Mp):g} kg: the same loop without the model", model_Mp_kg=float(model.Mp),
+               weights={"q": [float(x) for x in r.gains.q], "r": [float(x) for x in r.gains.r]})
+    return out / "K_gains.json"
+
+
+def run_design(family: str, M: float, a, model_mp: float | None = None) -> dict:
     """One design: its robust tuning (resumed where it stopped), its first fall, its tracking."""
     import twsbr_jax as tj
 
     fam = FAMILIES[family]
     out = OUT / family / f"M{M:g}"
-    r = tj.tune_robust(design_plan(fam, M, a), out=out, progress=a.progress)
+    r = tj.tune_robust(design_plan(fam, M, a, model_mp), out=out, progress=a.progress)
     t1 = time.perf_counter()
-    gains = out / "tuned_gains.json"  # relative to the repository where it lies inside
+    gains = stored_gains(fam, r, out, model_mp)  # relative to the repository where it lies inside
     gains_file = str(gains.relative_to(ROOT) if gains.is_relative_to(ROOT) else gains)
-    ff = design_first_fall(fam.controller, gains_file, a, out)
+    ctrl = fam.runs_as
+    ff = design_first_fall(ctrl, gains_file, a, out)
     t2 = time.perf_counter()
-    tr = design_tracking(fam.controller, gains_file, a, out)
+    tr = design_tracking(ctrl, gains_file, a, out)
     t3 = time.perf_counter()
-    verified = verified_first_fall(fam.controller, gains_file, a, M, out)
+    verified = verified_first_fall(ctrl, gains_file, a, M, out)
     t4 = time.perf_counter()
-    torque = torque_metrics(fam.controller, gains_file, a)
-    return dict(family=family, kind="robust", design=f"robust M={M:g} kg", M_kg=M, tracking_m=tr.mean_m,
+    torque = torque_metrics(ctrl, gains_file, a)
+    text = f"robust M={M:g} kg" + ("" if model_mp is None else f", model {model_mp:g} kg")
+    return dict(family=family, kind="robust", design=text, M_kg=M, model_Mp_kg=model_mp, tracking_m=tr.mean_m,
                 tracking_fallen=";".join(str(c) for c in tr.fallen), worst_first_fall_kg=ff.first_falling_mass_kg,
                 **(verified or {}),
                 converged=r.converged, rounds=int(r.rounds["round"].iloc[-1]),
@@ -375,11 +409,31 @@ def write_front(front: pd.DataFrame, path: pathlib.Path) -> None:
         tmp.replace(path)
 
 
+def model_masses(p, a, masses: list[float]) -> dict[float, float]:
+    """``--model-masses`` by design mass; a family whose designs need their model to run (all but
+    those stored by their K) takes none: its gains file would not say which model it was tuned on."""
+    if a.model_masses is None:
+        return {}
+    if FAMILIES[a.family].evaluated is None:
+        p.error(f"--model-masses: the {a.family} designs are stored as gains that need their model; "
+                "lqr-model's are stored by their K")
+    try:
+        values = [float(x) for x in a.model_masses.split(",")]
+    except ValueError:
+        p.error(f"--model-masses: {a.model_masses!r} is not a list of masses")
+    if len(values) != len(masses) or min(values) <= 0:
+        p.error(f"--model-masses: one positive mass for each of the {len(masses)} --masses")
+    return dict(zip(masses, values))
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--family", default="smc", choices=sorted(FAMILIES))
     p.add_argument("--masses", default="20,30,40,50,60,77.5", help="the required masses M [kg], >= 6")
     p.add_argument("--only", default=None, help="run only these of --masses now (resumable)")
+    p.add_argument("--model-masses", default=None,
+                   help="the controllers' nominal model's body mass [kg], one a design of --masses "
+                        "(lqr-model, whose designs are stored by their K; default: Table 1's)")
     p.add_argument("--T", type=float, default=10.0, help="the tuning's horizon (constraint and tracking) [s]")
     p.add_argument("--samples", type=int, default=8)
     p.add_argument("--rounds", type=int, default=4)
@@ -424,6 +478,7 @@ def main(argv=None) -> None:
     if len(masses) < 6:
         p.error("--masses: a front needs at least 6 designs")
     now = masses if a.only is None else [float(x) for x in a.only.split(",")]
+    models = model_masses(p, a, masses)
     jax.config.update("jax_enable_x64", True)
     OUT.mkdir(parents=True, exist_ok=True)
     front_file = OUT / "front.csv"
@@ -444,7 +499,7 @@ def main(argv=None) -> None:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)
         if done.any():
             continue  # this design is done
-        row = run_design(a.family, M, a)
+        row = run_design(a.family, M, a, models.get(M))
         front = pd.concat([front, pd.DataFrame([row])], ignore_index=True)
         write_front(front, front_file)
         print(f"robust_design: {a.family} M={M:g} kg: converged={row['converged']}, {row['rounds']} rounds, "

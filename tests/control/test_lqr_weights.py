@@ -21,8 +21,9 @@ import twsbr_jax as tj
 from twsbr_jax import tuning as tu
 from twsbr_jax.control import LQR_DESIGN, LQRWeights, Observation
 from twsbr_jax.control.design import bryson_weights, nominal_gains
-from twsbr_jax.control.gainsets import load_gains, named_gains
+from twsbr_jax.control.gainsets import load_gains, named_gains, save_gains
 from twsbr_jax.control.linear import linear_stability
+from twsbr_jax.control.lqr_weights import weights_gain
 from twsbr_jax.control.riccati import gauss_solve
 from twsbr_jax.model.nonlinear import linearise
 from twsbr_jax.model.params import PlantParams, as_params, paper_coefficients
@@ -215,3 +216,23 @@ def test_tune_refuses_nonpositive_weights(tmp_path):
     with pytest.raises(ValueError, match="positive"):
         tu.make_parametrisation("lqr-design", tj.LQRWeights(q=jnp.ones(6), r=jnp.asarray([1.0, -1.0])),
                                 tu_par.DEFAULT_FIELDS["lqr-design"])
+
+
+def test_weights_gain_stores_a_design_on_another_model_as_the_plain_lqr(tmp_path):
+    # lqr-design on a heavy nominal model against the plain lqr of weights_gain's K read back from
+    # its gains file: the same loop, K once from the rollout's init and once jitted apart
+    # (_RTOL_SWEEP); the model matters, so the K of Table 1's model must not give the same rows
+    w = LQRWeights(q=jnp.asarray([90.0, 100.0, 95.0, 18.0, 130.0, 0.4]), r=jnp.asarray([0.18, 2.9]))
+    model = PlantParams(Mp=40.0)
+    space = tj.Space(plant=tj.PlantParams(Mp=tj.Grid(2.0, 30.0, 3)))
+    sim = tj.SimOptions(T=1.0)
+    path = tmp_path / "K.json"
+    save_gains(path, "lqr", "tuned", weights_gain(w, "paper", model), model_Mp_kg=40.0)
+    assert json.loads(path.read_text())["controller"] == "lqr"
+    designed = tj.sweep(tj.plan_sweep("lqr-design", space, gains=w, model=model, sim=sim, linear=False))
+    stored = tj.sweep(tj.plan_sweep("lqr", space, gains=str(path), sim=sim, linear=False))
+    other = tj.sweep(tj.plan_sweep("lqr", space, gains=weights_gain(w), sim=sim, linear=False))
+    metrics = ["rms_tracking_error_m", "max_abs_theta_deg", "peak_torque_Nm"]
+    np.testing.assert_array_equal(designed["fell"], stored["fell"])
+    np.testing.assert_allclose(designed[metrics], stored[metrics], rtol=_RTOL_SWEEP)
+    assert np.abs(designed["max_abs_theta_deg"] - other["max_abs_theta_deg"]).max() > 1e-3

@@ -30,6 +30,9 @@ from twsbr_jax.control.design import DEFAULT_U_MAX, DEFAULT_X_MAX
 from twsbr_jax.control.lqr import LQRGains
 from twsbr_jax.control.riccati import lqr_gain
 from twsbr_jax.fast.loop import lqr_output
+from twsbr_jax.model.nonlinear import linearise
+from twsbr_jax.model.params import PlantParams
+from twsbr_jax.model.plant import get_plant
 
 
 class LQRWeights(NamedTuple):
@@ -47,6 +50,16 @@ def designed_gain(gains: LQRWeights, obs: Observation) -> LQRGains:
     A, B = obs.linear
     # no LAPACK call: the simulation program runs on two host devices at once (riccati.py)
     return LQRGains(K=lqr_gain(A, B, jnp.diag(gains.q), jnp.diag(gains.r), lapack=False))
+
+
+def weights_gain(gains: LQRWeights, plant: str = "paper", model: PlantParams | None = None) -> LQRGains:
+    """The ``K`` that ``lqr-design`` with weights ``gains`` designs on the nominal ``model``
+    (Table 1 unless given) of ``plant``: the same solve as :func:`designed_gain` in a rollout,
+    so a plain ``lqr`` with this ``K`` runs the same loop without the model (the way a design
+    tuned on another nominal model is stored: ``save_gains(path, "lqr", name, K)``)."""
+    model = PlantParams() if model is None else model
+    A, B = linearise(get_plant(plant), jax.tree_util.tree_map(jnp.asarray, model))
+    return LQRGains(K=lqr_gain(A, B, jnp.diag(jnp.asarray(gains.q)), jnp.diag(jnp.asarray(gains.r)), lapack=False))
 
 
 def output(gains: LQRWeights, cstate: LQRGains, obs: Observation):

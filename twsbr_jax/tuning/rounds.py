@@ -377,6 +377,7 @@ def _finish(plan: TunePlan, prep: Prepared, par, state: State, s: Scenarios, out
                      f"{' and '.join(robust.requirements)} on the box, the tracking cost on the tuning's plants",
                 mp=prep.mp_ax.text(), disturbance=prep.ud_ax.text(), samples=plan.samples, seed=plan.seed,
                 T=plan.sim.T, dt=plan.sim.dt, fields=list(plan.fields), grad=plan.gradient.mode,
+                model={k: float(v) for k, v in plan.model._asdict().items()},
                 robust=robust.to_dict(), rounds=int(last["round"]), converged=bool(last["converged"]),
                 search_robustness=float(last["search_robustness"]), fingerprint=fingerprint(plan))
     result = RobustResult(plan.controller.name, gains, plan.initial, plan.initial_name, rows,

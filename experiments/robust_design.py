@@ -25,6 +25,13 @@ Each design's columns:
   again: ``EnvelopeTracking`` carries the RMS and the falls only): the largest peak torque, the
   mean chattering and the mean share of periods with a wheel at its torque limit over the runs.
 
+The ``lqr-model`` family is the LQR tuned by its weights (as ``lqr-design``) on a nominal model
+heavier than Table 1's, one model mass a design (``--model-masses``, parallel to ``--masses``,
+column ``model_Mp_kg``; empty: Table 1's 3 kg): the design model's mass is the LQR's payload
+knob (docs/robust-tuning.md). Its designs are stored, and evaluated, as the plain ``lqr`` of the
+``K`` their tuned weights design on that model (``K_gains.json`` beside ``tuned_gains.json``),
+so ``--controller lqr --gains K_gains.json`` runs one without ``--model``.
+
 Reference rows (``kind`` = ``reference``): Table 2's designs (``smc_paper``, ``lqr_paper``), the
 PID's ``search`` set, the LQR's ``nominal`` design and the mean-tuned SMC (``results/tune_smc``),
 their tracking and first falling mass read from ``results/hardware_report/verdicts.csv`` (T = 150
@@ -194,6 +201,7 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float | None, ou
             rec["nonlinear"] = tj.verify_design(nl, tol=a.mass_tol, options=opts, stated_kg=M,
                                                 progress=progress).to_json()
             rec["simulations"] += rec["nonlinear"]["simulations"]
+            rec["wall_s"] += rec["nonlinear"]["wall_s"]  # as a verification with both plants at once
             (out / "verify.json").write_text(json.dumps(rec, indent=1, default=float) + "\n")
         return verification_columns(rec)
     fresh = None
@@ -209,9 +217,10 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float | None, ou
 
 
 def verification_columns(rec: dict) -> dict:
-    """The front's verification columns from a design's ``verify.json``."""
+    """The front's verification columns from a design's ``verify.json`` (``verify_s`` its wall
+    time, the nonlinear plant's part included)."""
     nonlinear, tracking = rec.get("nonlinear"), rec.get("tracking")
-    return dict(verified_first_fall_kg=rec["verified_first_fall_kg"],
+    return dict(verified_first_fall_kg=rec["verified_first_fall_kg"], verify_s=rec["wall_s"],
                 verified_nonlinear_first_fall_kg=None if not nonlinear else nonlinear["verified_first_fall_kg"],
                 verified_tracking_m=None if not tracking else tracking["mean_m"])
 
@@ -263,6 +272,9 @@ def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
                                       ROOT / pathlib.Path(row["gains_file"]).parent)
             for k, v in (got or {}).items():
                 front.loc[i, k] = v
+        record = ROOT / pathlib.Path(row["gains_file"]).parent / "verify.json"
+        if record.exists():  # the verification's own wall time, not its read-back's
+            front.loc[i, "verify_s"] = json.loads(record.read_text())["wall_s"]
         save(front)
     return front
 
@@ -324,17 +336,18 @@ def run_design(family: str, M: float, a, model_mp: float | None = None) -> dict:
     t2 = time.perf_counter()
     tr = design_tracking(ctrl, gains_file, a, out)
     t3 = time.perf_counter()
-    verified = verified_first_fall(ctrl, gains_file, a, M, out)
+    verified = verified_first_fall(ctrl, gains_file, a, M, out) or {}
     t4 = time.perf_counter()
+    verify_s = verified.pop("verify_s", t4 - t3)
     torque = torque_metrics(ctrl, gains_file, a)
     text = f"robust M={M:g} kg" + ("" if model_mp is None else f", model {model_mp:g} kg")
     return dict(family=family, kind="robust", design=text, M_kg=M, model_Mp_kg=model_mp, tracking_m=tr.mean_m,
                 tracking_fallen=";".join(str(c) for c in tr.fallen), worst_first_fall_kg=ff.first_falling_mass_kg,
-                **(verified or {}),
+                **verified,
                 converged=r.converged, rounds=int(r.rounds["round"].iloc[-1]),
                 search_robustness=float(r.rounds["search_robustness"].iloc[-1]), gains_file=gains_file,
                 source="this run", tuning_s=float(r.seconds), first_fall_s=t2 - t1, tracking_s=t3 - t2,
-                verify_s=t4 - t3, wall_s=float(r.seconds) + t4 - t1, **torque)
+                verify_s=verify_s, wall_s=float(r.seconds) + t4 - t1, **torque)
 
 
 def reference_rows(a) -> list[dict]:

@@ -388,3 +388,17 @@ def test_reference_lqr_design_is_the_engines():
     w = lqr_design_defaults()
     K = hr.lqr_from_weights(np.asarray(w.q), np.asarray(w.r))
     np.testing.assert_allclose(K, np.asarray(nominal_gains("paper").K), rtol=1e-9, atol=1e-9)
+
+
+def test_a_design_stored_by_its_k_is_the_references_design_of_its_weights():
+    """A design tuned by its LQR weights on another nominal model (``lqr-model``) is stored as
+    the plain LQR's ``K`` beside its weights and model mass: the reference's own design (SciPy's
+    CARE at that model) of those weights gives that ``K``. Relative to max |K|: both solvers are
+    backward stable, the tuned weights span four decades (test_lqr_weights' _RTOL_SCIPY)."""
+    stored = [d for d in REPLAYED if "model_Mp_kg" in json.loads(d.gains_file.read_text())]
+    assert stored, "the current front has no design stored by its K"
+    for d in stored:
+        doc = json.loads(d.gains_file.read_text())
+        K = np.asarray(doc["gains"]["K"])
+        ref = hr.lqr_from_weights(doc["weights"]["q"], doc["weights"]["r"], {"Mp": doc["model_Mp_kg"]})
+        np.testing.assert_allclose(ref, K, rtol=0, atol=1e-8 * np.abs(K).max(), err_msg=d.id)

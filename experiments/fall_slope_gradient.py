@@ -82,4 +82,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    import twsbr_jax as tj
+
+    tj.configure_cpu()  # an entry point: a host device per core and the XLA:CPU options
     main()

@@ -523,4 +523,9 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
+    import twsbr_jax as tj
+
+    # an entry point: a host device per core and the XLA:CPU options (docs/performance.md), as
+    # the twsbr command line sets them; without them a first fall ran 23 times slower here
+    tj.configure_cpu()
     main()

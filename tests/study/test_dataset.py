@@ -189,10 +189,11 @@ def test_a_billion_sample_dataset_is_refused_for_the_disk_in_one_line(tmp_path):
     assert not (tmp_path / "big").exists()
 
 
-def test_the_estimate_of_a_dataset_does_not_grow_with_its_samples():
+def test_the_estimate_of_a_dataset_does_not_grow_with_its_samples(tmp_path):
+    # a dataset path of this test's own: a shared /tmp directory may hold other files
     small, large = (sweep_mod.estimate_sweep(
         tj.plan_sweep("lqr", tj.Space(plant=tj.PlantParams(Mp=tj.Uniform(1, 2))), samples=n,
-                      sim=tj.SimOptions(T=0.01)), out="/tmp/x/") for n in (10**5, 10**9))
+                      sim=tj.SimOptions(T=0.01)), out=f"{tmp_path}/x/") for n in (10**5, 10**9))
     assert small.driver_bytes == large.driver_bytes and large.output_bytes == 10**4 * small.output_bytes
     assert np.isclose(large.output_bytes, 10**9 * large.columns * 8.0)
 

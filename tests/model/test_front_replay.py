@@ -11,11 +11,13 @@ was verified, ``verify.json``):
   realisations is negative;
 * **the last safe point** (``last_safe``) of each record **does not fall** (quantile >= 0);
 * **the corners** each record tried at its last safe mass (``corners_tried`` of the box's
-  ``corners_total``: 16 of 2^9 = 512 in the committed runs, drawn with the record's seed:
-  first_fall's search seed 0, the verification's 1,000,000;
+  ``corners_total``: 16 of 2^9 = 512 in the tuner's runs, all 512 in a verification, drawn with
+  the record's seed: first_fall's search seed 0, the verification's 1,000,000;
   :func:`twsbr_jax.analysis.first_fall.corner_points` lists them, and a test below checks that
   every corner a record names is among them) **do not fall**: the subset, deterministic, that
-  the engine's verdicts rest on. All 512 corners of ten designs are 82k simulations of 10 s, far
+  the engine's verdicts rest on. By default 4 a record (``CORNERS``): every fourth of the 16
+  its seed draws first (``DRAWN``, sorted by their codes), so each is one the record tried;
+  ``TWSBR_REPLAY_CORNERS=N`` replays N (the first ``max(N, 16)`` drawn, spread). All 512 corners of ten designs are 82k simulations of 10 s, far
   beyond this file's budget. ``TWSBR_REPLAY_CORNERS=all`` replays instead all 512 at the last
   safe mass of the design's *stated* first fall: the verified one (``verify.json``) where it
   exists, else first_fall's (40-100 s a design on the shared cores).
@@ -54,14 +56,15 @@ model the engine's ``lqr-design`` designs on), checked here against the engine's
 
 **Cost.** All replays of a controller family are one reference ``simulate`` call (gains,
 mass and hardware per sample), made once for the module. By default the replays are those of
-the current front, ``results/robust_design/`` (16 designs, 18 points of 16 realisations each:
-4,608 samples, about 15-20 s); the older fronts (``robust_design_first``, ``robust_design_long``:
+the current front, ``results/robust_design/`` (23 designs, each verified: 2 points and 4
+corners a record, 12 points of 16 realisations a design, 4,416 samples, about 20 s; all 16
+drawn corners a record, ``TWSBR_REPLAY_CORNERS=16``, took 57 s); the older fronts (``robust_design_first``, ``robust_design_long``:
 10 designs, twice the points where verified, 4,320 samples more) replay only with
 ``TWSBR_REPLAY_FRONTS=all`` (the replay tests are parametrised over them only then). Their
 cheap checks (records present, the recorded corners among ``corner_points``) run for every front.
-A verification that tried all 512 corners at its last safe mass replays 16 of them by default
-(``CORNERS``, drawn with its seed: 8,192 samples a verified design for all of them, about 30 s
-here), all with ``TWSBR_REPLAY_CORNERS=all``.
+A verification that tried all 512 corners at its last safe mass replays 4 of the 16 its seed
+draws by default (8,192 samples a verified design for all of them, about 30 s here), all with
+``TWSBR_REPLAY_CORNERS=all``.
 
 Covers: twsbr_jax.analysis.first_fall, twsbr_jax.control.design, twsbr_jax.control.lqr_weights
 """
@@ -89,8 +92,11 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 T = 10.0  # robust_design.py's --ff-T (module docstring)
 NOMINAL_MASS = 3.0  # the plan's mass, replaced by each record's
 VALUE_ATOL = 0.01  # the reference's quantile against the record's: at most 3e-4 seen (a fallen pair)
-ALL_CORNERS = os.environ.get("TWSBR_REPLAY_CORNERS", "") == "all"
-CORNERS = 16  # corners replayed a record by default, at most (module docstring)
+_CORNERS_ENV = os.environ.get("TWSBR_REPLAY_CORNERS", "")
+ALL_CORNERS = _CORNERS_ENV == "all"
+DRAWN = 16  # a record's corners are drawn from the first DRAWN its seed draws (what first_fall tried)
+#: corners replayed a record (module docstring): a spread subset of the DRAWN, or N of them
+CORNERS = int(_CORNERS_ENV) if _CORNERS_ENV.isdigit() else 4
 #: the front whose designs are replayed by default; ``TWSBR_REPLAY_FRONTS=all``: every front
 CURRENT_FRONT = "results/robust_design/front.csv"
 ALL_FRONTS = os.environ.get("TWSBR_REPLAY_FRONTS", "") == "all"
@@ -222,10 +228,13 @@ def corner_cases(d: Design, recs: dict[str, dict]) -> list[Case]:
         if rec.get("last_safe") is None:
             continue
         R, q = valuation(rec)
-        limit = rec["corners_total"] if ALL_CORNERS else min(CORNERS, rec.get("corners_tried") or rec["corners"])
+        tried = rec.get("corners_tried") or rec["corners"]
+        limit = rec["corners_total"] if ALL_CORNERS else min(max(CORNERS, DRAWN), tried)
+        pts = list(enumerate(corner_points(plan_of(d), int(limit), record_seed(name, rec))[0]))
+        if not ALL_CORNERS and len(pts) > CORNERS:  # every k-th: spread over the box's sorted codes
+            pts = pts[::len(pts) // CORNERS][:CORNERS]
         m = float(rec["last_safe"]["Mp_kg"])
-        out += [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q)
-                for i, pt in enumerate(corner_points(plan_of(d), int(limit), record_seed(name, rec))[0])]
+        out += [Case(d.id, name, f"corner {i}", m, pt, False, None, R, q) for i, pt in pts]
     return out
 
 

@@ -30,7 +30,9 @@ heavier than Table 1's, one model mass a design (``--model-masses``, parallel to
 column ``model_Mp_kg``; empty: Table 1's 3 kg): the design model's mass is the LQR's payload
 knob (docs/robust-tuning.md). Its designs are stored, and evaluated, as the plain ``lqr`` of the
 ``K`` their tuned weights design on that model (``K_gains.json`` beside ``tuned_gains.json``),
-so ``--controller lqr --gains K_gains.json`` runs one without ``--model``.
+so ``--controller lqr --gains K_gains.json`` runs one without ``--model``. The ``lqr-k`` family is
+the plain LQR's ``K`` tuned entry by entry (each keeps its sign, a zero stays zero) from the
+``lqr-model`` design of M = 33.5 kg: the static feedback past what any weights design.
 
 Reference rows (``kind`` = ``reference``): Table 2's designs (``smc_paper``, ``lqr_paper``), the
 PID's ``search`` set, the LQR's ``nominal`` design and the mean-tuned SMC (``results/tune_smc``),
@@ -104,6 +106,9 @@ FAMILIES = {
     # the LQR designed on a heavier nominal model (--model-masses, one a design) from Bryson's
     # weights, then tuned by them: a design is stored as the plain LQR of its K (K_gains.json)
     "lqr-model": Family("lqr-design", "nominal", ("q", "r"), evaluated="lqr"),
+    # the plain LQR's K tuned entry by entry (signs and zeros kept) from the lqr-model design of
+    # M = 33.5 kg (model 150 kg): past the weights, the gains Table 2's K is (no weights give it)
+    "lqr-k": Family("lqr", str(ROOT / "results" / "robust_design" / "lqr-model" / "M33.5" / "K_gains.json"), ("K",)),
 }
 
 FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",

@@ -32,6 +32,10 @@ from twsbr_jax.study.axes import Grid, Uniform
 T = 2.0
 SIM = tj.SimOptions(T=T)
 BOX = tj.Space(plant=PlantParams(Mp=Uniform(3.0, 40.0)), scenario=tj.Scenario(theta0=Uniform(-0.1, 0.1)))
+# A requirement is part of the compiled program (its text, bound included): the margin tests and
+# the budget test share this one, and with it their programs of the same batch size.
+MARGIN_BOUND = 6.0  # [deg]
+MARGIN_REQ = f"max_abs_theta_deg<={MARGIN_BOUND}"
 
 
 @pytest.fixture(scope="module")
@@ -70,9 +74,13 @@ def test_a_violation_in_a_corner_is_found_and_confirmed_independently(corner, me
 
 @pytest.mark.parametrize("method", ["random", "cem", "gradient"])
 def test_no_violation_is_claimed_where_none_exists(corner, method):
+    """The bound of the violation tests above (their compiled programs: a requirement is part of
+    the program) over BOX with half its tilt range, where no point reaches it: its worst corner
+    peaks at 6.54 deg, 18 % below the bound (measured; BOX's own worst corner is 1 % above it)."""
     bound, _ = corner
-    req = f"max_abs_theta_deg<={round(1.2 * bound, 3)}"
-    r = worst_case(tj.plan_sweep("lqr", BOX, sim=SIM, requirements=[req]),
+    req = f"max_abs_theta_deg<={bound}"
+    half = tj.Space(plant=PlantParams(Mp=Uniform(3.0, 40.0)), scenario=tj.Scenario(theta0=Uniform(-0.05, 0.05)))
+    r = worst_case(tj.plan_sweep("lqr", half, sim=SIM, requirements=[req]),
                    Search(method=method, budget=32, population=16))
     assert not r.violated and r.robustness > 0
     assert "no violation found" in r.statement
@@ -84,8 +92,10 @@ def test_no_violation_is_claimed_where_none_exists(corner, method):
 def test_a_budget_is_a_bound(method):
     """``simulations <= budget`` for every method and small budgets: a first generation larger
     than the budget, and the gradient's steps filling the budget exactly (3 + 4 + its re-run of
-    the worst point = 8), once spent 1 more; the history holds every simulation but that re-run."""
-    plan = tj.plan_sweep("lqr", BOX, sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=100"])
+    the worst point = 8), once spent 1 more; the history holds every simulation but that re-run.
+    (The horizon and requirement of the margin tests below, so that its forward programs of 4 and
+    8 candidates are theirs: whether a candidate violates does not enter the count.)"""
+    plan = tj.plan_sweep("lqr", BOX, sim=SIM, requirements=[MARGIN_REQ])
     for budget in (1, 2, 5, 8):
         r = worst_case(plan, Search(method=method, budget=budget, population=4))
         assert r.simulations == budget, (method, budget)
@@ -120,9 +130,9 @@ def _reference_boundaries(bound, lo=0.0, hi=0.2, rounds=4, k=15):
 def test_margin_over_one_axis_equals_the_independent_boundary():
     """The box theta0 in [-0.02, 0.02] rad, a peak tilt of at most 6 deg: k* is the smaller
     boundary |theta0| over 0.02, within 0.5 % of the independent simulator's bisection."""
-    bound = 6.0
+    bound = MARGIN_BOUND
     plan = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM,
-                         requirements=[f"max_abs_theta_deg<={bound}"])
+                         requirements=[MARGIN_REQ])
     m = margin(plan, Search(method="cem", budget=4, population=4),
                tol=1e-4)
     want = min(_reference_boundaries(bound)) / 0.02
@@ -274,7 +284,7 @@ def test_joint_margin_never_exceeds_a_per_axis_margin():
     """The box scaled by k holds each one-axis box scaled by k: k* <= every per-axis k*."""
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(3.0, 20.0)),
                                          scenario=tj.Scenario(theta0=Uniform(-0.02, 0.02))), sim=SIM,
-                         requirements=["max_abs_theta_deg<=6"])
+                         requirements=[MARGIN_REQ])
     m = margin(plan, Search(method="cem", budget=8, population=8), tol=1e-2)
     assert set(m.per_axis) == {"Mp_kg", "theta0_rad"}
     assert m.bounded and m.margin <= min(m.per_axis.values()) * (1 + 1e-12)

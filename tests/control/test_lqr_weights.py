@@ -111,8 +111,12 @@ def test_linear_stability_counts_k_as_neutral():
 
 def test_sweep_equals_lqr_nominal(tmp_path):
     # one device: each sweep compiles its slot program once, not once per device (the sharded
-    # paths are the sweep tests'); the tuning test's sweep below is this program
-    common = ["--mp", "2:30:3", "--T", "1", "--model", "Mp=5", "--no-linear", "--devices", "1", "-q"]
+    # paths are the sweep tests'); chunks of two samples: the replay's rerun (two samples on one
+    # device) runs this program too, as do the tuning test's sweep and the sweeps of
+    # test_weights_gain_stores_a_design_on_another_model_as_the_plain_lqr, and no chunk is padded
+    # to the default 1024 samples
+    common = ["--mp", "2:30:3", "--T", "1", "--model", "Mp=5", "--no-linear", "--devices", "1", "--chunk", "2",
+              "-q"]
     a, b = tmp_path / "w.csv", tmp_path / "k.csv"
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", "nominal", *common, "--out", a])
     assert r.returncode == 0, r.stderr
@@ -154,19 +158,22 @@ def _loss(T=1.0):
 
 
 def test_gradient_in_log_weights_matches_central_differences():
-    """Forward and reverse mode, each against the same central differences (computed once: the
-    loss program and its 16 evaluations are shared by the two modes)."""
+    """Forward and reverse mode, each against the same central differences (computed once: their
+    16 evaluations are shared by the two modes). The loss values differenced are the primal
+    values of the reverse-mode program (its forward pass; the gradient does not enter them):
+    a plain loss program would be a third compiled program of the same loop."""
     f, z0 = _loss()
-    loss = jax.jit(lambda z: f(z)[0])
+    programs = {mode: jax.jit(tu.loss_and_grad(f, mode)) for mode in ("forward", "reverse")}
 
     def at(field, i, h):
-        return float(loss({**z0, field: z0[field].at[i].add(h)}))
+        (value, _), _ = programs["reverse"]({**z0, field: z0[field].at[i].add(h)})
+        return float(value)
 
     fields = (("q", 6), ("r", 2))
     fd = {field: [(at(field, i, _FD_STEP) - at(field, i, -_FD_STEP)) / (2 * _FD_STEP) for i in range(n)]
           for field, n in fields}
     for mode in ("forward", "reverse"):
-        (_, _), g = jax.jit(tu.loss_and_grad(f, mode))(z0)
+        (_, _), g = programs[mode](z0)
         atol = _FD_RTOL * max(float(jnp.max(jnp.abs(x))) for x in g.values())
         for field, n in fields:
             for i in range(n):
@@ -187,10 +194,11 @@ def test_tune_lowers_the_cost_and_its_file_sweeps(tmp_path):
     assert np.all(np.asarray(g.q) > 0) and np.all(np.asarray(g.r) > 0)
     assert not np.allclose(np.asarray(g.q), np.asarray(LQR_DESIGN.default_gains().q))
     sweep = tmp_path / "s.csv"
-    # (--no-linear: the sweep program of test_sweep_equals_lqr_nominal, loaded from the session's
-    # compilation cache; the weights' linear analysis is test_linear_stability_counts_k_as_neutral's)
+    # (--no-linear, --chunk 2: the sweep program of test_sweep_equals_lqr_nominal; the weights'
+    # linear analysis is test_linear_stability_counts_k_as_neutral's)
     r = twsbr_here(["sweep", "--controller", "lqr-design", "--gains", out / "tuned_gains.json",
-                    "--mp", "3:20:3", "--T", "1", "--no-linear", "--devices", "1", "--out", sweep, "-q"])
+                    "--mp", "3:20:3", "--T", "1", "--no-linear", "--devices", "1", "--chunk", "2", "--out", sweep,
+                    "-q"])
     assert r.returncode == 0, r.stderr
     assert pd.read_csv(sweep)["gains"].iloc[0] == name
     # the plain LQR refuses the weights' file
@@ -229,9 +237,10 @@ def test_weights_gain_stores_a_design_on_another_model_as_the_plain_lqr(tmp_path
     path = tmp_path / "K.json"
     save_gains(path, "lqr", "tuned", weights_gain(w, "paper", model), model_Mp_kg=40.0)
     assert json.loads(path.read_text())["controller"] == "lqr"
-    designed = tj.sweep(tj.plan_sweep("lqr-design", space, gains=w, model=model, sim=sim, linear=False))
-    stored = tj.sweep(tj.plan_sweep("lqr", space, gains=str(path), sim=sim, linear=False))
-    other = tj.sweep(tj.plan_sweep("lqr", space, gains=weights_gain(w), sim=sim, linear=False))
+    two = tj.Execution(chunk=2)  # test_sweep_equals_lqr_nominal's programs
+    designed = tj.sweep(tj.plan_sweep("lqr-design", space, gains=w, model=model, sim=sim, linear=False), execution=two)
+    stored = tj.sweep(tj.plan_sweep("lqr", space, gains=str(path), sim=sim, linear=False), execution=two)
+    other = tj.sweep(tj.plan_sweep("lqr", space, gains=weights_gain(w), sim=sim, linear=False), execution=two)
     metrics = ["rms_tracking_error_m", "max_abs_theta_deg", "peak_torque_Nm"]
     np.testing.assert_array_equal(designed["fell"], stored["fell"])
     np.testing.assert_allclose(designed[metrics], stored[metrics], rtol=_RTOL_SWEEP)

@@ -87,8 +87,12 @@ def test_the_margin_of_a_tilt_bound():
 def test_a_waveform_one_step_late_misses_it():
     ctrl, gains = setup("lqr")
     w = worst_linf_disturbance(ctrl, gains, P, P, WINDOW, 0.5, t_end=1.5)
-    late = DisturbanceSignal(WINDOW[0] + 1e-3, WINDOW[1] + 1e-3, w.signal.values)
-    y = tilt(ctrl, gains, HELD._replace(disturbance_signal=late), 1.6)[1500]
+    # one point a step: moved one point later in the same window, the last one dropped (it would
+    # act after t_end), it is the waveform one step late up to t_end (a window of its own would
+    # be another compiled program: the window is the signal's structure, its points the values)
+    late = DisturbanceSignal(*WINDOW, np.concatenate([[0.0], w.signal.values[:-1]]))
+    assert w.signal.K == 1000 and w.signal.kind == late.kind
+    y = tilt(ctrl, gains, HELD._replace(disturbance_signal=late), 1.5)[1500]
     assert abs(y / w.peak - 1) > 1e-4  # seen: 3.8e-4, five orders above RTOL
 
 
@@ -102,7 +106,7 @@ def test_the_pieces_are_the_engine_s_gradient():
         sc = HELD._replace(disturbance_signal=DisturbanceSignal(*WINDOW, v))
         return tj.simulate(ctrl, gains, P, scenario=sc, T=1.5, record_every=1500)[1].state.theta[-1]
 
-    grad = np.asarray(jax.grad(theta_end)(jnp.full(10, 0.3)))
+    grad = np.asarray(jax.jit(jax.grad(theta_end))(jnp.full(10, 0.3)))  # one compiled program
     np.testing.assert_allclose(grad, w.pieces, rtol=RTOL, atol=1e-15)
     np.testing.assert_array_equal(0.5 * np.sign(grad), w.signal.values)
     assert len(set(np.sign(grad))) == 2  # a waveform with a switch, not a constant push

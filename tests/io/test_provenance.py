@@ -187,11 +187,15 @@ def test_replay_round_trip_ideal_lqr(lqr_sweep, tmp_path, capsys):
 
 
 def test_replay_scheduled_lqr(tmp_path):
+    # the lqr_sweep fixture's horizon, chunks and devices, and test_replay_round_trip_ideal_lqr's
+    # record: their compiled programs (the gains are the programs' inputs)
     out = tmp_path / "sch.csv"
-    text_sweep("lqr", mp="2:20:2", gains="scheduled", gain_axes={"k_scale": "0.8:1.2:2"}, T=0.5, out=out)
-    r = replay(out, 3, out=tmp_path)
-    # the per-sample Riccati design runs on a batch of another size here than in the sweep's
-    # chunk, and its LAPACK calls may differ in the last bits (seen: 2e-15 relative): within rtol
+    text_sweep("lqr", mp="2:20:2", gains="scheduled", gain_axes={"k_scale": "0.8:1.2:2"}, T=0.8, chunk=2,
+               devices=1, out=out)
+    r = replay(out, 3, out=tmp_path, decimate=100)
+    # the per-sample Riccati design runs on a batch of another size here (the one sample) than in
+    # the sweep's chunk (two), and its LAPACK calls may differ in the last bits (seen: 2e-15
+    # relative): within rtol
     assert r.matches and r.max_rel_diff <= r.rtol
 
 
@@ -243,24 +247,25 @@ def test_replay_of_a_fallen_noisy_delayed_limited_sample(hardware_sweep, tmp_pat
 
 def test_replay_detects_a_changed_result(lqr_sweep, tmp_path, capsys):
     out, _ = lqr_sweep
+    dec = ["--decimate", "100"]  # test_replay_round_trip_ideal_lqr's record: its recording program
     edited = tmp_path / "s.csv"
     df = pd.read_csv(out)
     df.loc[2, "rms_tracking_error_m"] *= 1 + 1e-9  # beyond rtol 1e-12: not the same result
     edited.write_bytes(df.to_csv(index=False, float_format="%.17g").encode())
     _provenance.sidecar_path(edited).write_bytes(_provenance.sidecar_path(out).read_bytes())
-    assert main(["replay", str(edited), "--sample", "2", "--out", str(tmp_path)]) == 1
+    assert main(["replay", str(edited), "--sample", "2", "--out", str(tmp_path), *dec]) == 1
     err = capsys.readouterr().err.splitlines()
     assert "changed after its provenance was written" in err[0]  # the sidecar's SHA-256
     assert err[1].startswith("twsbr: error: sample 2 of") and "does NOT reproduce" in err[1]
     assert "rms_tracking_error_m" in err[1] and len(err) == 2
-    assert main(["replay", str(edited), "--sample", "3", "--out", str(tmp_path)]) == 0
+    assert main(["replay", str(edited), "--sample", "3", "--out", str(tmp_path), *dec]) == 0
     capsys.readouterr()
     df.loc[4, "Mp_kg"] = 3  # an input changed: not the sweep the provenance records
     data = df.to_csv(index=False, float_format="%.17g").encode()
     edited.write_bytes(data)  # with a sidecar that matches it, so that no note is printed
     _provenance.sidecar_path(edited).write_bytes(
         _provenance.sidecar_bytes(_provenance.read(out), data, edited.name))
-    assert main(["replay", str(edited), "--sample", "4", "--out", str(tmp_path)]) == 2
+    assert main(["replay", str(edited), "--sample", "4", "--out", str(tmp_path), *dec]) == 2
     _one_line_error(capsys, "column Mp_kg", "was the file edited?")
 
 
@@ -283,11 +288,13 @@ def test_replay_bad_inputs(lqr_sweep, tmp_path, capsys):
 
 
 def test_replay_refuses_a_users_controller(tmp_path, capsys):
-    from twsbr_jax.control import Controller
+    from twsbr_jax.control import LQR, Controller
 
-    mine = Controller("mine", *smc()[1:])  # the built-in law, but a user's own object
+    mine = Controller("mine", *LQR[1:])  # the built-in law, but a user's own object
     out = tmp_path / "u.csv"
-    text_sweep(mine, mp="3", T=0.1, chunk=2, devices=1, out=out)  # one program, not one per device
+    # one program, not one per device; the lqr_sweep fixture's horizon and chunks: its program
+    # compiled (the same computation, loaded from the session's compilation cache)
+    text_sweep(mine, mp="3", T=0.8, chunk=2, devices=1, out=out)
     assert _provenance.read(out)["settings"]["plan"]["builtin"] is False
     assert main(["replay", str(out), "--sample", "0"]) == 2
     _one_line_error(capsys, "cannot be replayed", "user's own Controller object")

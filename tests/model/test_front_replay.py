@@ -17,9 +17,10 @@ was verified, ``verify.json``):
   every corner a record names is among them) **do not fall**: the subset, deterministic, that
   the engine's verdicts rest on. By default 4 a record (``CORNERS``): every fourth of the 16
   its seed draws first (``DRAWN``, sorted by their codes), so each is one the record tried;
-  ``TWSBR_REPLAY_CORNERS=N`` replays N (the first ``max(N, 16)`` drawn, spread). All 512 corners of ten designs are 82k simulations of 10 s, far
-  beyond this file's budget. ``TWSBR_REPLAY_CORNERS=all`` replays instead all 512 at the last
-  safe mass of the design's *stated* first fall: the verified one (``verify.json``) where it
+  ``TWSBR_REPLAY_CORNERS=N`` replays N (the first ``max(N, 16)`` drawn, spread). All 512
+  corners of ten designs are 82k simulations of 10 s, far beyond this file's budget.
+  ``TWSBR_REPLAY_CORNERS=all`` replays instead all 512 at the last safe mass of the design's
+  *stated* first fall: the verified one (``verify.json``) where it
   exists, else first_fall's (40-100 s a design on the shared cores).
 
 The point replays and the tried corners check what the engine computed: they pass (30 points,
@@ -56,11 +57,12 @@ model the engine's ``lqr-design`` designs on), checked here against the engine's
 
 **Cost.** All replays of a controller family are one reference ``simulate`` call (gains,
 mass and hardware per sample), made once for the module. By default the replays are those of
-the current front, ``results/robust_design/`` (23 designs, each verified: 2 points and 4
-corners a record, 12 points of 16 realisations a design, 4,416 samples, about 20 s; all 16
-drawn corners a record, ``TWSBR_REPLAY_CORNERS=16``, took 57 s); the older fronts (``robust_design_first``, ``robust_design_long``:
-10 designs, twice the points where verified, 4,320 samples more) replay only with
-``TWSBR_REPLAY_FRONTS=all`` (the replay tests are parametrised over them only then). Their
+the current front, ``results/robust_design/`` (29 designs, each verified: 2 points and 4
+corners a record, 12 points of 16 realisations a design, 5,568 samples, about 20 s; all 16
+drawn corners a record, ``TWSBR_REPLAY_CORNERS=16``, took 57 s with 23 designs); the older
+fronts (``robust_design_first``, ``robust_design_long``: 10 designs, twice the points where
+verified, 4,320 samples more) replay only with ``TWSBR_REPLAY_FRONTS=all`` (the replay tests are
+parametrised over them only then). Their
 cheap checks (records present, the recorded corners among ``corner_points``) run for every front.
 A verification that tried all 512 corners at its last safe mass replays 4 of the 16 its seed
 draws by default (8,192 samples a verified design for all of them, about 30 s here), all with

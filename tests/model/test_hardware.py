@@ -28,8 +28,9 @@ draws, the most); 1e-6 leaves a factor 50, and every semantic error tried on the
 (delay off by one, a shifted or re-keyed noise stream, floor instead of round, the bias sign,
 rates from the true speed, ...) moves some metric by far more than 1e-4.
 
-Every sweep runs T = 5 s with ``chunk=8`` so that the tests share compiled programs; the
-disturbance pulse is moved to 2 s (its default start, 10 s, lies beyond T).
+Every sweep runs T = 5 s with ``chunk=8`` (but for the other chunkings of the noisy sweep's test)
+so that the tests share compiled programs; the disturbance pulse is moved to 2 s (its default
+start, 10 s, lies beyond T).
 
 Covers: twsbr_jax.model.hardware, twsbr_jax.model.params, twsbr_jax.sim.batching,
     twsbr_jax.sim.rollout
@@ -282,17 +283,17 @@ def test_zero_noise_is_bit_identical_to_no_noise_option():
 
 def test_noisy_sweep_independent_of_chunking_and_devices():
     """A noisy Monte-Carlo sweep (10 samples, noise on every channel, theta's std drawn, the
-    bias and quanta of (3), a torque limit) gives identical rows in chunks of 8 over two
-    devices, in chunks of 2 (one sample per device) and in chunks of 8 on one device: each
-    sample's noise comes from its own key (§12.2) and its arithmetic is the same. Exact
-    equality, as §12.2 promises ("not on chunking or sharding"); the LQR sweeps without noise
-    are bit-identical across these chunkings. A float32 noise path whose rounding depends on
-    how many samples a device holds (one, with ``chunk=2`` over two devices) fails here."""
-    # (the theta bias of (3): the first sweep is then the program (3)'s LQR sweep compiled,
-    # loaded from the session's compilation cache)
+    bias and quanta of (3), a torque limit) gives identical rows in chunks of 4 and in chunks
+    of 2 over two devices (two samples a device either way: one compiled program, the samples
+    split otherwise) and in chunks of 8 on one device: each sample's noise comes from its own
+    key (§12.2) and its arithmetic is the same. Exact equality, as §12.2 promises ("not on
+    chunking or sharding"); the LQR sweeps without noise are bit-identical across these
+    chunkings. A float32 noise path whose rounding depends on how many samples a device holds
+    (two over two devices, eight on one) or on where a sample lies in its chunk fails here."""
+    # (the theta bias of (3): the one-device sweep is then (3)'s LQR program, compiled there)
     kw = dict(mp="4", disturbance="0:2:2", samples=5, seed=3, torque_limit="4",
               sensor_noise=NOISE, sensor_bias={"theta": "0.01"}, sensor_quantum=QUANTUM, **PULSE)
-    a = sweep("lqr", **kw, devices=2)
+    a = sweep("lqr", **dict(kw, chunk=4), devices=2)
     assert len(a) == 10 and a["rms_c_theta_Nm"].nunique() == 10
     b = sweep("lqr", **dict(kw, chunk=2), devices=2)
     c = sweep("lqr", **kw, devices=1)

@@ -28,6 +28,7 @@ from helpers import engine_metrics
 
 import twsbr_jax as tj
 from twsbr_jax.model.disturbance import DisturbanceSignal, breakpoints
+from twsbr_jax.model.hardware import program_settings
 from twsbr_jax.sim import programs
 from twsbr_jax.sim.batching import broadcast_tree, cast_tree
 from twsbr_jax.sim.slots import run_slots
@@ -42,8 +43,10 @@ SIGNALS = [("constant", 1), ("constant", 5), ("constant", 20), ("linear", 5), ("
 #: one linear each, together every signal of ``SIGNALS`` (each signal's kind and K is its own
 #: compiled program, ~2.5 s each; the signal enters the plant, not the controller, so what a
 #: controller adds is its loop around the same u_d: every kind under every controller, ideal
-#: and limited, and every signal under both, is what this covers)
-SIGNALS_OF = {"lqr": [("constant", 1), ("linear", 5)], "smc": [("constant", 5), ("linear", 20)],
+#: and limited, and every signal under both, is what this covers). The LQR's two, K = 5 each, are
+#: the signals of test_the_slot_pool_runs_signals_as_the_batch_program: its batch programs are
+#: the LQR's ideal ones here.
+SIGNALS_OF = {"lqr": [("constant", 5), ("linear", 5)], "smc": [("constant", 1), ("linear", 20)],
               "pid": [("constant", 20), ("linear", 5)]}
 
 
@@ -131,9 +134,11 @@ def test_one_constant_point_is_the_pulse_bit_for_bit(hardware):
 
 def test_a_sweep_over_control_points_compiles_once():
     """New control-point values of the same shape reuse the program (the points are a leaf; the
-    window, the kind and K are its structure)."""
-    ctrl, n, dtype = tj.LQR, 8, np.float64
-    config = tj.make_config(1.0)
+    window, the kind and K are its structure). The program is the LQR's ideal one of
+    test_signals_match_the_reference_simulator (N samples, K = 5, piecewise linear): run after
+    it, its first call here compiles nothing either (``first`` is 0, or 1 run alone)."""
+    ctrl, n, dtype = tj.LQR, N, np.float64
+    config = tj.make_config(T, **program_settings(tj.Hardware()))  # the ideal loop, as engine_metrics
     key = ("test_disturbance_signal", "sweep")
     program = programs.cached(key, lambda: functools.partial(tj.simulate_batch, ctrl, config))
     base = broadcast_tree(tj.Scenario(), n, dtype)
@@ -142,7 +147,7 @@ def test_a_sweep_over_control_points_compiles_once():
     rng = np.random.default_rng(0)
     peaks, first = [], None
     for _ in range(3):
-        sig = DisturbanceSignal(0.2, 0.8, rng.uniform(-1, 1, (n, 6)), "linear")
+        sig = DisturbanceSignal(T0, T1, rng.uniform(-1, 1, (n, 5)), "linear")
         m, _ = program(*args, base._replace(disturbance_signal=sig))
         peaks.append(np.asarray(m.rms_c_theta_Nm))
         first = programs.compile_count(key) if first is None else first
@@ -152,16 +157,19 @@ def test_a_sweep_over_control_points_compiles_once():
 
 @pytest.mark.parametrize("kind", ["constant", "linear"])
 def test_gradients_wrt_control_points_match_central_differences(kind):
-    """d ise / d values by jax.grad against central differences (h = 1e-4 N m)."""
+    """d ise / d values by jax.grad against central differences (h = 1e-4 N m). One compiled
+    program, ``jit(value_and_grad)``: its gradient, and its values (the forward pass, which the
+    gradient does not enter) differenced."""
     values = np.array([0.4, -0.6, 0.8, -0.2, 0.5])
 
     def ise(v):
         scen = tj.Scenario(disturbance_signal=DisturbanceSignal(0.3, 1.3, v, kind))
         return tj.simulate(tj.LQR, scenario=scen, T=1.5)[0].ise_m2_s
 
-    grad = np.asarray(jax.grad(ise)(jax.numpy.asarray(values)))
+    value_and_grad = jax.jit(jax.value_and_grad(ise))
+    grad = np.asarray(value_and_grad(jax.numpy.asarray(values))[1])
     h = 1e-4
-    fd = np.array([(float(ise(values + h * e)) - float(ise(values - h * e))) / (2 * h)
+    fd = np.array([(float(value_and_grad(values + h * e)[0]) - float(value_and_grad(values - h * e)[0])) / (2 * h)
                    for e in np.eye(len(values))])
     assert np.all(np.abs(grad) > 0)
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-12 * np.max(np.abs(fd)))
@@ -199,16 +207,20 @@ def test_a_signal_that_does_not_fit_the_horizon_is_refused(signal, match):
 
 @pytest.mark.parametrize("kind", ["constant", "linear"])
 def test_the_slot_pool_runs_signals_as_the_batch_program(kind):
-    """The sweeps' engine (run_slots) on per-sample signals: a piecewise-constant signal gives
-    the batch program's metrics bit for bit; a piecewise-linear one to round-off (its
-    interpolation ``a + w (b - a)`` may be fused differently in the two programs: 1 ulp seen)."""
-    n, dtype, ctrl, config = 5, np.float64, tj.LQR, tj.make_config(T)
-    values = np.random.default_rng(3).uniform(-1.0, 1.0, (n, 6))
+    """The sweeps' engine (run_slots, jitted as the sweeps run it) on per-sample signals: a
+    piecewise-constant signal gives the batch program's metrics bit for bit; a piecewise-linear
+    one to round-off (its interpolation ``a + w (b - a)`` may be fused differently in the two
+    programs: 1 ulp seen). The batch program and its inputs' shapes are those of the LQR's ideal
+    runs in test_signals_match_the_reference_simulator (N samples, K = 5): the same program."""
+    n, dtype, ctrl = N, np.float64, tj.LQR
+    config = tj.make_config(T, **program_settings(tj.Hardware()))  # the ideal loop, as engine_metrics
+    values = np.random.default_rng(3).uniform(-1.0, 1.0, (n, 5))
     scen = cast_tree(broadcast_tree(tj.Scenario(), n, dtype)._replace(
         disturbance_signal=DisturbanceSignal(T0, T1, values, kind)), dtype)
     args = (broadcast_tree(ctrl.default_gains(), n, dtype), broadcast_tree(tj.PlantParams(), n, dtype),
             cast_tree(tj.PlantParams(), dtype), scen)
-    pooled, (batch, _) = run_slots(ctrl, config, *args), tj.simulate_batch(ctrl, config, *args)
+    pool = jax.jit(lambda *a: run_slots(ctrl, config, *a))  # as sharding.pool_program on one device
+    pooled, (batch, _) = pool(*args), tj.simulate_batch(ctrl, config, *args)
     for name, a, b in zip(batch._fields, pooled, batch):
         if kind == "constant":
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)

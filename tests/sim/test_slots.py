@@ -61,9 +61,10 @@ def test_sweep_rows_do_not_depend_on_chunks_devices_or_slots():
     size, the devices and the slots (the old engine differed at 8e-15 between chunk 4 and 16)."""
     kw = dict(mp="2:90:5", samples=3, seed=4, T=1.5, sensor_noise={"theta": "0.01"},
               torque_limit="uniform:2:8", theta0="normal:0:0.3")
-    ref = to_csv_bytes(text_sweep("lqr", chunk=16, devices=2, **kw))
+    ref = to_csv_bytes(text_sweep("lqr", chunk=16, devices=1, **kw))
     assert to_csv_bytes(text_sweep("lqr", chunk=4, devices=2, **kw)) == ref
-    assert to_csv_bytes(text_sweep("lqr", chunk=16, devices=1, **kw)) == ref
+    # two samples a device, as in chunks of 4: their compiled programs, the samples split otherwise
+    assert to_csv_bytes(text_sweep("lqr", chunk=3, devices=2, **kw)) == ref
     assert to_csv_bytes(text_sweep("lqr", chunk=7, slots=tj.Slots(16, 100), **kw)) == ref
 
 

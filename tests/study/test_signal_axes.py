@@ -35,8 +35,10 @@ from twsbr_jax.study.signals import SignalAxis, parse_signal
 RTOL, ATOL = 1e-9, 1e-12
 T0, T1 = 0.5, 1.5
 # every sweep here on one device: its slot program compiled once, not once per device (a
-# sample's bits do not depend on the chunk or the devices; tests/study/test_sweep.py compares)
-ONE_DEVICE = tj.Execution(devices=1)
+# sample's bits do not depend on the chunk or the devices; tests/study/test_sweep.py compares);
+# in chunks of two samples, as ``twsbr replay`` reruns a sample: the replayed sweep's program is
+# the replay's, and no chunk is padded to the default 1024 samples
+ONE_DEVICE = tj.Execution(devices=1, chunk=2)
 
 
 def points_of(df: pd.DataFrame, sig: SignalAxis) -> np.ndarray:
@@ -104,7 +106,11 @@ def test_the_pulse_start_and_length_are_axes_as_the_reference_has_them():
     T = 2.0
     space = tj.Space(scenario=tj.Scenario(disturbance=0.8, disturbance_start=tj.Grid(0.3, 0.9, 2),
                                           disturbance_duration=tj.Values(0.2, 0.6)))
-    df = tj.sweep(tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=T)), execution=ONE_DEVICE)
+    # one chunk of the default size (no signal here, so not ONE_DEVICE's replay programs): the
+    # programs of every other default sweep of the LQR over 2 s (tests/analysis/test_worst.py's
+    # corners), compiled once in a process or loaded from the session's compilation cache
+    one_chunk = tj.Execution(devices=1)
+    df = tj.sweep(tj.plan_sweep("lqr", space, sim=tj.SimOptions(T=T)), execution=one_chunk)
     assert {"disturbance_start_s", "disturbance_duration_s"} <= set(df.columns) and len(df) == 4
     for _, row in df.iterrows():
         want = hr.simulate("lqr", disturbance=0.8, T=T, hardware=False,
@@ -112,7 +118,7 @@ def test_the_pulse_start_and_length_are_axes_as_the_reference_has_them():
                            disturbance_duration=row["disturbance_duration_s"])
         assert_same(pd.DataFrame([row]), want)
     fixed = tj.plan_sweep("lqr", tj.Space(scenario=tj.Scenario(disturbance_start=0.4)), sim=tj.SimOptions(T=T))
-    assert "disturbance_start_s" not in tj.sweep(fixed, execution=ONE_DEVICE).columns
+    assert "disturbance_start_s" not in tj.sweep(fixed, execution=one_chunk).columns
 
 
 def _falling_plan(**kw):
@@ -128,7 +134,9 @@ def test_a_worst_case_signal_falls_in_the_reference_and_its_point_replays():
     """``worst_case`` over the 4 points of a signal finds a violation of no-fall; the worst
     point's waveform falls in the reference simulator (and no signal at all does not); the worst
     point as a one-sample sweep (:func:`fixed_plan`) is the same run; the plan's JSON round trip."""
-    plan, sig = _falling_plan()
+    # no linear-stability columns (the signal sweeps above have them): the worst point's sweep
+    # compiles no eigenvalue program
+    plan, sig = _falling_plan(linear=False)
     assert tj.SweepPlan.from_json(plan.to_json()) == plan
     r = worst_case(plan, Search(method="cem", budget=32, population=16))
     assert r.violated and r.robustness < 0 and set(r.point) == set(sig.columns())
@@ -139,9 +147,10 @@ def test_a_worst_case_signal_falls_in_the_reference_and_its_point_replays():
     assert bool(want["fell"][0])
     calm = hr.simulate("lqr", Mp=10.0, T=3.5, hardware=False, gains={"K": K})
     assert not bool(calm["fell"][0])
-    one = fixed_plan(plan, r.point)
+    # with the plan's requirement and in a chunk of the search's population: the search's program
+    one = fixed_plan(plan, r.point, plan.requirements)
     assert tj.SweepPlan.from_json(one.to_json()) == one
-    df = tj.sweep(one, execution=ONE_DEVICE)
+    df = tj.sweep(one, execution=tj.Execution(devices=1, chunk=16))
     assert len(df) == 1 and bool(df["fell"].iloc[0])
     assert df["fell_at_s"].iloc[0] == pytest.approx(want["fell_at_s"][0], abs=1e-12)
 
@@ -170,9 +179,9 @@ def test_the_command_line_sweep_of_a_signal_replays(tmp_path):
     the signal from the recorded plan and reproduces a sample; the study file's key is the flag's."""
     out = tmp_path / "s.csv"
     # the SMC case of CASES, 6 samples too (a pulse-start axis is per-sample values), on one
-    # device as there: one program
+    # device and in chunks of two as there (ONE_DEVICE): one program, the replay's too
     args = ["sweep", "--controller", "smc", "--T", "2", "--signal", "u_d=pwl:0.5:1.5:4:1.5:slew=0.5",
-            "--samples", "3", "--disturbance-start", "0.1:0.3:2", "--devices", "1", "--out", out]
+            "--samples", "3", "--disturbance-start", "0.1:0.3:2", "--devices", "1", "--chunk", "2", "--out", out]
     r = twsbr_here(args)
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
@@ -230,11 +239,13 @@ def test_a_gradient_worst_case_over_a_fifty_point_signal(caplog):
     value; a horizon that ends less than 5 s after the window is said so."""
     sig = SignalAxis(0.2, 0.8, 50, 2.0, kind="linear")
     plan = tj.plan_sweep("smc", tj.Space(scenario=tj.Scenario(disturbance_signal=sig)),
-                         sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=20"])
+                         sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=20"],
+                         linear=False)  # no eigenvalue program for the worst point's sweep
     r = worst_case(plan, Search(method="gradient", budget=8, population=4))
     assert r.backward > 0 and r.simulations <= 8
     assert list(r.point) == list(sig.columns()) and all(abs(v) <= 2.0 for v in r.point.values())
-    df = tj.sweep(fixed_plan(plan, r.point, plan.requirements), execution=ONE_DEVICE)
+    # in a chunk of the search's population: the search's forward program
+    df = tj.sweep(fixed_plan(plan, r.point, plan.requirements), execution=tj.Execution(devices=1, chunk=4))
     assert df["robustness"].iloc[0] == pytest.approx(r.robustness, rel=1e-12, abs=1e-15)
     with caplog.at_level("WARNING"):
         note_short_horizon(plan)

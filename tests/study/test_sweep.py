@@ -5,6 +5,7 @@ Covers: twsbr_jax.cli.sweep, twsbr_jax.sim.programs, twsbr_jax.study.axes, twsbr
     twsbr_jax.study.stats
 """
 
+import shutil
 
 import jax
 import numpy as np
@@ -30,17 +31,21 @@ def test_lqr_first_fall_agrees_with_eigenvalue_boundary():
     assert df.loc[df.Mp_kg > first_unstable, "fell"].all()
 
 
+#: the SMC sweeps' horizon and chunk: test_design_product_and_monte_carlo compiles the programs
+#: that test_sharded_equals_one_device's one-device run reuses (from the session's compilation cache)
+SMC_T, SMC_CHUNK = 2.0, 6
+
+
 def test_design_product_and_monte_carlo():  # on one device here: one program, not one per device
-    df = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
-                  samples=4, seed=3, T=0.2, devices=1)
+    kw = dict(mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"}, samples=4, T=SMC_T,
+              chunk=SMC_CHUNK, devices=1)
+    df = text_sweep("smc", seed=3, **kw)
     assert len(df) == 3 * 2 * 4
     assert set(np.round(df.Mp_kg, 9)) == {2.0, 3.0, 4.0}
     assert df.eta2.between(5, 20).all() and df.eta2.nunique() == len(df)
-    again = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
-                     samples=4, seed=3, T=0.2, devices=1)
+    again = text_sweep("smc", seed=3, **kw)
     pd.testing.assert_frame_equal(df, again)
-    other = text_sweep("smc", mp="2:4:3", disturbance="0:1:2", gain_axes={"eta2": "uniform:5:20"},
-                     samples=4, seed=4, T=0.2, devices=1)
+    other = text_sweep("smc", seed=4, **kw)
     assert not np.allclose(df.eta2, other.eta2)
 
 
@@ -83,8 +88,8 @@ def test_uncertainty_axes_change_results_without_recompiling():
 
 
 def test_sharded_equals_one_device():
-    kw = dict(mp="uniform:1:80", samples=10, seed=1, T=2.0, chunk=6)
-    one = text_sweep("smc", devices=1, **kw)
+    kw = dict(mp="uniform:1:80", samples=10, seed=1, T=SMC_T, chunk=SMC_CHUNK)
+    one = text_sweep("smc", devices=1, **kw)  # test_design_product_and_monte_carlo's program
     two = text_sweep("smc", devices=2, **kw)
     pd.testing.assert_frame_equal(one, two, check_exact=False, rtol=1e-13)
 
@@ -120,10 +125,34 @@ def test_rerun_is_byte_identical(tmp_path, reference_csv):
     assert not (tmp_path / "again.csv.parts").exists()
 
 
-@pytest.mark.parametrize("fault", ["mid_write:2", "before_rename:1", "after_save:3"])
-def test_killed_sweep_resumes_to_the_same_rows(tmp_path, reference_csv, fault):
+#: the kill of the killed_sweep fixture, whose output the tests below copy and resume
+KILLED_AFTER = "after_save:3"
+
+
+@pytest.fixture(scope="module")
+def killed_sweep(tmp_path_factory):
+    """``twsbr sweep SWEEP_ARGS`` in a fresh process, killed (SIGKILL) after saving chunk 3 of 5:
+    ``(its CompletedProcess, its output path)``. One kill for the tests that resume, damage or
+    refuse such an output: each works on a copy of its folder (:func:`_copy_killed`)."""
+    out = tmp_path_factory.mktemp("killed") / "s.csv"
+    return run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault=KILLED_AFTER), out
+
+
+def _copy_killed(killed_sweep, tmp_path):
+    """The killed_sweep fixture's run and a copy of its output folder in ``tmp_path``:
+    ``(CompletedProcess, output path)``."""
+    r, out = killed_sweep
+    shutil.copytree(out.parent, tmp_path, dirs_exist_ok=True)
+    return r, tmp_path / out.name
+
+
+@pytest.mark.parametrize("fault", ["mid_write:2", "before_rename:1", KILLED_AFTER])
+def test_killed_sweep_resumes_to_the_same_rows(tmp_path, reference_csv, fault, request):
     out = tmp_path / "s.csv"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault=fault)
+    if fault == KILLED_AFTER:  # the killed_sweep fixture's kill
+        r, out = _copy_killed(request.getfixturevalue("killed_sweep"), tmp_path)
+    else:
+        r = run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault=fault)
     assert r.returncode == -9  # SIGKILL
     assert not out.exists()
     parts = sorted(p.name for p in (tmp_path / "s.csv.parts").iterdir())
@@ -134,9 +163,9 @@ def test_killed_sweep_resumes_to_the_same_rows(tmp_path, reference_csv, fault):
     assert out.read_bytes() == reference_csv
 
 
-def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
-    out = tmp_path / "s.csv"
-    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:2").returncode == -9
+def test_damaged_chunk_is_recomputed(tmp_path, reference_csv, killed_sweep):
+    r, out = _copy_killed(killed_sweep, tmp_path)  # chunks 0 to 3 on disk
+    assert r.returncode == -9
     part0 = tmp_path / "s.csv.parts" / "part-000000.csv"
     data = part0.read_bytes()
     part0.write_bytes(data[: len(data) - 40])  # truncated
@@ -150,9 +179,9 @@ def test_damaged_chunk_is_recomputed(tmp_path, reference_csv):
     assert out.read_bytes() == reference_csv
 
 
-def test_resume_with_other_arguments_is_refused(tmp_path):
-    out = tmp_path / "s.csv"
-    assert run_twsbr(["sweep", *SWEEP_ARGS, "--out", str(out)], fault="after_save:0").returncode == -9
+def test_resume_with_other_arguments_is_refused(tmp_path, killed_sweep):
+    r, out = _copy_killed(killed_sweep, tmp_path)
+    assert r.returncode == -9
     r = twsbr_here(["sweep", *SWEEP_ARGS[:-1], "5", "--out", str(out)])  # another chunk
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error:") and "--fresh" in r.stderr
     i = SWEEP_ARGS.index("--disturbance") + 1
@@ -176,7 +205,9 @@ def test_parquet_output(tmp_path, reference_csv):
 
 
 def test_scheduled_lqr_holds_where_the_fixed_gain_falls():
-    kw = dict(mp="20:200:3", T=8.0, devices=1)  # the fixed gain falls at 110 kg after 5.9 s (seen)
+    # the fixed gain falls at 110 kg after 5.9 s (seen); chunks of 4, SWEEP_ARGS' (the eigenvalue
+    # program of the reference_csv fixture's chunks)
+    kw = dict(mp="20:200:3", T=8.0, chunk=4, devices=1)
     fixed = text_sweep("lqr", gains="paper", **kw)
     sched = text_sweep("lqr", gains="scheduled", **kw)
     assert fixed.fell.tolist() == [False, True, True]

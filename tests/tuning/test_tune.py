@@ -49,12 +49,21 @@ def _loss(mp, ud, T, checkpoint_every=0, controller="smc", objective=("mean", 1.
     return f, par.initial_z(), (params, model, scen)
 
 
+#: the jitted value-and-gradient functions of _value_and_grad, by (batch size, horizon,
+#: checkpoints, mode): the loss depends on nothing else (the batch is its argument)
+_VG = {}
+
+
 def _value_and_grad(mp, ud, T, checkpoint_every, mode):
     """One compiled program for the loss's value and gradient: ``vg(z) -> ((value, aux), grads)``
-    (the batch as arguments, not constants: the same shapes are one program, from the session's
-    compilation cache), and the initial ``z``."""
+    (the batch as arguments, not constants, and one jitted function per batch size, horizon,
+    checkpoints and mode: the same shapes are one program, traced and compiled once in this
+    module), and the initial ``z``."""
     f, z0, args = _loss(mp, ud, T, checkpoint_every=checkpoint_every)
-    vg = jax.jit(tu.loss_and_grad(f, mode))
+    key = (len(mp), T, checkpoint_every, mode)
+    if key not in _VG:
+        _VG[key] = jax.jit(tu.loss_and_grad(f, mode))
+    vg = _VG[key]
     return lambda z: vg(z, *args), z0
 
 
@@ -79,7 +88,10 @@ def test_gradient_matches_central_differences(mode, checkpoint_every):
 
 @pytest.mark.parametrize("mode", tu.GRAD_MODES)
 def test_fallen_samples_give_finite_gradients(mode):
-    vg, z0 = _value_and_grad([3.0, 0.3], [0.0, 0.0], 1.0, 100, mode)
+    # checkpoints only change what reverse mode stores: each mode with the tuning's default
+    # (prepare_tuning: none in forward mode, 100 here in reverse), as in
+    # test_gradient_matches_central_differences, whose programs these are
+    vg, z0 = _value_and_grad([3.0, 0.3], [0.0, 0.0], 1.0, 100 if mode == "reverse" else 0, mode)
     (value, (costs, metrics)), g = vg(z0)
     assert bool(metrics.fell[1]) and not bool(metrics.fell[0])
     assert np.isfinite(value) and value > _FALL_FLOOR
@@ -149,8 +161,8 @@ def test_two_devices_tune_as_one(monkeypatch):
     ``TWSBR_DEVICES`` is not set; this session's default is one) descends as on one device: the
     same losses and gains to round-off (1e-12 relative: each device sums its share of the batch)."""
     plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=Grid(3.0, 10.0, 2))),
-                          optimizer=tj.Adam(lr=0.05), steps=2, evaluation=None, sim=tj.SimOptions(T=0.3),
-                          samples=2)
+                          optimizer=tj.Adam(lr=0.05), steps=2, evaluation=None, sim=tj.SimOptions(T=1.0),
+                          samples=2)  # on one device: test_few_steps_reduce_loss_and_outputs_round_trip's program
     runs = []
     for k in ("1", "2"):
         monkeypatch.setenv("TWSBR_DEVICES", k)

@@ -66,7 +66,19 @@ def pad_batch(tree, n: int, multiple: int):
     m = -(-n // multiple) * multiple
     if m == n:
         return tree
-    return map_samples(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], m - n, axis=0)]), tree)
+    return map_samples(lambda x: _pad_leaf(x, m - n), tree)
+
+
+def _pad_leaf(x, k: int):
+    """``x`` with its last sample repeated ``k`` times. A concrete array of a definite type is
+    padded on the host (numpy: the same values, where each ``jnp`` operation on a new shape would
+    compile a program of its own, three a leaf); a traced or weakly typed one by ``jnp``, which
+    keeps its type."""
+    if isinstance(x, (np.ndarray, jax.Array)) and not isinstance(x, jax.core.Tracer) \
+            and not getattr(x, "weak_type", False):
+        a = np.asarray(x)
+        return np.concatenate([a, np.repeat(a[-1:], k, axis=0)])
+    return jnp.concatenate([x, jnp.repeat(x[-1:], k, axis=0)])
 
 
 def sample_mesh(devices) -> Mesh:

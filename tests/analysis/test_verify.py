@@ -45,7 +45,9 @@ def test_batched_corners_value_each_corner_as_its_own_sweep():
     assert total == len(corners) == 8 and {c["delay_steps"] for c in corners} == {0, 2}
     val = ff.Valuation(4, 0.5)
     mass = 30.0  # some corners fall there (the delay of 0 with the lower torque limit), some not
-    batched = ff.corner_values(plan, mass, corners, val)
+    # in calls of 16 rows, the search's below (population x realisations): its compiled program,
+    # not one padded to the default 1024 rows for these 32
+    batched = ff.corner_values(plan, mass, corners, val, chunk=16)
     alone = [ff.quantile_value(tj.sweep(ff.point_plan(plan, mass, c, reqs, 4), execution=CHUNK4), 0.5) for c in corners]
     assert batched.tolist() == alone and min(alone) < 0 <= max(alone)
     search = tj.Search(method="cem", budget=16, population=4, realisations=4, quantile=0.5,

@@ -41,12 +41,18 @@ MARGIN_REQ = f"max_abs_theta_deg<={MARGIN_BOUND}"
 @pytest.fixture(scope="module")
 def corner():
     """The box's worst corner and a bound just below its tilt: the violating region is a sliver
-    next to that corner (its share of the box measured by 256 uniform draws)."""
-    corners = tj.sweep(tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Grid(3.0, 40.0, 2)),
-                                                     scenario=tj.Scenario(theta0=Grid(-0.1, 0.1, 2))), sim=SIM))
-    worst = corners["max_abs_theta_deg"].max()
+    next to that corner (its share of the box measured by 256 uniform draws). The corners' peaks
+    come from the independent simulator (the engine's to round-off, far inside the bound's 3
+    decimals; no program compiled for them); the draws are a sweep with the bound's requirement,
+    whose program the command line's one-row sweep of its worst point runs on too (a requirement
+    does not move a metric's bits)."""
+    import pandas as pd
+
+    c = pd.DataFrame({"Mp_kg": [3.0, 3.0, 40.0, 40.0], "theta0_rad": [-0.1, 0.1, -0.1, 0.1]})
+    worst = float(np.max(simulate_rows(c, "lqr", T=T, hardware=False)["max_abs_theta_deg"]))
     bound = round(0.99 * worst, 3)
-    draws = tj.sweep(tj.plan_sweep("lqr", BOX, sim=SIM, samples=256, seed=7))
+    draws = tj.sweep(tj.plan_sweep("lqr", BOX, sim=SIM, samples=256, seed=7,
+                                   requirements=[f"max_abs_theta_deg<={bound}"]))
     share = float(np.mean(draws["max_abs_theta_deg"] > bound))
     return bound, share
 
@@ -273,10 +279,10 @@ def test_gradient_search_on_a_noisy_plan_reports_the_spread():
     the same keys), and the worst point's spread over realisations is reported."""
     plan = tj.plan_sweep("lqr", tj.Space(plant=PlantParams(Mp=Uniform(3.0, 40.0)),
                                          hardware=tj.Hardware(noise=tj.Channels(theta=Uniform(0.0005, 0.002)))),
-                         sim=tj.SimOptions(T=1.0), requirements=["max_abs_theta_deg<=3"])
-    r = worst_case(plan, Search(method="gradient", budget=24, population=8, spread=4))
+                         sim=tj.SimOptions(T=0.5), requirements=["max_abs_theta_deg<=3"])
+    r = worst_case(plan, Search(method="gradient", budget=12, population=4, spread=4))
     assert r.backward > 0 and r.spread["realisations"] == 4
-    assert r.simulations == 24  # the spread's 4 run after the search, outside its budget
+    assert r.simulations == 12  # the spread's 4 run after the search, outside its budget
     assert r.spread["min"] <= r.robustness <= r.spread["max"]  # sample 0 is one of the four
 
 

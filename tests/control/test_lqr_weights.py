@@ -145,7 +145,9 @@ def test_nonlinear_plant_equals_lqr_nominal():
         np.testing.assert_allclose(getattr(mw, f), getattr(mk, f), rtol=_RTOL_SWEEP, err_msg=f)
 
 
-def _loss(T=1.0):
+def _loss(T=0.5):
+    """The tuning's loss of the weights over ``T`` (0.5 s: the pulse at 0.2 s excites the tilt loop
+    inside it; central differences against the gradient do not need a longer horizon)."""
     ctrl = LQR_DESIGN
     par = tu.make_parametrisation("lqr-design", named_gains(ctrl, "nominal"), ("q", "r"))
     mp, ud = np.asarray([3.0, 20.0]), np.asarray([0.5, -0.3])

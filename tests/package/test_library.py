@@ -125,7 +125,8 @@ def test_user_controller_sweeps_like_the_builtin_it_equals():
 
 
 def test_user_controller_gain_axes_and_tuning(tmp_path):
-    df = text_sweep(FEEDBACK, mp="3", gain_axes={"k_th": "-400:-300:3", "k_i": "-1:0:2"}, T=1.0)
+    # the previous test's horizon and chunk: its compiled programs (the gains are traced)
+    df = text_sweep(FEEDBACK, mp="3", gain_axes={"k_th": "-400:-300:3", "k_i": "-1:0:2"}, T=3.0, chunk=8)
     assert len(df) == 6 and {"k_th", "k_i"} <= set(df.columns)
     assert sorted(set(df["k_th"])) == [-400.0, -350.0, -300.0]
     with pytest.raises(ValueError, match="k_x"):

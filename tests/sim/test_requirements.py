@@ -70,10 +70,20 @@ def _from_record(tr, req):
     return float(np.min(margin[inside]) / r.scale)
 
 
-def test_values_equal_the_record():
+TAU = 1e-3  # the smooth values' temperature
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """REQS on a recorded run with a temperature: one program for the exact values (a temperature
+    only adds the smooth ones beside them), the smooth ones and the record."""
+    return _run(REQS, temperature=TAU, record=1)
+
+
+def test_values_equal_the_record(recorded):
     """Each temporal value is the smallest normalised margin over its window's periods, as a
     recorded trajectory gives it (the same arithmetic in another program: 1e-12 relative)."""
-    m, tr = _run(REQS)
+    m, tr = recorded
     rob = m.robustness
     for req, val in zip(REQS, rob.each):
         want = _from_record(tr, req)
@@ -88,9 +98,9 @@ def test_values_equal_the_record():
     assert not bool(m.fell)
 
 
-def test_smooth_values_sit_below_the_exact_ones_within_tau_log_n():
-    tau = 1e-3
-    m, _ = _run(REQS, temperature=tau, record=0)
+def test_smooth_values_sit_below_the_exact_ones_within_tau_log_n(recorded):
+    tau = TAU
+    m, _ = recorded
     exact, soft = float(m.robustness.value), float(m.robustness.soft)
     n = T / DT * len(REQS)
     assert exact - tau * math.log(n) - 1e-12 <= soft <= exact + 1e-12
@@ -110,9 +120,12 @@ def test_gradient_of_the_smooth_value_matches_central_differences():
             one(PlantParams()), one(R.Scenario()))
         return m.robustness.soft
 
-    g = float(jax.jit(jax.grad(f))(jnp.float64(8.0)))
+    # the values at 8 +- h from the gradient's own program (its forward pass: the same values to
+    # round-off, ~1e-12 of the difference quotient, far inside its tolerance)
+    vg = jax.jit(jax.value_and_grad(f))
+    g = float(vg(jnp.float64(8.0))[1])
     h = 1e-4
-    fd = (float(jax.jit(f)(8.0 + h)) - float(jax.jit(f)(8.0 - h))) / (2 * h)
+    fd = (float(vg(jnp.float64(8.0 + h))[0]) - float(vg(jnp.float64(8.0 - h))[0])) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-5)
     assert abs(g) > 1e-4  # the value depends on the mass: a zero gradient would pass nothing
 
@@ -133,13 +146,15 @@ T_PUSH = 1.2  # [s]: the fall is at about 0.7 s
 PUSH = dict(theta_fall=0.05, disturbance=60.0, disturbance_start=0.5, disturbance_duration=0.5)
 
 
-def _fallen(mp, fall_slope, temperature=0.01):
+def _fallen(mp, fall_slope, disturbance, temperature=0.01):
+    """PUSH's run at mass ``mp`` with the pulse's amplitude ``disturbance`` (an argument: 0 gives
+    a sample that stands, from the same program)."""
     cfg = R.make_config(T_PUSH, DT, requirements=parse_requirements(("no-fall",), T_PUSH), temperature=temperature,
                         fall_slope=fall_slope)
     one = lambda x: B.cast_tree(x, jnp.float64)
     m, _ = R.rollout(tj.LQR, cfg, one(tj.LQR.default_gains()), PlantParams(Mp=mp)._replace(
         **{k: jnp.float64(v) for k, v in PlantParams()._asdict().items() if k != "Mp"}),
-        one(PlantParams()), one(R.Scenario(**PUSH)))
+        one(PlantParams()), one(R.Scenario(**PUSH))._replace(disturbance=disturbance))
     return m
 
 
@@ -150,10 +165,19 @@ def test_fall_slope_lowers_a_fallen_samples_smooth_value_by_the_horizon_it_lost(
     before it); its gradient in the mass matches central differences (step 1e-4 kg; the crossing
     time is smooth within a period: 1e-4 relative covers the interpolation's kinks nearby), where
     without it the value is about zero whatever the mass."""
-    # the values at 3 +- h come from these two programs too (no program of their own: the
-    # differences below are of values to round-off, far inside their tolerances)
-    plain_at, slope_at = jax.jit(lambda mp: _fallen(mp, False)), jax.jit(lambda mp: _fallen(mp, True))
-    plain, slope = plain_at(jnp.float64(3.0)), slope_at(jnp.float64(3.0))
+    # one program per setting for the metrics, the smooth value and its gradient in the mass
+    # (value_and_grad, the metrics as its aux): the values at 3 +- h and the standing sample's
+    # (the pulse's amplitude 0) come from these two programs too, the differences below of values
+    # to round-off, far inside their tolerances
+    def program(fall_slope):
+        soft = lambda mp, d: (lambda m: (m.robustness.soft, m))(_fallen(mp, fall_slope, d))
+        vg = jax.jit(jax.value_and_grad(soft, has_aux=True))
+        return lambda mp, d=PUSH["disturbance"]: vg(jnp.float64(mp), jnp.float64(d))
+
+    plain_at, slope_at = program(False), program(True)
+    (_, plain), g_plain = plain_at(3.0)
+    (_, slope), g = slope_at(3.0)
+    g, g_plain = float(g), float(g_plain)
     assert bool(plain.fell) and bool(slope.fell)
     assert float(slope.robustness.value) == float(plain.robustness.value)
     assert float(slope.max_abs_theta_deg) == float(plain.max_abs_theta_deg)
@@ -161,42 +185,43 @@ def test_fall_slope_lowers_a_fallen_samples_smooth_value_by_the_horizon_it_lost(
     fell_at = float(plain.fell_at_s)
     assert 0.5 < fell_at < 1.0
     assert (T_PUSH - fell_at) / T_PUSH < lost < (T_PUSH - fell_at + DT) / T_PUSH  # inside the period, not at an end
-    f = lambda mp: _fallen(mp, True).robustness.soft
-    g = float(jax.jit(jax.grad(f))(jnp.float64(3.0)))
     h = 1e-4
-    soft = {(which, x): float(at(jnp.float64(3.0 + x)).robustness.soft)
+    soft = {(which, x): float(at(3.0 + x)[0][0])
             for which, at in (("plain", plain_at), ("slope", slope_at)) for x in (h, -h)}
     fd = (soft["slope", h] - soft["slope", -h]) / (2 * h)
     assert g == pytest.approx(fd, rel=1e-4)
     # the slope the option adds, d((T - t_fall) / T)/d mass, against its own central difference
-    plain_f = lambda mp: _fallen(mp, False).robustness.soft
-    g_plain = float(jax.jit(jax.grad(plain_f))(jnp.float64(3.0)))
     fd_lost = ((soft["plain", h] - soft["slope", h]) - (soft["plain", -h] - soft["slope", -h])) / (2 * h)
     assert g_plain - g == pytest.approx(fd_lost, rel=1e-3)
     assert abs(fd_lost) > 1e-4  # the fall time moves with the mass
-    # a sample that stands is untouched
-    standing = jax.jit(lambda: R.rollout(tj.LQR, R.make_config(T, DT, requirements=parse_requirements(
-        ("no-fall",), T), temperature=0.01, fall_slope=True), *(B.cast_tree(x, jnp.float64) for x in (
-            tj.LQR.default_gains(), PlantParams(), PlantParams(), R.Scenario())))[0])()
-    unsloped = _run(("no-fall",), temperature=0.01, record=0)[0]
-    assert not bool(standing.fell)
+    # a sample that stands (no pulse) is untouched
+    (_, standing), _ = slope_at(3.0, 0.0)
+    (_, unsloped), _ = plain_at(3.0, 0.0)
+    assert not bool(standing.fell) and not bool(unsloped.fell)
     assert float(standing.robustness.soft) == float(unsloped.robustness.soft)
 
 
+#: the sweep tests' requirements (a requirement is part of the compiled program: the library's
+#: sweep and the command line's share theirs)
+SWEEP_REQS = ("no-fall", "peak_torque_Nm<=7", "rms_tracking_error_m<=0.05", "always[0.5,end] abs_theta_deg<=3")
+
+
 def test_sweep_columns_and_unchanged_metrics():
-    """The robustness columns join a sweep's rows; the metrics' bits do not move."""
-    space = tj.Space(plant=PlantParams(Mp=Grid(3.0, 60.0, 3)))
-    sim = tj.SimOptions(T=2.0)
-    with_req = tj.sweep(tj.plan_sweep("lqr", space, sim=sim, requirements=["no-fall", "peak_torque_Nm<=7"]))
-    plain = tj.sweep(tj.plan_sweep("lqr", space, sim=sim))
+    """The robustness columns join a sweep's rows; the metrics' bits do not move. (The command
+    line test's sweep below: its program is this one's.)"""
+    space = tj.Space(plant=PlantParams(Mp=Grid(2.0, 20.0, 3)))
+    sim = tj.SimOptions(T=1.0)
+    with_req = tj.sweep(tj.plan_sweep("pid", space, gains="search", sim=sim, requirements=list(SWEEP_REQS)))
+    plain = tj.sweep(tj.plan_sweep("pid", space, gains="search", sim=sim))
     for c in tj.METRIC_NAMES:
         assert with_req[c].equals(plain[c]), c
-    assert list(with_req.columns[-8:-5]) == ["robustness", "rob_no_fall", "rob_peak_torque_Nm_le_7"]
+    cols = ["rob_no_fall", "rob_peak_torque_Nm_le_7", "rob_rms_tracking_error_m_le_0.05",
+            "rob_always_0.5_end_abs_theta_deg_le_3"]
+    assert list(with_req.columns[-10:-5]) == ["robustness", *cols]
     # XLA divides by the bound as a product with its reciprocal: an ulp from numpy's quotient
     np.testing.assert_allclose(with_req["rob_peak_torque_Nm_le_7"], (7 - with_req["peak_torque_Nm"]) / 7,
                                rtol=1e-15, atol=1e-17)
-    np.testing.assert_array_equal(with_req["robustness"],
-                                  np.minimum(with_req["rob_no_fall"], with_req["rob_peak_torque_Nm_le_7"]))
+    np.testing.assert_array_equal(with_req["robustness"], np.minimum.reduce([with_req[c] for c in cols]))
 
 
 @pytest.mark.parametrize("text, message", [
@@ -228,11 +253,11 @@ def test_command_line_sweep_requirements(tmp_path):
 
     out = tmp_path / "s.csv"
     r = twsbr_here(["sweep", "--controller", "pid", "--gains", "search", "--mp", "2:20:3", "--T", "1",
-                    "--require", "rms_tracking_error_m<=0.05", "--require", "always[0.5,end] abs_theta_deg<=3",
-                    "--out", str(out)])
+                    *(a for req in SWEEP_REQS for a in ("--require", req)), "--out", str(out)])
     assert r.returncode == 0, r.stderr
     df = pd.read_csv(out)
-    assert {"robustness", "rob_rms_tracking_error_m_le_0.05", "rob_always_0.5_end_abs_theta_deg_le_3"} <= set(df)
+    assert {"robustness", "rob_no_fall", "rob_peak_torque_Nm_le_7", "rob_rms_tracking_error_m_le_0.05",
+            "rob_always_0.5_end_abs_theta_deg_le_3"} <= set(df)
     r = twsbr_here(["sweep", "--controller", "pid", "--mp", "3", "--T", "1", "--require", "settle[2] v<=1",
                     "--out", str(tmp_path / "t.csv")])
     assert r.returncode == 2 and r.stderr.startswith("twsbr: error: requirement 'settle[2] v<=1'")

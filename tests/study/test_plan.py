@@ -160,18 +160,24 @@ tj.sweep(plan, out={str(tmp_path / "lib.csv")!r}, execution=tj.Execution(chunk=1
 
 def test_finished_output_is_never_overwritten_by_accident(tmp_path):
     out = tmp_path / "x.csv"  # every run in this process (cli.main): the test is about the file
-    base = ["sweep", "--mp", "2:4:2", "--T", "0.05", "--out", str(out)]
-    assert twsbr_here([*base, "--controller", "lqr"]).returncode == 0
+    # the two plans are the sweeps of test_robustness_map_is_a_library_function_the_cli_calls
+    # (the LQR's) and of test_a_plan_is_lowered_once_and_its_controller_resolved_once (the PID's):
+    # their compiled programs
+    plan = ["sweep", "--controller", "lqr", "--mp", "2:80:4", "--disturbance", "0,0.5", "--T", "0.3",
+            "--out", str(out)]
+    another = ["sweep", "--controller", "pid", "--gains", "search", "--mp", "2:4:2", "--gain", "kp1=uniform:0.9:1.1",
+               "--samples", "2", "--T", "0.05", "--chunk", "4", "--out", str(out)]
+    assert twsbr_here(plan).returncode == 0
     first, stamp = out.read_bytes(), out.stat().st_mtime_ns
-    again = twsbr_here([*base, "--controller", "lqr"])  # the same plan: complete, nothing rewritten
+    again = twsbr_here(plan)  # the same plan: complete, nothing rewritten
     assert again.returncode == 0 and "is complete" in again.stderr, again.stderr
     assert out.stat().st_mtime_ns == stamp
-    other = twsbr_here([*base, "--controller", "smc"])
+    other = twsbr_here(another)
     assert other.returncode == 2 and other.stderr.count("\n") == 1, other.stderr
     assert "holds a finished sweep of another plan" in other.stderr and "--fresh" in other.stderr
     assert out.read_bytes() == first
-    assert twsbr_here([*base, "--controller", "smc", "--fresh"]).returncode == 0
-    assert pd.read_csv(out)["controller"].eq("smc").all()
+    assert twsbr_here([*another, "--fresh"]).returncode == 0
+    assert pd.read_csv(out)["controller"].eq("pid").all()
 
 
 def test_public_signatures_are_narrow():

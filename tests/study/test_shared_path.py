@@ -127,11 +127,11 @@ def test_sharded_program_shares_the_path(prep, monkeypatch):
 def test_waypoint_provenance_is_a_digest_and_replay_rebuilds_the_path(plan, tmp_path):
     """A waypoint sweep's provenance records the path's knot count and the SHA-256 of its arrays
     (computed here by hand), not its coefficients; ``replay`` rebuilds the path from the plan
-    recorded beside it and reproduces a row. (Chunks of 8, as above: the compiled programs are
-    reused.)"""
+    recorded beside it and reproduces a row. (Chunks of 8 on two devices, as above: the compiled
+    programs are reused.)"""
     path = plan.space.scenario.trajectory
     out = tmp_path / "wp.csv"
-    sweep(plan, out=out, execution=Execution(chunk=8))
+    sweep(plan, out=out, execution=Execution(chunk=8, devices=2))
     ref = _provenance.read(out)["settings"]["reference_path"]
     digest = hashlib.sha256(b"".join(np.asarray(a, np.float64).tobytes() for a in path)).hexdigest()
     assert ref == dict(type="Waypoints", knots=2000, sha256=digest,

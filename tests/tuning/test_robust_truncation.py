@@ -79,11 +79,12 @@ def test_a_truncated_round_makes_progress_at_the_light_end(tmp_path):
 
 
 def test_truncation_keeps_a_regular_loop_s_values_and_one_block_is_the_exact_gradient():
-    reqs = parse_requirements(("max_abs_theta_deg<=2",), 1.0)
+    # a horizon of 500 periods: the loop's regularity, not its length, is under test
+    reqs = parse_requirements(("max_abs_theta_deg<=2",), 0.5)
     one = lambda x: cast_tree(x, jnp.float64)
 
     def run(every):
-        cfg = make_config(1.0, requirements=reqs, temperature=0.01, truncate_every=every)
+        cfg = make_config(0.5, requirements=reqs, temperature=0.01, truncate_every=every)
 
         def f(mp):
             p = PlantParams(Mp=mp)._replace(**{k: jnp.float64(v) for k, v in PlantParams()._asdict().items()
@@ -96,7 +97,7 @@ def test_truncation_keeps_a_regular_loop_s_values_and_one_block_is_the_exact_gra
         (_, m), g = jax.jit(jax.value_and_grad(soft, has_aux=True))(jnp.float64(3.0))
         return m, float(g)
 
-    (m0, g0), (m1, g1), (m2, g2) = run(0), run(1000), run(100)
+    (m0, g0), (m1, g1), (m2, g2) = run(0), run(500), run(50)
     for a, b in ((m0, m1), (m0, m2)):
         assert np.allclose(np.asarray(a.robustness.soft), np.asarray(b.robustness.soft), rtol=1e-12)
         assert np.allclose(np.asarray(a.rms_tracking_error_m), np.asarray(b.rms_tracking_error_m), rtol=1e-12)

@@ -31,9 +31,12 @@ from twsbr_jax.tuning import plan as tu_plan
 _FD_STEP = 1e-5
 _FD_RTOL = 1e-6
 # Mp = 0.3 kg diverges within ~10 steps under Table 2's SMC (its 1 kHz loop is unstable there):
-# it loses ~99 % of the horizon, so the fall term alone, halved by the 2-sample mean, is ~5; a
-# survivor's cost over 1 s is below 0.01
+# it loses ~98 % of the 0.5 s horizon, so the fall term alone, halved by the 2-sample mean, is ~5;
+# a survivor's cost over 0.5 s is far below it (the 3 kg sample's: 0.06)
 _FALL_FLOOR = 4.0
+# the horizon of the gradient tests: 500 steps (5 rematerialised blocks of 100 in reverse mode),
+# the pulse starting at 0.2 s inside it; the properties checked do not need a longer one
+_T_GRAD = 0.5
 
 
 def _loss(mp, ud, T, checkpoint_every=0, controller="smc", objective=("mean", 1.0)):
@@ -69,11 +72,11 @@ def _value_and_grad(mp, ud, T, checkpoint_every, mode):
 
 @pytest.mark.parametrize("mode, checkpoint_every", [("forward", 0), ("reverse", 100)])
 def test_gradient_matches_central_differences(mode, checkpoint_every):
-    # 1000 steps: 10 rematerialised blocks in reverse mode
-    vg, z0 = _value_and_grad([3.0, 20.0], [0.5, -0.3], 1.0, checkpoint_every, mode)
+    # 500 steps: 5 rematerialised blocks in reverse mode
+    vg, z0 = _value_and_grad([3.0, 20.0], [0.5, -0.3], _T_GRAD, checkpoint_every, mode)
     (_, _), g = vg(z0)
     loss = lambda z: vg(z)[0][0]  # the gradient's program: no second compile for the values
-    # entries far below the largest (the heading loop is barely excited in 1 s) are compared
+    # entries far below the largest (the heading loop is barely excited in 0.5 s) are compared
     # in absolute terms, against the round-off of the loss divided by H
     atol = _FD_RTOL * max(float(jnp.max(jnp.abs(x))) for x in g.values())
     for field in z0:
@@ -91,7 +94,7 @@ def test_fallen_samples_give_finite_gradients(mode):
     # checkpoints only change what reverse mode stores: each mode with the tuning's default
     # (prepare_tuning: none in forward mode, 100 here in reverse), as in
     # test_gradient_matches_central_differences, whose programs these are
-    vg, z0 = _value_and_grad([3.0, 0.3], [0.0, 0.0], 1.0, 100 if mode == "reverse" else 0, mode)
+    vg, z0 = _value_and_grad([3.0, 0.3], [0.0, 0.0], _T_GRAD, 100 if mode == "reverse" else 0, mode)
     (value, (costs, metrics)), g = vg(z0)
     assert bool(metrics.fell[1]) and not bool(metrics.fell[0])
     assert np.isfinite(value) and value > _FALL_FLOOR
@@ -196,12 +199,13 @@ def test_cli_errors_are_one_line_exit_2(bad, needle, tmp_path, capsys):
 
 def test_tune_under_uncertainty_draws_every_axis_and_holds_out_seeds(tmp_path):
     # noisy, saturated, delayed, parameter-uncertain training plants; the held-out plants come
-    # from eval_seed: other masses, other noise realisations
+    # from eval_seed: other masses, other noise realisations (a 0.5 s training horizon, as the
+    # evaluation's: none of this depends on its length, and the three tunings run it)
     space = tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 10.0), R=Uniform(0.09, 0.11)),
                      hardware=tj.Hardware(torque_limit=4.0, delay_steps=1.0,
                                           noise=tj.Channels(theta=0.002, phi_dot=0.01),
                                           bias=tj.Channels(theta=0.005)))
-    kw = dict(optimizer=tj.Adam(lr=0.05), steps=2, sim=tj.SimOptions(T=1.0), samples=2)
+    kw = dict(optimizer=tj.Adam(lr=0.05), steps=2, sim=tj.SimOptions(T=0.5), samples=2)
     r = tj.tune(tj.plan_tuning("smc", space, evaluation=tj.Evaluation(samples=3, T=0.5), **kw), out=tmp_path)
     assert np.all(np.isfinite(r.history["loss"]))
     ev = r.evaluation

@@ -11,4 +11,4 @@ bash scripts/setup.sh
 NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --quiet  # (the variable: no Material end-of-life banner)
 # two test processes (files kept together, so a module's fixtures are made once): most of the
 # suite's time is compiling and starting subprocesses, which one process leaves a core idle for
-.venv/bin/python -m pytest -q -n 2 --dist loadfile tests "$@"
+.venv/bin/python -m pytest -q -n 2 --dist loadfile --no-loadscope-reorder tests "$@"

@@ -71,6 +71,10 @@ class Controller(NamedTuple, Generic[Gains]):
     output: OutputFn[Gains]
     rates: RatesFn[Gains]
     default_gains: Callable[[], Gains]  # the gains when none are given (Table 2 for the paper's)
+    #: whether it reads ``Observation.linear``: the loop linearises the plant (a Jacobian of
+    #: the dynamics, traced for every loop it builds) only for a controller that does; a user's
+    #: controller is taken to read it unless it says otherwise
+    reads_linear: bool = True
 
 
 def no_state(gains: object, obs: Observation) -> ControllerState:

@@ -42,4 +42,5 @@ def output(gains: LQRGains, cstate, obs: Observation):
 
 # The controller runs the same product written out as sums (``_fast.loop.lqr_output``, faster
 # under vmap; equal to ``output`` to round-off, tests/fast/test_fastpath.py).
-LQR: Controller[LQRGains] = Controller("lqr", no_state, lqr_output, no_rates, default_gains)
+LQR: Controller[LQRGains] = Controller("lqr", no_state, lqr_output, no_rates, default_gains,
+                                    reads_linear=False)

@@ -76,4 +76,4 @@ def rates(gains: PIDGains, cstate: PIDState, obs: Observation) -> PIDState:
     return PIDState(integral=e[1:], filt=gains.n_filter * (e - cstate.filt))
 
 
-PID: Controller[PIDGains] = Controller("pid", init, output, rates, default_gains)
+PID: Controller[PIDGains] = Controller("pid", init, output, rates, default_gains, reads_linear=False)

@@ -73,7 +73,7 @@ def smc(switching: str = "tanh") -> Controller[SMCGains]:
     if switching not in ("tanh", "sign"):
         raise ValueError(f"switching must be 'tanh' or 'sign', got {switching!r}")
     name = "smc" if switching == "tanh" else "smc-sign"
-    return Controller(name, no_state, _make_output(switching), no_rates, default_gains)
+    return Controller(name, no_state, _make_output(switching), no_rates, default_gains, reads_linear=False)
 
 
 SMC = smc("tanh")

@@ -275,9 +275,10 @@ def make_loop(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
     k_start = jnp.round(scenario.disturbance_start / dt)
     if scenario.disturbance_signal is not None:
         check_window(scenario.disturbance_signal, config.n_steps, dt)
-    # the nominal linearisation is traced for every loop; a controller that does not read it
-    # leaves it out of the compiled program
-    linear = linearise(get_plant(config.plant), model)
+    # the nominal linearisation (Observation.linear), for a controller that reads it: a Jacobian
+    # of the dynamics traced for every loop built (four a slot program), which a controller that
+    # does not read it left out of the compiled program anyway
+    linear = linearise(get_plant(config.plant), model) if controller.reads_linear else ()
     return Loop(controller, gain_parts, join_gains, params, paper_coefficients(model), linear, scenario,
                 plant_stepper(config.plant, dt), dt, k_start,
                 k_start + jnp.round(scenario.disturbance_duration / dt), dtype, config.hardware,

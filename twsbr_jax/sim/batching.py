@@ -13,6 +13,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from twsbr_jax.model.reference import Waypoints
 
@@ -52,6 +53,32 @@ def sample_axes(tree, batched: Any = 0, shared: Any = None):
     shardings of ``device_put``."""
     return jax.tree_util.tree_map(lambda x: shared if is_shared(x) else batched, tree,
                                   is_leaf=is_shared)
+
+
+def is_concrete(tree) -> bool:
+    """Whether no leaf of ``tree`` is traced (every leaf a number or an array with a value)."""
+    return not any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(tree))
+
+
+def _host_as(x, dtype):
+    """:func:`_as` on the host: ``x`` as a numpy array of ``dtype`` (unsigned integers keep
+    their type), the same value and type as ``_as`` gives, with no XLA operation."""
+    a = np.asarray(x)
+    return a if np.issubdtype(a.dtype, np.unsignedinteger) else a.astype(np.dtype(dtype))
+
+
+def host_broadcast_tree(tree, n: int, dtype):
+    """:func:`broadcast_tree` without a template, on the host for a concrete ``tree``
+    (:func:`is_concrete`): every batched leaf a numpy array of ``dtype`` with a leading sample
+    axis of ``n``, the values and types ``broadcast_tree`` gives (a cast and a copy, the same
+    on any backend), where each of its ``jnp`` operations on a new ``n`` compiles a program of
+    its own; a shared node (:func:`is_shared`) is cast as ``broadcast_tree`` casts it. A tree
+    with a traced leaf takes ``broadcast_tree``'s path."""
+    if not is_concrete(tree):
+        return broadcast_tree(tree, n, dtype)
+    return jax.tree_util.tree_map(
+        lambda x: cast_tree(x, dtype) if is_shared(x) else np.broadcast_to(_host_as(x, dtype), (n,) + np.shape(x)),
+        tree, is_leaf=is_shared)
 
 
 def broadcast_tree(tree, n: int, dtype, template=None):

@@ -70,16 +70,16 @@ def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
     for col, (field, idx) in names.items():
         if col not in rows:
             continue
-        v = np.asarray(uncertainty.column(rows, col)).astype(np.dtype(dtype))
-        cur = getattr(g, field)
+        w = np.asarray(uncertainty.column(rows, col)).astype(np.dtype(dtype))
+        host: Any = getattr(g, field)
         if col == "k_scale":
-            new = cur * v[:, None, None]
+            host = host * w[:, None, None]
         elif idx is None:
-            new = v
+            host = w
         else:
-            new = np.array(cur)
-            new[:, idx] = v
-        g = g._replace(**{field: new})
+            host = np.array(host)
+            host[:, idx] = w
+        g = g._replace(**{field: host})
     return g
 
 
@@ -107,6 +107,7 @@ def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed
     columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``). A waypoint path is shared
     by the rows, not copied per row (``batching.is_shared``)."""
     n = len(rows)
+    params: Any
     if isinstance(rows, pd.DataFrame) and is_concrete(scenario):
         # on the host (numpy casts and copies, the same values and types), with no eager XLA
         # operation to compile for each new chunk size

@@ -4,12 +4,10 @@ any size, streamed in bounded memory, are :mod:`twsbr_jax.study.summaries`'s).""
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pandas as pd
-from matplotlib.colors import LogNorm, Normalize
-from matplotlib.figure import Figure
 
 from twsbr_jax.core import validate
 from twsbr_jax.core.types import StrPath
@@ -27,6 +25,10 @@ from twsbr_jax.study.summaries import SUMMARY_METRICS as SUMMARY_METRICS
 from twsbr_jax.study.summaries import summarise
 from twsbr_jax.study.sweep import MAX_FILE_SAMPLES, parse_plan, plan_axes, plan_count, sweep
 from twsbr_jax.study.uncertainty import PARAM_COLUMNS, scalar_columns
+
+if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn: `import twsbr_jax` stays 0.4 s lighter
+    from matplotlib.colors import Normalize
+    from matplotlib.figure import Figure
 
 
 def mc_summary(df, by=("controller", "gains"), *, ci: bool = False,
@@ -116,6 +118,8 @@ def colour_scale(values, *, decades: float = 2.0, clip=(1.0, 99.0)) -> ColourSca
     and span more than ``decades`` decades; else linear, clipped to the ``clip`` percentiles
     when the values outside them (outliers) would stretch the scale more than twofold; else
     linear over the full range."""
+    from matplotlib.colors import LogNorm, Normalize
+
     v = np.asarray(values, float).ravel()
     v = v[np.isfinite(v)]
     if v.size == 0:
@@ -316,6 +320,8 @@ def draw_map(df: pd.DataFrame, metric: str, title: str = "", *, x: str | None = 
     if y is not None and df[y].nunique() < 2:
         y = None
     fell = df["fell"].astype(bool)
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(8, 5.5))
     ax = fig.subplots()
     if y is None:
@@ -469,6 +475,8 @@ def map_from_dataset(source, metric: str, title: str = "", *, x: str | None = No
     t = piv(f"{metric}_mean").reindex(index=f.index, columns=f.columns)
     stab = {c: piv(c).reindex(index=f.index, columns=f.columns).to_numpy()
             for c, *_ in _STABILITY if c in cells}
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(8, 5.5))
     ax = fig.subplots()
     _heatmap_grid(fig, ax, f, t, stab, metric, x, y, _paper_cases(cases))
@@ -483,6 +491,8 @@ def fall_probability_map(df: pd.DataFrame, x: str, y: str, title: str = "") -> F
     draw), on a fixed 0-1 scale, with the 50 % contour. A matplotlib ``Figure``."""
     p = df.pivot_table(index=y, columns=x, values="fell", aggfunc="mean").astype(float)
     n = int(df.groupby([y, x]).size().min())
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(8, 5.5))
     ax = fig.subplots()
     im = ax.pcolormesh(p.columns, p.index, p.to_numpy(), shading="nearest", cmap="magma_r",

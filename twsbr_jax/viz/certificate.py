@@ -3,8 +3,12 @@ each look against the simulations, with the threshold ``epsilon``."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn: `import twsbr_jax` stays 0.5 s lighter
+    from matplotlib.figure import Figure
 
 
 def bounds_figure(simulations, lower, upper, epsilon: float, title: str = "") -> Figure:
@@ -13,6 +17,8 @@ def bounds_figure(simulations, lower, upper, epsilon: float, title: str = "") ->
     n = np.asarray(simulations, float)
     lo, up = np.asarray(lower, float), np.asarray(upper, float)
     floor = min(float(np.min(up)), epsilon) / 30.0
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(6.4, 4.0))
     ax = fig.add_subplot()
     ax.fill_between(n, np.maximum(lo, floor), up, alpha=0.25, label="exact bounds")

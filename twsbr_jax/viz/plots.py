@@ -3,8 +3,12 @@ without pyplot (no backend is chosen; ``fig.savefig(path)`` writes them)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from matplotlib.figure import Figure
+
+if TYPE_CHECKING:  # matplotlib is imported where a figure is drawn: `import twsbr_jax.cli` stays 0.5 s lighter
+    from matplotlib.figure import Figure
 
 COLORS = {"lqr": "tab:blue", "smc": "tab:red", "pid": "tab:green"}
 STYLES = {"paper": "-", "search": "--", "tuned": ":", "nominal": "-.", "scheduled": (0, (1, 1))}
@@ -24,6 +28,8 @@ def case_figure(case, trajs: dict, a: float, title: str = "", *, window=None,
     response of the tilt -- ``theta - theta`` of case index ``baseline`` (the same robot without
     the pulse), or ``theta`` itself when ``baseline`` is None -- and the tracking error."""
     zoom = window is not None
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=(11, 11.5 if zoom else 8))
     if zoom:
         ax = fig.subplots(3, 2, gridspec_kw=dict(height_ratios=(1.15, 1, 0.85)))

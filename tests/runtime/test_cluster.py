@@ -211,8 +211,16 @@ def test_multistart_tune_resumes_finished_seeds(tmp_path, caplog):
     plan = tj.plan_tuning("smc", tj.Space(plant=tj.PlantParams(Mp=Uniform(3.0, 10.0))),
                           optimizer=tj.Adam(lr=0.05), steps=1, evaluation=tj.Evaluation(samples=2, T=0.3),
                           sim=tj.SimOptions(T=0.5), samples=2)
+    from twsbr_jax.sim import programs
+    from twsbr_jax.sim.sharding import local_devices
+    from twsbr_jax.tuning import loop
+
+    programs.clear()
     with cf.ThreadPoolExecutor(2) as ex:
         r = tj.tune_multistart(plan, seeds=2, executor=ex, out=tmp_path)
+    # the seeds draw other training plants, arguments of one step program: compiled once
+    key = loop._step_key(plan, loop.prepare_tuning(plan), local_devices()[:plan.samples])
+    assert key is not None and programs.compile_count(key) == 1
     table = pd.read_csv(tmp_path / "seeds.csv")
     assert list(table["seed"]) == [0, 1] and r.meta["eval_seed"] == 2
     best = int(table["seed"][table["heldout_mean_cost"].idxmin()])

@@ -10,6 +10,7 @@ in ``tuning.csv``).
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import pathlib
 import time
@@ -32,6 +33,7 @@ from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.store import output_lock
 from twsbr_jax.model.params import PlantParams
 from twsbr_jax.sim.batching import cast_tree, sample_axes
+from twsbr_jax.sim.programs import cached
 from twsbr_jax.sim.rollout import make_config, program_record, rollout
 from twsbr_jax.sim.sharding import (
     SAMPLE,
@@ -267,15 +269,42 @@ def _training_batch(plan, prep: Prepared, devices):
     return params, scen, cast_tree(prep.nominal, prep.dtype)
 
 
+def _step_key(plan, prep: Prepared, devices):
+    """What the step program of :func:`_step_program` is a function of, but for its traced
+    arguments: the controller, the loop's configuration, the gains it starts from (the fields not
+    tuned are constants of the program) and the signs of the tuned ones, the batch size, the
+    horizon, the cost and its aggregate, the type, the devices, the gradient's mode and the
+    optimiser. Not the seed, which draws the training plants (an argument): the seeds of a
+    multi-start tuning, or a command run twice, share one compiled program. ``None`` for an
+    optimiser given as an optax object (no key says what it computes)."""
+    if not isinstance(plan.optimizer, Adam):
+        return None
+    par = prep.par
+    base = {f: np.asarray(getattr(par.base, f)).tolist() for f in par.base._fields}
+    signs = {f: np.asarray(par.signs[f]).tolist() for f in par.fields}
+    gains = json.dumps(dict(base=base, fields=list(par.fields), signs=signs), sort_keys=True)
+    opt = plan.optimizer
+    return ("tune-step", plan.controller, prep.config, gains, plan.samples, plan.sim.T, plan.objective.weights,
+            plan.objective.pair, dtype_name(prep.dtype), tuple(devices), plan.gradient.mode,
+            (opt.lr, opt.schedule, opt.clip, plan.steps))
+
+
 def _step_program(plan, prep: Prepared, devices):
     """``(step, optimiser)``: the jitted ``step(z, opt_state, params, model, scenario) -> (z,
-    opt_state, info)``, one optimiser step on the batch loss with its diagnostics."""
+    opt_state, info)``, one optimiser step on the batch loss with its diagnostics, from the
+    package's program cache (``twsbr_jax.sim.programs``) under :func:`_step_key`."""
+    opt = plan.optimizer.transform(plan.steps) if isinstance(plan.optimizer, Adam) else plan.optimizer
+    key = _step_key(plan, prep, devices)
+    build = lambda: _build_step(plan, prep, devices, opt)  # noqa: E731
+    return (build() if key is None else cached(key, build)), opt
+
+
+def _build_step(plan, prep: Prepared, devices, opt):
     import optax
 
     grad = plan.gradient.mode
     loss_fn = make_loss(plan.controller, prep.config, prep.par, plan.samples, plan.sim.T,
                         plan.objective.weights, plan.objective.pair, prep.dtype, devices)
-    opt = plan.optimizer.transform(plan.steps) if isinstance(plan.optimizer, Adam) else plan.optimizer
 
     @jax.jit
     def step_fn(z, opt_state, params, model, scen):
@@ -291,7 +320,7 @@ def _step_program(plan, prep: Prepared, devices):
                     max_abs_theta_deg=jnp.max(metrics.max_abs_theta_deg))
         return new_z, new_state, info
 
-    return step_fn, opt
+    return step_fn
 
 
 def _descend(plan, par: Parametrisation, step_fn, z, opt_state, batch, progress: bool):

@@ -16,7 +16,7 @@ from twsbr_jax.control import Controller
 from twsbr_jax.control.design import scheduled_gains
 from twsbr_jax.control.linear import linear_stability
 from twsbr_jax.model.params import PlantParams
-from twsbr_jax.sim.batching import broadcast_tree, cast_tree, host_broadcast_tree, is_concrete, map_samples
+from twsbr_jax.sim.batching import broadcast_tree, cast_tree, host_broadcast_tree, is_concrete
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.programs import cached
 from twsbr_jax.sim.rollout import Scenario
@@ -48,38 +48,26 @@ class ChunkJob(NamedTuple):
 
 
 def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
-    """``base`` (one sample's gains) for each of the ``n`` rows, with the swept gain columns."""
-    if not (isinstance(rows, pd.DataFrame) and is_concrete(base)):
-        g = broadcast_tree(base, n, dtype)
-        for col, (field, idx) in names.items():
-            if col not in rows:
-                continue
-            v = jnp.asarray(uncertainty.column(rows, col), dtype)
-            cur = getattr(g, field)
-            if col == "k_scale":
-                new = cur * v[:, None, None]
-            elif idx is None:
-                new = v
-            else:
-                new = cur.at[:, idx].set(v)
-            g = g._replace(**{field: new})
-        return g
-    # on the host (numpy: the same casts, copies and one rounded product per entry, with no
-    # eager XLA operation to compile for each new chunk size)
-    g = host_broadcast_tree(base, n, dtype)
+    """``base`` (one sample's gains) for each of the ``n`` rows, with the swept gain columns;
+    built on the host (numpy, as :func:`batch_from_rows` does) where the rows and ``base`` are concrete."""
+    host = isinstance(rows, pd.DataFrame) and is_concrete(base)
+    xp: Any = np if host else jnp
+    g = host_broadcast_tree(base, n, dtype) if host else broadcast_tree(base, n, dtype)
     for col, (field, idx) in names.items():
         if col not in rows:
             continue
-        w = np.asarray(uncertainty.column(rows, col)).astype(np.dtype(dtype))
-        host: Any = getattr(g, field)
+        v = xp.asarray(uncertainty.column(rows, col), np.dtype(dtype))
+        cur: Any = getattr(g, field)
         if col == "k_scale":
-            host = host * w[:, None, None]
+            new = cur * v[:, None, None]
         elif idx is None:
-            host = w
+            new = v
+        elif host:
+            new = np.array(cur)
+            new[:, idx] = v
         else:
-            host = np.array(host)
-            host[:, idx] = w
-        g = g._replace(**{field: host})
+            new = cur.at[:, idx].set(v)
+        g = g._replace(**{field: new})
     return g
 
 
@@ -107,20 +95,14 @@ def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed
     columns of the uncertainty ``axes`` (``_uncertainty.parse_axes``). A waypoint path is shared
     by the rows, not copied per row (``batching.is_shared``)."""
     n = len(rows)
-    params: Any
-    if isinstance(rows, pd.DataFrame) and is_concrete(scenario):
-        # on the host (numpy casts and copies, the same values and types), with no eager XLA
-        # operation to compile for each new chunk size
-        params = PlantParams(*(np.broadcast_to(np.asarray(x).astype(np.dtype(dtype)), (n,))
-                               for x in PlantParams(Mp=uncertainty.column(rows, "Mp_kg"))))
-        scen = host_broadcast_tree(scenario, n, dtype)
-        scen = scen._replace(disturbance=np.asarray(uncertainty.column(rows, "disturbance_Nm")).astype(np.dtype(dtype)))
-    else:
-        params = cast_tree(PlantParams(Mp=uncertainty.column(rows, "Mp_kg")), dtype)
-        params = PlantParams(*(jnp.broadcast_to(x, (n,)) for x in params))
-        scen = cast_tree(scenario, dtype)
-        scen = map_samples(lambda x: jnp.broadcast_to(x, (n,) + x.shape), scen)
-        scen = scen._replace(disturbance=jnp.asarray(uncertainty.column(rows, "disturbance_Nm"), dtype))
+    # on the host (numpy casts and copies: the same values and types, with no eager XLA
+    # operation to compile for each new chunk size) where the rows and the scenario are concrete
+    host = isinstance(rows, pd.DataFrame) and is_concrete(scenario)
+    xp: Any = np if host else jnp
+    params = PlantParams(*(xp.broadcast_to(xp.asarray(x).astype(np.dtype(dtype)), (n,))
+                           for x in PlantParams(Mp=uncertainty.column(rows, "Mp_kg"))))
+    scen = host_broadcast_tree(scenario, n, dtype) if host else broadcast_tree(scenario, n, dtype)
+    scen = scen._replace(disturbance=xp.asarray(uncertainty.column(rows, "disturbance_Nm"), np.dtype(dtype)))
     if axes:
         params, scen = uncertainty.apply_rows(axes, rows, params, scen, dtype, seed)
     return params, scen

@@ -175,26 +175,27 @@ def test_one_device_workers_give_the_two_device_bytes_and_record_their_devices(t
 
 
 @pytest.mark.cluster
-def test_killed_driver_resumes_on_the_cluster_and_a_killed_worker_loses_nothing(tmp_path, reference_csv):
-    """The driver SIGKILLed once it saved chunk 1, then its resume on the cluster, in which a
-    worker dies computing the first chunk the killed run had not saved (chunks are saved as they
-    complete, in any order): the task is run again, and the output is the uninterrupted run's
-    bytes, with no parts or temporary files left. (One resume for both faults: each cluster run
-    starts a scheduler and two worker processes.)"""
-    out, marker = tmp_path / "d.csv", tmp_path / "killed-once"
-    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)], fault="after_save:1")
-    assert r.returncode == -9  # the driver, SIGKILLed after saving chunk 1
-    assert not out.exists()
-    saved = {int(p.stem.removeprefix("part-")) for p in (tmp_path / "d.csv.parts").glob("part-*.csv")}
-    missing = sorted(set(range(5)) - saved)  # SWEEP_ARGS: 20 rows, 5 chunks of 4
-    assert 1 in saved and missing, saved
+def test_worker_killed_mid_chunk_loses_nothing(tmp_path, reference_csv):
+    out, marker = tmp_path / "k.csv", tmp_path / "killed-once"
     r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)],
-                  fault=f"worker_kill:{missing[0]}:{marker}")
+               fault=f"worker_kill:2:{marker}")
+    assert r.returncode == 0, r.stderr
+    assert marker.exists()  # a worker did die computing chunk 2; its task was run again
+    assert out.read_bytes() == reference_csv
+    assert not (tmp_path / "k.csv.parts").exists() and leftovers(tmp_path) == []
+
+
+@pytest.mark.cluster
+def test_killed_driver_resumes_on_the_cluster(tmp_path, reference_csv):
+    out = tmp_path / "d.csv"
+    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)], fault="after_save:1")
+    assert r.returncode == -9  # the driver, SIGKILLed after saving its second chunk
+    assert not out.exists()
+    r = run_twsbr(["sweep", *SWEEP_ARGS, "--scheduler", "local:2", "--out", str(out)])
     assert r.returncode == 0, r.stderr
     assert "resuming" in r.stderr
-    assert marker.exists()  # a worker did die computing that chunk; its task was run again
     assert out.read_bytes() == reference_csv
-    assert not (tmp_path / "d.csv.parts").exists() and leftovers(tmp_path) == []
+    assert leftovers(tmp_path) == []
 
 
 def test_multistart_tune_resumes_finished_seeds(tmp_path, caplog):

@@ -284,12 +284,13 @@ def test_zero_noise_is_bit_identical_to_no_noise_option():
 def test_noisy_sweep_independent_of_chunking_and_devices():
     """A noisy Monte-Carlo sweep (10 samples, noise on every channel, theta's std drawn, the
     bias and quanta of (3), a torque limit) gives identical rows in chunks of 4 and in chunks
-    of 2 over two devices (two samples a device either way: one compiled program, the samples
-    split otherwise) and in chunks of 8 on one device: each sample's noise comes from its own
-    key (§12.2) and its arithmetic is the same. Exact equality, as §12.2 promises ("not on
-    chunking or sharding"); the LQR sweeps without noise are bit-identical across these
-    chunkings. A float32 noise path whose rounding depends on how many samples a device holds
-    (two over two devices, eight on one) or on where a sample lies in its chunk fails here."""
+    of 2 over two devices and in chunks of 8 on one device (each device's pool filled to its 16
+    lanes either way, ``sim.slots.pool_size``: one compiled program, the samples split
+    otherwise): each sample's noise comes from its own key (§12.2) and its arithmetic is the
+    same. Exact equality, as §12.2 promises ("not on chunking or sharding"); the LQR sweeps
+    without noise are bit-identical across these chunkings. A noise path whose rounding depends
+    on where a sample lies in its chunk or on which device ran it fails here (a pool larger than
+    its lanes, refilled: tests/sim/test_slots.py)."""
     # (the theta bias of (3): the one-device sweep is then (3)'s LQR program, compiled there)
     kw = dict(mp="4", disturbance="0:2:2", samples=5, seed=3, torque_limit="4",
               sensor_noise=NOISE, sensor_bias={"theta": "0.01"}, sensor_quantum=QUANTUM, **PULSE)

@@ -63,9 +63,11 @@ def test_sweep_rows_do_not_depend_on_chunks_devices_or_slots():
               torque_limit="uniform:2:8", theta0="normal:0:0.3")
     ref = to_csv_bytes(text_sweep("lqr", chunk=16, devices=1, **kw))
     assert to_csv_bytes(text_sweep("lqr", chunk=4, devices=2, **kw)) == ref
-    # two samples a device, as in chunks of 4: their compiled programs, the samples split otherwise
+    # two samples a device, as in chunks of 4: their compiled programs (each device's pool filled
+    # to its 16 lanes, as the chunk of 16's is: sim.slots.pool_size), the samples split otherwise
     assert to_csv_bytes(text_sweep("lqr", chunk=3, devices=2, **kw)) == ref
-    assert to_csv_bytes(text_sweep("lqr", chunk=7, slots=tj.Slots(16, 100), **kw)) == ref
+    # a pool of 20 (the 15 samples and 5 copies of the last) on 16 lanes, refilled, in blocks of 100
+    assert to_csv_bytes(text_sweep("lqr", chunk=20, slots=tj.Slots(16, 100), **kw)) == ref
 
 
 def test_execution_checks_its_slots():

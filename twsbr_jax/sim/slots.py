@@ -30,6 +30,25 @@ class Slots(NamedTuple):
     block: int = 500
 
 
+#: lanes come in groups of this many: a pool smaller than ``Slots.slots`` runs on the next multiple
+LANE_GROUP = 16
+
+
+def lanes_for(size: int, slots: Slots) -> int:
+    """The lanes a pool of ``size`` samples runs on: ``slots.slots``, or fewer for a smaller pool
+    (a multiple of :data:`LANE_GROUP`, the widths whose bits were checked equal:
+    tests/sim/test_slots.py), not copies of its last sample."""
+    return min(slots.slots, -(-size // LANE_GROUP) * LANE_GROUP)
+
+
+def pool_size(per_device: int, slots: Slots) -> int:
+    """The pool a device runs for ``per_device`` samples: a pool that fits its lanes rounded up to
+    all of them (:func:`lanes_for`; the padding runs on lanes that run anyway, so the work is the
+    same and pools of 2 to 16 samples are one program, not one each), a larger one as it is."""
+    lanes = lanes_for(per_device, slots)
+    return lanes if per_device <= lanes else per_device
+
+
 def _block_length(n_steps: int, target: int) -> tuple[int, bool]:
     """A block length near ``target`` that divides ``n_steps`` (every sample then ends on a block
     boundary), or ``target`` itself with a guarded step when no divisor is close."""
@@ -114,9 +133,7 @@ def run_slots(controller: Controller[Gains], config: SimConfig, gains: Gains, pa
     nor on when its neighbours fell. Forward only (``while_loop`` has no reverse mode)."""
     n = config.n_steps
     size = jax.tree_util.tree_leaves(params)[0].shape[0]
-    # a pool smaller than the lanes runs on fewer (a multiple of 16, the widths whose bits were
-    # checked equal: tests/sim/test_slots.py), not on copies of its last sample
-    lanes = min(slots.slots, -(-size // 16) * 16)
+    lanes = lanes_for(size, slots)
     block, guarded = _block_length(n, slots.block)
     plain = config._replace(checkpoint_every=0, record_every=0)
     fns = lane_functions(controller, plain, model, scenario, block, guarded)

@@ -21,7 +21,7 @@ from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.programs import cached
 from twsbr_jax.sim.rollout import Scenario
 from twsbr_jax.sim.sharding import batched_program, pad_batch, pool_program
-from twsbr_jax.sim.slots import Slots
+from twsbr_jax.sim.slots import Slots, pool_size
 from twsbr_jax.study import uncertainty
 
 #: the linear-stability columns of a sweep's rows (:func:`run_chunk` with ``with_linear``)
@@ -128,14 +128,17 @@ def chunk_inputs(job: ChunkJob, rows: pd.DataFrame, *, size: int):
 
 def run_chunk(job: ChunkJob, rows: pd.DataFrame, *, chunk: int, devices, with_linear: bool = True,
               slots: Slots = Slots(), metrics: tuple[str, ...] | None = None) -> pd.DataFrame:
-    """Simulate one chunk of the table (padded to ``chunk`` samples over ``devices``); returns
+    """Simulate one chunk of the table (padded to ``chunk`` samples over ``devices``, or to the
+    lanes a smaller chunk runs on: :func:`~twsbr_jax.sim.slots.pool_size`); returns
     its rows with every metric column (``metrics``: only these), the requirements' robustness
     and, ``with_linear``, the linear-stability columns."""
     controller, config = job.ctrl, job.config
     n = len(rows)
     # at least two samples per device: XLA compiles a batch of one as a scalar program whose
-    # floating-point contractions differ, and a sample's bits would then depend on the chunking
-    size = max(-(-chunk // len(devices)), 2) * len(devices)
+    # floating-point contractions differ, and a sample's bits would then depend on the chunking;
+    # a pool that fits its lanes fills them (``pool_size``: chunks of 2 to 16 samples are one
+    # program, as a search's batches of several sizes are)
+    size = pool_size(max(-(-chunk // len(devices)), 2), slots) * len(devices)
     g, params, scen, model = chunk_inputs(job, rows, size=size)
     m = _compiled("sim", controller, config, devices, slots)(g, params, model, scen)
     lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None

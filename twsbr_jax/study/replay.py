@@ -5,8 +5,9 @@ The sweep's plan, as its provenance recorded it (``twsbr_jax.io.provenance``,
 plan holds the gain values and the reference path, so a gains or waypoint file changed since does
 not matter). The
 sample's inputs must equal the file's row; the sample is then run again through the sweep's own
-batched program (``twsbr_jax.study.batch.run_chunk``: padded to two samples on one device, as every chunk of a
-sweep has at least two samples per device, since a batch of one compiles differently), with its
+batched program (``twsbr_jax.study.batch.run_chunk``: a chunk of two samples on one device, its pool filled to
+the 16 lanes it runs on, as every chunk of a sweep has at least two samples per device, since a batch of one
+compiles differently), with its
 sample index and seed, so its sensor noise is the same; its metrics must equal the row's. Then the
 recording program (``rollout.simulate_batch`` with ``record_every``) runs it once more and
 records its trajectory, whose metrics must agree too.

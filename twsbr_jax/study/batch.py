@@ -20,7 +20,7 @@ from twsbr_jax.sim.batching import broadcast_tree, cast_tree, host_broadcast_tre
 from twsbr_jax.sim.metrics import METRIC_NAMES
 from twsbr_jax.sim.programs import cached
 from twsbr_jax.sim.rollout import Scenario
-from twsbr_jax.sim.sharding import batched_program, pad_batch, pool_program
+from twsbr_jax.sim.sharding import pad_batch, pool_program
 from twsbr_jax.sim.slots import Slots, pool_size
 from twsbr_jax.study import uncertainty
 
@@ -71,23 +71,26 @@ def _apply_gains(base, names, rows: pd.DataFrame, n: int, dtype):
     return g
 
 
-def _lin_one(controller, config):
-    def one(gains, params, model, scenario):
-        return linear_stability(controller, gains, params, model, config.dt, config.plant)
+def _sim_program(controller, config, devices, slots: Slots):
+    """The slot program of (controller, config, devices, slots) (``run_slots``: early exit of
+    fallen samples, lanes refilled), from the package's one program cache
+    (``twsbr_jax.sim.programs``): a new grid or gain set of the same chunk size reuses it."""
+    key = ("sim", controller, config, tuple(devices), slots)
+    return cached(key, lambda: pool_program(controller, config, list(devices), slots))
 
-    return one
 
+def _lin_program(controller, dt: float, plant: str):
+    """The eigenvalue program, ``(gains, params, model) -> LinearStability`` vmapped over the
+    samples (``model`` shared), cached like the slot program. It reads only the controller, the
+    control period and the plant: one program for every horizon, hardware setting and scenario
+    of them (their simulations are programs of their own), traced and compiled once. It runs on
+    one device: LAPACK's eigenvalue kernel was seen to stall when two host devices called it at
+    once."""
 
-def _compiled(kind, controller, config, devices, slots: Slots = Slots()):
-    """The program of ``kind`` (``"sim"`` or ``"lin"``) for (controller, config, devices, slots),
-    from the package's one program cache (``twsbr_jax.sim.programs``): a new grid or gain set of
-    the same chunk size reuses it. The simulation is the slot program (``run_slots``: early exit
-    of fallen samples, lanes refilled); the eigenvalue program runs on one device: LAPACK's
-    eigenvalue kernel was seen to stall when two host devices called it at once."""
-    key = (kind, controller, config, tuple(devices), slots if kind == "sim" else None)
-    if kind == "sim":
-        return cached(key, lambda: pool_program(controller, config, list(devices), slots))
-    return cached(key, lambda: batched_program(_lin_one(controller, config), list(devices)))
+    def one(gains, params, model):
+        return linear_stability(controller, gains, params, model, dt, plant)
+
+    return cached(("lin", controller, dt, plant), lambda: jax.jit(jax.vmap(one, in_axes=(0, 0, None))))
 
 
 def batch_from_rows(rows: pd.DataFrame, scenario: Scenario, dtype, axes=(), seed: int = 0):
@@ -140,8 +143,8 @@ def run_chunk(job: ChunkJob, rows: pd.DataFrame, *, chunk: int, devices, with_li
     # program, as a search's batches of several sizes are)
     size = pool_size(max(-(-chunk // len(devices)), 2), slots) * len(devices)
     g, params, scen, model = chunk_inputs(job, rows, size=size)
-    m = _compiled("sim", controller, config, devices, slots)(g, params, model, scen)
-    lin = _compiled("lin", controller, config, devices[:1])(g, params, model, scen) if with_linear else None
+    m = _sim_program(controller, config, devices, slots)(g, params, model, scen)
+    lin = _lin_program(controller, config.dt, config.plant)(g, params, model) if with_linear else None
     m, lin = jax.device_get((m, lin))
     cols = {c: rows[c].to_numpy() for c in rows.columns}  # one frame built at the end: no copies
     for k in METRIC_NAMES if metrics is None else metrics:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import datetime
 import functools
 import hashlib
-import itertools
 import json
 import logging
 import math
@@ -34,7 +33,6 @@ import numpy as np
 
 from twsbr_jax.core import validate
 from twsbr_jax.core.version import __version__
-from twsbr_jax.io import jsontext
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.runtime.config import XLA_CPU_BACKEND_OPTIONS, XLA_CPU_FLAGS
 
@@ -50,12 +48,6 @@ PARQUET_KEY = b"twsbr"
 DATASET_METADATA = "_common_metadata"
 SIDECAR_SUFFIX = ".meta.json"
 _DEVICE_COUNT_FLAG = "xla_force_host_platform_device_count"
-
-
-def _plain_numbers(items) -> bool:
-    """Whether ``items`` are all plain ints (not bools) or all finite plain floats."""
-    kinds = set(map(type, items))
-    return kinds <= {int} or (kinds == {float} and all(map(math.isfinite, items)))
 
 
 def jsonable(x):
@@ -74,18 +66,12 @@ def jsonable(x):
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        if _plain_numbers(x):  # a list of plain ints or finite floats as it is (a path's arrays)
-            return list(x)
-        if set(map(type, x)) == {list} and _plain_numbers(list(itertools.chain.from_iterable(x))):
-            return [list(r) for r in x]  # and a matrix of them (a path's spline coefficients)
         return [jsonable(v) for v in x]
     if isinstance(x, pathlib.PurePath):
         return str(x)
     if hasattr(x, "__array__") or isinstance(x, np.ndarray):
         a = np.asarray(x)
-        if a.dtype.kind in "biu" or (a.dtype.kind == "f" and np.isfinite(a).all()):
-            return a.tolist()  # Python bools, ints, finite floats: what the items' own cases give
-        if a.dtype.kind == "f":
+        if a.dtype.kind in "biuf":
             return jsonable(a.tolist())
     if isinstance(x, np.dtype) or (isinstance(x, type) and issubclass(x, np.generic)):
         return np.dtype(x).name
@@ -213,7 +199,7 @@ def workers_section(records) -> list[dict]:
 
 
 def dumps(rec: dict) -> str:
-    return jsontext.dumps(rec, allow_nan=False) + "\n"
+    return json.dumps(rec, indent=1, sort_keys=True, allow_nan=False) + "\n"
 
 
 def sidecar_path(path) -> pathlib.Path:

@@ -49,7 +49,6 @@ import weakref
 
 import pandas as pd
 
-from twsbr_jax.io import jsontext
 from twsbr_jax.io import provenance as _provenance
 from twsbr_jax.io.files import atomic_write
 from twsbr_jax.io.provenance import DATASET_METADATA, check_environment
@@ -247,7 +246,7 @@ class ChunkStore:
             self.dir.mkdir(parents=True, exist_ok=True)
             if environment is not None:
                 manifest["environment"] = environment
-            atomic_write(mpath, jsontext.dumps(manifest).encode())
+            atomic_write(mpath, json.dumps(manifest, indent=1, sort_keys=True).encode())
             self.resumed = 0
         if self.resumed:
             log.info("resuming %s: %d/%d chunks on disk", self.out, self.resumed, n_chunks)

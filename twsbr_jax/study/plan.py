@@ -359,9 +359,8 @@ def _encode(x):
         return d
     if isinstance(x, (np.ndarray,)) or hasattr(x, "__array__"):
         a = np.asarray(x)
-        if a.dtype.kind in "iu" or (a.dtype.kind == "f" and a.ndim >= 1 and np.isfinite(a).all()):
-            return a.tolist()  # nested lists of Python ints or floats, as the cases below give them
-        return [_number(v) for v in a.ravel()] if a.ndim == 1 else [_encode(r) for r in a]
+        return a.tolist() if a.dtype.kind in "iu" else [_number(v) for v in a.ravel()] if a.ndim == 1 \
+            else [_encode(r) for r in a]
     if isinstance(x, (bool, np.bool_)):
         return bool(x)
     if isinstance(x, (int, np.integer)):

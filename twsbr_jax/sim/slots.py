@@ -45,8 +45,7 @@ def pool_size(per_device: int, slots: Slots) -> int:
     """The pool a device runs for ``per_device`` samples: a pool that fits its lanes rounded up to
     all of them (:func:`lanes_for`; the padding runs on lanes that run anyway, so the work is the
     same and pools of 2 to 16 samples are one program, not one each), a larger one as it is."""
-    lanes = lanes_for(per_device, slots)
-    return lanes if per_device <= lanes else per_device
+    return max(per_device, lanes_for(per_device, slots))
 
 
 def _block_length(n_steps: int, target: int) -> tuple[int, bool]:

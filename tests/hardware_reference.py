@@ -88,6 +88,14 @@ GAIN_SHAPES = {
     "pid": {"kp": (3,), "ki": (3,), "kd": (3,), "n_filter": ()},
 }
 DEFAULT_GAINS = {"lqr": {"K": LQR_K}, "smc": SMC_GAINS, "pid": PID_GAINS}
+#: §6.4: a schedule of the SMC or the PID holds two sets of its fields (rows), their anchor masses
+#: and the mass reading's factor; its default is the controller's own at both anchors (10, 20 kg)
+for _inner in ("smc", "pid"):
+    GAIN_SHAPES[f"{_inner}-scheduled"] = {"anchors": (2,), **{k: (2, *v) for k, v in GAIN_SHAPES[_inner].items()},
+                                         "reading": ()}
+    DEFAULT_GAINS[f"{_inner}-scheduled"] = dict(
+        {k: np.stack([np.asarray(v, float)] * 2) for k, v in DEFAULT_GAINS[_inner].items()},
+        anchors=(10.0, 20.0), reading=1.0)
 # --- §12.2 sensor channels, in the order of the noise vector, and their column units ---------
 CHANNELS = ("theta", "theta_dot", "v", "s", "phi", "phi_dot", "X", "Y")
 UNITS = {"theta": "rad", "theta_dot": "rad_s", "v": "m_s", "s": "m", "phi": "rad",
@@ -261,6 +269,22 @@ def load_gains_file(path, model=None):
     return controller, gains
 
 
+def scheduled_gains(inner, G, Mp):
+    """§6.4: the ``inner`` controller's gains ``{field: (N,) + shape}`` a schedule ``G``
+    (``gains_of`` of ``INNER-scheduled``) gives at each sample's true body mass ``Mp`` (N,): the
+    light set (row 0) up to the first anchor, the heavy one (row 1) from the second, a smoothstep
+    in the log of the read mass ``reading * Mp`` between them."""
+    la, lb = np.log(G["anchors"][:, 0]), np.log(G["anchors"][:, 1])
+    t = np.clip((np.log(G["reading"] * np.asarray(Mp, float)) - la) / np.maximum(lb - la, 1e-12), 0.0, 1.0)
+    w = t * t * (3.0 - 2.0 * t)
+    out = {}
+    for k in GAIN_SHAPES[inner]:
+        lo, hi = G[k][:, 0], G[k][:, 1]
+        ww = w.reshape((-1,) + (1,) * (lo.ndim - 1))
+        out[k] = (1.0 - ww) * lo + ww * hi
+    return out
+
+
 def pid_search_gains():
     """The PID's ``search`` set (§6.3) as a gains dict, read from its JSON file."""
     return load_gains_file(PID_SEARCH_FILE)[1]
@@ -378,7 +402,8 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
              heading0=0.0, offset_x=0.0, offset_y=0.0, gains=None, ud=None):
     """Simulate a batch of samples; returns a dict of ``(N,)`` arrays, one per :data:`METRICS`.
 
-    ``controller`` is ``lqr``, ``smc`` or ``pid``; ``gains`` a dict of its fields
+    ``controller`` is ``lqr``, ``smc``, ``pid``, ``smc-scheduled`` or ``pid-scheduled`` (§6.4);
+    ``gains`` a dict of its fields
     (:data:`GAIN_SHAPES`; left out: Table 2's), each one sample's value or a batch of ``N``.
     ``ud``: the disturbance as a signal (a :class:`PiecewiseConstant` / :class:`PiecewiseLinear`
     or a callable ``u(t) -> scalar or (N,)``) instead of the pulse (``disturbance`` must then be 0).
@@ -408,6 +433,9 @@ def simulate(controller="lqr", *, Mp=3.0, disturbance=0.0, R=None, L=None, d=Non
     G = gains_of(controller, gains, N)
     P = {k: _per_sample(NOMINAL[k] if v is None else v, N)
          for k, v in dict(R=R, L=L, d=d, g=g, Mp=Mp, Mw=Mw).items()}
+    if controller.endswith("-scheduled"):  # §6.4: the inner controller with each sample's scheduled gains
+        controller = controller.removesuffix("-scheduled")
+        G = scheduled_gains(controller, G, P["Mp"])
     A23, A43, B2, B4, B6 = coefficients(P["R"], P["L"], P["d"], P["g"], P["Mp"], P["Mw"])
     mdl = dict(NOMINAL, **(model or {}))
     mA23, mA43, mB2, mB4, mB6 = coefficients(*(float(mdl[k]) for k in ("R", "L", "d", "g", "Mp", "Mw")))

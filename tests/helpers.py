@@ -52,14 +52,15 @@ def eq5_matrices(k: Coefficients | None = None, p: PlantParams | None = None):
     return A, B
 
 
-def engine_metrics(controller, n, T, *, gains=None, hardware=None, signal=None, noise_seed=None,
+def engine_metrics(controller, n, T, *, gains=None, hardware=None, signal=None, noise_seed=None, Mp=None,
                    **scenario) -> dict:
     """The engine's metrics (``tj.simulate_batch``, float64, Table 1's plant) of ``n`` samples of
     ``controller``, as numpy arrays by name (``metrics``: those of the reference simulator,
     ``hardware_reference.METRICS``): ``gains`` ``{field: value}`` over the controller's defaults,
     each value one set or a batch of ``n``; ``hardware`` (default: none); ``signal`` a
     ``tj.DisturbanceSignal`` whose points differ by sample; ``noise_seed``: each sample's sensor
-    noise key drawn from it (``noise_keys``); ``scenario``: the rest of the ``tj.Scenario``.
+    noise key drawn from it (``noise_keys``); ``Mp``: the samples' body masses (default Table
+    1's); ``scenario``: the rest of the ``tj.Scenario``.
     What the reference-simulator comparisons run on the engine side."""
     ctrl = tj.get_controller(controller)
     dtype = np.float64
@@ -72,8 +73,10 @@ def engine_metrics(controller, n, T, *, gains=None, hardware=None, signal=None, 
     if noise_seed is not None:
         scen = scen._replace(hardware=scen.hardware._replace(noise_key=noise_keys(noise_seed, np.arange(n))))
     config = tj.make_config(T, **program_settings(hw))
-    m, _ = tj.simulate_batch(ctrl, config, broadcast_tree(batch, n, dtype, ctrl.default_gains()),
-                             broadcast_tree(tj.PlantParams(), n, dtype),
+    params = broadcast_tree(tj.PlantParams(), n, dtype)
+    if Mp is not None:
+        params = params._replace(Mp=np.broadcast_to(np.asarray(Mp, dtype), (n,)))
+    m, _ = tj.simulate_batch(ctrl, config, broadcast_tree(batch, n, dtype, ctrl.default_gains()), params,
                              cast_tree(tj.PlantParams(), dtype), scen)
     m = jax.device_get(m)
     return {c: np.asarray(getattr(m, c)) for c in hr.METRICS}

@@ -3,8 +3,11 @@
 
 **Bisection** over ``Mp`` in ``[lo, hi]`` to ``tol`` kg, the verdict assumed monotone in the mass:
 ``hi`` is tried first (nothing falls there: no first falling mass), then ``lo`` (it falls: ``lo``
-is the answer), then the midpoints. At each mass the plan's other axes form the box and the mass
-*falls* when
+is the answer), then the midpoints. A design whose verdict need not be monotone (a gain schedule
+over the mass) gives a **scan**: those masses are tried first, in increasing order, and the
+bisection runs between the last that stands and the first that falls (above the last scanned
+mass where none falls), so a fall at a scanned mass is never bisected past. At each mass the
+plan's other axes form the box and the mass *falls* when
 
 1. **a corner** of the box falls: every axis at one of its extremes (a range's ends, a set's
    smallest and largest value), all ``2^d`` corners where ``2^d <= corners`` (default 64, i.e.
@@ -101,10 +104,12 @@ class FirstFall(NamedTuple):
     simulations: int
     wall_s: float
     statement: str
+    scanned: tuple[float, ...] = ()  # the scan's masses, tried before the bisection
 
     def to_json(self) -> dict:
         rec = {k: v for k, v in self._asdict().items() if k not in ("at_first", "last_safe", "steps")}
         rec["mass_range"] = list(self.mass_range)
+        rec["scanned"] = list(self.scanned)
         for k in ("at_first", "last_safe"):
             step = getattr(self, k)
             rec[k] = None if step is None else step.to_json()
@@ -302,10 +307,22 @@ def check(plan: SweepPlan, mass_range, tol, search: Search, corners) -> tuple[fl
     return lo, hi, tol, corners
 
 
+def scan_masses(scan, lo: float, hi: float) -> tuple[float, ...]:
+    """A first fall's ``scan``: distinct finite masses in ``[lo, hi]``, sorted (``ValueError``
+    naming the first bad one)."""
+    out = []
+    for m in scan:
+        m = validate.finite("scan mass", m)
+        if not lo <= m <= hi:
+            raise ValueError(f"scan mass {m:g} kg lies outside the mass range [{lo:g}, {hi:g}] kg")
+        out.append(m)
+    return tuple(sorted(set(out)))
+
+
 def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), *, tol: float = 0.25,
                search: Search | None = None, corners: int = CORNERS, valuation: Valuation | None = None,
-               progress: Callable[[MassStep], None] | None = None, corner_memo: dict | None = None
-               ) -> FirstFall:
+               progress: Callable[[MassStep], None] | None = None, corner_memo: dict | None = None,
+               scan=()) -> FirstFall:
     """The worst-case first falling mass of ``plan``'s box over ``mass_range`` (kg, to ``tol``;
     module docstring): at each mass the box's corners (at most ``corners``) and ``search``
     (default :func:`default_search`: CEM, 4,096 simulations, the median of 16 realisations),
@@ -314,21 +331,31 @@ def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), 
     step. ``corner_memo``: a dict shared between bisections of one plan (each method of
     :func:`~twsbr_jax.verify_design`): the corners' values at a mass one of them computed are
     reused by the others (the same corners, valuation and mass give the same values), at no
-    simulation. Every value is checked before anything is compiled."""
+    simulation. ``scan``: masses tried before the bisection (module docstring), each once. Every
+    value is checked before anything is compiled."""
     search = default_search() if search is None else search
     lo, hi, tol, limit = check(plan, mass_range, tol, search, corners)
+    grid = scan_masses(scan, lo, hi)
     plan, _ = plan_requirements(plan)
     pts, total = corner_points(plan, limit, search.seed)
     t0 = time.perf_counter()
+    done: dict[float, MassStep] = {}  # each mass's step, in the order computed (a scanned mass is not redone)
 
     def falls(mass):
-        step = mass_step(plan, mass, search, pts, valuation, corner_memo=corner_memo)
-        if progress is not None:
-            progress(step)
-        return step.falls, step
+        if mass not in done:
+            done[mass] = mass_step(plan, mass, search, pts, valuation, corner_memo=corner_memo)
+            if progress is not None:
+                progress(done[mass])
+        return done[mass].falls, done[mass]
 
-    first, bad, last, safe, raw = bisect_mass(falls, lo, hi, tol)
-    steps = tuple(s for _, _, s in raw)
+    b_lo, b_hi = lo, hi
+    for m in grid:  # the scan: up to its first fall
+        if falls(m)[0]:
+            b_hi = m
+            break
+        b_lo = m
+    first, bad, last, safe, _ = bisect_mass(falls, b_lo, b_hi, tol)
+    steps = tuple(done.values())
     sims = sum(s.simulations for s in steps)
     val = valuation_of(search) if valuation is None else valuation
     per = f"the {val.quantile:g}-quantile over {val.realisations} realisations" \
@@ -340,6 +367,8 @@ def first_fall(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0), 
     else:
         statement = (f"first falling mass {first:.4g} kg (last safe {last:.4g} kg, to {tol:g} kg): "
                      f"{len(pts)} of {total} corners and {search.method} at each mass, {per}")
+    if grid:
+        statement += f"; {len(grid)} masses scanned first ({grid[0]:g}-{grid[-1]:g} kg)"
     return FirstFall(first, last, bad, safe, steps, (lo, hi), tol, val.realisations, val.quantile,
                      search.method, search.budget, total, len(pts), sims, time.perf_counter() - t0,
-                     statement)
+                     statement, grid)

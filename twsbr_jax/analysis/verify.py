@@ -107,7 +107,8 @@ class VerifyOptions:
     ``budget_factor x budget`` simulations a mass (``budget``: the tuning's inner budget),
     ``population`` candidates a generation (gradient: starts), seeds ``VERIFY_SEEDS + seed``,
     ``corners`` (``"all"`` or at most that many) at each mass, every candidate valued by
-    ``valuation``."""
+    ``valuation``; ``scan``: masses each method tries before its bisection (``first_fall``: a
+    design whose verdict need not be monotone in the mass, a gain schedule)."""
 
     methods: tuple[str, ...] = METHODS
     budget: int = ff.BUDGET
@@ -116,6 +117,7 @@ class VerifyOptions:
     seed: int = 0
     corners: int | str = "all"
     valuation: ff.Valuation = ff.Valuation()
+    scan: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         methods = tuple(self.methods)
@@ -123,6 +125,7 @@ class VerifyOptions:
                 or len(set(methods)) != len(methods):
             raise ValueError(f"methods must be distinct ones of cem, gradient, random, got {self.methods!r}")
         object.__setattr__(self, "methods", methods)
+        object.__setattr__(self, "scan", ff.scan_masses(self.scan, -math.inf, math.inf))
         object.__setattr__(self, "budget", validate.count("budget", self.budget))
         object.__setattr__(self, "budget_factor", validate.count("budget factor", self.budget_factor))
         object.__setattr__(self, "population", validate.count("population", self.population))
@@ -172,6 +175,7 @@ def check(plan: SweepPlan, mass_range, tol, options: VerifyOptions, stated_kg) -
     limit = corner_limit(plan, options.corners) if isinstance(plan, SweepPlan) else 1
     for m in options.methods:
         lo, hi, tol, limit = ff.check(plan, mass_range, tol, options.search(m), limit)
+    ff.scan_masses(options.scan, lo, hi)
     if stated_kg is not None:
         stated_kg = validate.positive("stated mass", stated_kg)
         if not lo <= stated_kg <= hi:
@@ -232,7 +236,7 @@ def verify_design(plan: SweepPlan, mass_range: tuple[float, float] = (0.5, 100.0
         search = options.search(method)
         t1 = time.perf_counter()
         r = ff.first_fall(plan, (lo, hi), tol=tol, search=search, corners=limit, valuation=options.valuation,
-                          progress=_tagged(progress, method), corner_memo=memo)
+                          progress=_tagged(progress, method), corner_memo=memo, scan=options.scan)
         verdicts.append(MethodVerdict(method, search.seed, search.budget, r.first_falling_mass_kg,
                                       r.last_safe_mass_kg, r.simulations, time.perf_counter() - t1, r))
     best = _lowest(verdicts)

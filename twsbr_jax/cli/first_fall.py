@@ -46,6 +46,15 @@ def add_bisection_args(g) -> None:
     g.add("--mass", default="0.5:100", metavar="LO:HI",
           help="body-mass range bisected [kg] (default 0.5:100); not --mp")
     g.add("--mass-tol", default="0.25", help="bisection tolerance [kg] (default 0.25)")
+    g.add("--scan", default=None, metavar="KG,KG,...",
+          help="masses tried first, in increasing order, the bisection then between the last that "
+               "stands and the first that falls: for a verdict that need not be monotone in the "
+               "mass (a gain schedule, --controller smc-scheduled)")
+
+
+def scan_list(text: str) -> tuple[float, ...]:
+    """``--scan``'s masses (checked against the mass range by the library)."""
+    return tuple(validate.text_number("--scan", t, text) for t in str(text).split(","))
 
 
 def add_valuation_args(g) -> None:
@@ -70,6 +79,7 @@ class FirstFallJob:
     corners: int
     out: str | None = None
     json: bool = False
+    scan: tuple[float, ...] = ()
 
 
 def mass_range(text: str) -> tuple[float, float]:
@@ -97,8 +107,9 @@ def build(v) -> FirstFallJob:
     v.check("mass-tol", validate.positive, "mass tolerance", v.text("mass-tol"))
     v.check("corners", validate.count, "corners", v.text("corners"))
     _, _, tol, corners = v.check(None, ff.check, plan, masses, v.text("mass-tol"), search, v.text("corners"))
+    scan = v.check("scan", ff.scan_masses, v.one("scan", scan_list) or (), *masses)
     out = v.one("out", lambda t: (validate.writable_file(t, create=False), t)[1])
-    return FirstFallJob(plan, masses, tol, search, corners, out, v.flag("json"))
+    return FirstFallJob(plan, masses, tol, search, corners, out, v.flag("json"), scan)
 
 
 def _progress(step) -> None:
@@ -132,7 +143,7 @@ def run_first_fall(job: FirstFallJob, *, invocation=None, check_only: bool = Fal
     if check_only:
         return
     r = ff.first_fall(job.plan, job.masses, tol=job.tol, search=job.search, corners=job.corners,
-                      progress=None if quiet() else _progress)
+                      progress=None if quiet() else _progress, scan=job.scan)
     rec = _write(r, job, invocation) if job.out is not None else r.to_json()
     if job.json:
         print(json.dumps(rec, allow_nan=False))

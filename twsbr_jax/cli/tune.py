@@ -35,7 +35,9 @@ from twsbr_jax.tuning.rounds import tune_robust
 
 def register(commands) -> None:
     p = commands.add("tune", help="tune SMC / PID gains by gradient descent through the simulation")
-    p.add("--controller", required=True, help="smc or pid (or lqr, smc-sign, or lqr-design to tune the LQR's weights)")
+    p.add("--controller", required=True,
+          help="smc or pid (or lqr, smc-sign, smc-scheduled or pid-scheduled for both sets of a mass "
+               "schedule from --init FILE, or lqr-design to tune the LQR's weights)")
     p.add("--mp", default=None, metavar="AXIS",
           help="body mass of the training plants [kg] (default uniform:3:50)")
     p.add("--disturbance", default="0", metavar="AXIS",

@@ -14,7 +14,7 @@ from twsbr_jax.analysis import first_fall as ff
 from twsbr_jax.analysis import verify as vf
 from twsbr_jax.cli import plans
 from twsbr_jax.cli.common import quiet
-from twsbr_jax.cli.first_fall import add_bisection_args, add_valuation_args, mass_range
+from twsbr_jax.cli.first_fall import add_bisection_args, add_valuation_args, mass_range, scan_list
 from twsbr_jax.cli.sweep import add_sweep_args
 from twsbr_jax.core import validate
 from twsbr_jax.study.plan import SweepPlan
@@ -79,7 +79,8 @@ def build(v) -> VerifyJob:
     options = v.check(None, lambda: vf.VerifyOptions(
         methods=methods, budget=v.text("budget"), budget_factor=v.text("budget-factor"),
         population=v.text("population"), seed=v.text("search-seed"), corners=_corners(v.text("corners")),
-        valuation=ff.Valuation(v.text("realisations"), v.text("quantile"))))
+        valuation=ff.Valuation(v.text("realisations"), v.text("quantile")),
+        scan=v.one("scan", scan_list) or ()))
     masses = v.one("mass", mass_range)
     stated = v.text("stated-mass")
     _, _, tol, _, stated = v.check(None, vf.check, plan, masses, v.text("mass-tol"), options,

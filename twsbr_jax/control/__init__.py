@@ -12,14 +12,22 @@ from twsbr_jax.control.lqr_weights import LQRWeights as LQRWeights
 from twsbr_jax.control.pid import PID as PID
 from twsbr_jax.control.pid import PIDGains as PIDGains
 from twsbr_jax.control.pid import PIDState as PIDState
+from twsbr_jax.control.schedule import PID_SCHEDULED as PID_SCHEDULED
+from twsbr_jax.control.schedule import SMC_SCHEDULED as SMC_SCHEDULED
+from twsbr_jax.control.schedule import ScheduledPIDGains as ScheduledPIDGains
+from twsbr_jax.control.schedule import ScheduledSMCGains as ScheduledSMCGains
+from twsbr_jax.control.schedule import scheduled as scheduled
 from twsbr_jax.control.smc import SMC as SMC
 from twsbr_jax.control.smc import SMCGains as SMCGains
 from twsbr_jax.control.smc import smc as smc
 
 #: The built-in controllers by name (``smc-sign``: the SMC with ``sign`` switching; ``lqr-design``:
-#: the LQR whose gains are its weights, ``K`` designed on the nominal model at the start).
+#: the LQR whose gains are its weights, ``K`` designed on the nominal model at the start;
+#: ``smc-scheduled``, ``pid-scheduled``: the SMC and the PID whose gains are a smooth function of
+#: the body mass they read, docs/model.md §6.4).
 CONTROLLERS: dict[str, Controller[Any]] = {"lqr": LQR, "smc": SMC, "smc-sign": smc("sign"), "pid": PID,
-                                           "lqr-design": LQR_DESIGN}
+                                           "lqr-design": LQR_DESIGN, "smc-scheduled": SMC_SCHEDULED,
+                                           "pid-scheduled": PID_SCHEDULED}
 
 
 def get_controller(name: str) -> Controller:

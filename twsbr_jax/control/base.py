@@ -40,6 +40,10 @@ class Observation(NamedTuple):
     #: ``(A, B)`` (6, 6) and (6, 2): the plant in use linearised at upright rest on that nominal
     #: model (``model.nonlinear.linearise``), what an LQR is designed on; ``()`` where not given
     linear: Any = ()
+    #: the body mass ``Mp`` the robot carries [kg], as the loop knows it (the plant's own; a
+    #: mass-scheduled controller's input, ``schedule.py``, which applies its own reading error);
+    #: ``()`` where not given
+    payload: Any = ()
 
 
 class InitFn(Protocol[_Gains_contra]):

@@ -17,19 +17,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from twsbr_jax.control import Controller, resolve_controller
+from twsbr_jax.control.schedule import check as check_schedule
+from twsbr_jax.control.schedule import is_scheduled
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data"  # the package's data folder
 BUILTIN = {"pid": {"search": DATA / "pid_search.json"}}
 #: Gain-set names that stand for a controller's default gains, besides ``paper``.
 DEFAULT_SETS = {"lqr-design": ("nominal",)}
 #: The controllers a gains file may name.
-FILE_CONTROLLERS = ("lqr", "smc", "pid", "lqr-design")
+FILE_CONTROLLERS = ("lqr", "smc", "pid", "lqr-design", "smc-scheduled", "pid-scheduled")
 
 
 def _base_name(controller: str | Controller) -> str:
     """The name gains files use: ``smc`` for both SMC switchings (they share their gains)."""
     name = controller.name if isinstance(controller, Controller) else str(controller)
-    return "smc" if name.startswith("smc") else name
+    return "smc" if name in ("smc", "smc-sign") else name
 
 
 def gains_from_dict(controller: str | Controller, values: dict, source: str = "gains"):
@@ -62,7 +64,10 @@ def gains_with(ctrl: Controller, values: dict, source: str = "gains"):
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"{source}: {f} has non-finite values {arr.tolist()}")
         out[f] = jnp.asarray(arr)
-    return type(base)(**out)
+    gains = type(base)(**out)
+    if is_scheduled(ctrl):
+        check_schedule(gains, source)
+    return gains
 
 
 def _read_doc(p: pathlib.Path):

@@ -56,7 +56,7 @@ def loop_pieces(controller: Controller, gains, params: PlantParams, model: Plant
         return RobotState(z0, z0, x6[0], x6[1], x6[2], x6[3], x6[4], x6[5])
 
     def obs(x6):
-        return Observation(robot(x6), z0, z0, z0, z0, z0, z0, model_k, linear)
+        return Observation(robot(x6), z0, z0, z0, z0, z0, z0, model_k, linear, params.Mp)
 
     c0 = controller.init(gains, obs(jnp.zeros(6, dtype)))
     flat_c0, unravel = ravel_pytree(c0)

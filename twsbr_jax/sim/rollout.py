@@ -253,12 +253,12 @@ def _reference_and_rate(traj, t):
     return (_fast_reference_and_rate if isinstance(traj, Figure8) else reference_and_rate)(traj, t)
 
 
-def _observe(scenario, model_k, t, state, s_d, phi_d, linear=()):
+def _observe(scenario, model_k, t, state, s_d, phi_d, linear=(), payload=()):
     r, r_rate = _reference_and_rate(scenario.trajectory, t)
     (v_d, w_d), (v_d_dot, w_d_dot) = kinematic_law_and_rate(
         scenario.kinematic, r, r_rate, state.X, state.Y, state.phi, state.v, state.phi_dot
     )
-    obs = Observation(state, s_d, phi_d, v_d, w_d, v_d_dot, w_d_dot, model_k, linear)
+    obs = Observation(state, s_d, phi_d, v_d, w_d, v_d_dot, w_d_dot, model_k, linear, payload)
     return obs, r
 
 
@@ -296,7 +296,7 @@ def initial_carry(loop: Loop) -> LoopCarry:
     phi_d0 = jnp.asarray(start_heading(loop.scenario.trajectory), dtype)
     seen = (measure(state0, loop.scenario.hardware, k0, loop.noisy, loop.quantised, loop.biased)
             if loop.hardware else state0)
-    obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0, loop.linear)
+    obs0, _ = _observe(loop.scenario, loop.model, z, seen, z, phi_d0, loop.linear, loop.params.Mp)
     return LoopCarry(
         k=k0, state=state0,
         cstate=loop.controller.init(loop.join_gains(loop.gain_parts), obs0),
@@ -314,7 +314,7 @@ def step(loop: Loop, c: LoopCarry) -> LoopCarry:
     dtype, dt, scenario = loop.dtype, loop.dt, loop.scenario
     gains = loop.join_gains(loop.gain_parts)
     t = c.k.astype(dtype) * dt
-    obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d, loop.linear)
+    obs, r = _observe(scenario, loop.model, t, c.state, c.s_d, c.phi_d, loop.linear, loop.params.Mp)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
     u_d = _disturbance(loop, c.k)
@@ -381,7 +381,7 @@ def _hardware_step(loop: Loop, c: LoopCarry) -> LoopCarry:
     gains = loop.join_gains(loop.gain_parts)
     t = c.k.astype(dtype) * dt
     seen = measure(c.state, hw, c.k, loop.noisy, loop.quantised, loop.biased)
-    obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d, loop.linear)
+    obs, r = _observe(scenario, loop.model, t, seen, c.s_d, c.phi_d, loop.linear, loop.params.Mp)
     e = tracking_error(r, c.state.X, c.state.Y, c.state.phi, scenario.kinematic.a)
     ct, cp = loop.controller.output(gains, c.cstate, obs)
     u_d = _disturbance(loop, c.k)

@@ -3,10 +3,11 @@
 Each tuned entry keeps the sign it starts with (an entry that starts at 0 stays 0), so a gain
 cannot cross zero, where a loop usually changes character (a stabilising feedback becomes a
 destabilising one). The SMC's ``c, eta`` (and optionally ``k_v, k_w, eps``) must start
-positive; ``sigma`` and the PID's ``n_filter`` are not tuned. ``lqr-design``'s weights ``q, r``
-(the diagonals of ``Q`` and ``R``) must start positive: ``log q``, ``log r`` are the optimiser's
-variables, so the weights stay positive and ``K`` stays designed. A user's controller may tune
-any field of its gains.
+positive (a mass schedule's, ``smc-scheduled`` or ``pid-scheduled``, tunes both of its sets at
+once; its anchors and reading are not tuned); ``sigma`` and the PID's ``n_filter`` are not
+tuned. ``lqr-design``'s weights ``q, r`` (the diagonals of ``Q`` and ``R``) must start
+positive: ``log q``, ``log r`` are the optimiser's variables, so the weights stay positive and
+``K`` stays designed. A user's controller may tune any field of its gains.
 """
 
 from __future__ import annotations
@@ -21,15 +22,17 @@ PID_FIELDS = ("kp", "ki", "kd")
 LQR_FIELDS = ("K",)
 LQR_WEIGHT_FIELDS = ("q", "r")
 #: Built-in controllers whose tuned gains must start positive (tuned in log space).
-POSITIVE = ("smc", "smc-sign", "lqr-design")
+POSITIVE = ("smc", "smc-sign", "lqr-design", "smc-scheduled")
 #: Fields that may be tuned, per built-in controller (others: every field of the gains).
 TUNABLE: dict[str | None, tuple[str, ...]] = {"smc": SMC_FIELDS, "smc-sign": SMC_FIELDS,
                                               "pid": PID_FIELDS, "lqr": LQR_FIELDS,
-                                              "lqr-design": LQR_WEIGHT_FIELDS}
+                                              "lqr-design": LQR_WEIGHT_FIELDS, "smc-scheduled": SMC_FIELDS,
+                                              "pid-scheduled": PID_FIELDS}
 #: Fields tuned when none are named.
 DEFAULT_FIELDS: dict[str | None, tuple[str, ...]] = {"smc": ("c", "eta"), "smc-sign": ("c", "eta"),
                                                      "pid": PID_FIELDS, "lqr": LQR_FIELDS,
-                                              "lqr-design": LQR_WEIGHT_FIELDS}
+                                                     "lqr-design": LQR_WEIGHT_FIELDS,
+                                                     "smc-scheduled": ("c", "eta"), "pid-scheduled": PID_FIELDS}
 
 
 class Parametrisation(NamedTuple):

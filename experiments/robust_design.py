@@ -103,6 +103,10 @@ FAMILIES = {
     # the SMC started from the mean-tuned gains (results/tune_smc), not Table 2's: the front's
     # tracking end, where the robust tuning need only buy payload back
     "smc-from-tuned": Family("smc", str(ROOT / "results" / "tune_smc" / "tuned_gains.json"), ("c", "eta")),
+    # the same start with every tunable SMC field: the output gains k_v, k_w and the boundary
+    # layer eps beside c, eta (k_v scales the whole balance loop, eps the switching term's slope)
+    "smc-full": Family("smc", str(ROOT / "results" / "tune_smc" / "tuned_gains.json"),
+                       ("c", "eta", "k_v", "k_w", "eps")),
     # the LQR designed on a heavier nominal model (--model-masses, one a design) from Bryson's
     # weights, then tuned by them: a design is stored as the plain LQR of its K (K_gains.json)
     "lqr-model": Family("lqr-design", "nominal", ("q", "r"), evaluated="lqr"),
@@ -110,6 +114,45 @@ FAMILIES = {
     # M = 33.5 kg (model 150 kg): past the weights, the gains Table 2's K is (no weights give it)
     "lqr-k": Family("lqr", str(ROOT / "results" / "robust_design" / "lqr-model" / "M33.5" / "K_gains.json"), ("K",)),
 }
+
+
+
+class Schedule(NamedTuple):
+    """A mass-scheduled design (``smc-scheduled``, ``pid-scheduled``: docs/model.md §6.4): its
+    controller, its light set, held up to the first anchor, and its heavy set, held from the
+    second (gains files relative to the repository, or a named set: ``paper``, the PID's
+    ``search``), the anchors [kg] and what it is."""
+
+    controller: str
+    light: str
+    heavy: str
+    anchors: tuple[float, float]
+    text: str
+
+
+TUNED = "results/tune_smc/tuned_gains.json"
+SCHEDULES = {
+    "tuned-paper": Schedule("smc", TUNED, "paper", (15.0, 30.0), "mean-tuned up to 15 kg, Table 2 from 30 kg"),
+    "tuned-paper-low": Schedule("smc", TUNED, "paper", (10.0, 20.0), "mean-tuned up to 10 kg, Table 2 from 20 kg"),
+    "search-m25": Schedule("pid", "search", "results/robust_design/pid/M25/tuned_gains.json", (10.0, 13.0),
+                           "search set up to 10 kg, robust M=25 kg from 13 kg"),
+}
+#: the mass readings (factors on the true mass) each schedule's first fall and tracking are
+#: recomputed at (``readings.csv``): how wrong a reading it stands
+READINGS = (0.5, 0.7, 1.4, 2.0)
+
+
+def schedule_scan(anchors) -> list[float]:
+    """The masses a schedule's first fall scans before it bisects (``tj.first_fall(scan=)``): 16
+    from half the first anchor to twice the second (the blend under readings 0.5-2), in
+    geometric steps (15 % for anchors a factor 2 apart), within the mass axis. 8 were too few: on
+    the nonlinear plant ``tuned-paper-low``'s light set falls at 10 kg, just below its blend, and
+    the 8-mass scan (9.06, then 12.19 kg, where the blend stands) stepped over it."""
+    import numpy as np
+
+    lo, hi = 0.5 * anchors[0], min(2.0 * anchors[1], 100.0)
+    return [round(float(m), 2) for m in np.geomspace(lo, hi, 16)]
+
 
 FRONT_COLUMNS = ["family", "kind", "design", "M_kg", "tracking_m", "tracking_fallen", "worst_first_fall_kg",
                  "verified_first_fall_kg", "verified_nonlinear_first_fall_kg", "verified_tracking_m",
@@ -160,8 +203,9 @@ def box_plan(controller: str, gains_file: str, a):
     return plan_at(controller, gains_arg(gains_file), NOMINAL_MASS, box_hardware(), a.ff_T)
 
 
-def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
-    """``tj.first_fall`` of the design on the box (module docstring), its record in ``out``."""
+def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path | None, scan=()):
+    """``tj.first_fall`` of the design on the box (module docstring), its record in ``out``
+    (None: not written); ``scan``: masses tried first (a schedule's blend)."""
     from hardware_worst import MASS_RANGE
 
     import twsbr_jax as tj
@@ -169,12 +213,13 @@ def design_first_fall(controller: str, gains_file: str, a, out: pathlib.Path):
 
     search = dataclasses.replace(default_search(a.ff_budget, seed=a.ff_seed), realisations=a.ff_realisations)
     r = tj.first_fall(box_plan(controller, gains_file, a), MASS_RANGE, tol=a.mass_tol, search=search,
-                      corners=a.corners)
-    (out / "first_fall.json").write_text(json.dumps(r.to_json(), indent=1, default=float) + "\n")
+                      corners=a.corners, scan=scan)
+    if out is not None:
+        (out / "first_fall.json").write_text(json.dumps(r.to_json(), indent=1, default=float) + "\n")
     return r
 
 
-def verified_first_fall(controller: str, gains_file: str, a, M: float | None, out: pathlib.Path):
+def verified_first_fall(controller: str, gains_file: str, a, M: float | None, out: pathlib.Path, scan=()):
     """The design's first falling mass verified apart from its tuning (``tj.verify_design``:
     CEM and the gradient method at ``--verify-budget-factor`` x ``--ff-budget`` a mass, seeds
     1,000,000 + ``--ff-seed``, ``--verify-corners`` corners at each mass (default all 512), the
@@ -182,7 +227,8 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float | None, ou
     with ``--verify-tracking`` the tracking on fresh noise, seeds 1,000,000 + ``--ff-seed`` + r; a
     ``verify.json`` already in ``out`` is read back instead: remove it to verify again; with
     ``--verify-nonlinear`` the nonlinear plant's part is added to one that lacks it),
-    stated against ``M``; its record in ``out``. None (an empty column) with ``--no-verify``."""
+    stated against ``M``; its record in ``out``; ``scan``: masses each method tries first (a
+    schedule's blend). None (an empty column) with ``--no-verify``."""
     import twsbr_jax as tj
     from twsbr_jax.analysis.first_fall import Valuation
     from twsbr_jax.analysis.verify import VERIFY_SEEDS
@@ -191,7 +237,7 @@ def verified_first_fall(controller: str, gains_file: str, a, M: float | None, ou
         return None
     corners = a.verify_corners if a.verify_corners == "all" else int(a.verify_corners)
     opts = tj.VerifyOptions(budget=a.ff_budget, budget_factor=a.verify_budget_factor, corners=corners,
-                            seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5))
+                            seed=a.ff_seed, valuation=Valuation(a.ff_realisations, 0.5), scan=tuple(scan))
 
     def progress(method, step):  # one line a mass: a verification at 4x runs for tens of minutes
         print(f"  verify {gains_file} {method} {step.Mp_kg:.4g} kg: {'falls' if step.falls else 'stands'} "
@@ -263,18 +309,24 @@ def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
         front = verify_references(front, a, save)
     only = None if a.only is None else {float(x) for x in a.only.split(",")}
     for i, row in front.iterrows():
-        if row["kind"] != "robust" or a.verify_references:
+        if row["kind"] not in ("robust", "scheduled") or a.verify_references:
             continue
-        if only is not None and (row["family"] != a.family or float(row["M_kg"]) not in only):
+        scheduled = row["kind"] == "scheduled"
+        if scheduled and (a.schedules is None or schedule_name(row) not in a.schedules.split(",")):
+            continue  # --fill --schedules: these schedules alone
+        if not scheduled and (a.schedules is not None or (
+                only is not None and (row["family"] != a.family or float(row["M_kg"]) not in only))):
             continue  # --fill --only: these designs of --family alone
-        fam = FAMILIES[row["family"]]
+        ctrl = row["family"] if scheduled else FAMILIES[row["family"]].runs_as
+        M = None if scheduled else float(row["M_kg"])
+        scan = schedule_scan(SCHEDULES[schedule_name(row)].anchors) if scheduled else ()
         if pd.isna(row["peak_torque_Nm"]):
-            for k, v in torque_metrics(fam.runs_as, row["gains_file"], a).items():
+            for k, v in torque_metrics(ctrl, row["gains_file"], a).items():
                 front.loc[i, k] = v
         if a.verify and (pd.isna(row["verified_first_fall_kg"]) or
                          (a.verify_nonlinear and pd.isna(row["verified_nonlinear_first_fall_kg"]))):
-            got = verified_first_fall(fam.runs_as, row["gains_file"], a, float(row["M_kg"]),
-                                      ROOT / pathlib.Path(row["gains_file"]).parent)
+            got = verified_first_fall(ctrl, row["gains_file"], a, M,
+                                      ROOT / pathlib.Path(row["gains_file"]).parent, scan)
             for k, v in (got or {}).items():
                 front.loc[i, k] = v
         record = ROOT / pathlib.Path(row["gains_file"]).parent / "verify.json"
@@ -355,6 +407,87 @@ def run_design(family: str, M: float, a, model_mp: float | None = None) -> dict:
                 verify_s=verify_s, wall_s=float(r.seconds) + t4 - t1, **torque)
 
 
+def schedule_name(row) -> str:
+    """The schedule of a ``kind == scheduled`` row (its design: ``scheduled NAME: text``)."""
+    return str(row["design"]).split(":")[0].split()[1]
+
+
+def write_schedule(name: str, out: pathlib.Path, reading: float = 1.0, file: str = "gains.json") -> str:
+    """The schedule's gains file (``smc-scheduled``: its two sets stacked, its anchors, the mass
+    reading's factor) in ``out``, as a front row names it (relative to the repository inside it)."""
+    from twsbr_jax.control.gainsets import load_gains, named_gains, save_gains
+    from twsbr_jax.control.schedule import from_sets
+
+    sch = SCHEDULES[name]
+    light, heavy = (load_gains(ROOT / f, sch.controller)[1] if f.endswith(".json") else named_gains(sch.controller, f)
+                    for f in (sch.light, sch.heavy))
+    out.mkdir(parents=True, exist_ok=True)
+    save_gains(out / file, f"{sch.controller}-scheduled", name, from_sets(light, heavy, sch.anchors, reading),
+               note=f"{sch.text}; a smoothstep in log mass between (docs/model.md §6.4)", light=sch.light,
+               heavy=sch.heavy)
+    path = out / file
+    return str(path.relative_to(ROOT) if path.is_relative_to(ROOT) else path)
+
+
+def reading_rows(name: str, a, out: pathlib.Path) -> pd.DataFrame:
+    """The schedule's first fall (the tuner's sizes, the scan) and tracking with the mass read
+    wrong by each factor of ``READINGS`` (``readings.csv`` in ``out``, resumable reading by
+    reading; the gains files ``reading*.json`` beside it)."""
+    path = out / "readings.csv"
+    done = pd.read_csv(path) if path.exists() else pd.DataFrame(columns=["reading"])
+    rows = done.to_dict("records")
+    scan = schedule_scan(SCHEDULES[name].anchors)
+    ctrl = f"{SCHEDULES[name].controller}-scheduled"
+    for r in READINGS:
+        if float(r) in set(done["reading"].astype(float)):
+            continue
+        t0 = time.perf_counter()
+        gains_file = write_schedule(name, out, r, f"reading{r:g}.json")
+        ff = design_first_fall(ctrl, gains_file, a, None, scan)
+        tr = tj_tracking(ctrl, gains_file, a)
+        rows.append(dict(schedule=name, reading=float(r), worst_first_fall_kg=ff.first_falling_mass_kg,
+                         last_safe_kg=ff.last_safe_mass_kg, tracking_m=tr.mean_m,
+                         tracking_fallen=";".join(str(c) for c in tr.fallen), gains_file=gains_file,
+                         wall_s=time.perf_counter() - t0))
+        pd.DataFrame(rows).to_csv(path, index=False)
+        print(f"robust_design: schedule {name}, reading x{r:g}: first fall {ff.first_falling_mass_kg} kg, "
+              f"tracking {tr.mean_m}", file=sys.stderr, flush=True)
+    return pd.DataFrame(rows)
+
+
+def tj_tracking(controller: str, gains_file: str, a):
+    """``tj.envelope_tracking`` of a gains file, not recorded (``design_tracking`` records it)."""
+    import twsbr_jax as tj
+
+    return tj.envelope_tracking(controller, gains_arg(gains_file), realisations=a.tracking_realisations,
+                                sim=tj.SimOptions(T=a.tracking_T))
+
+
+def run_schedule(name: str, a) -> dict:
+    """One mass-scheduled design (``SCHEDULES``): its first fall with the blend scanned, its
+    tracking, its verification (the scan too), its torque metrics, then its readings."""
+    sch = SCHEDULES[name]
+    ctrl = f"{sch.controller}-scheduled"
+    out = OUT / ctrl / name
+    t1 = time.perf_counter()
+    gains_file = write_schedule(name, out)
+    scan = schedule_scan(sch.anchors)
+    ff = design_first_fall(ctrl, gains_file, a, out, scan)
+    t2 = time.perf_counter()
+    tr = design_tracking(ctrl, gains_file, a, out)
+    t3 = time.perf_counter()
+    verified = verified_first_fall(ctrl, gains_file, a, None, out, scan) or {}
+    t4 = time.perf_counter()
+    verify_s = verified.pop("verify_s", t4 - t3)
+    torque = torque_metrics(ctrl, gains_file, a)
+    reading_rows(name, a, out)
+    return dict(family=ctrl, kind="scheduled", design=f"scheduled {name}: {sch.text}",
+                tracking_m=tr.mean_m, tracking_fallen=";".join(str(c) for c in tr.fallen),
+                worst_first_fall_kg=ff.first_falling_mass_kg, **verified, gains_file=gains_file,
+                source="this run", first_fall_s=t2 - t1, tracking_s=t3 - t2, verify_s=verify_s,
+                wall_s=time.perf_counter() - t1, **torque)
+
+
 def reference_rows(a) -> list[dict]:
     """The reference designs' rows from the hardware report's verdicts, their torque metrics
     recomputed (module docstring)."""
@@ -391,6 +524,15 @@ def front_figure(front: pd.DataFrame, path: pathlib.Path) -> None:
             if pd.notna(r["verified_first_fall_kg"]) and r["verified_first_fall_kg"] < r["worst_first_fall_kg"]:
                 ax.plot([r["verified_first_fall_kg"], r["worst_first_fall_kg"]], [r["tracking_m"]] * 2,
                         color=line.get_color(), lw=3, alpha=0.4)
+    sched = front[front["kind"] == "scheduled"]
+    for k, (_, r) in enumerate(sched.iterrows()):
+        ax.plot(r["worst_first_fall_kg"], r["tracking_m"], "D", color="crimson", ms=7,
+                label="mass-scheduled designs (smc-, pid-scheduled)" if k == 0 else None)
+        ax.annotate(schedule_name(r), (r["worst_first_fall_kg"], r["tracking_m"]), fontsize=7,
+                    textcoords="offset points", xytext=(-30, -12 - 9 * (k % 3)))
+        if pd.notna(r["verified_first_fall_kg"]) and r["verified_first_fall_kg"] < r["worst_first_fall_kg"]:
+            ax.plot([r["verified_first_fall_kg"], r["worst_first_fall_kg"]], [r["tracking_m"]] * 2,
+                    color="crimson", lw=3, alpha=0.4)
     for _, r in front[front["kind"] == "reference"].iterrows():
         ax.plot(r["worst_first_fall_kg"], r["tracking_m"], "k*", ms=10)
         ax.annotate(str(r["design"]).split(":")[0], (r["worst_first_fall_kg"], r["tracking_m"]), fontsize=7,
@@ -398,7 +540,8 @@ def front_figure(front: pd.DataFrame, path: pathlib.Path) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("worst-case first falling mass under the hardware box [kg]")
     ax.set_ylabel("RMS tracking, paper cases 1-4 at the envelope [m]")
-    ax.set_title("Tracking against worst-case payload (stars: reference designs; bars: verified mass)")
+    ax.set_title("Tracking against worst-case payload (stars: reference designs; bars: verified mass)",
+                 fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -484,6 +627,9 @@ def main(argv=None) -> None:
                    help="with --fill --verify: verify these reference rows instead (e.g. smc_paper,pid_search)")
     p.add_argument("--fill", action="store_true",
                    help="only compute the designs' empty torque metrics (and verified masses, with --verify)")
+    p.add_argument("--schedules", default=None,
+                   help=f"run these mass-scheduled designs instead ({', '.join(SCHEDULES)}; all: every one); "
+                        "with --fill: fill these alone")
     p.add_argument("--progress", action="store_true")
     p.add_argument("--figure", action="store_true", help="only draw front.png from front.csv")
     p.add_argument("--out", default=None, help="the front's directory (default results/robust_design): "
@@ -508,11 +654,23 @@ def main(argv=None) -> None:
     if a.figure:
         front_figure(front, OUT / "front.png")
         return
+    if a.schedules == "all":
+        a.schedules = ",".join(SCHEDULES)
+    unknown = [n for n in (a.schedules or "").split(",") if a.schedules and n not in SCHEDULES]
+    if unknown:
+        p.error(f"--schedules: unknown {', '.join(unknown)}; choose from {', '.join(SCHEDULES)} or all")
     if a.fill:
         front = fill_missing(front, a, lambda f: write_front(f, front_file))
         write_front(front, front_file)
         front_figure(front, OUT / "front.png")
         return
+    for name in (a.schedules.split(",") if a.schedules else []):
+        done = (front["kind"] == "scheduled") & front["design"].astype(str).str.startswith(f"scheduled {name}:")
+        if not done.any():
+            front = pd.concat([front, pd.DataFrame([run_schedule(name, a)])], ignore_index=True)
+            write_front(front, front_file)
+    if a.schedules:
+        now = []  # the schedules alone
     for M in now:
         done = (front["family"] == a.family) & (front["kind"] == "robust") & (front["M_kg"] == M)
         if done.any():

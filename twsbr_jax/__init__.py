@@ -41,8 +41,11 @@ from twsbr_jax.control import LQRGains as LQRGains
 from twsbr_jax.control import LQRWeights as LQRWeights
 from twsbr_jax.control import Observation as Observation
 from twsbr_jax.control import PIDGains as PIDGains
+from twsbr_jax.control import ScheduledPIDGains as ScheduledPIDGains
+from twsbr_jax.control import ScheduledSMCGains as ScheduledSMCGains
 from twsbr_jax.control import SMCGains as SMCGains
 from twsbr_jax.control import get_controller as get_controller
+from twsbr_jax.control import scheduled as scheduled
 from twsbr_jax.core.version import __version__ as __version__
 from twsbr_jax.model.disturbance import DisturbanceSignal as DisturbanceSignal
 from twsbr_jax.model.hardware import Channels as Channels

@@ -136,6 +136,8 @@ BOX = ["first-fall", "--controller", "lqr", "--T", "3", "--torque-limit", "unifo
     (["--mass-tol", "0"], "positive"),
     (["--quantile", "1.5"], "quantile"),
     (["--method", "gradient"], "cem or random"),
+    (["--scan", "10,200"], "outside the mass range"),
+    (["--scan", "10,x"], "--scan"),
 ])
 def test_cli_bad_input_one_line_exit_2(extra, message, capsys):
     assert main([*BOX, *extra]) == 2

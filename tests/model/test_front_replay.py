@@ -1,7 +1,8 @@
 """The robust fronts' designs replayed by the independent reference simulator
 (``tests/hardware_reference.py``, written from docs/model.md §12 without the engine): for every
-design of ``results/robust_design*/front.csv`` (rows ``kind == robust``; the reference rows are
-Table 2's and other known designs, checked elsewhere), its records' verdicts are recomputed.
+design of ``results/robust_design*/front.csv`` (rows ``kind == robust`` and ``scheduled``; the
+reference rows are Table 2's and other known designs, checked elsewhere), its records' verdicts
+are recomputed.
 
 What is replayed, per design (its gains file's directory holds ``first_fall.json`` and, where it
 was verified, ``verify.json``):
@@ -57,8 +58,9 @@ model the engine's ``lqr-design`` designs on), checked here against the engine's
 
 **Cost.** All replays of a controller family are one reference ``simulate`` call (gains,
 mass and hardware per sample), made once for the module. By default the replays are those of
-the current front, ``results/robust_design/`` (29 designs, each verified: 2 points and 4
-corners a record, 12 points of 16 realisations a design, 5,568 samples, about 20 s; all 16
+the current front, ``results/robust_design/`` (32 designs, 3 of them mass-scheduled, each
+verified: 2 points and 4 corners a record, 12 points of 16 realisations a design, about 6,000
+samples, about 20 s; all 16
 drawn corners a record, ``TWSBR_REPLAY_CORNERS=16``, took 57 s with 23 designs); the older
 fronts (``robust_design_first``, ``robust_design_long``: 10 designs, twice the points where
 verified, 4,320 samples more) replay only with ``TWSBR_REPLAY_FRONTS=all`` (the replay tests are
@@ -140,19 +142,21 @@ class Design(NamedTuple):
 
 
 def robust_designs() -> list[Design]:
-    """Every ``kind == robust`` row of every ``results/robust_design*/front.csv``."""
+    """Every ``kind == robust`` row of every ``results/robust_design*/front.csv``, and every
+    mass-scheduled design (``kind == scheduled``, ``smc-scheduled``: the reference blends its
+    gains by the sample's mass itself, docs/model.md §6.4)."""
     out = []
     for front in sorted((ROOT / "results").glob("robust_design*/front.csv")):
         with front.open(newline="") as f:
             for row in csv.DictReader(f):
-                if row["kind"] == "robust":
+                if row["kind"] in ("robust", "scheduled"):
                     out.append(Design(str(front.relative_to(ROOT)), row["design"], ROOT / row["gains_file"]))
     return out
 
 
 DESIGNS = robust_designs()
 #: the controllers the reference simulates (lqr-design through its own K, module docstring)
-REPLAYABLE = ("lqr", "lqr-design", "smc", "pid")
+REPLAYABLE = ("lqr", "lqr-design", "smc", "pid", "smc-scheduled", "pid-scheduled")
 
 
 def replayed_by_default(d: Design) -> bool:

@@ -336,13 +336,15 @@ def fill_missing(front: pd.DataFrame, a, save) -> pd.DataFrame:
     return front
 
 
-def design_tracking(controller: str, gains_file: str, a, out: pathlib.Path):
-    """``tj.envelope_tracking`` of the design (module docstring), its record in ``out``."""
+def design_tracking(controller: str, gains_file: str, a, out: pathlib.Path | None):
+    """``tj.envelope_tracking`` of the design (module docstring), its record in ``out`` (None:
+    not written)."""
     import twsbr_jax as tj
 
     r = tj.envelope_tracking(controller, gains_arg(gains_file), realisations=a.tracking_realisations,
                              sim=tj.SimOptions(T=a.tracking_T))
-    (out / "tracking.json").write_text(json.dumps(r.to_json(), indent=1) + "\n")
+    if out is not None:
+        (out / "tracking.json").write_text(json.dumps(r.to_json(), indent=1) + "\n")
     return r
 
 
@@ -444,7 +446,7 @@ def reading_rows(name: str, a, out: pathlib.Path) -> pd.DataFrame:
         t0 = time.perf_counter()
         gains_file = write_schedule(name, out, r, f"reading{r:g}.json")
         ff = design_first_fall(ctrl, gains_file, a, None, scan)
-        tr = tj_tracking(ctrl, gains_file, a)
+        tr = design_tracking(ctrl, gains_file, a, None)
         rows.append(dict(schedule=name, reading=float(r), worst_first_fall_kg=ff.first_falling_mass_kg,
                          last_safe_kg=ff.last_safe_mass_kg, tracking_m=tr.mean_m,
                          tracking_fallen=";".join(str(c) for c in tr.fallen), gains_file=gains_file,
@@ -453,14 +455,6 @@ def reading_rows(name: str, a, out: pathlib.Path) -> pd.DataFrame:
         print(f"robust_design: schedule {name}, reading x{r:g}: first fall {ff.first_falling_mass_kg} kg, "
               f"tracking {tr.mean_m}", file=sys.stderr, flush=True)
     return pd.DataFrame(rows)
-
-
-def tj_tracking(controller: str, gains_file: str, a):
-    """``tj.envelope_tracking`` of a gains file, not recorded (``design_tracking`` records it)."""
-    import twsbr_jax as tj
-
-    return tj.envelope_tracking(controller, gains_arg(gains_file), realisations=a.tracking_realisations,
-                                sim=tj.SimOptions(T=a.tracking_T))
 
 
 def run_schedule(name: str, a) -> dict:

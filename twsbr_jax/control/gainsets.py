@@ -18,7 +18,7 @@ import numpy as np
 
 from twsbr_jax.control import Controller, resolve_controller
 from twsbr_jax.control.schedule import check as check_schedule
-from twsbr_jax.control.schedule import is_scheduled
+from twsbr_jax.control.schedule import is_schedule
 
 DATA = pathlib.Path(__file__).resolve().parents[1] / "data"  # the package's data folder
 BUILTIN = {"pid": {"search": DATA / "pid_search.json"}}
@@ -65,7 +65,7 @@ def gains_with(ctrl: Controller, values: dict, source: str = "gains"):
             raise ValueError(f"{source}: {f} has non-finite values {arr.tolist()}")
         out[f] = jnp.asarray(arr)
     gains = type(base)(**out)
-    if is_scheduled(ctrl):
+    if is_schedule(gains):
         check_schedule(gains, source)
     return gains
 

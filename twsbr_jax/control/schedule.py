@@ -149,9 +149,9 @@ def _make(inner: Controller, gains_type: type | None, name: str | None) -> Contr
                       reads_linear=inner.reads_linear)
 
 
-def is_scheduled(ctrl: Controller) -> bool:
-    """Whether ``ctrl``'s gains are a schedule's (an ``anchors`` and a ``reading`` field)."""
-    fields = getattr(type(ctrl.default_gains()), "_fields", ())
+def is_schedule(gains) -> bool:
+    """Whether ``gains`` are a schedule's (an ``anchors`` and a ``reading`` field)."""
+    fields = getattr(type(gains), "_fields", ())
     return "anchors" in fields and "reading" in fields
 
 
